@@ -1,0 +1,2 @@
+"""stzfield: STZ model of sheared, vibrated fault gouge resolved across the layer."""
+

@@ -1,0 +1,295 @@
+"""Constitutive laws of the STZ model (Lieou, Elbanna & Carlson 2016, JGR 121, 1483).
+
+Every law is a scalar numba kernel of one cell's (μ, χ, ρ) that also returns its
+partial derivatives with respect to μ and χ; the solver builds its analytic Jacobian
+from them. Parameters travel as one float64 array indexed by the ``I_*`` constants
+(``pack_params``) so that the kernels are top-level functions that numba caches on
+disk. ``numpy_rates`` is an independent, vectorised numpy/scipy implementation of the
+same equations, written directly from the paper, used as the reference path.
+
+Hard cases handled on purpose (MODEL.md §3):
+
+- χ ≤ 0 or e^{-1/χ} underflowing: the STZ density Λ/2 = e^{-1/χ} is taken as 0, the
+  continuous limit χ → 0⁺; μ0 e^{-1/χ} = μ1 e^{-1/χ} + μ2 is used instead of μ0 so
+  that e^{1/χ} never overflows.
+- The root m (A11) is evaluated as 2T/(b + √disc) with disc expanded so that it has no
+  cancellation, and T − m through a conjugate form that stays accurate when the two
+  terms are nearly equal (ρ → 0 below yield, where T − m → 0).
+- ρ = 0 gives the piecewise root (A12) exactly; ρ → 0⁺ is continuous with it.
+- q ≥ q0: no χ̂ exists (χ̂ → ∞), only 1/χ̂ = 0 is used; q → 0: 1/χ̂ → 1/χ̂0.
+- μ ≤ 0: T and m are odd in μ, so γ̇pl is odd and the shear work μγ̇pl ≥ 0.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+PARAM_NAMES = (
+    "mu1", "mu2", "eps0", "epsZ", "eps1", "R0", "A0", "xi0", "tau_f",
+    "chi_hat0", "chi_hat1", "chi_hatA", "A", "q0", "tau",
+)  # fmt: skip
+(I_MU1, I_MU2, I_EPS0, I_EPSZ, I_EPS1, I_R0, I_A0, I_XI0, I_TAUF,
+ I_CH0, I_CH1, I_CHA, I_A, I_Q0, I_TAU) = range(len(PARAM_NAMES))  # fmt: skip
+
+
+def inertial_time(a: float, rho_g: float, p: float) -> float:
+    """τ = a √(ρ_g / p) [s], the inertial time of eq. (1)."""
+    return a * math.sqrt(rho_g / p)
+
+
+def pack_params(material: dict, p: float) -> np.ndarray:
+    """Material parameters (Table 1, Appendix C) and τ(p) as one float64 array."""
+    values = dict(material)
+    values["tau"] = inertial_time(material["a"], material["rho_g"], p)
+    return np.array([float(values[k]) for k in PARAM_NAMES], dtype=np.float64)
+
+
+# ---------------------------------------------------------------------------------
+# 1/χ̂(q): inverse of q(χ̂) = q0 exp[-A/χ̂ - α_eff(χ̂)]   (C1, C2)
+# ---------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True)
+def _log_q_ratio(u, P):
+    """ln(q0/q) at χ̂ = χ̂0 + u, and its derivative with respect to u (C1, C2)."""
+    ch0 = P[I_CH0]
+    delta = P[I_CHA] - ch0
+    chi_hat = ch0 + u
+    damp = math.exp(-3.0 * u / delta)
+    alpha = P[I_CH1] / u * damp
+    f = P[I_A] / chi_hat + alpha
+    df = -P[I_A] / (chi_hat * chi_hat) - alpha / u - 3.0 * alpha / delta
+    return f, df
+
+
+@nb.njit(cache=True)
+def inv_chi_hat(q, P):
+    """1/χ̂(q) and d(1/χ̂)/dq for q = τ|γ̇pl| ≥ 0 (C1, C2).
+
+    ln(q0/q) = A/χ̂ + α_eff(χ̂) is decreasing in u = χ̂ - χ̂0 > 0; it is solved by a
+    bracketed Newton iteration in ln u. For q ≥ q0 χ̂ is infinite: 1/χ̂ = 0.
+    """
+    q0 = P[I_Q0]
+    if q <= 0.0:
+        return 1.0 / P[I_CH0], 0.0
+    if q >= q0:
+        return 0.0, 0.0
+    target = math.log(q0 / q)
+    # bracket in w = ln u: g(w) = ln(q0/q)(u) - target is decreasing in w
+    w_lo, w_hi = -745.0, 745.0
+    # starting guess from the two asymptotes: α_eff ≈ χ̂1/u (small u), A/χ̂ (large u)
+    u_small = P[I_CH1] / target
+    u_large = P[I_A] / target - P[I_CH0]
+    u = u_large if u_large > u_small else u_small
+    w = math.log(u)
+    for _ in range(200):
+        u = math.exp(w)
+        f, df = _log_q_ratio(u, P)
+        g = f - target
+        if g > 0.0:
+            w_lo = w
+        else:
+            w_hi = w
+        dg_dw = df * u
+        step = -g / dg_dw if dg_dw != 0.0 else 0.0
+        w_new = w + step
+        if not (w_lo < w_new < w_hi) or step == 0.0:
+            w_new = 0.5 * (w_lo + w_hi)
+        if abs(w_new - w) <= 1e-15 * max(1.0, abs(w)):
+            w = w_new
+            break
+        w = w_new
+    u = math.exp(w)
+    chi_hat = P[I_CH0] + u
+    f, df = _log_q_ratio(u, P)
+    # dq/dχ̂ = -q d(ln(q0/q))/du
+    dq_dchi_hat = -q * df
+    inv = 1.0 / chi_hat
+    return inv, -inv * inv / dq_dchi_hat
+
+
+# ---------------------------------------------------------------------------------
+# Plastic strain rate, eq. (1) with the root m of (A10, A11)
+# ---------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True)
+def plastic_rate(mu, chi, rho, P):
+    """γ̇pl [1/s] of eq. (1) and its derivatives.
+
+    γ̇pl = (4ε0R0/τ) e^{-1/χ} [T - m], T = tanh(ε0μ/(εZχ)), m the smaller root of
+    (μ/μ0) m² - (1 + Tμ/μ0 + ρ/(2R0)) m + T = 0 (A10, A11), μ0 = μ1 + μ2 e^{1/χ} (2).
+
+    Returns (γ̇pl, ∂γ̇pl/∂μ, ∂γ̇pl/∂χ, E, dE/dχ) with E = e^{-1/χ}.
+    """
+    if chi <= 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0
+    E = math.exp(-1.0 / chi)
+    if E == 0.0:
+        return 0.0, 0.0, 0.0, 0.0, 0.0
+    dE = E / (chi * chi)
+    mu1, mu2 = P[I_MU1], P[I_MU2]
+    # 1/μ0 = E / (μ1 E + μ2): finite for every χ > 0
+    m0e = mu1 * E + mu2
+    imu0 = E / m0e
+    dimu0 = dE * mu2 / (m0e * m0e)
+    a = mu * imu0
+    da_mu, da_chi = imu0, mu * dimu0
+    k = P[I_EPS0] / P[I_EPSZ]
+    T = math.tanh(k * mu / chi)
+    sech2 = 1.0 - T * T
+    dT_mu, dT_chi = sech2 * k / chi, -sech2 * k * mu / (chi * chi)
+    # P_ = aT ≥ 0; disc = b² - 4aT expanded without cancellation
+    Pa = a * T
+    dP_mu = T * da_mu + a * dT_mu
+    dP_chi = T * da_chi + a * dT_chi
+    r = 0.5 * rho / P[I_R0]
+    disc = (1.0 - Pa) ** 2 + 2.0 * r * (1.0 + Pa) + r * r
+    s = math.sqrt(disc)
+    w = 1.0 - Pa - r
+    if s > 0.0:
+        ds_mu, ds_chi = -w * dP_mu / s, -w * dP_chi / s
+    else:  # the kink of (A12) at ρ = 0, aT = 1: one-sided derivative
+        ds_mu, ds_chi = 0.0, 0.0
+    B = 1.0 + Pa + r + s
+    dB_mu, dB_chi = dP_mu + ds_mu, dP_chi + ds_chi
+    # g = b + s - 2, written as 4r/(s + w) where b + s - 2 = s - w would cancel
+    if w > 0.0:
+        g = 4.0 * r / (s + w)
+        dg_mu = -g * (ds_mu - dP_mu) / (s + w)
+        dg_chi = -g * (ds_chi - dP_chi) / (s + w)
+    else:
+        g = s - w
+        dg_mu, dg_chi = ds_mu + dP_mu, ds_chi + dP_chi
+    d = T * g / B  # = T - m
+    dd_mu = (dT_mu * g + T * dg_mu - d * dB_mu) / B
+    dd_chi = (dT_chi * g + T * dg_chi - d * dB_chi) / B
+    C = 4.0 * P[I_EPS0] * P[I_R0] / P[I_TAU]
+    gpl = C * E * d
+    return gpl, C * E * dd_mu, C * (dE * d + E * dd_chi), E, dE
+
+
+@nb.njit(cache=True)
+def chi_rate(mu, chi, rho, inv_chi_tilde, P, friction, vibration):
+    """Local χ̇ [1/s] of eq. (5) with γ̇pl, and derivatives.
+
+    χ̇ = μ γ̇pl (1 - χ/χ̂(q))/ε1 - (2ε0/(τε1)) μ0 e^{-1/χ} ξ χ/χ̂(q)
+        + (A0 ρ/(τε1)) [1 - e^{-q²/ρ} χ/χ̃(ρ)],
+    q = τ|γ̇pl|, ξ = ξ0 tanh[(τ_f γ̇pl)²] (6). The first product is the paper's
+    (2ε0μ0e^{-1/χ}/(τε1)) Γ (1 - χ/χ̂) with Γ of (A9). The vibration term uses χ̃(ρ)
+    as derived in (B5) (eq. 5 as printed shows χ̂(ρ)). ``friction`` and ``vibration``
+    switch the ξ and ρ terms; a switched-off term is not evaluated.
+
+    Returns (S, ∂S/∂μ, ∂S/∂χ, γ̇pl, ∂γ̇pl/∂μ, ∂γ̇pl/∂χ).
+    """
+    gpl, dg_mu, dg_chi, E, dE = plastic_rate(mu, chi, rho, P)
+    tau, eps1 = P[I_TAU], P[I_EPS1]
+    q = tau * abs(gpl)
+    sgn = 1.0 if gpl >= 0.0 else -1.0
+    dq_mu, dq_chi = tau * sgn * dg_mu, tau * sgn * dg_chi
+    ich, dich_dq = inv_chi_hat(q, P)
+    dich_mu, dich_chi = dich_dq * dq_mu, dich_dq * dq_chi
+    one_m = 1.0 - chi * ich
+    S = mu * gpl * one_m / eps1
+    dS_mu = (gpl * one_m + mu * dg_mu * one_m - mu * gpl * chi * dich_mu) / eps1
+    dS_chi = (mu * dg_chi * one_m - mu * gpl * (ich + chi * dich_chi)) / eps1
+    if friction:
+        tf = P[I_TAUF]
+        x = tf * gpl
+        th = math.tanh(x * x)
+        xi = P[I_XI0] * th
+        dxi = P[I_XI0] * (1.0 - th * th) * 2.0 * x * tf
+        dxi_mu, dxi_chi = dxi * dg_mu, dxi * dg_chi
+        c = 2.0 * P[I_EPS0] / (tau * eps1)
+        m0e = P[I_MU1] * E + P[I_MU2]
+        F = c * m0e * xi * chi * ich
+        S -= F
+        dS_mu -= c * m0e * chi * (dxi_mu * ich + xi * dich_mu)
+        dS_chi -= c * (
+            P[I_MU1] * dE * xi * chi * ich
+            + m0e * dxi_chi * chi * ich
+            + m0e * xi * ich
+            + m0e * xi * chi * dich_chi
+        )
+    if vibration and rho > 0.0:
+        cv = P[I_A0] / (tau * eps1)
+        R = math.exp(-q * q / rho)
+        # ρ ∂R/∂q = -2 q R: written without dividing by ρ, finite as ρ → 0⁺
+        rho_dR_mu, rho_dR_chi = -2.0 * q * R * dq_mu, -2.0 * q * R * dq_chi
+        S += cv * rho * (1.0 - R * chi * inv_chi_tilde)
+        dS_mu -= cv * inv_chi_tilde * chi * rho_dR_mu
+        dS_chi -= cv * inv_chi_tilde * (chi * rho_dR_chi + rho * R)
+    return S, dS_mu, dS_chi, gpl, dg_mu, dg_chi
+
+
+@nb.njit(cache=True)
+def plastic_rate_array(mu, chi, rho, P, out):
+    """γ̇pl(z) [1/s] for a whole profile χ(z), ρ(z) at one μ."""
+    for i in range(chi.size):
+        out[i] = plastic_rate(mu, chi[i], rho[i], P)[0]
+    return out
+
+
+# ---------------------------------------------------------------------------------
+# Independent numpy/scipy reference (used by the PDE's numpy path and the tests)
+# ---------------------------------------------------------------------------------
+
+
+def numpy_inv_chi_hat(q, P):
+    """1/χ̂(q) by scipy root bracketing of (C1, C2), elementwise."""
+    from scipy.optimize import brentq
+
+    ch0, ch1, chA, A, q0 = P[I_CH0], P[I_CH1], P[I_CHA], P[I_A], P[I_Q0]
+
+    def log_q(chi_hat):
+        alpha = ch1 / (chi_hat - ch0) * np.exp(-3 * (chi_hat - ch0) / (chA - ch0))
+        return np.log(q0) - A / chi_hat - alpha
+
+    q = np.atleast_1d(np.asarray(q, dtype=float))
+    out = np.empty_like(q)
+    for i, qi in enumerate(q):
+        if qi <= 0:
+            out[i] = 1 / ch0
+        elif qi >= q0:
+            out[i] = 0.0
+        else:
+            lo, hi = ch0 * (1 + 1e-15), 1.0
+            while log_q(hi) < np.log(qi):
+                hi *= 2
+            # iterate in 1/χ̂ bracket via χ̂ itself: brentq on log q(χ̂) - log q
+            ch = brentq(lambda c: log_q(c) - np.log(qi), lo, hi, xtol=1e-300, rtol=1e-15, maxiter=500)
+            out[i] = 1 / ch
+    return out
+
+
+def numpy_rates(mu, chi, rho, inv_chi_tilde, P, friction=True, vibration=True):
+    """(χ̇, γ̇pl) of eqs. (1), (2), (5), (6), (A11), (A12) evaluated with plain numpy.
+
+    Written independently of the numba kernels, in the paper's own form: μ0 from (2),
+    m from (A12) at ρ = 0 and from (A11) otherwise. Valid for moderate χ (no overflow
+    protection) and is the reference against which the compiled path is tested.
+    """
+    mu, chi, rho = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (mu, chi, rho)))
+    tau = P[I_TAU]
+    mu0 = P[I_MU1] + P[I_MU2] * np.exp(1 / chi)
+    T = np.tanh(P[I_EPS0] * mu / (P[I_EPSZ] * chi))
+    a = mu / mu0
+    b = 1 + a * T + rho / (2 * P[I_R0])
+    m_vib = 2 * T / (b + np.sqrt(np.maximum(b**2 - 4 * a * T, 0)))
+    m_plain = np.where(a * T < 1, T, mu0 / np.where(mu == 0, 1, mu))
+    m = np.where(rho > 0, m_vib, m_plain)
+    gpl = 4 * P[I_EPS0] * P[I_R0] / tau * np.exp(-1 / chi) * (T - m)
+    q = tau * np.abs(gpl)
+    ich = numpy_inv_chi_hat(q.ravel(), P).reshape(q.shape)
+    Gamma = 2 * mu / mu0 * P[I_R0] * (T - m)
+    xi = P[I_XI0] * np.tanh((P[I_TAUF] * gpl) ** 2) if friction else 0.0
+    pref = 2 * P[I_EPS0] * mu0 * np.exp(-1 / chi) / (tau * P[I_EPS1])
+    S = pref * (Gamma * (1 - chi * ich) - xi * chi * ich)
+    if vibration:
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            r = np.where(rho > 0, np.exp(-(q**2) / np.where(rho > 0, rho, 1)), 0.0)
+        S = S + P[I_A0] * rho / (tau * P[I_EPS1]) * (1 - r * chi * inv_chi_tilde)
+    return S, gpl

@@ -1,0 +1,173 @@
+"""O(N) solves of the bordered tridiagonal systems of a stiff step.
+
+The Newton-type matrix of an implicit step for y = [χ_0..χ_{N-1}, μ, s] is
+
+    M = [[T, -b, 0], [-cᵀ, σ, 0], [(h/Gp)cᵀ, (h/Gp)j, 1/(γΔt)]],
+    T = I/(γΔt) - A (A tridiagonal: ∂χ̇/∂χ), σ = 1/(γΔt) - j (j = ∂μ̇/∂μ),
+
+with b = ∂χ̇/∂μ, c = ∂μ̇/∂χ and Gp = G/p. It is solved by block elimination: two
+tridiagonal solves with T (w = T⁻¹b once per factorisation, u = T⁻¹r per right side)
+and the scalar Schur complement σ - c·w. T is factorised with partial pivoting (the
+LAPACK dgttrf/dgttrs algorithm), because inside a shear band ∂S/∂χ > 0 and T loses
+diagonal dominance. Written by hand because scipy's LAPACK wrappers cannot be called
+from numba-compiled code and a per-stage Python call would dominate small systems.
+
+Uniform states: when χ and the right side are exactly uniform, the exact solution is
+uniform too, but a sequential elimination returns cell-to-cell round-off that the
+localisation instability amplifies into a spurious band (MODEL.md §3). Such systems
+are solved on the invariant uniform subspace instead, so a uniform N-cell run stays
+bitwise uniform and equals the homogeneous model.
+"""
+
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+
+@nb.njit(cache=True)
+def gttrf(dl, d, du, du2, ipiv):
+    """LU factorisation with partial pivoting of a tridiagonal matrix, in place.
+
+    Returns the index of the first zero pivot, or -1 if the matrix is regular.
+    """
+    n = d.size
+    for i in range(n - 1):
+        du2[i] = 0.0
+        if abs(d[i]) >= abs(dl[i]):
+            ipiv[i] = i
+            if d[i] != 0.0:
+                fact = dl[i] / d[i]
+                dl[i] = fact
+                d[i + 1] -= fact * du[i]
+        else:
+            ipiv[i] = i + 1
+            fact = d[i] / dl[i]
+            d[i] = dl[i]
+            dl[i] = fact
+            temp = du[i]
+            du[i] = d[i + 1]
+            d[i + 1] = temp - fact * d[i + 1]
+            if i < n - 2:
+                du2[i] = du[i + 1]
+                du[i + 1] = -fact * du[i + 1]
+    ipiv[n - 1] = n - 1
+    for i in range(n):
+        if d[i] == 0.0:
+            return i
+    return -1
+
+
+@nb.njit(cache=True)
+def gttrs(dl, d, du, du2, ipiv, b):
+    """Solve A x = b in place with the factors of ``gttrf``."""
+    n = d.size
+    for i in range(n - 1):
+        ip = ipiv[i]
+        temp = b[2 * i + 1 - ip] - dl[i] * b[ip]
+        b[i] = b[ip]
+        b[i + 1] = temp
+    b[n - 1] /= d[n - 1]
+    if n > 1:
+        b[n - 2] = (b[n - 2] - du[n - 2] * b[n - 1]) / d[n - 2]
+    for i in range(n - 3, -1, -1):
+        b[i] = (b[i] - du[i] * b[i + 1] - du2[i] * b[i + 2]) / d[i]
+    return b
+
+
+@nb.njit(cache=True)
+def _is_uniform(x, n):
+    for i in range(1, n):
+        if x[i] != x[0]:
+            return False
+    return True
+
+
+class BorderedSystem:
+    """Factorise once per step, then solve each stage in O(N)."""
+
+    def __init__(self, n: int):
+        self.n = n
+        self.fdl, self.fd, self.fdu, self.du2 = (np.empty(n) for _ in range(4))
+        self.ipiv = np.empty(n, dtype=np.int64)
+        self.w = np.empty(n)
+        # [alpha, b̄, Σc, h/Gp, uniform Schur, uniform flag, full Schur, γΔt, j]
+        self.scal = np.zeros(9)
+
+    def factor(self, y, dl, dd, du, bcol, crow, dmu, gdt, h_over_Gp):
+        """Factorise M for the Jacobian pieces from ``layer.layer_jacobian``.
+
+        Returns the index of a zero pivot (or -1) so the caller can reject the step.
+        """
+        return _factor(y, dl, dd, du, bcol, crow, dmu, gdt, h_over_Gp,
+                       self.fdl, self.fd, self.fdu, self.du2, self.ipiv, self.w, self.scal)
+
+    def solve(self, rhs, crow, out):
+        """out = M⁻¹ rhs."""
+        return _solve(rhs, crow, self.fdl, self.fd, self.fdu, self.du2, self.ipiv,
+                      self.w, self.scal, out)
+
+
+@nb.njit(cache=True)
+def _factor(y, dl, dd, du, bcol, crow, dmu, gdt, h_over_Gp, fdl, fd, fdu, du2, ipiv, w, scal):
+    n = fd.size
+    inv_gdt = 1.0 / gdt
+    for i in range(n):
+        fd[i] = inv_gdt - dd[i]
+        fdl[i] = -dl[i]
+        fdu[i] = -du[i]
+    sigma = inv_gdt - dmu
+    csum = 0.0
+    for i in range(n):
+        csum += crow[i]
+    alpha = fd[0] + (fdu[0] if n > 1 else 0.0)
+    scal[0] = alpha
+    scal[1] = bcol[0]
+    scal[2] = csum
+    scal[3] = h_over_Gp
+    scal[4] = sigma - csum * bcol[0] / alpha if alpha != 0.0 else 0.0
+    scal[5] = 1.0 if (_is_uniform(y, n) and alpha != 0.0 and scal[4] != 0.0) else 0.0
+    scal[7] = gdt
+    scal[8] = dmu
+    bad = gttrf(fdl, fd, fdu, du2, ipiv)
+    if bad >= 0:
+        return bad
+    for i in range(n):
+        w[i] = bcol[i]
+    gttrs(fdl, fd, fdu, du2, ipiv, w)
+    cw = 0.0
+    for i in range(n):
+        cw += crow[i] * w[i]
+    scal[6] = sigma - cw
+    if scal[6] == 0.0:
+        return n
+    return -1
+
+
+@nb.njit(cache=True)
+def _solve(rhs, crow, fdl, fd, fdu, du2, ipiv, w, scal, out):
+    n = fd.size
+    h_over_Gp, gdt, dmu = scal[3], scal[7], scal[8]
+    if scal[5] == 1.0 and _is_uniform(rhs, n):
+        alpha, bbar, csum = scal[0], scal[1], scal[2]
+        r = rhs[0]
+        ymu = (rhs[n] + csum * r / alpha) / scal[4]
+        x = (r + bbar * ymu) / alpha
+        for i in range(n):
+            out[i] = x
+        cx = csum * x
+    else:
+        for i in range(n):
+            out[i] = rhs[i]
+        gttrs(fdl, fd, fdu, du2, ipiv, out[:n])
+        cu = 0.0
+        for i in range(n):
+            cu += crow[i] * out[i]
+        ymu = (rhs[n] + cu) / scal[6]
+        cx = 0.0
+        for i in range(n):
+            out[i] += w[i] * ymu
+            cx += crow[i] * out[i]
+    out[n] = ymu
+    out[n + 1] = gdt * (rhs[n + 1] - h_over_Gp * (cx + dmu * ymu))
+    return out

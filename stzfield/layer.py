@@ -121,3 +121,50 @@ def layer_jacobian_dense(y, *args):
     h, G_p = args[-1], args[-3]
     J[n + 1, : n + 1] = -(h / G_p) * J[n, : n + 1]
     return J
+
+
+class LayerModel:
+    """The discretised layer bound to one scene's parameters, with call counters.
+
+    Args:
+        P: packed material parameters (``laws.pack_params``)
+        n: number of cells; h: thickness [m]; v: loading rate [m/s]; G_p: G/p [-]
+        rho: vibration intensity per cell [-]; inv_chi_tilde: 1/χ̃(ρ) per cell [-]
+        friction, vibration: effect switches; D0 [m²/s], ell [m]: diffusivity D0 + ℓ²|γ̇pl|
+    """
+
+    def __init__(self, P, n, h, v, G_p, rho, inv_chi_tilde, friction, vibration, D0=0.0, ell=0.0):
+        self.P = np.asarray(P, dtype=np.float64)
+        self.n, self.h, self.v, self.G_p = int(n), float(h), float(v), float(G_p)
+        self.rho = np.ascontiguousarray(np.broadcast_to(rho, (n,)), dtype=np.float64)
+        self.ichit = np.ascontiguousarray(np.broadcast_to(inv_chi_tilde, (n,)), dtype=np.float64)
+        self.friction, self.vibration = bool(friction), bool(vibration)
+        self.D0, self.ell2 = float(D0), float(ell) ** 2
+        self.gpl = np.empty(n)
+        self.jac_pieces = tuple(np.zeros(n) for _ in range(5))  # dl, dd, du, bcol, crow
+        self.nfev = 0
+        self.njev = 0
+
+    @property
+    def args(self):
+        return (self.rho, self.ichit, self.P, self.friction, self.vibration,
+                self.D0, self.ell2, self.G_p, self.v, self.h)
+
+    def rhs(self, y, out=None):
+        """dy/dt for y = [χ_0..χ_{N-1}, μ, s]."""
+        self.nfev += 1
+        out = np.empty_like(y) if out is None else out
+        return layer_rhs(y, *self.args, out, self.gpl)
+
+    def jacobian(self, y, f):
+        """Fill f = dy/dt and the Jacobian pieces; returns (dl, dd, du, bcol, crow, ∂μ̇/∂μ)."""
+        self.nfev += 1
+        self.njev += 1
+        dmu = layer_jacobian(y, *self.args, f, self.gpl, *self.jac_pieces)
+        return (*self.jac_pieces, dmu)
+
+    def plastic_rate(self, y):
+        """γ̇pl(z) [1/s] of state y (a new array)."""
+        from .laws import plastic_rate_array
+
+        return plastic_rate_array(y[self.n], y[: self.n], self.rho, self.P, np.empty(self.n))

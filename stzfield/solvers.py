@@ -1,0 +1,287 @@
+"""Stiff time integrators for the layer system, all with one interface.
+
+- ``Rodas4``: the default. The L-stable, stiffly accurate Rosenbrock method RODAS4
+  of Hairer & Wanner (Solving ODEs II, §IV.7; coefficients of their rodas.f), order 4
+  with an embedded order-3 error estimate and a continuous extension. Each step uses
+  one analytic Jacobian and one O(N) factorisation (``linalg.BorderedSystem``), so a
+  step costs about six right-side evaluations and six O(N) solves; no Newton
+  iteration can fail to converge. Written here because no library offers a
+  Rosenbrock method that accepts a structured (bordered tridiagonal) linear solve.
+- ``ScipyIntegrator``: scipy's BDF or Radau driven step by step (never restarted)
+  with the analytic sparse Jacobian.
+
+An integrator has ``t``, ``y``, ``t_old``, ``step()``, ``interpolate(t)`` on the last
+step and ``stats``. A step whose state is non-finite or has χ ≤ 0 is rejected and
+retried with a smaller step; if the step size collapses, ``SolverError`` says when and
+where in the layer.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from .linalg import BorderedSystem
+
+
+class SolverError(RuntimeError):
+    """The integrator could not continue; the message says when and where."""
+
+
+# RODAS4 (Hairer & Wanner rodas.f, METH=1)
+_G = 0.25
+_A = (
+    (),
+    (1.544,),
+    (0.9466785280815826, 0.2557011698983284),
+    (3.314825187068521, 2.896124015972201, 0.9986419139977817),
+    (1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950),
+)
+_C = (
+    (),
+    (-5.6688,),
+    (-2.430093356833875, -0.2063599157091915),
+    (-0.1073529058151375, -9.594562251023355, -20.47028614809616),
+    (7.496443313967647, -10.24680431464352, -33.99990352819905, 11.70890893206160),
+    (8.083246795921522, -7.981132988064893, -31.52159432874371, 16.31930543123136,
+     -6.058818238834054),
+)
+_H = (
+    (10.12623508344586, -7.487995877610167, -34.80091861555747, -7.992771707568823,
+     1.025137723295662),
+    (-0.6762803392801253, 6.087714651680015, 16.43084320892478, 24.76722511418386,
+     -6.594389125716872),
+)
+
+
+def _error_weights(model, y, y_new, rtol, atol):
+    n = model.n
+    sc = atol + rtol * np.maximum(np.abs(y), np.abs(y_new))
+    sc[n + 1] = atol * model.h + rtol * max(abs(y[n + 1]), abs(y_new[n + 1]))
+    return sc
+
+
+def error_norm(model, err, sc):
+    """RMS over χ(z), μ and slip with equal weight for the field and each scalar."""
+    n = model.n
+    e = err / sc
+    return math.sqrt((np.mean(e[:n] ** 2) + e[n] ** 2 + e[n + 1] ** 2) / 3.0)
+
+
+def _where(model, y):
+    """Describe the worst cell of a failed state for error messages."""
+    n = model.n
+    chi = y[:n]
+    bad = ~np.isfinite(chi) | (chi <= 0)
+    i = int(np.argmax(bad)) if bad.any() else int(np.argmin(chi))
+    z = (i + 0.5) * model.h / n
+    return f"cell {i} (z = {z:.4g} m), χ = {chi[i]:.4g}, μ = {y[n]:.4g}"
+
+
+class Rodas4:
+    """Adaptive RODAS4 with analytic Jacobian and O(N) bordered tridiagonal solves."""
+
+    name = "rodas4"
+
+    def __init__(self, model, t0, y0, t_bound, rtol=1e-6, atol=1e-9, first_step=None,
+                 max_step=np.inf, min_step=1e-18):
+        self.model = model
+        self.t = self.t_old = float(t0)
+        self.y = np.array(y0, dtype=float)
+        self.y_old = self.y.copy()
+        self.t_bound = float(t_bound)
+        self.rtol, self.atol = float(rtol), float(atol)
+        self.max_step, self.min_step = float(max_step), float(min_step)
+        n = model.n
+        self.lin = BorderedSystem(n)
+        self.k = np.zeros((6, n + 2))
+        self.kd = np.zeros((2, n + 2))
+        self.f0 = np.empty(n + 2)
+        self.fu = np.empty(n + 2)
+        self.stats = {"steps": 0, "rejected": 0, "nfev": 0, "njev": 0, "nlu": 0, "nsolve": 0}
+        self.h = first_step if first_step else self._initial_step()
+
+    def _initial_step(self):
+        f = self.model.rhs(self.y)
+        sc = _error_weights(self.model, self.y, self.y, self.rtol, self.atol)
+        d0 = error_norm(self.model, self.y, sc)
+        d1 = error_norm(self.model, f, sc)
+        h = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
+        return min(h, self.t_bound - self.t, self.max_step) if self.t_bound > self.t else h
+
+    def _attempt(self, h):
+        """One RODAS4 step of size h from (t, y): returns (y_new, err) or None."""
+        model, y, k, lin = self.model, self.y, self.k, self.lin
+        n = model.n
+        dl, dd, du, bcol, crow, dmu = model.jacobian(y, self.f0)
+        self.stats["njev"] += 1
+        self.stats["nfev"] += 1
+        self.stats["nlu"] += 1
+        if lin.factor(y, dl, dd, du, bcol, crow, dmu, _G * h, model.h / model.G_p) >= 0:
+            return None
+        lin.solve(self.f0, crow, k[0])
+        u = np.empty_like(y)
+        for i in range(1, 6):
+            if i < 5:
+                np.copyto(u, y)
+                for j in range(i):
+                    u += _A[i][j] * k[j]
+            else:
+                u += k[4]
+            model.rhs(u, self.fu)
+            self.stats["nfev"] += 1
+            rhs = self.fu
+            for j in range(i):
+                rhs += (_C[i][j] / h) * k[j]
+            lin.solve(rhs, crow, k[i])
+        self.stats["nsolve"] += 6
+        y_new = u + k[5]
+        if not np.all(np.isfinite(y_new)) or np.any(y_new[:n] <= 0.0):
+            return None
+        return y_new, k[5]
+
+    def step(self):
+        """Advance by one accepted step (not past t_bound)."""
+        h = min(self.h, self.max_step)
+        rejected = False
+        while True:
+            if self.t + h >= self.t_bound or self.t_bound - (self.t + h) < 1e-3 * h:
+                h = self.t_bound - self.t
+            if h < self.min_step * max(1.0, abs(self.t)):
+                raise SolverError(
+                    f"step size collapsed to {h:.3g} s at t = {self.t:.9g} s; last state at "
+                    f"{_where(self.model, self.y)}. Try a smaller solver.rtol or another "
+                    "solver.method."
+                )
+            res = self._attempt(h)
+            if res is None:
+                self.stats["rejected"] += 1
+                h *= 0.25
+                rejected = True
+                continue
+            y_new, err = res
+            sc = _error_weights(self.model, self.y, y_new, self.rtol, self.atol)
+            e = error_norm(self.model, err, sc)
+            fac = 0.9 * e ** -0.25 if e > 0 else 6.0
+            if e <= 1.0:
+                break
+            self.stats["rejected"] += 1
+            h *= min(1.0, max(0.2, fac))
+            rejected = True
+        k = self.k
+        for r in range(2):
+            self.kd[r] = sum(_H[r][j] * k[j] for j in range(5))
+        self.t_old, self.y_old = self.t, self.y
+        self.t, self.y = self.t + h, y_new
+        self.h = h * (min(1.0, fac) if rejected else min(6.0, max(0.2, fac)))
+        self.stats["steps"] += 1
+        self.last_step = h
+
+    def interpolate(self, t):
+        """State at t within the last step (continuous extension of RODAS4)."""
+        dt = self.t - self.t_old
+        if dt == 0.0:
+            return self.y.copy()
+        th = (t - self.t_old) / dt
+        th1 = 1.0 - th
+        return th1 * self.y_old + th * (self.y + th1 * (self.kd[0] + th * self.kd[1]))
+
+    def interpolate_mu_coefficients(self):
+        """μ(θ) = c0 + c1 θ + c2 θ² + c3 θ³ on the last step, θ ∈ [0, 1]."""
+        n = self.model.n
+        m0, m1 = self.y_old[n], self.y[n]
+        a, b = self.kd[0][n], self.kd[1][n]
+        return m0, (m1 - m0) + a, b - a, -b
+
+
+class ScipyIntegrator:
+    """scipy.integrate BDF or Radau stepped directly, with the analytic sparse Jacobian."""
+
+    def __init__(self, model, t0, y0, t_bound, rtol=1e-6, atol=1e-9, method="BDF",
+                 first_step=None, max_step=np.inf):
+        import scipy.integrate as si
+        import scipy.sparse as sp
+
+        self.model = model
+        self.name = method.lower()
+        n = model.n
+        # pattern of the Jacobian: tridiagonal block, μ column, μ and slip rows
+        rows = np.r_[np.arange(n), np.arange(n - 1), np.arange(1, n), np.arange(n),
+                     np.full(n + 1, n), np.full(n + 1, n + 1)]
+        cols = np.r_[np.arange(n), np.arange(1, n), np.arange(n - 1), np.full(n, n),
+                     np.arange(n + 1), np.arange(n + 1)]
+        self._rc = (rows, cols)
+        self._f = np.empty(n + 2)
+        self._sp = sp
+        atol_vec = np.full(n + 2, atol)
+        atol_vec[n + 1] = atol * model.h
+
+        def fun(t, y):
+            return model.rhs(y).copy()
+
+        def jac(t, y):
+            dl, dd, du, bcol, crow, dmu = model.jacobian(y, self._f)
+            srow = -(model.h / model.G_p)
+            data = np.r_[dd, du[:-1], dl[:-1], bcol, crow, dmu, srow * crow, srow * dmu]
+            return sp.csc_matrix((data, self._rc), shape=(n + 2, n + 2))
+
+        cls = {"bdf": si.BDF, "radau": si.Radau}[self.name]
+        self._s = cls(fun, t0, np.array(y0, dtype=float), t_bound, rtol=rtol, atol=atol_vec,
+                      jac=jac, first_step=first_step, max_step=max_step, vectorized=False)
+        self.t = self.t_old = float(t0)
+        self.t_bound = float(t_bound)
+        self.y = np.array(y0, dtype=float)
+        self.y_old = self.y.copy()
+        self._dense = None
+        self.stats = {"steps": 0, "rejected": 0, "nfev": 0, "njev": 0, "nlu": 0, "nsolve": 0}
+
+    def step(self):
+        s = self._s
+        t_prev, y_prev = s.t, s.y.copy()
+        msg = s.step()
+        if s.status == "failed":
+            raise SolverError(f"scipy {self.name} failed at t = {s.t:.9g} s: {msg}; last state "
+                              f"at {_where(self.model, y_prev)}")
+        if not np.all(np.isfinite(s.y)) or np.any(s.y[: self.model.n] <= 0):
+            raise SolverError(f"scipy {self.name} produced χ ≤ 0 or a non-finite state at "
+                              f"t = {s.t:.9g} s: {_where(self.model, s.y)}")
+        self.t_old, self.y_old = t_prev, y_prev
+        self.t, self.y = s.t, s.y.copy()
+        self._dense = s.dense_output()
+        self.stats.update(steps=self.stats["steps"] + 1, nfev=s.nfev, njev=s.njev, nlu=s.nlu)
+        self.last_step = self.t - self.t_old
+
+    def interpolate(self, t):
+        return self._dense(t) if self._dense is not None else self.y.copy()
+
+    def interpolate_mu_coefficients(self):
+        """Cubic in θ through the μ interpolant at θ = 0, 1/3, 2/3, 1."""
+        n = self.model.n
+        th = np.array([0.0, 1 / 3, 2 / 3, 1.0])
+        mu = [self.interpolate(self.t_old + x * (self.t - self.t_old))[n] for x in th]
+        return tuple(np.polynomial.polynomial.polyfit(th, mu, 3))
+
+
+METHODS = {"rodas4": Rodas4, "bdf": ScipyIntegrator, "radau": ScipyIntegrator}
+
+
+def make_integrator(method, model, t0, y0, t_bound, rtol, atol, max_step=np.inf):
+    """Integrator for ``solver.method`` (one of ``METHODS``)."""
+    if method == "rodas4":
+        return Rodas4(model, t0, y0, t_bound, rtol=rtol, atol=atol, max_step=max_step)
+    return ScipyIntegrator(model, t0, y0, t_bound, rtol=rtol, atol=atol, method=method,
+                           max_step=max_step)
+
+
+def integrate(integ, callback=None, wall_limit=None):
+    """Step ``integ`` to its t_bound, calling callback(integ) after every step."""
+    t_start = time.perf_counter()
+    while integ.t < integ.t_bound:
+        integ.step()
+        if callback is not None:
+            callback(integ)
+        if wall_limit and time.perf_counter() - t_start > wall_limit:
+            break
+    return integ

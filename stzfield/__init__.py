@@ -1,2 +1,10 @@
 """stzfield: STZ model of sheared, vibrated fault gouge resolved across the layer."""
 
+
+__version__ = "0.1.0"
+
+from .scene import Scene, SceneError, load_scene, make_scene  # noqa: E402
+from .run import build_model, run  # noqa: E402
+from .output import read_output  # noqa: E402
+
+__all__ = ["Scene", "SceneError", "load_scene", "make_scene", "build_model", "run", "read_output"]

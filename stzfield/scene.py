@@ -108,9 +108,11 @@ SECTIONS = sorted({k.name.rsplit(".", 1)[0] for k in KEYS})
 
 
 def _check(key: Key, value):
-    def fail(why=None):
+    given = value
+
+    def fail():
         raise SceneError(
-            f"scene key '{key.name}' = {value!r}: {why or 'must be ' + key.allowed}"
+            f"scene key '{key.name}' = {given!r}: must be {key.allowed}"
             f" [{key.unit}] ({key.help})"
         )
 

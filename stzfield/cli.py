@@ -1,0 +1,57 @@
+"""Command line: a thin layer over ``stzfield.run``, ``stzfield.plots.plot_run``."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from .scene import SceneError, load_scene, schema_table
+from .solvers import SolverError
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="stzfield", description=__doc__)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    r = sub.add_parser("run", help="solve a scene and write its HDF5 file")
+    r.add_argument("scene", nargs="?", help="scene TOML file (default: the embedded default scene)")
+    r.add_argument("-o", "--out", help="output HDF5 file (default: output.path or output/<scene>.h5)")
+    r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                   help="override a scene key (repeatable)")
+    r.add_argument("--plot", action="store_true", help="also write the plots")
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+    pl = sub.add_parser("plot", help="write PNG plots next to an output file")
+    pl.add_argument("file")
+    sub.add_parser("keys", help="print every scene key with default, unit and meaning")
+    args = ap.parse_args(argv)
+
+    if args.cmd == "keys":
+        print(schema_table())
+        return 0
+    if args.cmd == "plot":
+        from .plots import plot_run
+
+        for p in plot_run(args.file):
+            print(p)
+        return 0
+    from .run import run
+
+    try:
+        scene = load_scene(args.scene, args.set)
+        path = run(scene, args.out, progress=not args.quiet)
+    except SceneError as err:
+        print(f"stzfield: error: {err}", file=sys.stderr)
+        return 2
+    except SolverError as err:
+        print(f"stzfield: solver failed: {err}", file=sys.stderr)
+        return 3
+    print(path)
+    if args.plot:
+        from .plots import plot_run
+
+        for p in plot_run(path):
+            print(p)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

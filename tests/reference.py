@@ -1,0 +1,74 @@
+"""The paper's two ODEs (eqs. 1-6, A11, A12, C1, C2), written from the paper alone.
+
+Independent of stzfield: plain Python floats, scipy's brentq for χ̂(q) and scipy's
+Radau. Used as the reference the package is tested against.
+"""
+
+import math
+
+from scipy.integrate import solve_ivp
+from scipy.optimize import brentq
+
+TABLE1 = dict(mu1=0.3, mu2=3.7e-3, a=3.5e-4, rho_g=1600.0, R0=1.0, A0=0.01, xi0=4e-3,
+              tau_f=1.29e-2, G=109e6, eps0=1.5, epsZ=0.5, eps1=0.3, chi_hat0=0.3,
+              chi_hat1=0.02, chi_hatA=0.33, A=2.0, q0=2.0)
+
+
+def chi_hat(q, c=TABLE1):
+    """χ̂(q) from q(χ̂) = q0 exp[-A/χ̂ - α_eff(χ̂)]; inf for q >= q0."""
+    if q <= 0:
+        return c["chi_hat0"]
+    if q >= c["q0"]:
+        return math.inf
+
+    def g(x):  # ln q(χ̂) - ln q with χ̂ = χ̂0 + x
+        ch = c["chi_hat0"] + x
+        alpha = c["chi_hat1"] / x * math.exp(-3 * x / (c["chi_hatA"] - c["chi_hat0"]))
+        return math.log(c["q0"]) - c["A"] / ch - alpha - math.log(q)
+
+    hi = 1.0
+    while g(hi) < 0:
+        hi *= 2
+    lo = 1e-300
+    return c["chi_hat0"] + brentq(g, lo, hi, xtol=1e-300, rtol=1e-15, maxiter=1000)
+
+
+def rates(mu, chi, v, p, h, rho=0.0, chi_tilde=0.25, c=TABLE1):
+    """(μ̇, χ̇, γ̇pl) of the homogeneous model."""
+    tau = c["a"] * math.sqrt(c["rho_g"] / p)
+    mu0 = c["mu1"] + c["mu2"] * math.exp(1 / chi)
+    T = math.tanh(c["eps0"] * mu / (c["epsZ"] * chi))
+    if rho == 0:
+        m = T if (mu / mu0) * T < 1 else mu0 / mu  # (A12)
+    else:  # (A11), smaller root written as 2T/(B + sqrt(B^2 - 4 (mu/mu0) T))
+        B = 1 + (mu / mu0) * T + rho / (2 * c["R0"])
+        m = 2 * T / (B + math.sqrt(B * B - 4 * (mu / mu0) * T))
+    gpl = 4 * c["eps0"] * c["R0"] / tau * math.exp(-1 / chi) * (T - m)  # (1)
+    q = tau * abs(gpl)
+    ch = chi_hat(q, c)
+    Gamma = 2 * mu / mu0 * c["R0"] * (T - m)  # (A9)
+    xi = c["xi0"] * math.tanh((c["tau_f"] * gpl) ** 2)  # (6)
+    dchi = 2 * c["eps0"] * mu0 * math.exp(-1 / chi) / (tau * c["eps1"]) * (
+        Gamma * (1 - chi / ch) - xi * chi / ch)  # (5)
+    if rho > 0:
+        dchi += c["A0"] * rho / (tau * c["eps1"]) * (1 - math.exp(-q * q / rho) * chi / chi_tilde)
+    dmu = c["G"] / p * (v / h - gpl)  # (3)
+    return dmu, dchi, gpl
+
+
+def solve(duration, v=0.1, p=40e6, h=1e-3, mu0=0.001, chi0=0.18, rho=0.0, chi_tilde=0.25,
+          rtol=1e-10, atol=1e-13):
+    """Radau solution with dense output and the time of the first stress peak."""
+
+    def f(t, y):
+        dmu, dchi, _ = rates(y[0], y[1], v, p, h, rho, chi_tilde)
+        return [dmu, dchi]
+
+    def peak(t, y):  # μ̇ = 0 going from loading to slip
+        return rates(y[0], y[1], v, p, h, rho, chi_tilde)[0]
+
+    peak.direction = -1
+    sol = solve_ivp(f, (0, duration), [mu0, chi0], method="Radau", rtol=rtol, atol=atol,
+                    dense_output=True, events=peak)
+    assert sol.success, sol.message
+    return sol

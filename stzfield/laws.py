@@ -245,8 +245,8 @@ def numpy_inv_chi_hat(q, P):
     ch0, ch1, chA, A, q0 = P[I_CH0], P[I_CH1], P[I_CHA], P[I_A], P[I_Q0]
 
     def log_q(chi_hat):
-        alpha = ch1 / (chi_hat - ch0) * np.exp(-3 * (chi_hat - ch0) / (chA - ch0))
-        return np.log(q0) - A / chi_hat - alpha
+        alpha = ch1 / (chi_hat - ch0) * math.exp(-3 * (chi_hat - ch0) / (chA - ch0))
+        return math.log(q0) - A / chi_hat - alpha
 
     q = np.atleast_1d(np.asarray(q, dtype=float))
     out = np.empty_like(q)
@@ -272,6 +272,11 @@ def numpy_rates(mu, chi, rho, inv_chi_tilde, P, friction=True, vibration=True):
     m from (A12) at ρ = 0 and from (A11) otherwise. Valid for moderate χ (no overflow
     protection) and is the reference against which the compiled path is tested.
     """
+    with np.errstate(under="ignore"):
+        return _numpy_rates(mu, chi, rho, inv_chi_tilde, P, friction, vibration)
+
+
+def _numpy_rates(mu, chi, rho, inv_chi_tilde, P, friction, vibration):
     mu, chi, rho = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (mu, chi, rho)))
     tau = P[I_TAU]
     mu0 = P[I_MU1] + P[I_MU2] * np.exp(1 / chi)

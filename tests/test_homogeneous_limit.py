@@ -35,7 +35,6 @@ def test_matches_independent_ode_solution(ref, n, tmp_path):
     assert t_pk == pytest.approx(t_ref, rel=1e-4)
     assert mu_pk == pytest.approx(mu_ref, rel=1e-4)
     ref_mu = sol.sol(d["t"])[0]
-    print(n, rho, t_pk / t_ref - 1, mu_pk / mu_ref - 1, np.max(np.abs(d["mu"] - ref_mu)))
     assert np.max(np.abs(d["mu"] - ref_mu)) < 1e-3
     # the uniform layer stays uniform: no spurious band from round-off
     assert np.all(np.ptp(d["chi"], axis=1) == 0.0)

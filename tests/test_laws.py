@@ -1,0 +1,179 @@
+"""Constitutive laws: every hard case of MODEL.md §3, against independent references."""
+
+import math
+
+import mpmath as mp
+import numpy as np
+import pytest
+import reference
+
+from stzfield import laws as L
+
+P = L.pack_params({k: v for k, v in reference.TABLE1.items() if k != "G"}, 40e6)
+TAU = float(P[L.I_TAU])
+
+
+def gpl_mp(mu, chi, rho, dps=60):
+    """γ̇pl in 60-digit arithmetic from (1), (2), (A11)/(A12)."""
+    with mp.workdps(dps):
+        mu, chi, rho = mp.mpf(mu), mp.mpf(chi), mp.mpf(rho)
+        mu0 = mp.mpf("0.3") + mp.mpf("3.7e-3") * mp.e ** (1 / chi)
+        T = mp.tanh(3 * mu / chi)
+        a = mu / mu0
+        if rho == 0:
+            m = T if a * T < 1 else 1 / a
+        else:
+            b = 1 + a * T + rho / 2
+            m = (b - mp.sqrt(b * b - 4 * a * T)) / (2 * a)
+        return float(6 / mp.mpf(TAU) * mp.e ** (-1 / chi) * (T - m))
+
+
+def test_tau_value():
+    assert TAU == pytest.approx(3.5e-4 * math.sqrt(1600 / 40e6))
+    assert 2e-6 < TAU < 2.3e-6  # MODEL.md: ~2e-6 s at 40 MPa
+
+
+@pytest.mark.parametrize("rho", [0.0, 1e-12, 1e-8, 1e-3, 1e-1])
+def test_plastic_rate_against_high_precision(rho):
+    """No cancellation in m: agreement to ~1e-12 where naive A11 loses digits."""
+    rng = np.random.default_rng(1)
+    for mu, chi in zip(rng.uniform(-2, 2, 60), rng.uniform(0.05, 1.2, 60)):
+        ref = gpl_mp(mu, chi, rho)
+        got = L.plastic_rate(mu, chi, rho, P)[0]
+        assert got == pytest.approx(ref, rel=1e-11, abs=1e-300)
+
+
+def test_naive_root_would_fail_here():
+    """The regime where (A11) as printed cancels: the kernel still has full accuracy."""
+    mu, chi, rho = 0.2, 0.15, 1e-13
+    mu0 = 0.3 + 3.7e-3 * math.exp(1 / chi)
+    T = math.tanh(3 * mu / chi)
+    b = 1 + mu / mu0 * T + rho / 2
+    naive_m = mu0 / (2 * mu) * (b - math.sqrt(b * b - 4 * mu / mu0 * T))
+    ref = gpl_mp(mu, chi, rho)
+    naive = 6 / TAU * math.exp(-1 / chi) * (T - naive_m)
+    assert abs(naive / ref - 1) > 1e-4
+    assert L.plastic_rate(mu, chi, rho, P)[0] == pytest.approx(ref, rel=1e-12)
+
+
+def test_odd_in_mu_and_zero_at_zero():
+    for chi in (0.1, 0.3, 0.9):
+        for rho in (0.0, 1e-3):
+            for mu in (0.05, 0.7, 3.0):
+                g = L.plastic_rate(mu, chi, rho, P)[0]
+                assert L.plastic_rate(-mu, chi, rho, P)[0] == -g
+            assert L.plastic_rate(0.0, chi, rho, P)[0] == 0.0
+            # shear work is never negative, also when unloading
+            for mu in (-1.0, -0.1, 0.1, 1.0):
+                assert mu * L.plastic_rate(mu, chi, rho, P)[0] >= 0
+
+
+def test_jammed_below_yield_at_rho_zero():
+    """ρ = 0: γ̇pl = 0 exactly when (μ/μ0) T < 1 (A12)."""
+    chi = 0.18
+    mu0 = 0.3 + 3.7e-3 * math.exp(1 / chi)
+    assert L.plastic_rate(0.9 * mu0, chi, 0.0, P)[0] == 0.0
+    assert L.plastic_rate(1.5 * mu0, chi, 0.0, P)[0] > 0.0
+
+
+def test_kink_at_rho_zero_and_continuity_in_rho():
+    """m has a kink at (μ/μ0)T = 1 for ρ = 0; γ̇pl is continuous there and as ρ → 0⁺."""
+    chi = 0.2
+    mu0 = 0.3 + 3.7e-3 * math.exp(1 / chi)
+    # find μ* with (μ/μ0) T(μ) = 1 by bisection
+    lo, hi = mu0, 3 * mu0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if mid / mu0 * math.tanh(3 * mid / chi) < 1 else (lo, mid)
+    mu_star = 0.5 * (lo + hi)
+    for dm in (1e-3, 1e-6, 1e-9):
+        left = L.plastic_rate(mu_star - dm, chi, 0.0, P)
+        right = L.plastic_rate(mu_star + dm, chi, 0.0, P)
+        assert left[0] == 0.0 and left[1] == 0.0
+        assert 0 < right[0] < 1e4 * dm / TAU  # continuous, finite slope
+        assert np.isfinite(right[1]) and right[1] > 0
+    assert np.all(np.isfinite(L.plastic_rate(mu_star, chi, 0.0, P)))
+    # T - m = γ̇pl / (4ε0R0 e^{-1/χ}/τ) deviates from its ρ = 0 value by O(√ρ) at the
+    # kink (there disc = 4r) and by O(ρ) away from it
+    scale = 6 / TAU * math.exp(-1 / chi)
+    for mu, order in ((0.5 * mu_star, 1.0), (mu_star, 0.5), (2 * mu_star, 1.0)):
+        d0 = L.plastic_rate(mu, chi, 0.0, P)[0] / scale
+        for rho in (1e-6, 1e-9, 1e-12, 1e-15):
+            d = L.plastic_rate(mu, chi, rho, P)[0] / scale
+            assert abs(d - d0) <= 2 * rho**order
+
+
+def test_inv_chi_hat_inverts_c1_and_limits():
+    ch0, q0 = 0.3, 2.0
+    for q in (1e-300, 1e-30, 1e-8, 1e-3, 0.1, 1.0, 1.9, 2.0 - 1e-6):
+        inv, dinv = L.inv_chi_hat(q, P)
+        cond = 2e-16 * q0 / (q0 - q)  # ln(q0/q) is ill-conditioned as q → q0
+        assert 1 / inv == pytest.approx(reference.chi_hat(q), rel=1e-11 + 10 * cond)
+        assert dinv <= 0 and np.isfinite(dinv)
+    assert L.inv_chi_hat(0.0, P) == (1 / ch0, 0.0)
+    assert L.inv_chi_hat(q0, P) == (0.0, 0.0)
+    assert L.inv_chi_hat(50.0, P) == (0.0, 0.0)
+    # continuous at both ends
+    assert L.inv_chi_hat(1e-300, P)[0] == pytest.approx(1 / ch0, rel=1e-3)
+    assert L.inv_chi_hat(q0 * (1 - 1e-12), P)[0] < 1e-11
+    # derivative matches finite differences
+    for q in (1e-6, 0.01, 0.5, 1.5):
+        dq = q * 1e-6
+        fd = (L.inv_chi_hat(q + dq, P)[0] - L.inv_chi_hat(q - dq, P)[0]) / (2 * dq)
+        assert L.inv_chi_hat(q, P)[1] == pytest.approx(fd, rel=1e-5)
+
+
+@pytest.mark.parametrize("chi", [1e-3, 1e-2, 1.2e-3, 5e-4, 1e-300, 0.0, -0.01, 5.0, 50.0])
+def test_small_large_and_nonpositive_chi_stay_finite(chi):
+    """e^{1/χ} never overflows; χ ≤ 0 is the continuous limit χ → 0⁺."""
+    for mu in (-1.0, 0.0, 0.5, 2.0):
+        for rho in (0.0, 1e-3):
+            r = L.chi_rate(mu, chi, rho, 4.0, P, True, True)
+            assert np.all(np.isfinite(r)), (mu, chi, rho, r)
+    if chi <= 1e-2:
+        assert L.plastic_rate(1.0, chi, 0.0, P)[0] == pytest.approx(0.0, abs=1e-30)
+        # vibration alone pushes χ up from 0 (χ stays positive)
+        assert L.chi_rate(0.5, max(chi, 0.0), 1e-3, 4.0, P, True, True)[0] > 0
+
+
+def test_q_beyond_q0_is_finite():
+    """Large χ and μ drive q = τ|γ̇pl| past q0, where χ̂ does not exist."""
+    mu, chi = 5.0, 2.0
+    g = L.plastic_rate(mu, chi, 0.0, P)[0]
+    assert TAU * g > 2.0
+    S, dS_mu, dS_chi, *_ = L.chi_rate(mu, chi, 0.0, 4.0, P, True, False)
+    assert S == pytest.approx(mu * g / 0.3)  # χ/χ̂ = 0: pure shear heating
+    assert np.isfinite(dS_mu) and np.isfinite(dS_chi)
+
+
+@pytest.mark.parametrize("friction,vibration,rho", [(True, False, 0.0), (True, True, 1e-3),
+                                                     (False, True, 1e-3), (True, True, 1e-6)])
+def test_chi_rate_matches_numpy_reference_and_fd_derivatives(friction, vibration, rho):
+    rng = np.random.default_rng(3)
+    mu, chi = rng.uniform(-1.5, 1.5, 40), rng.uniform(0.12, 0.9, 40)
+    S_np, g_np = L.numpy_rates(mu, chi, rho, 4.0, P, friction, vibration)
+    for i in range(mu.size):
+        r = L.chi_rate(mu[i], chi[i], rho, 4.0, P, friction, vibration)
+        assert r[0] == pytest.approx(S_np[i], rel=1e-7, abs=1e-9 * abs(mu[i] * r[3]) + 1e-300)
+        assert r[3] == pytest.approx(g_np[i], rel=1e-7, abs=1e-300)
+        for k, (dm, dc) in enumerate([(1e-7, 0), (0, 1e-7)]):
+            plus = L.chi_rate(mu[i] + dm, chi[i] + dc, rho, 4.0, P, friction, vibration)
+            minus = L.chi_rate(mu[i] - dm, chi[i] - dc, rho, 4.0, P, friction, vibration)
+            fd_S = (plus[0] - minus[0]) / 2e-7
+            fd_g = (plus[3] - minus[3]) / 2e-7
+            scale_S = abs(r[0]) * 1e-4 + abs(r[1 + k]) * 1e-4 + 1e-6
+            assert r[1 + k] == pytest.approx(fd_S, abs=scale_S * 10)
+            assert r[4 + k] == pytest.approx(fd_g, rel=1e-4, abs=1e-6 * abs(r[3]) + 1e-300)
+
+
+def test_rho_to_zero_vibration_terms_vanish_continuously():
+    """e^{-q²/ρ} is 0/0-like as ρ → 0⁺, but ρ multiplies it: the term → 0."""
+    for mu, chi in ((0.01, 0.18), (0.6, 0.2), (1.5, 0.3)):
+        base = L.chi_rate(mu, chi, 0.0, 4.0, P, True, True)[0]
+        for rho in (1e-8, 1e-12, 1e-200, 5e-324):
+            r = L.chi_rate(mu, chi, rho, 4.0, P, True, True)
+            assert np.all(np.isfinite(r))
+            # shear term moves by O(√ρ) through m (A11), vibration term by A0ρ/(τε1)
+            shear_scale = abs(mu) * 6 / TAU * math.exp(-1 / chi) / 0.3
+            tol = 10 * shear_scale * math.sqrt(rho) + 10 * 0.01 * rho / (TAU * 0.3)
+            assert abs(r[0] - base) <= tol

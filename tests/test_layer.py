@@ -1,0 +1,108 @@
+"""The discretised layer: compiled vs numpy path, analytic vs numerical Jacobian, O(N) solve."""
+
+import numpy as np
+import pytest
+
+import stzfield
+from pde.backends import get_backend
+from stzfield.layer import layer_jacobian_dense
+from stzfield.linalg import BorderedSystem
+from stzfield.pde import GougePDE
+from stzfield.run import build_model
+
+
+def model_for(n=7, **effects):
+    scene = stzfield.make_scene({"grid": {"n": n}, "effects": effects})
+    return build_model(scene)
+
+
+EFFECTS = {
+    "none": {"friction_noise": {"enabled": False}},
+    "friction": {},
+    "vibration": {"vibration": {"enabled": True, "rho": 1e-3}},
+    "diffusion_rate": {"diffusion": {"enabled": True, "length": 1e-4}},
+    "diffusion_const": {"diffusion": {"enabled": True, "length": 0.0, "D0": 1e-6},
+                        "vibration": {"enabled": True, "rho": 2e-4}},
+}
+
+
+def state(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return np.r_[0.2 + 0.08 * rng.random(n), 0.9, 0.0]
+
+
+@pytest.mark.parametrize("which", EFFECTS)
+def test_compiled_path_matches_numpy_evolution_rate(which):
+    """py-pde's numba backend (layer_rhs) equals the numpy reference evolution_rate."""
+    m = model_for(**EFFECTS[which])
+    y = state(m.n)
+    eq = GougePDE(m)
+    st = eq.make_state(y[: m.n], y[m.n])
+    ref = eq.evolution_rate(st)
+    rhs = eq.make_evolution_rate(st, get_backend("numba"))
+    got = rhs(st.data, 0.0)
+    np.testing.assert_allclose(got[0], ref[0].data, rtol=1e-7, atol=1e-8 * np.abs(ref[0].data).max())
+    np.testing.assert_allclose(got[1], ref[1].data, rtol=1e-9)
+    f = m.rhs(y)
+    np.testing.assert_allclose(f[: m.n], got[0], rtol=1e-14, atol=1e-14 * np.abs(got[0]).max())
+    assert f[m.n + 1] == pytest.approx(m.h * m.plastic_rate(y).mean(), rel=1e-14)
+
+
+@pytest.mark.parametrize("which", EFFECTS)
+def test_analytic_jacobian_matches_finite_differences(which):
+    m = model_for(**EFFECTS[which])
+    y = state(m.n, 1)
+    J = layer_jacobian_dense(y, *m.args)
+    Jfd = np.empty_like(J)
+    for j in range(y.size):
+        dy = 1e-7 * max(abs(y[j]), 1e-3)
+        yp, ym = y.copy(), y.copy()
+        yp[j] += dy
+        ym[j] -= dy
+        Jfd[:, j] = (m.rhs(yp) - m.rhs(ym)) / (2 * dy)
+    scale = np.abs(Jfd).max(axis=1, keepdims=True) + 1e-30
+    assert np.max(np.abs(J - Jfd) / scale) < 1e-5
+
+
+def test_diffusion_conserves_total_chi_and_decays_cosine_mode():
+    """Local source off (μ = 0 ⇒ γ̇pl = 0, no vibration): only constant-D diffusion acts."""
+    n, h, D0 = 32, 1e-3, 1e-6
+    m = model_for(n, friction_noise={"enabled": False},
+                  diffusion={"enabled": True, "length": 0.0, "D0": D0})
+    z = (np.arange(n) + 0.5) * h / n
+    y = np.r_[0.2 + 1e-3 * np.cos(np.pi * z / h), 0.0, 0.0]
+    f = m.rhs(y)
+    assert abs(f[:n].sum()) < 1e-14 * np.abs(f[:n]).max()
+    # discrete eigenvalue of the no-flux Laplacian for mode 1, and its continuum limit
+    lam = -4 * D0 / (h / n) ** 2 * np.sin(np.pi / (2 * n)) ** 2
+    np.testing.assert_allclose(f[:n], lam * (y[:n] - 0.2), rtol=1e-9, atol=1e-20)
+    assert lam == pytest.approx(-D0 * (np.pi / h) ** 2, rel=1e-2)
+
+
+@pytest.mark.parametrize("n", [1, 2, 9, 64])
+def test_bordered_solve_matches_dense(n):
+    m = model_for(n, vibration={"enabled": True, "rho": 1e-3}, diffusion={"enabled": True})
+    y = state(n, 2)
+    J = layer_jacobian_dense(y, *m.args)
+    f = np.empty_like(y)
+    dl, dd, du, b, c, dmu = m.jacobian(y, f)
+    lin = BorderedSystem(n)
+    for gdt in (1e-9, 1e-6, 1e-3):
+        assert lin.factor(y, dl, dd, du, b, c, dmu, gdt, m.h / m.G_p) == -1
+        M = np.eye(n + 2) / gdt - J
+        r = np.random.default_rng(n).normal(size=n + 2)
+        x = lin.solve(r, c, np.empty(n + 2))
+        np.testing.assert_allclose(M @ x, r, rtol=1e-9, atol=1e-9 * np.abs(r).max())
+
+
+def test_uniform_state_solve_is_exactly_uniform():
+    m = model_for(16, diffusion={"enabled": True})
+    y = np.r_[np.full(16, 0.21), 1.0, 0.0]
+    f = np.empty_like(y)
+    dl, dd, du, b, c, dmu = m.jacobian(y, f)
+    lin = BorderedSystem(16)
+    lin.factor(y, dl, dd, du, b, c, dmu, 1e-7, m.h / m.G_p)
+    x = lin.solve(f, c, np.empty_like(y))
+    assert np.ptp(x[:16]) == 0.0
+    J = layer_jacobian_dense(y, *m.args)
+    np.testing.assert_allclose((np.eye(18) / 1e-7 - J) @ x, f, rtol=1e-9, atol=1e-9 * np.abs(f).max())

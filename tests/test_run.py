@@ -1,0 +1,130 @@
+"""Runs end to end: output layout, slip identity, event sampling, methods, hard scenes, CLI."""
+
+import h5py
+import numpy as np
+import pytest
+import reference
+
+import stzfield
+from stzfield.cli import main
+from stzfield.output import read_output
+from stzfield.solvers import SolverError
+
+
+def run(tmp_path, name="r", **sections):
+    scene = stzfield.make_scene(sections, name=name)
+    return read_output(stzfield.run(scene, tmp_path / f"{name}.h5", progress=False)), scene
+
+
+def slip_identity_error(d, scene):
+    """max |slip - [v t - (h p/G)(μ - μ(0))]| relative to the imposed displacement |v| t."""
+    v, h = scene["loading.v"], scene["loading.h"]
+    hp_G = h * scene["loading.p"] / scene["material.G"]
+    expected = v * d["t"] - hp_G * (d["mu"] - d["mu"][0])
+    return np.max(np.abs(d["slip"] - expected)) / (abs(v) * d["t"][-1])
+
+
+def test_output_layout_and_metadata(tmp_path):
+    d, scene = run(tmp_path, grid={"n": 4}, loading={"duration": 0.006})
+    n = d["t"].size
+    assert d["chi"].shape == d["gamma_pl"].shape == (n, 4)
+    assert d["z"] == pytest.approx((np.arange(4) + 0.5) * 1e-3 / 4)
+    assert np.all(np.diff(d["t"]) > 0) and d["t"][0] == 0 and d["t"][-1] == pytest.approx(0.006)
+    a = d["attrs"]
+    assert a["status"] == "complete" and a["version"] == stzfield.__version__
+    assert stzfield.make_scene(__import__("tomllib").loads(a["scene"])) == scene
+    for k in ("steps", "rejected", "nfev", "njev", "nlu", "wall_time"):
+        assert a[f"solver_{k}"] > 0 or k == "rejected"
+    np.testing.assert_allclose(d["slip_rate"], 1e-3 * d["gamma_pl"].mean(axis=1), rtol=1e-14)
+    with h5py.File(tmp_path / "r.h5") as f:
+        assert f["t"].attrs["units"] == "s" and f["gamma_pl"].attrs["units"] == "1/s"
+
+
+@pytest.mark.parametrize("rtol", [1e-5, 1e-8])
+def test_slip_identity(tmp_path, rtol):
+    d, scene = run(tmp_path, loading={"duration": 0.012}, solver={"rtol": rtol})
+    assert slip_identity_error(d, scene) < rtol
+
+
+def test_sampling_resolves_every_peak_and_minimum(tmp_path):
+    """Each stress peak and following minimum of the reference appears as a sample."""
+    d, _ = run(tmp_path, loading={"duration": 0.012}, solver={"rtol": 1e-8, "atol": 1e-11})
+    sol = reference.solve(0.012, rtol=1e-10)
+    tt = np.linspace(0, 0.012, 200001)
+    mu = sol.sol(tt)[0]
+    i = np.flatnonzero((mu[1:-1] > mu[:-2]) & (mu[1:-1] >= mu[2:])) + 1
+    j = np.flatnonzero((mu[1:-1] < mu[:-2]) & (mu[1:-1] <= mu[2:])) + 1
+    assert len(i) >= 3 and len(j) >= 3
+    for k in np.r_[i, j]:
+        nearest = np.argmin(np.abs(d["t"] - tt[k]))
+        assert abs(d["t"][nearest] - tt[k]) < 2e-7
+        assert d["mu"][nearest] == pytest.approx(mu[k], abs=2e-4)
+
+
+@pytest.mark.parametrize("method", ["bdf", "radau"])
+def test_scipy_methods_agree_with_default(tmp_path, method):
+    common = dict(loading={"duration": 0.008}, grid={"n": 3})
+    d0, _ = run(tmp_path, "a", solver={"rtol": 1e-8, "atol": 1e-11}, **common)
+    d1, scene = run(tmp_path, "b", solver={"method": method, "rtol": 1e-8, "atol": 1e-11}, **common)
+    t = np.linspace(0, 0.008, 400)
+    # compare away from the event instant where a tiny shift gives a large difference
+    mu0, mu1 = np.interp(t, d0["t"], d0["mu"]), np.interp(t, d1["t"], d1["mu"])
+    assert np.median(np.abs(mu0 - mu1)) < 1e-5
+    assert d1["mu"][-1] == pytest.approx(d0["mu"][-1], abs=1e-4)
+    assert slip_identity_error(d1, scene) < 1e-6
+
+
+HARD = {
+    "high_pressure": dict(loading={"p": 200e6, "duration": 0.004}),
+    "fast_loading": dict(loading={"v": 10.0, "duration": 2e-4}),
+    "unloading": dict(loading={"v": -0.1, "duration": 0.004}, initial={"mu": 0.5}),
+    "negative_mu0": dict(initial={"mu": -0.4}, loading={"duration": 0.01}),
+    "low_chi": dict(initial={"chi": 0.05}, loading={"duration": 0.004}),
+    "high_chi": dict(initial={"chi": 1.0}, loading={"duration": 0.004}),
+    "strong_vibration": dict(effects={"vibration": {"enabled": True, "rho": 1e-2}},
+                             loading={"duration": 0.006}),
+    "band_seedless_diffusion": dict(grid={"n": 16}, loading={"duration": 0.006},
+                                    effects={"diffusion": {"enabled": True}}),
+}
+
+
+@pytest.mark.parametrize("case", HARD)
+def test_hard_scenes_finish_finite_positive_and_consistent(tmp_path, case):
+    d, scene = run(tmp_path, **HARD[case])
+    assert d["attrs"]["status"] == "complete"
+    for k in ("mu", "chi", "gamma_pl", "slip", "slip_rate"):
+        assert np.all(np.isfinite(d[k])), k
+    assert np.all(d["chi"] > 0)
+    assert slip_identity_error(d, scene) < 1e-5
+
+
+def test_failure_keeps_file_readable(tmp_path, monkeypatch):
+    from stzfield import solvers
+
+    calls = {"n": 0}
+    orig = solvers.Rodas4.step
+
+    def failing_step(self):
+        calls["n"] += 1
+        if calls["n"] > 50:
+            raise SolverError("injected failure")
+        orig(self)
+
+    monkeypatch.setattr(solvers.Rodas4, "step", failing_step)
+    with pytest.raises(SolverError):
+        stzfield.run(stzfield.make_scene(), tmp_path / "f.h5", progress=False)
+    d = read_output(tmp_path / "f.h5")
+    assert d["attrs"]["status"] == "failed" and "injected" in d["attrs"]["error"]
+    assert d["t"].size > 1 and np.all(np.isfinite(d["mu"]))
+
+
+def test_cli_run_and_plot(tmp_path, capsys):
+    out = tmp_path / "c.h5"
+    assert main(["run", "--quiet", "-o", str(out), "--set", "loading.duration=0.006",
+                 "--set", "grid.n=4", "--plot"]) == 0
+    printed = capsys.readouterr().out.split()
+    assert str(out) in printed
+    for what in ("stress", "slip_rate", "chi"):
+        png = tmp_path / f"c_{what}.png"
+        assert png.exists() and png.stat().st_size > 5000
+    assert read_output(out)["attrs"]["status"] == "complete"

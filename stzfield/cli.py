@@ -19,8 +19,9 @@ def main(argv=None) -> int:
                    help="override a scene key (repeatable)")
     r.add_argument("--plot", action="store_true", help="also write the plots")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    pl = sub.add_parser("plot", help="write PNG plots next to an output file")
-    pl.add_argument("file")
+    pl = sub.add_parser("plot", help="write PNG plots next to each output file")
+    pl.add_argument("files", nargs="+")
+    pl.add_argument("--compare", metavar="PNG", help="also overlay all files in one PNG")
     sub.add_parser("keys", help="print every scene key with default, unit and meaning")
     args = ap.parse_args(argv)
 
@@ -28,10 +29,13 @@ def main(argv=None) -> int:
         print(schema_table())
         return 0
     if args.cmd == "plot":
-        from .plots import plot_run
+        from .plots import plot_compare, plot_run
 
-        for p in plot_run(args.file):
-            print(p)
+        for f in args.files:
+            for p in plot_run(f):
+                print(p)
+        if args.compare:
+            print(plot_compare(args.files, args.compare))
         return 0
     from .run import run
 

@@ -61,3 +61,26 @@ def _save(fig, path, what):
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
+
+
+def plot_compare(paths, out) -> Path:
+    """Stress, slip rate and slip of several runs overlaid in one PNG (paper Fig. 4 style)."""
+    fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
+    for path in paths:
+        d = read_output(path)
+        t_ms = d["t"] * 1e3
+        label = d["attrs"].get("scene_name", Path(path).stem)
+        axes[0].plot(t_ms, d["mu"] * _scene_value(d, "p") / 1e6, lw=1, label=label)
+        axes[1].semilogy(t_ms, np.maximum(np.abs(d["slip_rate"]), 1e-30), lw=1)
+        axes[2].plot(t_ms, d["slip"] * 1e3, lw=1)
+    axes[1].axhline(abs(_scene_value(d, "v")), color="k", ls=":", lw=1)
+    axes[1].set_ylim(1e-4, None)
+    axes[0].set(ylabel="shear stress [MPa]")
+    axes[1].set(ylabel="slip rate h⟨γ̇pl⟩ [m/s]")
+    axes[2].set(ylabel="slip [mm]", xlabel="time [ms]")
+    axes[0].legend()
+    out = Path(out)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -124,7 +124,7 @@ def layer_jacobian_dense(y, *args):
 
 
 class LayerModel:
-    """The discretised layer bound to one scene's parameters, with call counters.
+    """The discretised layer bound to one scene's parameters.
 
     Args:
         P: packed material parameters (``laws.pack_params``)
@@ -142,8 +142,6 @@ class LayerModel:
         self.D0, self.ell2 = float(D0), float(ell) ** 2
         self.gpl = np.empty(n)
         self.jac_pieces = tuple(np.zeros(n) for _ in range(5))  # dl, dd, du, bcol, crow
-        self.nfev = 0
-        self.njev = 0
 
     @property
     def args(self):
@@ -152,14 +150,11 @@ class LayerModel:
 
     def rhs(self, y, out=None):
         """dy/dt for y = [χ_0..χ_{N-1}, μ, s]."""
-        self.nfev += 1
         out = np.empty_like(y) if out is None else out
         return layer_rhs(y, *self.args, out, self.gpl)
 
     def jacobian(self, y, f):
         """Fill f = dy/dt and the Jacobian pieces; returns (dl, dd, du, bcol, crow, ∂μ̇/∂μ)."""
-        self.nfev += 1
-        self.njev += 1
         dmu = layer_jacobian(y, *self.args, f, self.gpl, *self.jac_pieces)
         return (*self.jac_pieces, dmu)
 

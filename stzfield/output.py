@@ -102,7 +102,6 @@ class Sampler:
         self.last_lr = None
 
     def _log_rate(self, y):
-        n = self.w.model.n
         g = self.w.model.plastic_rate(y).mean() * self.w.model.h
         return math.log10(max(abs(g), 1e-300))
 

@@ -105,6 +105,7 @@ class Rodas4:
 
     def _initial_step(self):
         f = self.model.rhs(self.y)
+        self.stats["nfev"] += 1
         sc = _error_weights(self.model, self.y, self.y, self.rtol, self.atol)
         d0 = error_norm(self.model, self.y, sc)
         d1 = error_norm(self.model, f, sc)

@@ -128,3 +128,22 @@ def test_cli_run_and_plot(tmp_path, capsys):
         png = tmp_path / f"c_{what}.png"
         assert png.exists() and png.stat().st_size > 5000
     assert read_output(out)["attrs"]["status"] == "complete"
+
+
+def test_tracker_interrupts_do_not_change_results(tmp_path):
+    """The integrator steps across py-pde tracker interrupts: same steps, same output."""
+    import pde
+
+    seen = []
+    tracker = pde.trackers.CallbackTracker(lambda state, t: seen.append(state[1].data[0]),
+                                           interrupts=1e-4)
+    scene = stzfield.make_scene({"loading": {"duration": 0.006}, "grid": {"n": 2}})
+    a = read_output(stzfield.run(scene, tmp_path / "a.h5", progress=False))
+    b = read_output(stzfield.run(scene, tmp_path / "b.h5", progress=False, trackers=[tracker]))
+    assert len(seen) >= 50
+    for k in ("t", "mu", "chi", "slip"):
+        np.testing.assert_array_equal(a[k], b[k])
+    assert a["attrs"]["solver_steps"] == b["attrs"]["solver_steps"]
+    # the tracker saw the continuous extension: close to the stored μ at its times
+    t_seen = np.arange(len(seen)) * 1e-4
+    np.testing.assert_allclose(seen, np.interp(t_seen, a["t"], a["mu"]), atol=5e-3)

@@ -9,6 +9,8 @@ Layout (SI units; each dataset carries a ``units`` attribute):
     z          [m]        (nz,)      cell centres across the layer
     chi        [-]        (nt, nz)   compactivity χ(z, t)
     gamma_pl   [1/s]      (nt, nz)   plastic strain rate γ̇pl(z, t)
+    band_center [m], band_width [m], localization_index [-], peak_to_mean [-]   (nt,)
+                                     localization diagnostics of γ̇pl(z) (``diagnostics``)
     attrs: scene (full scene as TOML, defaults filled in), version, status
            ('running', 'complete' or 'failed'), error, solver_* statistics
            (steps, rejected, nfev, njev, nlu, nsolve, wall_time).
@@ -25,10 +27,11 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from . import __version__
+from . import __version__, diagnostics
 
 UNITS = {"t": "s", "mu": "1", "slip_rate": "m/s", "slip": "m", "z": "m", "chi": "1",
-         "gamma_pl": "1/s"}
+         "gamma_pl": "1/s", **diagnostics.UNITS}
+SERIES = ("t", "mu", "slip_rate", "slip", *diagnostics.NAMES)
 
 
 class OutputWriter:
@@ -42,7 +45,7 @@ class OutputWriter:
         self.buf: list = []
         n = model.n
         with h5py.File(self.path, "w") as f:
-            for name in ("t", "mu", "slip_rate", "slip"):
+            for name in SERIES:
                 f.create_dataset(name, (0,), maxshape=(None,), chunks=(1024,), dtype="f8")
             for name in ("chi", "gamma_pl"):
                 f.create_dataset(name, (0, n), maxshape=(None, n), dtype="f8",
@@ -71,7 +74,7 @@ class OutputWriter:
         Y = np.array([b[1] for b in self.buf])
         G = np.array([m.plastic_rate(y) for y in Y])
         cols = {"t": t, "mu": Y[:, n], "slip_rate": m.h * G.mean(axis=1), "slip": Y[:, n + 1],
-                "chi": Y[:, :n], "gamma_pl": G}
+                "chi": Y[:, :n], "gamma_pl": G, **diagnostics.localization_series(G, m.h)}
         with h5py.File(self.path, "r+") as f:
             for name, data in cols.items():
                 ds = f[name]

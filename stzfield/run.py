@@ -12,6 +12,7 @@ from .laws import pack_params
 from .layer import LayerModel
 from .output import OutputWriter, Sampler
 from .pde import GougePDE, STZSolver
+from .profiles import initial_chi
 from .scene import Scene, load_scene
 from .solvers import SolverError, make_integrator
 
@@ -38,7 +39,7 @@ def build_model(scene: Scene) -> LayerModel:
 
 def initial_vector(scene: Scene, model: LayerModel) -> np.ndarray:
     """y0 = [χ(z, 0), μ(0), slip 0]."""
-    return np.r_[np.full(model.n, scene["initial.chi"]), scene["initial.mu"], 0.0]
+    return np.r_[initial_chi(scene), scene["initial.mu"], 0.0]
 
 
 def default_output_path(scene: Scene) -> Path:
@@ -57,7 +58,7 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         scene = load_scene(scene)
     path = Path(out) if out else default_output_path(scene)
     model = build_model(scene)
-    y0 = initial_vector(scene, model)
+    y0 = initial_vector(scene, model)  # validates the profile before any file is written
     duration = scene["loading.duration"]
     integ = make_integrator(scene["solver.method"], model, 0.0, y0, duration,
                             scene["solver.rtol"], scene["solver.atol"])

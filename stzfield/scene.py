@@ -33,6 +33,9 @@ class Key:
     allowed: str = "any finite number"
 
 
+PROFILES = ("uniform", "gaussian", "noise", "step", "table")
+
+
 def _pos(x):
     return x > 0
 
@@ -71,7 +74,22 @@ KEYS: tuple[Key, ...] = (
     _f("loading.h", 1e-3, "m", "gouge layer thickness h"),
     _f("loading.duration", 0.02, "s", "simulated time"),
     Key("initial.mu", 0.001, "-", "initial stress ratio μ(0) = s/p"),
-    _f("initial.chi", 0.18, "-", "initial compactivity χ(0), uniform"),
+    _f("initial.chi", 0.18, "-", "initial compactivity χ(0): the base level of the profile"),
+    Key("initial.profile", "uniform", "-",
+        "shape of χ(z, 0) added to initial.chi (see stzfield.profiles)", str,
+        lambda x: x in PROFILES, "one of " + ", ".join(repr(p) for p in PROFILES)),
+    Key("initial.amplitude", 0.0, "-",
+        "gaussian: peak Δχ; noise: RMS of Δχ; step: Δχ above initial.center",
+        float, None),
+    _f("initial.center", 5e-4, "m", "gaussian: centre; step: position of the step",
+       _nonneg, "a finite number >= 0"),
+    _f("initial.width", 5e-5, "m", "gaussian: standard deviation"),
+    _f("initial.correlation_length", 5e-5, "m", "noise: correlation length"),
+    Key("initial.seed", 0, "-", "noise: random seed (same seed, same field on any grid)", int,
+        lambda x: x >= 0, "an integer >= 0"),
+    Key("initial.table", "", "-",
+        "table: text file with columns z [m], χ (χ(z, 0), replaces initial.chi)", str, None,
+        "a path"),
     Key("grid.n", 1, "-", "number of cells across the layer (1 = the paper's homogeneous model)",
         int, lambda x: 1 <= x <= 1_000_000, "an integer from 1 to 1000000"),
     *(_f(f"material.{k}", d, u, h) for k, (d, u, h) in MATERIAL.items()),

@@ -2,8 +2,8 @@
 
 For a profile on N cells of width Δz = h/N, with r = |γ̇pl|:
 
-- ``band_center`` [m]: position of the maximum of r, refined by a parabola through the
-  maximum and its neighbours.
+- ``band_center`` [m]: the r-weighted mean position Σ z r / Σ r (robust to the twin
+  maxima at the edges of a hot band; between the bands if there are two).
 - ``band_width`` [m]: full width at half maximum of r around that maximum, with linear
   interpolation between cells (the layer thickness h if r never falls to half).
 - ``localization_index`` [-]: the smallest fraction of the thickness that carries 90 % of
@@ -31,12 +31,7 @@ def localization(gpl: np.ndarray, h: float) -> tuple[float, float, float, float]
     if not peak > 0:
         return (np.nan,) * 4
     i = int(np.argmax(r))
-    shift = 0.0
-    if 0 < i < n - 1:
-        a, b, c = r[i - 1], r[i], r[i + 1]
-        den = a - 2 * b + c
-        shift = 0.5 * (a - c) / den if den != 0 else 0.0
-    center = (i + 0.5 + shift) * dz
+    center = float(((np.arange(n) + 0.5) * dz) @ r / r.sum())
     half = 0.5 * peak
 
     def edge(step):

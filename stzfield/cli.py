@@ -22,6 +22,8 @@ def main(argv=None) -> int:
     pl = sub.add_parser("plot", help="write PNG plots next to each output file")
     pl.add_argument("files", nargs="+")
     pl.add_argument("--compare", metavar="PNG", help="also overlay all files in one PNG")
+    pl.add_argument("--log-time", action="store_true", help="logarithmic time axis")
+    pl.add_argument("--times", metavar="T1,T2,...", help="times [s] of the χ(z), γ̇pl(z) profiles")
     sub.add_parser("keys", help="print every scene key with default, unit and meaning")
     args = ap.parse_args(argv)
 
@@ -31,8 +33,9 @@ def main(argv=None) -> int:
     if args.cmd == "plot":
         from .plots import plot_compare, plot_run
 
+        times = [float(x) for x in args.times.split(",")] if args.times else None
         for f in args.files:
-            for p in plot_run(f):
+            for p in plot_run(f, log_time=args.log_time, profile_times=times):
                 print(p)
         if args.compare:
             print(plot_compare(args.files, args.compare))

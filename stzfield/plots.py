@@ -1,4 +1,4 @@
-"""Plots of an output file: stress, slip rate, and the χ(z, t) kymograph."""
+"""Plots of output files: stress, slip rate, kymographs of χ and γ̇pl, localization."""
 
 from __future__ import annotations
 
@@ -8,44 +8,100 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib.colors import LogNorm  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .output import read_output  # noqa: E402
 
 
-def plot_run(path) -> list[Path]:
-    """Write <stem>_stress.png, <stem>_slip_rate.png, <stem>_chi.png next to the file."""
+def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
+    """Write the PNGs of one run next to its file and return their paths.
+
+    Always: <stem>_stress.png, <stem>_slip_rate.png, <stem>_chi.png (kymograph of χ(z, t)).
+    For N > 1 also: <stem>_gamma_pl.png (kymograph of γ̇pl, log colour scale),
+    <stem>_localization.png (localization index and band width over time) and
+    <stem>_profiles.png (χ(z) and γ̇pl(z) at ``profile_times`` [s]; default: the time of
+    peak slip rate and three others). ``log_time`` draws time on a log axis.
+    """
     path = Path(path)
     d = read_output(path)
-    t_ms = d["t"] * 1e3
     title = f"{d['attrs'].get('scene_name', path.stem)} ({d['attrs']['status']})"
-    p = _scene_value(d, "p")
-    v = _scene_value(d, "v")
+    p, v = _scene_value(d, "p"), _scene_value(d, "v")
+    keep = d["t"] > 0 if log_time else np.ones(d["t"].size, bool)
+    t = d["t"][keep] * 1e3
     written = []
 
+    def time_axis(ax):
+        ax.set_xlabel("time [ms]")
+        if log_time:
+            ax.set_xscale("log")
+
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.plot(t_ms, d["mu"] * p / 1e6, lw=1)
-    ax.set(xlabel="time [ms]", ylabel="shear stress μp [MPa]", title=title)
+    ax.plot(t, d["mu"][keep] * p / 1e6, lw=1)
+    ax.set(ylabel="shear stress μp [MPa]", title=title)
+    time_axis(ax)
     written.append(_save(fig, path, "stress"))
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    ax.semilogy(t_ms, np.maximum(np.abs(d["slip_rate"]), 1e-30), lw=1, label="h⟨γ̇pl⟩")
+    rate = np.abs(d["slip_rate"][keep])
+    ax.semilogy(t, np.maximum(rate, 1e-30), lw=1, label="h⟨γ̇pl⟩")
     ax.axhline(abs(v), color="k", ls=":", lw=1, label="loading rate v")
-    ax.set(xlabel="time [ms]", ylabel="slip rate [m/s]", title=title)
-    ax.set_ylim(bottom=max(1e-12, np.abs(d["slip_rate"][1:]).min() / 2 if t_ms.size > 1 else 1e-12))
+    positive = rate[rate > 0]
+    ax.set_ylim(bottom=positive.min() / 2 if positive.size else 1e-12)
+    ax.set(ylabel="slip rate [m/s]", title=title)
+    time_axis(ax)
     ax.legend(loc="lower right")
     written.append(_save(fig, path, "slip_rate"))
 
-    fig, ax = plt.subplots(figsize=(7, 3.5))
     z_mm = d["z"] * 1e3
+    chi = d["chi"][keep]
+    fig, ax = plt.subplots(figsize=(7, 3.5))
     if z_mm.size == 1:
-        ax.plot(t_ms, d["chi"][:, 0], lw=1)
-        ax.set(xlabel="time [ms]", ylabel="χ (uniform layer)", title=title)
+        ax.plot(t, chi[:, 0], lw=1)
+        ax.set(ylabel="χ (uniform layer)", title=title)
     else:
-        mesh = ax.pcolormesh(t_ms, z_mm, d["chi"].T, shading="nearest", cmap="viridis")
+        mesh = ax.pcolormesh(t, z_mm, chi.T, shading="nearest", cmap="viridis",
+                             norm=LogNorm() if chi.max() > 10 * chi.min() else None)
         fig.colorbar(mesh, ax=ax, label="compactivity χ")
-        ax.set(xlabel="time [ms]", ylabel="z [mm]", title=title)
+        ax.set(ylabel="z [mm]", title=title)
+    time_axis(ax)
     written.append(_save(fig, path, "chi"))
+    if z_mm.size == 1:
+        return written
+
+    g = np.abs(d["gamma_pl"][keep])
+    top = g.max() if g.max() > 0 else 1.0
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    mesh = ax.pcolormesh(t, z_mm, np.maximum(g, top * 1e-8).T, shading="nearest",
+                         cmap="magma", norm=LogNorm(vmin=top * 1e-8, vmax=top))
+    fig.colorbar(mesh, ax=ax, label="|γ̇pl| [1/s] (floor 1e-8 × max)")
+    ax.set(ylabel="z [mm]", title=title)
+    time_axis(ax)
+    written.append(_save(fig, path, "gamma_pl"))
+
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    ax.plot(t, d["localization_index"][keep], lw=1, label="localization index")
+    ax.plot(t, d["band_width"][keep] / (z_mm.size * (d["z"][1] - d["z"][0])), lw=1,
+            label="band width / h")
+    ax.set(ylabel="fraction of the thickness", ylim=(0, 1.05), title=title)
+    time_axis(ax)
+    ax.legend(loc="lower left")
+    written.append(_save(fig, path, "localization"))
+
+    if profile_times is None:
+        j = int(np.argmax(np.abs(d["slip_rate"])))
+        profile_times = sorted({d["t"][j], *np.quantile(d["t"], [0.25, 0.75, 1.0])})
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5), sharey=True)
+    for tp in profile_times:
+        i = int(np.argmin(np.abs(d["t"] - tp)))
+        label = f"t = {d['t'][i] * 1e3:.4g} ms"
+        axes[0].plot(d["chi"][i], z_mm, lw=1, label=label)
+        axes[1].semilogx(np.maximum(np.abs(d["gamma_pl"][i]), 1e-30), z_mm, lw=1)
+    axes[0].set(xlabel="χ", ylabel="z [mm]", title=title)
+    axes[1].set(xlabel="|γ̇pl| [1/s]")
+    axes[1].set_xlim(left=max(1e-8 * top, 1e-30))
+    axes[0].legend(fontsize=8)
+    written.append(_save(fig, path, "profiles"))
     return written
 
 

@@ -3,9 +3,11 @@
     OPENBLAS_NUM_THREADS=1 python benchmarks/grid_convergence.py [--ns 64,128,256,512,1024]
         [--duration 0.006] [--plot output/bench/grid_convergence.png]
 
-For each N: wall time, the first stress peak μ_peak and its time, the band width (FWHM of
-γ̇pl) and the stress μ at a fixed time after the event. Differences between successive
-levels d_N = |q_N - q_2N| give the observed order p = log2(d_N / d_2N).
+For each N: wall time, the first stress peak μ_peak and its time, and at fixed times
+during and after the first event (taken by a py-pde tracker from the integrator's
+continuous extension, so every N is compared at the same instants) the band width (FWHM
+of γ̇pl) and μ. Differences between successive levels d_N = |q_N - q_2N| give the observed
+order p = log2(d_N / d_2N).
 """
 
 import argparse
@@ -14,24 +16,34 @@ from pathlib import Path
 
 import numpy as np
 
-import stzfield
+import pde
 
-QUANTITIES = ("t_peak", "mu_peak", "width_at_peak", "mu_after")
+import stzfield
+from stzfield.diagnostics import localization
+from stzfield.run import build_model
+
+T_FIX = (4.43e-3, 4.5e-3, 5.0e-3)  # s: during the first event, just after, well after
+QUANTITIES = ("t_peak", "mu_peak", "width_4.43ms", "width_4.5ms", "width_5ms", "mu_5ms")
 
 
 def measure(n, duration, out_dir):
     scene = stzfield.load_scene("scenarios/shear_band_seeded.toml",
                                 [("grid.n", n), ("loading.duration", duration),
                                  ("solver.rtol", 1e-8), ("solver.atol", 1e-11)])
+    model = build_model(scene)
+    fixed = []
+    tracker = pde.trackers.CallbackTracker(
+        lambda state, t: fixed.append((state[1].data[0], localization(
+            model.plastic_rate(np.r_[state[0].data, state[1].data[0], 0.0]), model.h)[1])),
+        interrupts=pde.trackers.interrupts.FixedInterrupts(list(T_FIX)))
     t0 = time.perf_counter()
-    d = stzfield.read_output(stzfield.run(scene, out_dir / f"conv_{n}.h5", progress=False))
+    d = stzfield.read_output(stzfield.run(scene, out_dir / f"conv_{n}.h5", progress=False,
+                                          trackers=[tracker]))
     wall = time.perf_counter() - t0
     i = int(np.argmax(d["mu"]))
-    j = int(np.argmax(d["slip_rate"]))
-    t_after = d["t"][i] + 5e-4
-    return dict(n=n, wall=wall, t_peak=d["t"][i], mu_peak=d["mu"][i],
-                width_at_peak=d["band_width"][j], mu_after=np.interp(t_after, d["t"], d["mu"]),
-                steps=d["attrs"]["solver_steps"])
+    return {"n": n, "wall": wall, "t_peak": d["t"][i], "mu_peak": d["mu"][i],
+            "width_4.43ms": fixed[0][1], "width_4.5ms": fixed[1][1], "width_5ms": fixed[2][1],
+            "mu_5ms": fixed[2][0], "steps": d["attrs"]["solver_steps"]}
 
 
 def observed_orders(rows, key):
@@ -50,11 +62,11 @@ def main():
     out_dir = Path(args.plot).parent
     out_dir.mkdir(parents=True, exist_ok=True)
     rows = [measure(int(n), args.duration, out_dir) for n in args.ns.split(",")]
-    print("| N | wall [s] | steps | t_peak [s] | μ_peak | band width at peak rate [m] | μ(t_peak + 0.5 ms) |")
-    print("|---|---|---|---|---|---|---|")
+    print("| N | wall [s] | steps | " + " | ".join(QUANTITIES) + " |")
+    print("|---|---|---|" + "---|" * len(QUANTITIES))
     for r in rows:
-        print(f"| {r['n']} | {r['wall']:.2f} | {r['steps']} | {r['t_peak']:.7e} | {r['mu_peak']:.7f} "
-              f"| {r['width_at_peak']:.5e} | {r['mu_after']:.6f} |")
+        print(f"| {r['n']} | {r['wall']:.2f} | {r['steps']} | "
+              + " | ".join(f"{r[q]:.8g}" for q in QUANTITIES) + " |")
     print("\nobserved order p = log2(|q_N - q_2N| / |q_2N - q_4N|):\n")
     print("| quantity | " + " | ".join(f"N={r['n']}" for r in rows[:-2]) + " |")
     print("|---|" + "---|" * (len(rows) - 2))

@@ -18,6 +18,8 @@ def main(argv=None) -> int:
     r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a scene key (repeatable)")
     r.add_argument("--plot", action="store_true", help="also write the plots")
+    r.add_argument("--resume", metavar="OUT.h5",
+                   help="continue an unfinished run from its last stored state")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     pl = sub.add_parser("plot", help="write PNG plots next to each output file")
     pl.add_argument("files", nargs="+")
@@ -43,14 +45,19 @@ def main(argv=None) -> int:
     from .run import run
 
     try:
-        scene = load_scene(args.scene, args.set)
-        path = run(scene, args.out, progress=not args.quiet)
+        if args.resume:
+            path = run(resume=args.resume, overrides=args.set, progress=not args.quiet)
+        else:
+            path = run(load_scene(args.scene, args.set), args.out, progress=not args.quiet)
     except SceneError as err:
         print(f"stzfield: error: {err}", file=sys.stderr)
         return 2
     except SolverError as err:
         print(f"stzfield: solver failed: {err}", file=sys.stderr)
         return 3
+    except KeyboardInterrupt as err:
+        print(f"stzfield: interrupted: {err}", file=sys.stderr)
+        return 130
     print(path)
     if args.plot:
         from .plots import plot_run

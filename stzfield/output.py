@@ -15,13 +15,16 @@ Layout (SI units; each dataset carries a ``units`` attribute):
            ('running', 'complete' or 'failed'), error, solver_* statistics
            (steps, rejected, nfev, njev, nlu, nsolve, wall_time).
 
-Samples are flushed in batches, so a file whose run is killed holds every flushed
-sample; only a file with status 'complete' is a finished run.
+Samples are flushed in batches in HDF5 SWMR mode, so a file whose run is killed stays
+readable and holds every flushed sample; only a file with status 'complete' is a
+finished run, and ``run(..., resume=True)`` continues an unfinished one.
 """
 
 from __future__ import annotations
 
 import math
+import os
+import time
 from pathlib import Path
 
 import h5py
@@ -35,37 +38,61 @@ SERIES = ("t", "mu", "slip_rate", "slip", *diagnostics.NAMES)
 
 
 class OutputWriter:
-    """Appends samples (t, y, γ̇pl) to the HDF5 file of one run."""
+    """Appends samples (t, y) to the HDF5 file of one run.
 
-    def __init__(self, path, scene, model, batch=64):
+    The file is written in HDF5's single-writer/multiple-reader (SWMR) mode: it stays
+    consistent and readable (also by ``read_output`` while the run goes on) if the process
+    is killed at any moment. Samples reach the file in batches (``batch`` samples or
+    ``flush_seconds`` of wall time, whichever comes first); ``status`` is set to
+    'complete' or 'failed' only by ``finish``. ``resume=True`` reopens an unfinished file
+    and appends to it.
+    """
+
+    def __init__(self, path, scene, model, batch=64, flush_seconds=2.0, resume=False):
         self.path = Path(path)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
         self.model = model
-        self.batch = batch
+        self.batch, self.flush_seconds = batch, flush_seconds
         self.buf: list = []
+        self.last_flush = time.monotonic()
         n = model.n
-        with h5py.File(self.path, "w") as f:
-            for name in SERIES:
-                f.create_dataset(name, (0,), maxshape=(None,), chunks=(1024,), dtype="f8")
-            for name in ("chi", "gamma_pl"):
-                f.create_dataset(name, (0, n), maxshape=(None, n), dtype="f8",
-                                 chunks=(max(1, min(1024, 65536 // n)), n))
-            f["z"] = (np.arange(n) + 0.5) * model.h / n
-            for name, unit in UNITS.items():
-                f[name].attrs["units"] = unit
-            f.attrs["scene"] = scene.to_toml()
-            f.attrs["scene_name"] = scene.name
-            f.attrs["version"] = __version__
-            f.attrs["status"] = "running"
-            f.attrs["error"] = ""
-        self.count = 0
+        # A file killed in SWMR-write mode cannot be reopened for writing without h5clear;
+        # a resumed run therefore copies it into a new file that replaces it atomically.
+        old = read_output(self.path) if resume else None
+        target = self.path.with_name(self.path.name + ".resume") if resume else self.path
+        target.parent.mkdir(parents=True, exist_ok=True)
+        self.f = f = h5py.File(target, "w", libver="latest")
+        for name in SERIES:
+            f.create_dataset(name, (0,), maxshape=(None,), chunks=(1024,), dtype="f8")
+        for name in ("chi", "gamma_pl"):
+            f.create_dataset(name, (0, n), maxshape=(None, n), dtype="f8",
+                             chunks=(max(1, min(1024, 65536 // n)), n))
+        f["z"] = (np.arange(n) + 0.5) * model.h / n
+        for name, unit in UNITS.items():
+            f[name].attrs["units"] = unit
+        if old is not None:
+            for key, value in old["attrs"].items():
+                f.attrs[key] = value
+            for name in (*SERIES, "chi", "gamma_pl"):
+                f[name].resize(old["t"].size, axis=0)
+                f[name][:] = old[name]
+        f.attrs["scene"] = scene.to_toml()
+        f.attrs["scene_name"] = scene.name
+        f.attrs["version"] = __version__
+        f.attrs["status"] = "running"
+        f.attrs["error"] = ""
+        self.count = f["t"].shape[0]
+        f.flush()
+        if resume:
+            os.replace(target, self.path)
+        self.f.swmr_mode = True
 
     def append(self, t, y):
         self.buf.append((t, y.copy()))
-        if len(self.buf) >= self.batch:
+        if len(self.buf) >= self.batch or time.monotonic() - self.last_flush > self.flush_seconds:
             self.flush()
 
     def flush(self):
+        self.last_flush = time.monotonic()
         if not self.buf:
             return
         m, n = self.model, self.model.n
@@ -75,21 +102,37 @@ class OutputWriter:
         G = np.array([m.plastic_rate(y) for y in Y])
         cols = {"t": t, "mu": Y[:, n], "slip_rate": m.h * G.mean(axis=1), "slip": Y[:, n + 1],
                 "chi": Y[:, :n], "gamma_pl": G, **diagnostics.localization_series(G, m.h)}
-        with h5py.File(self.path, "r+") as f:
-            for name, data in cols.items():
-                ds = f[name]
-                ds.resize(self.count + k, axis=0)
-                ds[self.count:] = data
+        for name, data in cols.items():
+            ds = self.f[name]
+            ds.resize(self.count + k, axis=0)
+            ds[self.count:] = data
+        # "t" last: a reader that sees a sample time sees its whole sample
+        for name in (*cols.keys() - {"t"}, "t"):
+            self.f[name].flush()
         self.count += k
         self.buf.clear()
 
     def finish(self, status, stats, error=""):
+        """Flush, close, then write solver statistics and the final status."""
         self.flush()
+        self.f.close()
         with h5py.File(self.path, "r+") as f:
             for key, value in stats.items():
                 f.attrs[f"solver_{key}"] = value
             f.attrs["error"] = error
             f.attrs["status"] = status
+
+
+def last_state(path):
+    """(scene TOML, scene name, t, y, status, solver stats) of a run's last sample."""
+    with h5py.File(path, "r", libver="latest", swmr=True) as f:
+        n = f["t"].shape[0]
+        if n == 0:
+            raise ValueError(f"{path}: no samples stored, nothing to resume")
+        k = n - 1
+        y = np.r_[f["chi"][k], f["mu"][k], f["slip"][k]]
+        stats = {k[7:]: v for k, v in f.attrs.items() if k.startswith("solver_")}
+        return f.attrs["scene"], f.attrs["scene_name"], float(f["t"][k]), y, f.attrs["status"], stats
 
 
 class Sampler:
@@ -100,7 +143,8 @@ class Sampler:
     def __init__(self, writer, dt, dmu, dlog_rate):
         self.w = writer
         self.dt, self.dmu, self.dlog = dt, dmu, dlog_rate
-        self.next_t = 0.0
+        self.k = 1  # next regular sample at k·dt
+        self.last_t = -math.inf
         self.last_mu = None
         self.last_lr = None
 
@@ -108,7 +152,15 @@ class Sampler:
         g = self.w.model.plastic_rate(y).mean() * self.w.model.h
         return math.log10(max(abs(g), 1e-300))
 
+    def start_after(self, t):
+        """Continue the regular grid after time t (for resumed runs)."""
+        self.k = math.floor(t / self.dt + 1e-9) + 1
+        self.last_t = t
+
     def store(self, t, y):
+        if t <= self.last_t:
+            return
+        self.last_t = t
         self.w.append(t, y)
         self.last_mu = y[self.w.model.n]
         self.last_lr = self._log_rate(y)
@@ -117,10 +169,11 @@ class Sampler:
         n = self.w.model.n
         t0, t1 = integ.t_old, integ.t
         times = []
-        while self.next_t <= t1:
-            if self.next_t > t0 or (self.next_t == t0 == 0.0):
-                times.append(self.next_t)
-            self.next_t += self.dt
+        while self.k * self.dt <= t1 * (1 + 1e-12):
+            tk = min(self.k * self.dt, t1)
+            if tk > t0:
+                times.append(tk)
+            self.k += 1
         # extrema of the cubic μ(θ) on this step
         c0, c1, c2, c3 = integ.interpolate_mu_coefficients()
         for th in np.roots([3 * c3, 2 * c2, c1]) if abs(c3) + abs(c2) > 0 else []:
@@ -129,7 +182,9 @@ class Sampler:
         for t in sorted(times):
             self.store(t, integ.interpolate(t) if t < t1 else integ.y)
         y = integ.y
-        if times and times[-1] == t1:
+        if t1 >= integ.t_bound:
+            self.store(t1, y)  # the final state is always stored
+        if self.last_t >= t1:
             return
         if abs(y[n] - self.last_mu) >= self.dmu or abs(self._log_rate(y) - self.last_lr) >= self.dlog:
             self.store(t1, y)
@@ -137,7 +192,8 @@ class Sampler:
 
 def read_output(path) -> dict:
     """All datasets and attributes of an output file as numpy arrays and strings."""
-    with h5py.File(path, "r") as f:
-        out = {k: f[k][()] for k in f.keys()}
+    with h5py.File(path, "r", libver="latest", swmr=True) as f:
+        n = f["t"].shape[0]  # datasets may be longer than t while a writer appends
+        out = {k: (f[k][:n] if f[k].ndim and k != "z" else f[k][()]) for k in f.keys()}
         out["attrs"] = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
     return out

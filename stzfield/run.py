@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -10,10 +11,10 @@ import pde
 
 from .laws import pack_params
 from .layer import LayerModel
-from .output import OutputWriter, Sampler
+from .output import OutputWriter, Sampler, last_state
 from .pde import GougePDE, STZSolver
 from .profiles import initial_chi
-from .scene import Scene, load_scene
+from .scene import Scene, SceneError, load_scene, make_scene, parse_set
 from .solvers import SolverError, make_integrator
 
 
@@ -46,40 +47,77 @@ def default_output_path(scene: Scene) -> Path:
     return Path(scene["output.path"] or Path("output") / f"{scene.name}.h5")
 
 
+RESUMABLE = ("solver.", "output.dt", "output.dmu", "output.dlog_rate")
+
+
 def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
-        progress: bool = True, trackers=()) -> Path:
+        progress: bool = True, trackers=(), resume: str | Path | None = None,
+        overrides=()) -> Path:
     """Solve a scene and write its HDF5 file; returns the file's path.
 
-    ``scene`` is a ``Scene``, a TOML path, or None for the embedded default scene.
-    ``trackers`` are extra py-pde trackers (they see the state [χ, μ] at their times).
-    A solver failure leaves the file readable with status 'failed' and re-raises.
+    ``scene`` is a ``Scene``, a TOML path, or None for the embedded default scene;
+    ``overrides`` are 'section.key=value' strings applied on top. ``trackers`` are extra
+    py-pde trackers (they see the state [χ, μ] at their times).
+
+    ``resume=FILE`` continues an unfinished run (killed, interrupted or failed) from the
+    last sample stored in FILE, with the scene stored there; only solver and sampling
+    keys may be overridden. A failure or interrupt stores the last accepted state, marks
+    the file 'failed' and re-raises with a hint on how to resume.
     """
-    if not isinstance(scene, Scene):
-        scene = load_scene(scene)
-    path = Path(out) if out else default_output_path(scene)
+    prev_stats: dict = {}
+    if resume is not None:
+        toml_text, name, t0, y0, status, prev_stats = last_state(resume)
+        if status == "complete":
+            raise SceneError(f"{resume}: run is already complete; nothing to resume")
+        pairs = [parse_set(o) if isinstance(o, str) else o for o in overrides]
+        for key, _ in pairs:
+            if not key.startswith(RESUMABLE):
+                raise SceneError(f"--set {key}: a resumed run keeps its physics; only "
+                                 "solver.* and output.dt/dmu/dlog_rate may change")
+        scene = make_scene(tomllib.loads(toml_text), pairs, name=name)
+        path = Path(resume)
+    else:
+        if not isinstance(scene, Scene):
+            scene = load_scene(scene, overrides)
+        elif overrides:
+            scene = make_scene(scene.to_dict(), [parse_set(o) if isinstance(o, str) else o
+                                                 for o in overrides], scene.name)
+        path = Path(out) if out else default_output_path(scene)
     model = build_model(scene)
-    y0 = initial_vector(scene, model)  # validates the profile before any file is written
+    if resume is None:
+        t0, y0 = 0.0, initial_vector(scene, model)  # validates the profile before any file
     duration = scene["loading.duration"]
-    integ = make_integrator(scene["solver.method"], model, 0.0, y0, duration,
+    integ = make_integrator(scene["solver.method"], model, t0, y0, duration,
                             scene["solver.rtol"], scene["solver.atol"])
-    writer = OutputWriter(path, scene, model)
-    sampler = Sampler(writer, scene["output.dt"] or duration / 1000, scene["output.dmu"],
-                      scene["output.dlog_rate"])
-    sampler.store(0.0, y0)
-    sampler.next_t = sampler.dt
+    writer = OutputWriter(path, scene, model, resume=resume is not None)
+    dt = scene["output.dt"] or duration / 1000
+    sampler = Sampler(writer, dt, scene["output.dmu"], scene["output.dlog_rate"])
+    if resume is None:
+        sampler.store(0.0, y0)
+    else:
+        sampler.last_mu, sampler.last_lr = y0[model.n], sampler._log_rate(y0)
+    sampler.start_after(t0)
     eq = GougePDE(model)
     solver = STZSolver(eq, integrator=integ, on_step=sampler)
     tracker = list(trackers) + (["progress"] if progress else [])
-    controller = pde.Controller(solver, t_range=duration, tracker=tracker or None)
-    t0 = time.perf_counter()
+    controller = pde.Controller(solver, t_range=(t0, duration), tracker=tracker or None)
+    wall0 = time.perf_counter()
     status, error = "complete", ""
     try:
         controller.run(eq.make_state(y0[: model.n], y0[model.n]))
     except (SolverError, KeyboardInterrupt) as err:
-        status, error = "failed", str(err) or type(err).__name__
-        raise
+        if integ.t > t0:
+            writer.append(integ.t, integ.y)  # the last good state, for --resume
+        status = "failed"
+        error = (f"{type(err).__name__}: {err}. Every sample up to t = {integ.t:.9g} s is "
+                 f"stored; continue with: stzfield run --resume {path} "
+                 "[--set solver.rtol=... --set solver.method=radau]")
+        raise type(err)(error) from err
     finally:
-        stats = dict(integ.stats, wall_time=time.perf_counter() - t0,
-                     t_reached=integ.t, method=scene["solver.method"])
+        stats = dict(integ.stats, wall_time=time.perf_counter() - wall0)
+        for key, value in prev_stats.items():
+            if key in stats:
+                stats[key] += value  # a resumed run adds to the earlier counts
+        stats.update(t_reached=integ.t, method=scene["solver.method"])
         writer.finish(status, stats, error)
     return path

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 import pde
+from pde.trackers.interrupts import FixedInterrupts
 
 import stzfield
 from stzfield.diagnostics import localization
@@ -35,7 +36,7 @@ def measure(n, duration, out_dir):
     tracker = pde.trackers.CallbackTracker(
         lambda state, t: fixed.append((state[1].data[0], localization(
             model.plastic_rate(np.r_[state[0].data, state[1].data[0], 0.0]), model.h)[1])),
-        interrupts=pde.trackers.interrupts.FixedInterrupts(list(T_FIX)))
+        interrupts=FixedInterrupts(list(T_FIX)))
     t0 = time.perf_counter()
     d = stzfield.read_output(stzfield.run(scene, out_dir / f"conv_{n}.h5", progress=False,
                                           trackers=[tracker]))

@@ -1,5 +1,7 @@
 """Shear bands: linear stability, diffusion, profiles, localization diagnostics."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -14,6 +16,7 @@ from stzfield.solvers import Rodas4, integrate
 from stzfield.steady import steady_states
 
 N, H = 32, 1e-3
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
 
 
 def steady_model(v, ell):
@@ -184,3 +187,32 @@ def test_localization_diagnostics_on_known_profiles():
     assert c == pytest.approx(0.3, abs=1e-3)
     assert w == pytest.approx(2 * np.sqrt(2 * np.log(2)) * 0.05, rel=1e-2)
     assert li == pytest.approx(2 * 1.6449 * 0.05, rel=2e-2)  # 90 % of a Gaussian: ±1.645σ
+
+
+def test_grid_convergence_on_coarse_levels(tmp_path):
+    """Seeded band (scenarios/shear_band_seeded.toml) at N = 32, 64, 128: successive
+    differences of the first-peak time and stress and of the band width during the event
+    shrink at least fourfold per refinement (observed order >= 2)."""
+    import pde
+    from pde.trackers.interrupts import FixedInterrupts
+
+    from stzfield.diagnostics import localization
+
+    q = []
+    for n in (32, 64, 128):
+        scene = stzfield.load_scene(SCENARIOS / "shear_band_seeded.toml", [
+            ("grid.n", n), ("loading.duration", 0.0045), ("solver.rtol", 1e-8),
+            ("solver.atol", 1e-11)])
+        m = build_model(scene)
+        width = []
+        tracker = pde.trackers.CallbackTracker(
+            lambda s, t: width.append(localization(
+                m.plastic_rate(np.r_[s[0].data, s[1].data[0], 0.0]), m.h)[1]),
+            interrupts=FixedInterrupts([4.43e-3]))
+        d = stzfield.read_output(stzfield.run(scene, tmp_path / f"{n}.h5", progress=False,
+                                              trackers=[tracker]))
+        i = int(np.argmax(d["mu"]))
+        q.append((d["t"][i], d["mu"][i], width[0]))
+    q = np.array(q)
+    d1, d2 = np.abs(q[1] - q[0]), np.abs(q[2] - q[1])
+    assert np.all(d1 > 4 * d2), (d1, d2)

@@ -216,3 +216,26 @@ def test_grid_convergence_on_coarse_levels(tmp_path):
     q = np.array(q)
     d1, d2 = np.abs(q[1] - q[0]), np.abs(q[2] - q[1])
     assert np.all(d1 > 4 * d2), (d1, d2)
+
+
+def test_seeded_band_is_the_same_whichever_solver(tmp_path):
+    """MODEL.md §3: a seeded scene gives the same band however it is solved."""
+    out = {}
+    for method in ("rodas4", "radau", "bdf"):
+        scene = stzfield.make_scene({
+            "loading": {"duration": 0.006}, "grid": {"n": 64},
+            "initial": {"profile": "gaussian", "amplitude": 0.002, "width": 1e-4},
+            "effects": {"diffusion": {"enabled": True, "length": 3e-5}},
+            "solver": {"method": method, "rtol": 1e-8, "atol": 1e-11}})
+        out[method] = stzfield.read_output(stzfield.run(scene, tmp_path / f"{method}.h5",
+                                                        progress=False))
+    ref = out["rodas4"]
+    for method in ("radau", "bdf"):
+        d = out[method]
+        for k in (-1, int(np.argmax(d["slip_rate"]))):
+            assert d["band_center"][k] == pytest.approx(5e-4, abs=1e-9)
+        assert d["band_width"][-1] == pytest.approx(ref["band_width"][-1], rel=1e-3)
+        j, jr = np.argmax(d["slip_rate"]), np.argmax(ref["slip_rate"])
+        assert d["t"][j] == pytest.approx(ref["t"][jr], rel=1e-5)
+        assert d["localization_index"][j] == pytest.approx(ref["localization_index"][jr], rel=0.03)
+        np.testing.assert_allclose(d["chi"][-1], ref["chi"][-1], rtol=1e-5)

@@ -131,17 +131,27 @@ class LayerModel:
         n: number of cells; h: thickness [m]; v: loading rate [m/s]; G_p: G/p [-]
         rho: vibration intensity per cell [-]; inv_chi_tilde: 1/χ̃(ρ) per cell [-]
         friction, vibration: effect switches; D0 [m²/s], ell [m]: diffusivity D0 + ℓ²|γ̇pl|
+        forcing: optional t ↦ (ρ(z, t), 1/χ̃(ρ)) for time-dependent vibration (``set_time``)
     """
 
-    def __init__(self, P, n, h, v, G_p, rho, inv_chi_tilde, friction, vibration, D0=0.0, ell=0.0):
+    def __init__(self, P, n, h, v, G_p, rho, inv_chi_tilde, friction, vibration, D0=0.0, ell=0.0,
+                 forcing=None):
         self.P = np.asarray(P, dtype=np.float64)
         self.n, self.h, self.v, self.G_p = int(n), float(h), float(v), float(G_p)
         self.rho = np.ascontiguousarray(np.broadcast_to(rho, (n,)), dtype=np.float64)
         self.ichit = np.ascontiguousarray(np.broadcast_to(inv_chi_tilde, (n,)), dtype=np.float64)
         self.friction, self.vibration = bool(friction), bool(vibration)
         self.D0, self.ell2 = float(D0), float(ell) ** 2
+        self.forcing = forcing
         self.gpl = np.empty(n)
         self.jac_pieces = tuple(np.zeros(n) for _ in range(5))  # dl, dd, du, bcol, crow
+
+    def set_time(self, t):
+        """Update ρ(z) and 1/χ̃ in place to time t (no-op without time-dependent forcing)."""
+        if self.forcing is not None:
+            rho, ichit = self.forcing(t)
+            np.copyto(self.rho, rho)
+            np.copyto(self.ichit, ichit)
 
     @property
     def args(self):

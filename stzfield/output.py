@@ -9,6 +9,8 @@ Layout (SI units; each dataset carries a ``units`` attribute):
     z          [m]        (nz,)      cell centres across the layer
     chi        [-]        (nt, nz)   compactivity χ(z, t)
     gamma_pl   [1/s]      (nt, nz)   plastic strain rate γ̇pl(z, t)
+    rho_profile [-]       (nz,)      ρ_w f(z);  rho_factor [-] (nt,): g(t);
+                                     ρ(z, t) = rho_profile · rho_factor
     band_center [m], band_width [m], localization_index [-], peak_to_mean [-]   (nt,)
                                      localization diagnostics of γ̇pl(z) (``diagnostics``)
     attrs: scene (full scene as TOML, defaults filled in), version, status
@@ -31,10 +33,11 @@ import h5py
 import numpy as np
 
 from . import __version__, diagnostics
+from .laws import plastic_rate_array
 
 UNITS = {"t": "s", "mu": "1", "slip_rate": "m/s", "slip": "m", "z": "m", "chi": "1",
-         "gamma_pl": "1/s", **diagnostics.UNITS}
-SERIES = ("t", "mu", "slip_rate", "slip", *diagnostics.NAMES)
+         "gamma_pl": "1/s", "rho_profile": "1", "rho_factor": "1", **diagnostics.UNITS}
+SERIES = ("t", "mu", "slip_rate", "slip", "rho_factor", *diagnostics.NAMES)
 
 
 class OutputWriter:
@@ -48,9 +51,10 @@ class OutputWriter:
     and appends to it.
     """
 
-    def __init__(self, path, scene, model, batch=64, flush_seconds=2.0, resume=False):
+    def __init__(self, path, scene, model, vibration, batch=64, flush_seconds=2.0, resume=False):
         self.path = Path(path)
         self.model = model
+        self.vib = vibration
         self.batch, self.flush_seconds = batch, flush_seconds
         self.buf: list = []
         self.last_flush = time.monotonic()
@@ -67,14 +71,16 @@ class OutputWriter:
             f.create_dataset(name, (0, n), maxshape=(None, n), dtype="f8",
                              chunks=(max(1, min(1024, 65536 // n)), n))
         f["z"] = (np.arange(n) + 0.5) * model.h / n
+        f["rho_profile"] = vibration.rho_w * vibration.profile
         for name, unit in UNITS.items():
             f[name].attrs["units"] = unit
         if old is not None:
             for key, value in old["attrs"].items():
                 f.attrs[key] = value
             for name in (*SERIES, "chi", "gamma_pl"):
-                f[name].resize(old["t"].size, axis=0)
-                f[name][:] = old[name]
+                if name in old:
+                    f[name].resize(old["t"].size, axis=0)
+                    f[name][:] = old[name]
         f.attrs["scene"] = scene.to_toml()
         f.attrs["scene_name"] = scene.name
         f.attrs["version"] = __version__
@@ -87,7 +93,11 @@ class OutputWriter:
         self.f.swmr_mode = True
 
     def append(self, t, y):
-        self.buf.append((t, y.copy()))
+        """Buffer the sample (t, y), with γ̇pl evaluated at ρ(z, t) of that time."""
+        n = self.model.n
+        rho = self.vib.rho(t)
+        gpl = plastic_rate_array(y[n], y[:n], rho, self.model.P, np.empty(n))
+        self.buf.append((t, y.copy(), gpl, self.vib.g(t)))
         if len(self.buf) >= self.batch or time.monotonic() - self.last_flush > self.flush_seconds:
             self.flush()
 
@@ -99,8 +109,9 @@ class OutputWriter:
         k = len(self.buf)
         t = np.array([b[0] for b in self.buf])
         Y = np.array([b[1] for b in self.buf])
-        G = np.array([m.plastic_rate(y) for y in Y])
+        G = np.array([b[2] for b in self.buf])
         cols = {"t": t, "mu": Y[:, n], "slip_rate": m.h * G.mean(axis=1), "slip": Y[:, n + 1],
+                "rho_factor": np.array([b[3] for b in self.buf]),
                 "chi": Y[:, :n], "gamma_pl": G, **diagnostics.localization_series(G, m.h)}
         for name, data in cols.items():
             ds = self.f[name]
@@ -182,8 +193,8 @@ class Sampler:
         for t in sorted(times):
             self.store(t, integ.interpolate(t) if t < t1 else integ.y)
         y = integ.y
-        if t1 >= integ.t_bound:
-            self.store(t1, y)  # the final state is always stored
+        if t1 >= integ.t_bound or getattr(integ, "at_break", False):
+            self.store(t1, y)  # the final state and each switching time are stored
         if self.last_t >= t1:
             return
         if abs(y[n] - self.last_mu) >= self.dmu or abs(self._log_rate(y) - self.last_lr) >= self.dlog:
@@ -194,6 +205,6 @@ def read_output(path) -> dict:
     """All datasets and attributes of an output file as numpy arrays and strings."""
     with h5py.File(path, "r", libver="latest", swmr=True) as f:
         n = f["t"].shape[0]  # datasets may be longer than t while a writer appends
-        out = {k: (f[k][:n] if f[k].ndim and k != "z" else f[k][()]) for k in f.keys()}
+        out = {k: (f[k][:n] if f[k].ndim and k not in ("z", "rho_profile") else f[k][()]) for k in f.keys()}
         out["attrs"] = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
     return out

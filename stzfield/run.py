@@ -15,26 +15,31 @@ from .output import OutputWriter, Sampler, last_state
 from .pde import GougePDE, STZSolver
 from .profiles import initial_chi
 from .scene import Scene, SceneError, load_scene, make_scene, parse_set
-from .solvers import SolverError, make_integrator
+from .solvers import Segmented, SolverError
+from .vibration import Vibration
 
 
-def build_model(scene: Scene) -> LayerModel:
-    """The discretised layer of a scene; effects it does not enable are not evaluated."""
+def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
+    """The discretised layer of a scene at t = 0; effects it does not enable are not
+    evaluated. With a schedule, ``model.set_time(t)`` moves ρ(z, t) to time t."""
     p = scene["loading.p"]
     vib = scene["effects.vibration.enabled"]
     diff = scene["effects.diffusion.enabled"]
+    v = vibration or Vibration(scene)
+    rho0 = v.rho(0.0)
     return LayerModel(
         pack_params(scene.section("material"), p),
         n=scene["grid.n"],
         h=scene["loading.h"],
         v=scene["loading.v"],
         G_p=scene["material.G"] / p,
-        rho=scene["effects.vibration.rho"] if vib else 0.0,
-        inv_chi_tilde=1.0 / scene["effects.vibration.chi_tilde"],
+        rho=rho0,
+        inv_chi_tilde=v.inv_chi_tilde(rho0),
         friction=scene["effects.friction_noise.enabled"],
         vibration=vib,
         D0=scene["effects.diffusion.D0"] if diff else 0.0,
         ell=scene["effects.diffusion.length"] if diff else 0.0,
+        forcing=v.forcing if vib and scene["effects.vibration.schedule"] != "always" else None,
     )
 
 
@@ -83,13 +88,19 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
             scene = make_scene(scene.to_dict(), [parse_set(o) if isinstance(o, str) else o
                                                  for o in overrides], scene.name)
         path = Path(out) if out else default_output_path(scene)
-    model = build_model(scene)
+    vib = Vibration(scene)  # validates profile tables before any file is written
+    model = build_model(scene, vib)
     if resume is None:
         t0, y0 = 0.0, initial_vector(scene, model)  # validates the profile before any file
     duration = scene["loading.duration"]
-    integ = make_integrator(scene["solver.method"], model, t0, y0, duration,
-                            scene["solver.rtol"], scene["solver.atol"])
-    writer = OutputWriter(path, scene, model, resume=resume is not None)
+
+    def start_segment(t):
+        model.set_time(t)
+        return vib.time_dependent(t)
+
+    integ = Segmented(scene["solver.method"], model, t0, y0, duration, scene["solver.rtol"],
+                      scene["solver.atol"], breaks=vib.breaks(t0, duration), start=start_segment)
+    writer = OutputWriter(path, scene, model, vib, resume=resume is not None)
     dt = scene["output.dt"] or duration / 1000
     sampler = Sampler(writer, dt, scene["output.dmu"], scene["output.dlog_rate"])
     if resume is None:

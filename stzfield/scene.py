@@ -34,6 +34,31 @@ class Key:
 
 
 PROFILES = ("uniform", "gaussian", "noise", "step", "table")
+VIB_PROFILES = ("uniform", "bottom", "top", "both", "table")
+SCHEDULES = ("always", "windows", "ramp", "steps")
+
+
+def _pairs(x, increasing=False, windows=False, nonneg_second=False, positive=False):
+    """A list of finite [a, b] pairs with the given ordering and sign constraints."""
+    try:
+        rows = [(float(a), float(b)) for a, b in x]
+    except (TypeError, ValueError):
+        return False
+    if any(isinstance(v, bool) for pair in x for v in pair):
+        return False
+    if not all(math.isfinite(a) and math.isfinite(b) for a, b in rows):
+        return False
+    if positive and not all(a > 0 and b > 0 for a, b in rows):
+        return False
+    if nonneg_second and not all(b >= 0 for _, b in rows):
+        return False
+    if windows:
+        flat = [v for pair in rows for v in pair]
+        return all(a < b for a, b in rows) and flat == sorted(flat) and (not flat or flat[0] >= 0)
+    if increasing:
+        firsts = [a for a, _ in rows]
+        return all(a < b for a, b in zip(firsts, firsts[1:])) and (not firsts or firsts[0] >= 0)
+    return True
 
 
 def _pos(x):
@@ -97,11 +122,34 @@ KEYS: tuple[Key, ...] = (
         "frictional noise ξ = ξ0 tanh[(τ_f γ̇pl)²] in eq. (5)", bool, None, "true or false"),
     Key("effects.vibration.enabled", False, "-", "acoustic vibration terms of eqs. (5), (A11)",
         bool, None, "true or false"),
-    _f("effects.vibration.rho", 0.0, "-", "vibration intensity ρ (uniform, constant)",
-       _nonneg, "a finite number >= 0"),
+    _f("effects.vibration.rho", 0.0, "-",
+       "wall vibration intensity ρ_w in ρ(z, t) = ρ_w f(z) g(t)", _nonneg, "a finite number >= 0"),
+    Key("effects.vibration.profile", "uniform", "-",
+        "depth profile f(z): uniform; bottom = e^{-z/L}; top = e^{-(h-z)/L}; "
+        "both = e^{-z/L} + e^{-(h-z)/L}; table", str,
+        lambda x: x in VIB_PROFILES, "one of " + ", ".join(repr(p) for p in VIB_PROFILES)),
+    _f("effects.vibration.length", 1e-3, "m", "attenuation length L of the profile"),
+    Key("effects.vibration.profile_table", "", "-",
+        "table profile: text file with columns z [m], f >= 0 (linear interpolation)", str, None,
+        "a path"),
+    Key("effects.vibration.schedule", "always", "-",
+        "time schedule g(t): always (1); windows (1 inside, 0 outside); ramp (piecewise "
+        "linear through points); steps (piecewise constant from each point on)", str,
+        lambda x: x in SCHEDULES, "one of " + ", ".join(repr(p) for p in SCHEDULES)),
+    Key("effects.vibration.windows", [], "s", "windows schedule: [[t_on, t_off], ...]", list,
+        lambda x: _pairs(x, increasing=True, windows=True),
+        "a list of [t_on, t_off] pairs with 0 <= t_on < t_off <= next t_on"),
+    Key("effects.vibration.points", [], "s, -", "ramp/steps schedule: [[t, g], ...]", list,
+        lambda x: _pairs(x, increasing=True, nonneg_second=True),
+        "a list of [t, g] pairs, t strictly increasing from >= 0, g >= 0"),
     _f("effects.vibration.chi_tilde", 0.25, "-",
-       "χ̃(ρ), steady χ of a vibrated unsheared layer. ASSUMPTION: the paper gives it only "
-       "graphically (Fig. 2); 0.25 is stzfield's default"),
+       "χ̃, steady χ of a vibrated unsheared layer, if chi_tilde_table is empty. ASSUMPTION: "
+       "the paper gives χ̃(ρ) only graphically (Fig. 2); 0.25 is stzfield's default"),
+    Key("effects.vibration.chi_tilde_table", [], "-",
+        "χ̃(ρ) as [[ρ, χ̃], ...]: monotone (PCHIP) interpolation in log ρ, constant beyond "
+        "the ends; empty: use chi_tilde", list,
+        lambda x: _pairs(x, increasing=True, positive=True) and len(x) != 1,
+        "empty or a list of >= 2 [ρ, χ̃] pairs, ρ > 0 strictly increasing, χ̃ > 0"),
     Key("effects.diffusion.enabled", False, "-", "compactivity diffusion ∂z(D ∂zχ)",
         bool, None, "true or false"),
     _f("effects.diffusion.length", 3.5e-4, "m",
@@ -143,6 +191,11 @@ def _check(key: Key, value):
     elif key.kind is int:
         if isinstance(value, bool) or not isinstance(value, int):
             fail()
+    elif key.kind is list:
+        if not isinstance(value, list):
+            fail()
+        value = [list(map(float, pair)) for pair in value] if key.check(value) else fail()
+        return value
     elif not isinstance(value, key.kind):
         fail()
     if key.check is not None and not key.check(value):
@@ -211,6 +264,16 @@ def make_scene(data: dict | None = None, overrides=(), name="scene") -> Scene:
             f"scene key 'material.chi_hatA' = {values['material.chi_hatA']!r}: must be greater "
             f"than material.chi_hat0 = {values['material.chi_hat0']!r}"
         )
+    sched = values["effects.vibration.schedule"]
+    need = {"windows": "effects.vibration.windows", "ramp": "effects.vibration.points",
+            "steps": "effects.vibration.points"}.get(sched)
+    if need and not values[need]:
+        raise SceneError(f"scene key '{need}' = []: effects.vibration.schedule = '{sched}' needs "
+                         "at least one entry")
+    for key, kind in (("effects.vibration.profile_table", "effects.vibration.profile"),
+                      ("initial.table", "initial.profile")):
+        if values[kind] == "table" and not values[key]:
+            raise SceneError(f"scene key '{key}' = '': {kind} = 'table' needs a file")
     scene = Scene(values)
     scene.name = name
     return scene

@@ -48,6 +48,8 @@ _C = (
     (8.083246795921522, -7.981132988064893, -31.52159432874371, 16.31930543123136,
      -6.058818238834054),
 )
+_CT = (0.0, 0.386, 0.21, 0.63, 1.0, 1.0)  # stage times
+_D = (0.25, -0.1043, 0.1035, -0.03620000000000023, 0.0, 0.0)  # ∂f/∂t weights
 _H = (
     (10.12623508344586, -7.487995877610167, -34.80091861555747, -7.992771707568823,
      1.025137723295662),
@@ -86,8 +88,9 @@ class Rodas4:
     name = "rodas4"
 
     def __init__(self, model, t0, y0, t_bound, rtol=1e-6, atol=1e-9, first_step=None,
-                 max_step=np.inf, min_step=1e-18):
+                 max_step=np.inf, min_step=1e-18, time_dependent=False):
         self.model = model
+        self.time_dependent = time_dependent
         self.t = self.t_old = float(t0)
         self.y = np.array(y0, dtype=float)
         self.y_old = self.y.copy()
@@ -116,7 +119,17 @@ class Rodas4:
         """One RODAS4 step of size h from (t, y): returns (y_new, err) or None."""
         model, y, k, lin = self.model, self.y, self.k, self.lin
         n = model.n
+        td = self.time_dependent
+        if td:  # ∂f/∂t by a forward difference in t (ramped forcing only)
+            dt_fd = 1e-7 * max(h, 1e-12)
+            model.set_time(self.t + dt_fd)
+            f_t = model.rhs(y).copy()
+            model.set_time(self.t)
+            self.stats["nfev"] += 1
         dl, dd, du, bcol, crow, dmu = model.jacobian(y, self.f0)
+        if td:
+            f_t = (f_t - self.f0) / dt_fd
+            self.f0 += (h * _D[0]) * f_t
         self.stats["njev"] += 1
         self.stats["nfev"] += 1
         self.stats["nlu"] += 1
@@ -131,13 +144,19 @@ class Rodas4:
                     u += _A[i][j] * k[j]
             else:
                 u += k[4]
+            if td:
+                model.set_time(self.t + _CT[i] * h)
             model.rhs(u, self.fu)
             self.stats["nfev"] += 1
             rhs = self.fu
             for j in range(i):
                 rhs += (_C[i][j] / h) * k[j]
+            if td and _D[i] != 0.0:
+                rhs += (h * _D[i]) * f_t
             lin.solve(rhs, crow, k[i])
         self.stats["nsolve"] += 6
+        if td:
+            model.set_time(self.t)
         y_new = u + k[5]
         if not np.all(np.isfinite(y_new)) or np.any(y_new[:n] <= 0.0):
             return None
@@ -201,7 +220,7 @@ class ScipyIntegrator:
     """scipy.integrate BDF or Radau stepped directly, with the analytic sparse Jacobian."""
 
     def __init__(self, model, t0, y0, t_bound, rtol=1e-6, atol=1e-9, method="BDF",
-                 first_step=None, max_step=np.inf):
+                 first_step=None, max_step=np.inf, time_dependent=False):
         import scipy.integrate as si
         import scipy.sparse as sp
 
@@ -220,9 +239,13 @@ class ScipyIntegrator:
         atol_vec[n + 1] = atol * model.h
 
         def fun(t, y):
+            if time_dependent:
+                model.set_time(t)
             return model.rhs(y).copy()
 
         def jac(t, y):
+            if time_dependent:
+                model.set_time(t)
             dl, dd, du, bcol, crow, dmu = model.jacobian(y, self._f)
             srow = -(model.h / model.G_p)
             data = np.r_[dd, du[:-1], dl[:-1], bcol, crow, dmu, srow * crow, srow * dmu]
@@ -268,12 +291,59 @@ class ScipyIntegrator:
 METHODS = {"rodas4": Rodas4, "bdf": ScipyIntegrator, "radau": ScipyIntegrator}
 
 
-def make_integrator(method, model, t0, y0, t_bound, rtol, atol, max_step=np.inf):
+def make_integrator(method, model, t0, y0, t_bound, rtol, atol, max_step=np.inf,
+                    first_step=None, time_dependent=False):
     """Integrator for ``solver.method`` (one of ``METHODS``)."""
     if method == "rodas4":
-        return Rodas4(model, t0, y0, t_bound, rtol=rtol, atol=atol, max_step=max_step)
+        return Rodas4(model, t0, y0, t_bound, rtol=rtol, atol=atol, max_step=max_step,
+                      first_step=first_step, time_dependent=time_dependent)
     return ScipyIntegrator(model, t0, y0, t_bound, rtol=rtol, atol=atol, method=method,
-                           max_step=max_step)
+                           max_step=max_step, first_step=first_step,
+                           time_dependent=time_dependent)
+
+
+class Segmented:
+    """Integrates across switching times without ever stepping over one.
+
+    Between consecutive ``breaks`` a fresh integrator runs to exactly the break (the
+    forcing is set for the new segment by ``start(t)``, which returns whether the forcing
+    varies within it); the step size carries over. ``at_break`` is true right after a
+    step that ended on a break, so a sample can be stored there.
+    """
+
+    def __init__(self, method, model, t0, y0, t_bound, rtol, atol, breaks=(), start=None):
+        self.method, self.model, self.rtol, self.atol = method, model, rtol, atol
+        self.name = method
+        self.t_bound = float(t_bound)
+        self.ends = [b for b in sorted(breaks) if t0 < b < t_bound] + [self.t_bound]
+        self.start = start or (lambda t: False)
+        self.done = {k: 0 for k in ("steps", "rejected", "nfev", "njev", "nlu", "nsolve")}
+        self.at_break = False
+        self.cur = self._segment(t0, np.asarray(y0, dtype=float), None)
+
+    def _segment(self, t, y, first_step):
+        end = self.ends.pop(0)
+        td = self.start(t)
+        first_step = min(first_step, end - t) if first_step else None
+        return make_integrator(self.method, self.model, t, y, end, self.rtol, self.atol,
+                               first_step=first_step, time_dependent=td)
+
+    def step(self):
+        cur = self.cur
+        if cur.t >= cur.t_bound and cur.t < self.t_bound:
+            for k in self.done:
+                self.done[k] += cur.stats[k]
+            h = getattr(cur, "last_step", None)
+            self.cur = cur = self._segment(cur.t, cur.y, h)
+        cur.step()
+        self.at_break = cur.t >= cur.t_bound and cur.t < self.t_bound
+
+    def __getattr__(self, name):  # t, y, t_old, y_old, interpolate, interpolate_mu_coefficients
+        return getattr(self.cur, name)
+
+    @property
+    def stats(self):
+        return {k: self.done[k] + self.cur.stats[k] for k in self.done}
 
 
 def integrate(integ, callback=None, wall_limit=None):

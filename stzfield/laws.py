@@ -67,7 +67,10 @@ def _log_q_ratio(u, P):
 
 @nb.njit(cache=True)
 def inv_chi_hat(q, P):
-    """1/χ̂(q) and d(1/χ̂)/dq for q = τ|γ̇pl| ≥ 0 (C1, C2).
+    """1/χ̂(q) and d(1/χ̂)/d(ln q) for q = τ|γ̇pl| ≥ 0 (C1, C2).
+
+    The derivative is taken with respect to ln q because d(1/χ̂)/dq diverges like
+    1/(q ln² q) as q → 0 while the products the Jacobian needs stay finite.
 
     ln(q0/q) = A/χ̂ + α_eff(χ̂) is decreasing in u = χ̂ - χ̂0 > 0; it is solved by a
     bracketed Newton iteration in ln u. For q ≥ q0 χ̂ is infinite: 1/χ̂ = 0.
@@ -77,7 +80,7 @@ def inv_chi_hat(q, P):
         return 1.0 / P[I_CH0], 0.0
     if q >= q0:
         return 0.0, 0.0
-    target = math.log(q0 / q)
+    target = math.log(q0) - math.log(q)  # finite also for subnormal q
     # bracket in w = ln u: g(w) = ln(q0/q)(u) - target is decreasing in w
     w_lo, w_hi = -745.0, 745.0
     # starting guess from the two asymptotes: α_eff ≈ χ̂1/u (small u), A/χ̂ (large u)
@@ -105,10 +108,9 @@ def inv_chi_hat(q, P):
     u = math.exp(w)
     chi_hat = P[I_CH0] + u
     f, df = _log_q_ratio(u, P)
-    # dq/dχ̂ = -q d(ln(q0/q))/du
-    dq_dchi_hat = -q * df
+    # d ln q / dχ̂ = -d ln(q0/q)/du
     inv = 1.0 / chi_hat
-    return inv, -inv * inv / dq_dchi_hat
+    return inv, inv * inv / df
 
 
 # ---------------------------------------------------------------------------------
@@ -190,12 +192,13 @@ def chi_rate(mu, chi, rho, inv_chi_tilde, P, friction, vibration):
     q = tau * abs(gpl)
     sgn = 1.0 if gpl >= 0.0 else -1.0
     dq_mu, dq_chi = tau * sgn * dg_mu, tau * sgn * dg_chi
-    ich, dich_dq = inv_chi_hat(q, P)
-    dich_mu, dich_chi = dich_dq * dq_mu, dich_dq * dq_chi
+    ich, dich_dlnq = inv_chi_hat(q, P)
+    # γ̇ ∂(1/χ̂)/∂x = d(1/χ̂)/d ln q · ∂γ̇/∂x: finite also where q → 0
+    g_dich_mu, g_dich_chi = dich_dlnq * dg_mu, dich_dlnq * dg_chi
     one_m = 1.0 - chi * ich
     S = mu * gpl * one_m / eps1
-    dS_mu = (gpl * one_m + mu * dg_mu * one_m - mu * gpl * chi * dich_mu) / eps1
-    dS_chi = (mu * dg_chi * one_m - mu * gpl * (ich + chi * dich_chi)) / eps1
+    dS_mu = (gpl * one_m + mu * dg_mu * one_m - mu * chi * g_dich_mu) / eps1
+    dS_chi = (mu * dg_chi * one_m - mu * gpl * ich - mu * chi * g_dich_chi) / eps1
     if friction:
         tf = P[I_TAUF]
         x = tf * gpl
@@ -203,16 +206,18 @@ def chi_rate(mu, chi, rho, inv_chi_tilde, P, friction, vibration):
         xi = P[I_XI0] * th
         dxi = P[I_XI0] * (1.0 - th * th) * 2.0 * x * tf
         dxi_mu, dxi_chi = dxi * dg_mu, dxi * dg_chi
+        # ξ/γ̇, finite as γ̇ → 0 (tanh(x²) ≈ x²)
+        xi_g = P[I_XI0] * tf * x if abs(x) < 1e-4 else xi / gpl
         c = 2.0 * P[I_EPS0] / (tau * eps1)
         m0e = P[I_MU1] * E + P[I_MU2]
         F = c * m0e * xi * chi * ich
         S -= F
-        dS_mu -= c * m0e * chi * (dxi_mu * ich + xi * dich_mu)
+        dS_mu -= c * m0e * chi * (dxi_mu * ich + xi_g * g_dich_mu)
         dS_chi -= c * (
             P[I_MU1] * dE * xi * chi * ich
             + m0e * dxi_chi * chi * ich
             + m0e * xi * ich
-            + m0e * xi * chi * dich_chi
+            + m0e * chi * xi_g * g_dich_chi
         )
     if vibration and rho > 0.0:
         cv = P[I_A0] / (tau * eps1)

@@ -138,8 +138,8 @@ class LayerModel:
                  forcing=None):
         self.P = np.asarray(P, dtype=np.float64)
         self.n, self.h, self.v, self.G_p = int(n), float(h), float(v), float(G_p)
-        self.rho = np.ascontiguousarray(np.broadcast_to(rho, (n,)), dtype=np.float64)
-        self.ichit = np.ascontiguousarray(np.broadcast_to(inv_chi_tilde, (n,)), dtype=np.float64)
+        self.rho = np.array(np.broadcast_to(rho, (n,)), dtype=np.float64)
+        self.ichit = np.array(np.broadcast_to(inv_chi_tilde, (n,)), dtype=np.float64)
         self.friction, self.vibration = bool(friction), bool(vibration)
         self.D0, self.ell2 = float(D0), float(ell) ** 2
         self.forcing = forcing

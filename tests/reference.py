@@ -6,6 +6,8 @@ Radau. Used as the reference the package is tested against.
 
 import math
 
+import numpy as np
+
 from scipy.integrate import solve_ivp
 from scipy.optimize import brentq
 
@@ -57,18 +59,45 @@ def rates(mu, chi, v, p, h, rho=0.0, chi_tilde=0.25, c=TABLE1):
 
 
 def solve(duration, v=0.1, p=40e6, h=1e-3, mu0=0.001, chi0=0.18, rho=0.0, chi_tilde=0.25,
-          rtol=1e-10, atol=1e-13):
-    """Radau solution with dense output and the time of the first stress peak."""
+          rtol=1e-10, atol=1e-13, breaks=()):
+    """Radau solution with dense output and the times of the stress peaks.
+
+    ``rho`` is a number or a function of t; ``breaks`` are times where it jumps or kinks
+    (each segment between breaks is solved separately). Returns an object with
+    ``sol(t)`` (rows μ, χ) and ``t_events[0]`` (stress peaks).
+    """
+    rho_of_t = rho if callable(rho) else (lambda t: rho)
 
     def f(t, y):
-        dmu, dchi, _ = rates(y[0], y[1], v, p, h, rho, chi_tilde)
+        dmu, dchi, _ = rates(y[0], y[1], v, p, h, rho_of_t(t), chi_tilde)
         return [dmu, dchi]
 
     def peak(t, y):  # μ̇ = 0 going from loading to slip
-        return rates(y[0], y[1], v, p, h, rho, chi_tilde)[0]
+        return rates(y[0], y[1], v, p, h, rho_of_t(t), chi_tilde)[0]
 
     peak.direction = -1
-    sol = solve_ivp(f, (0, duration), [mu0, chi0], method="Radau", rtol=rtol, atol=atol,
-                    dense_output=True, events=peak)
-    assert sol.success, sol.message
-    return sol
+    edges = [0.0, *sorted(b for b in breaks if 0 < b < duration), duration]
+    y, pieces, peaks = [mu0, chi0], [], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        seg = solve_ivp(f, (a, b), y, method="Radau", rtol=rtol, atol=atol,
+                        dense_output=True, events=peak)
+        assert seg.success, seg.message
+        pieces.append((a, b, seg.sol))
+        peaks.extend(seg.t_events[0])
+        y = seg.y[:, -1]
+
+    def sol(t):
+        t = np.asarray(t, dtype=float)
+        out = np.empty((2,) + t.shape)
+        for a, b, s in pieces:
+            m = (t >= a) & (t <= b)
+            if m.any():
+                out[:, m] = s(t[m])
+        return out
+
+    class Solution:
+        pass
+
+    res = Solution()
+    res.sol, res.t_events = sol, [np.array(peaks)]
+    return res

@@ -116,11 +116,13 @@ def test_inv_chi_hat_inverts_c1_and_limits():
     # continuous at both ends
     assert L.inv_chi_hat(1e-300, P)[0] == pytest.approx(1 / ch0, rel=1e-3)
     assert L.inv_chi_hat(q0 * (1 - 1e-12), P)[0] < 1e-11
-    # derivative matches finite differences
+    # derivative with respect to ln q matches finite differences, and stays finite
     for q in (1e-6, 0.01, 0.5, 1.5):
         dq = q * 1e-6
         fd = (L.inv_chi_hat(q + dq, P)[0] - L.inv_chi_hat(q - dq, P)[0]) / (2 * dq)
-        assert L.inv_chi_hat(q, P)[1] == pytest.approx(fd, rel=1e-5)
+        assert L.inv_chi_hat(q, P)[1] == pytest.approx(q * fd, rel=1e-5)
+    for q in (1e-300, 5e-324):
+        assert np.isfinite(L.inv_chi_hat(q, P)[1])
 
 
 @pytest.mark.parametrize("chi", [1e-3, 1e-2, 1.2e-3, 5e-4, 1e-300, 0.0, -0.01, 5.0, 50.0])
@@ -177,3 +179,11 @@ def test_rho_to_zero_vibration_terms_vanish_continuously():
             shear_scale = abs(mu) * 6 / TAU * math.exp(-1 / chi) / 0.3
             tol = 10 * shear_scale * math.sqrt(rho) + 10 * 0.01 * rho / (TAU * 0.3)
             assert abs(r[0] - base) <= tol
+
+
+@pytest.mark.parametrize("rho", [5e-324, 1e-310, 1e-300, 1e-200])
+def test_subnormal_rho_and_vanishing_rates_are_finite(rho):
+    """Deep in an attenuated layer ρ is subnormal and γ̇pl, q tiny: everything finite."""
+    for mu in (0.001, 0.01, 0.3):
+        r = L.chi_rate(mu, 0.18, rho, 4.0, P, True, True)
+        assert np.all(np.isfinite(r)), (mu, rho, r)

@@ -39,8 +39,16 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     fig, ax = plt.subplots(figsize=(7, 3.5))
     ax.plot(t, d["mu"][keep] * p / 1e6, lw=1)
     ax.set(ylabel="shear stress μp [MPa]", title=title)
+    _shade_vibration(ax, d, keep)
     time_axis(ax)
     written.append(_save(fig, path, "stress"))
+    if np.any(d["rho_profile"] > 0):
+        fig, ax = plt.subplots(figsize=(4, 4))
+        rho = d["rho_profile"]
+        ax.semilogx(np.maximum(rho, rho[rho > 0].min() * 1e-3), d["z"] * 1e3, "o-", ms=2, lw=1)
+        ax.set(xlabel="ρ_w f(z)  (ρ(z, t) = ρ_w f(z) g(t))", ylabel="z [mm]",
+               title="vibration intensity")
+        written.append(_save(fig, path, "rho"))
 
     fig, ax = plt.subplots(figsize=(7, 3.5))
     rate = np.abs(d["slip_rate"][keep])
@@ -105,6 +113,21 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     return written
 
 
+def _shade_vibration(ax, d, keep):
+    """Grey bands where the vibration schedule g(t) is on (as in the paper's Fig. 3)."""
+    g = d["rho_factor"][keep]
+    if not np.any(d["rho_profile"] > 0) or np.all(g == g[0]):
+        return
+    t = d["t"][keep] * 1e3
+    on = g > 0
+    edges = np.flatnonzero(np.diff(on.astype(int)))
+    starts = [0] if on[0] else []
+    starts += [e + 1 for e in edges if not on[e]]
+    ends = [e + 1 for e in edges if on[e]] + ([len(t) - 1] if on[-1] else [])
+    for a, b in zip(starts, ends):
+        ax.axvspan(t[a], t[b], color="0.85", zorder=0, lw=0)
+
+
 def _scene_value(d, key):
     import tomllib
 
@@ -127,6 +150,7 @@ def plot_compare(paths, out) -> Path:
         t_ms = d["t"] * 1e3
         label = d["attrs"].get("scene_name", Path(path).stem)
         axes[0].plot(t_ms, d["mu"] * _scene_value(d, "p") / 1e6, lw=1, label=label)
+        _shade_vibration(axes[0], d, np.ones(t_ms.size, bool))
         axes[1].semilogy(t_ms, np.maximum(np.abs(d["slip_rate"]), 1e-30), lw=1)
         axes[2].plot(t_ms, d["slip"] * 1e3, lw=1)
     axes[1].axhline(abs(_scene_value(d, "v")), color="k", ls=":", lw=1)

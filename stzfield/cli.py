@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .scene import SceneError, load_scene, schema_table
+from .scene import SceneError, load_scene, parse_set, schema_table
 from .solvers import SolverError
 
 
@@ -26,11 +26,37 @@ def main(argv=None) -> int:
     pl.add_argument("--compare", metavar="PNG", help="also overlay all files in one PNG")
     pl.add_argument("--log-time", action="store_true", help="logarithmic time axis")
     pl.add_argument("--times", metavar="T1,T2,...", help="times [s] of the χ(z), γ̇pl(z) profiles")
+    sw = sub.add_parser("sweep", help="run a scene for every combination of varied keys")
+    sw.add_argument("scene", help="base scene TOML file")
+    sw.add_argument("--vary", action="append", default=[], metavar="SECTION.KEY=V1,V2,...",
+                    required=True, help="a varied key and its values (repeatable)")
+    sw.add_argument("--zip", action="store_true",
+                    help="listed combinations (i-th values together) instead of the grid")
+    sw.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override a key of the base scene (repeatable)")
+    sw.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    sw.add_argument("--workers", type=int, default=2, help="local Dask workers (default 2)")
+    sw.add_argument("--baseline", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="the case clock advance is measured against")
+    sw.add_argument("-o", "--out", help="output folder (default output/sweep_<scene>)")
     sub.add_parser("keys", help="print every scene key with default, unit and meaning")
     args = ap.parse_args(argv)
 
     if args.cmd == "keys":
         print(schema_table())
+        return 0
+    if args.cmd == "sweep":
+        from .sweep import parse_vary, sweep
+
+        try:
+            scene = load_scene(args.scene, args.set)
+            vary = dict(parse_vary(v) for v in args.vary)
+            baseline = dict(parse_set(b) for b in args.baseline) or None
+            print(sweep(scene, vary, args.out, zip_values=args.zip, scheduler=args.scheduler,
+                        n_workers=args.workers, baseline=baseline))
+        except SceneError as err:
+            print(f"stzfield: error: {err}", file=sys.stderr)
+            return 2
         return 0
     if args.cmd == "plot":
         from .plots import plot_compare, plot_run

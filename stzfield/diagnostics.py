@@ -59,3 +59,102 @@ def localization_series(gamma_pl: np.ndarray, h: float) -> dict[str, np.ndarray]
     """The four diagnostics for every row (time sample) of gamma_pl [nt × nz]."""
     rows = np.array([localization(g, h) for g in np.atleast_2d(gamma_pl)]).reshape(-1, 4)
     return {name: rows[:, k] for k, name in enumerate(NAMES)}
+
+
+# ---------------------------------------------------------------------------------
+# Slip events (paper section 3)
+# ---------------------------------------------------------------------------------
+EVENT_DOC = """Slip events of a run (Lieou et al. 2016, section 3), from t, μ, slip rate and slip.
+
+- stress peak / minimum: a local maximum / minimum of μ(t) whose stress drop to the next
+  minimum is at least ``min_drop`` × the largest drop of the run and at least
+  ``min_drop_abs`` × max |μ|, so that wiggles are ignored.
+- first large slip event: the first stress peak followed by a drop of at least
+  ``large_drop`` (default 0.5) × the largest drop of the run; ``clock_advance`` = its time
+  in a baseline run minus its time in this run.
+- slip phase: from a peak to the following minimum (there the slip rate h⟨γ̇pl⟩ exceeds
+  the loading rate v, since μ̇ ∝ v − h⟨γ̇pl⟩); stick phase: from a minimum to the next peak.
+  ``slip_duration`` = time from a peak to the following minimum; ``peak_slip_rate`` = the
+  largest slip rate in each slip phase; ``slip_distance`` / ``creep_distance`` = slip
+  accumulated in each slip / stick phase.
+- ``steady_sliding``: the stress varies by less than ``steady_tol`` (relative) over the
+  last ``steady_window`` fraction of the run.
+"""
+
+
+def stress_events(t, mu, min_drop=0.02, min_drop_abs=1e-3):
+    """Indices (peaks, minima) alternating peak, minimum, peak, ... of significant events."""
+    t, mu = np.asarray(t), np.asarray(mu)
+    ext = []  # candidate extrema, alternating max/min, start with a max
+    i = 1
+    cand = np.flatnonzero(((mu[1:-1] > mu[:-2]) & (mu[1:-1] >= mu[2:]))
+                          | ((mu[1:-1] < mu[:-2]) & (mu[1:-1] <= mu[2:]))) + 1
+    for i in cand:
+        kind = 1 if mu[i] > mu[i - 1] else -1
+        if not ext:
+            if kind == 1:
+                ext.append(i)
+            continue
+        last = ext[-1]
+        last_kind = 1 if len(ext) % 2 == 1 else -1
+        if kind == last_kind:  # keep the more extreme of two same-kind candidates
+            if (mu[i] - mu[last]) * kind > 0:
+                ext[-1] = i
+        else:
+            ext.append(i)
+    if len(ext) < 2:
+        return np.array([], int), np.array([], int)
+    peaks, mins = np.array(ext[0::2]), np.array(ext[1::2])
+    peaks = peaks[: mins.size]
+    drops = mu[peaks] - mu[mins]
+    if drops.size == 0 or drops.max() <= 0:
+        return np.array([], int), np.array([], int)
+    keep = (drops >= min_drop * drops.max()) & (drops >= min_drop_abs * np.abs(mu).max())
+    return peaks[keep], mins[keep]
+
+
+def slip_events(d, baseline=None, min_drop=0.02, large_drop=0.5, steady_window=0.2,
+                steady_tol=1e-3):
+    """Event metrics of an output (the dict of ``read_output``); see ``EVENT_DOC``."""
+    t, mu, rate, slip = d["t"], d["mu"], d["slip_rate"], d["slip"]
+    peaks, mins = stress_events(t, mu, min_drop)
+    out = {"n_events": int(peaks.size), "peak_times": t[peaks], "peak_mu": mu[peaks],
+           "min_times": t[mins], "min_mu": mu[mins]}
+    out["slip_duration"] = t[mins] - t[peaks]
+    out["stress_drop_mu"] = mu[peaks] - mu[mins]
+    out["peak_slip_rate"] = np.array([rate[a:b + 1].max() for a, b in zip(peaks, mins)])
+    out["slip_distance"] = slip[mins] - slip[peaks]
+    out["creep_distance"] = slip[peaks[1:]] - slip[mins[:-1]]
+    large = np.flatnonzero(out["stress_drop_mu"] >= large_drop * out["stress_drop_mu"].max()) \
+        if peaks.size else []
+    out["first_event_time"] = float(t[peaks[large[0]]]) if len(large) else np.nan
+    out["first_event_mu"] = float(mu[peaks[large[0]]]) if len(large) else np.nan
+    tail = t >= t[-1] - steady_window * (t[-1] - t[0])
+    scale = max(abs(mu[tail]).max(), 1e-30)
+    out["steady_sliding"] = bool(np.ptp(mu[tail]) / scale < steady_tol)
+    if baseline is not None:
+        base = baseline if isinstance(baseline, dict) and "first_event_time" in baseline \
+            else slip_events(baseline, None, min_drop, large_drop, steady_window, steady_tol)
+        out["clock_advance"] = base["first_event_time"] - out["first_event_time"]
+    return out
+
+
+def event_summary(ev) -> dict:
+    """Scalar summary of ``slip_events``: counts, means over cycles after the first event."""
+    def mean(x):
+        x = np.asarray(x)[1:] if len(x) > 1 else np.asarray(x)  # cycles after the first event
+        return float(np.mean(x)) if len(x) else np.nan
+
+    return {
+        "n_events": ev["n_events"],
+        "first_event_time": ev["first_event_time"],
+        "first_event_mu": ev["first_event_mu"],
+        "clock_advance": ev.get("clock_advance", np.nan),
+        "slip_duration": mean(ev["slip_duration"]),
+        "peak_slip_rate": mean(ev["peak_slip_rate"]),
+        "stress_drop_mu": mean(ev["stress_drop_mu"]),
+        "slip_distance": mean(ev["slip_distance"]),
+        "creep_distance": float(np.mean(ev["creep_distance"][1:] if len(ev["creep_distance"]) > 1
+                                        else ev["creep_distance"])) if len(ev["creep_distance"]) else np.nan,
+        "steady_sliding": ev["steady_sliding"],
+    }

@@ -1,0 +1,96 @@
+"""Event metrics on signals with known answers; sweeps on a 2-worker Dask cluster."""
+
+import numpy as np
+import pytest
+
+import stzfield
+from stzfield.diagnostics import event_summary, slip_events
+from stzfield.output import read_output
+from stzfield.sweep import expand_cases, parse_vary, read_summary, sweep
+
+
+def sawtooth(t_first, n=4, period=1.0, drop_time=0.1, v=2.0):
+    """μ rises at rate 1 to a peak, falls by 0.5 in drop_time, and again; known events.
+
+    The slip rate is v·(1 - μ̇/r) with r = 1 (so μ̇ = v - slip rate in units where G/p = r):
+    stick phase: slip rate 0.5 v; slip phase: slip rate v + 0.5 v·(0.5/drop_time)."""
+    knots_t, knots_mu = [0.0, t_first], [0.0, t_first]
+    for k in range(n):
+        tp = knots_t[-1]
+        knots_t += [tp + drop_time, tp + period]
+        knots_mu += [knots_mu[-1] - 0.5, knots_mu[-1] - 0.5 + (period - drop_time)]
+    t = np.unique(np.r_[np.linspace(0, knots_t[-1], 4001), knots_t])
+    mu = np.interp(t, knots_t, knots_mu)
+    # slip rate piecewise constant per segment, slip its exact integral
+    rate_stick, rate_slip = 0.5 * v, v + 0.5 * v * 0.5 / drop_time
+    seg_rate = [rate_stick] + [rate_slip, rate_stick] * n
+    seg = np.clip(np.searchsorted(knots_t, t, side="right") - 1, 0, len(seg_rate) - 1)
+    rate = np.array(seg_rate)[seg]
+    cum = np.r_[0.0, np.cumsum(np.diff(knots_t) * np.array(seg_rate))]
+    slip = cum[seg] + (t - np.array(knots_t)[seg]) * rate
+    return {"t": t, "mu": mu, "slip_rate": rate, "slip": slip}, knots_t, (rate_stick, rate_slip)
+
+
+def test_event_metrics_exact_on_synthetic_signal():
+    d, knots, (r_stick, r_slip) = sawtooth(1.5)
+    ev = slip_events(d)
+    assert ev["n_events"] == 4
+    np.testing.assert_allclose(ev["peak_times"], knots[1::2][:4], atol=1e-12)
+    np.testing.assert_allclose(ev["min_times"], knots[2::2][:4], atol=1e-12)
+    np.testing.assert_allclose(ev["slip_duration"], 0.1, atol=1e-12)
+    np.testing.assert_allclose(ev["stress_drop_mu"], 0.5, atol=1e-12)
+    np.testing.assert_allclose(ev["peak_slip_rate"], r_slip)
+    np.testing.assert_allclose(ev["slip_distance"], r_slip * 0.1, rtol=1e-12)
+    np.testing.assert_allclose(ev["creep_distance"], r_stick * 0.9, rtol=1e-12)
+    assert ev["first_event_time"] == pytest.approx(1.5) and not ev["steady_sliding"]
+    base, *_ = sawtooth(2.25)
+    assert slip_events(d, baseline=base)["clock_advance"] == pytest.approx(0.75)
+    s = event_summary(slip_events(d, baseline=base))
+    assert s["slip_duration"] == pytest.approx(0.1) and s["n_events"] == 4
+
+
+def test_steady_sliding_and_small_wiggles():
+    t = np.linspace(0, 1, 2001)
+    mu = 0.5 * (1 - np.exp(-t / 0.05)) + 1e-9 * np.sin(400 * t)
+    d = {"t": t, "mu": mu, "slip_rate": np.ones_like(t), "slip": t}
+    ev = slip_events(d)
+    assert ev["steady_sliding"] and ev["n_events"] == 0 and np.isnan(ev["first_event_time"])
+
+
+def test_vary_parsing_and_case_expansion():
+    assert parse_vary("effects.vibration.rho=0,5e-4,1e-3") == ("effects.vibration.rho", [0, 5e-4, 1e-3])
+    grid = expand_cases({"a.x": [1, 2], "b.y": [3, 4, 5]})
+    assert len(grid) == 6 and grid[0] == [("a.x", 1), ("b.y", 3)]
+    assert expand_cases({"a.x": [1, 2], "b.y": [3, 4]}, zip_values=True) == [
+        [("a.x", 1), ("b.y", 3)], [("a.x", 2), ("b.y", 4)]]
+    with pytest.raises(stzfield.SceneError, match="zip"):
+        expand_cases({"a.x": [1, 2], "b.y": [3]}, zip_values=True)
+
+
+def test_sweep_on_two_dask_workers(tmp_path):
+    scene = stzfield.make_scene({"loading": {"duration": 0.008}, "grid": {"n": 2},
+                                 "effects": {"vibration": {"enabled": True}}}, name="base")
+    vary = {"effects.vibration.rho": [0.0, 5e-4, 1e-3], "solver.rtol": [1e-7, 2.0]}
+    summary = sweep(scene, vary, tmp_path, n_workers=2, progress=False)
+    rows = read_summary(summary)
+    assert len(rows) == 6
+    bad = [r for r in rows if r["solver.rtol"] == 2.0]
+    good = [r for r in rows if r["solver.rtol"] == 1e-7]
+    assert all(r["status"] == "failed" and "solver.rtol" in r["error"] for r in bad)
+    assert all(r["status"] == "complete" for r in good)
+    base = [r for r in good if r["effects.vibration.rho"] == 0][0]
+    assert base["clock_advance"] == 0.0 and base["n_events"] >= 1
+    assert all(r["clock_advance"] > 0 for r in good if r["effects.vibration.rho"] > 0)
+    # a case equals the same scene run alone, bitwise
+    case = [r for r in good if r["effects.vibration.rho"] == 5e-4][0]
+    alone = stzfield.make_scene(scene.to_dict(), [("effects.vibration.rho", 5e-4),
+                                                  ("solver.rtol", 1e-7)])
+    a = read_output(stzfield.run(alone, tmp_path / "alone.h5", progress=False))
+    b = read_output(case["path"])
+    for k in ("t", "mu", "chi", "slip"):
+        np.testing.assert_array_equal(a[k], b[k])
+    # re-running skips finished cases and gives the same table
+    rows2 = read_summary(sweep(scene, vary, tmp_path, n_workers=2, progress=False))
+    assert all(r["skipped"] for r in rows2 if r["status"] == "complete")
+    assert [r["first_event_time"] for r in rows2] == pytest.approx(
+        [r["first_event_time"] for r in rows], nan_ok=True)

@@ -39,6 +39,10 @@ def main(argv=None) -> int:
     sw.add_argument("--baseline", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="the case clock advance is measured against")
     sw.add_argument("-o", "--out", help="output folder (default output/sweep_<scene>)")
+    pp = sub.add_parser("paper", help="regenerate the paper's Figs. 1, 3, 4, 5 in output/paper")
+    pp.add_argument("-o", "--out", default="output/paper")
+    pp.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    pp.add_argument("--workers", type=int, default=2)
     sub.add_parser("keys", help="print every scene key with default, unit and meaning")
     args = ap.parse_args(argv)
 
@@ -57,6 +61,12 @@ def main(argv=None) -> int:
         except SceneError as err:
             print(f"stzfield: error: {err}", file=sys.stderr)
             return 2
+        return 0
+    if args.cmd == "paper":
+        from .paper import reproduce
+
+        for p in reproduce(args.out, args.scheduler, args.workers):
+            print(p)
         return 0
     if args.cmd == "plot":
         from .plots import plot_compare, plot_run

@@ -94,3 +94,23 @@ def test_sweep_on_two_dask_workers(tmp_path):
     assert all(r["skipped"] for r in rows2 if r["status"] == "complete")
     assert [r["first_event_time"] for r in rows2] == pytest.approx(
         [r["first_event_time"] for r in rows], nan_ok=True)
+
+
+@pytest.mark.parametrize("rho", [0.0, 1e-3])
+@pytest.mark.parametrize("v", [1e-4, 1e-2, 1.0])
+def test_steady_states_solve_the_independent_equations(v, rho):
+    """Each χ^ss of steady.steady_states makes the reference's μ̇ and χ̇ vanish."""
+    import reference
+
+    from stzfield.laws import pack_params
+    from stzfield.steady import steady_states
+
+    p, h = 10e6, 1e-3
+    P = pack_params({k: val for k, val in reference.TABLE1.items() if k != "G"}, p)
+    states = steady_states(v, h, P, rho=rho, inv_chi_tilde=1 / 0.25)
+    assert states
+    for chi, mu in states:
+        dmu, dchi, gpl = reference.rates(mu, chi, v, p, h, rho=rho, chi_tilde=0.25)
+        assert gpl == pytest.approx(v / h, rel=1e-9)
+        scale = mu * gpl / 0.3  # size of the shear-heating term of eq. (5)
+        assert abs(dchi) < 1e-8 * scale

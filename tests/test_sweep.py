@@ -114,3 +114,16 @@ def test_steady_states_solve_the_independent_equations(v, rho):
         assert gpl == pytest.approx(v / h, rel=1e-9)
         scale = mu * gpl / 0.3  # size of the shear-heating term of eq. (5)
         assert abs(dchi) < 1e-8 * scale
+
+
+def test_sweep_on_an_existing_scheduler(tmp_path):
+    """--scheduler ADDRESS: the sweep runs unchanged on a cluster it did not start."""
+    from dask.distributed import LocalCluster
+
+    scene = stzfield.make_scene({"loading": {"duration": 0.005}}, name="s")
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        rows = read_summary(sweep(scene, {"initial.chi": [0.18, 0.2]}, tmp_path,
+                                  scheduler=cluster.scheduler_address, progress=False))
+        assert cluster.scheduler_info()["workers"]  # still up: the sweep did not close it
+    assert [r["status"] for r in rows] == ["complete", "complete"]

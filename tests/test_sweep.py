@@ -125,5 +125,5 @@ def test_sweep_on_an_existing_scheduler(tmp_path):
                       dashboard_address=None) as cluster:
         rows = read_summary(sweep(scene, {"initial.chi": [0.18, 0.2]}, tmp_path,
                                   scheduler=cluster.scheduler_address, progress=False))
-        assert cluster.scheduler_info()["workers"]  # still up: the sweep did not close it
+        assert cluster.scheduler_info["workers"]  # still up: the sweep did not close it
     assert [r["status"] for r in rows] == ["complete", "complete"]

@@ -6,7 +6,7 @@ __version__ = "0.1.0"
 from ._cache import kernel_cache  # noqa: E402
 
 with kernel_cache():
-    from . import laws, layer, linalg  # noqa: E402, F401  (compiled kernels, cached on disk)
+    from . import laws, layer, linalg, rodas  # noqa: E402, F401  (compiled kernels, cached on disk)
 
 from .scene import Scene, SceneError, load_scene, make_scene  # noqa: E402
 from .run import build_model, run  # noqa: E402

@@ -14,7 +14,7 @@ import hashlib
 import os
 from pathlib import Path
 
-KERNEL_MODULES = ("laws.py", "layer.py", "linalg.py")
+KERNEL_MODULES = ("laws.py", "layer.py", "linalg.py", "rodas.py")
 
 
 def kernel_cache_dir() -> Path:

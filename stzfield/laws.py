@@ -88,23 +88,23 @@ def inv_chi_hat(q, P):
     u_large = P[I_A] / target - P[I_CH0]
     u = u_large if u_large > u_small else u_small
     w = math.log(u)
-    for _ in range(200):
+    for _ in range(100):
         u = math.exp(w)
         f, df = _log_q_ratio(u, P)
         g = f - target
+        if g == 0.0:
+            break
         if g > 0.0:
             w_lo = w
         else:
             w_hi = w
-        dg_dw = df * u
-        step = -g / dg_dw if dg_dw != 0.0 else 0.0
-        w_new = w + step
-        if not (w_lo < w_new < w_hi) or step == 0.0:
+        w_new = w - g / (df * u)
+        if not (w_lo <= w_new <= w_hi):  # Newton left the bracket: bisect
             w_new = 0.5 * (w_lo + w_hi)
-        if abs(w_new - w) <= 1e-15 * max(1.0, abs(w)):
-            w = w_new
-            break
+        step = w_new - w
         w = w_new
+        if abs(step) <= 1e-14 * max(1.0, abs(w)):
+            break
     u = math.exp(w)
     chi_hat = P[I_CH0] + u
     f, df = _log_q_ratio(u, P)

@@ -23,6 +23,7 @@ import time
 
 import numpy as np
 
+from . import rodas
 from .linalg import BorderedSystem
 
 
@@ -115,8 +116,23 @@ class Rodas4:
         h = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
         return min(h, self.t_bound - self.t, self.max_step) if self.t_bound > self.t else h
 
+    def _attempt_compiled(self, h):
+        """One RODAS4 step in compiled code (``rodas.attempt``): (y_new, error norm) or None."""
+        m, lin = self.model, self.lin
+        y_new = np.empty_like(self.y)
+        e = rodas.attempt(self.y, h, *m.args, self.rtol, self.atol, lin.fdl, lin.fd, lin.fdu,
+                          lin.du2, lin.ipiv, lin.w, lin.scal, *m.jac_pieces, m.gpl, self.k,
+                          self.kd, self.f0, self.fu, y_new)
+        st = self.stats
+        st["njev"] += 1
+        st["nlu"] += 1
+        st["nfev"] += 6
+        st["nsolve"] += 6
+        return None if e < 0 else (y_new, e)
+
     def _attempt(self, h):
-        """One RODAS4 step of size h from (t, y): returns (y_new, err) or None."""
+        """One RODAS4 step of size h from (t, y) in Python with ∂f/∂t terms (ramps):
+        (y_new, error norm) or None."""
         model, y, k, lin = self.model, self.y, self.k, self.lin
         n = model.n
         td = self.time_dependent
@@ -160,7 +176,10 @@ class Rodas4:
         y_new = u + k[5]
         if not np.all(np.isfinite(y_new)) or np.any(y_new[:n] <= 0.0):
             return None
-        return y_new, k[5]
+        for r in range(2):
+            self.kd[r] = sum(_H[r][j] * k[j] for j in range(5))
+        sc = _error_weights(model, y, y_new, self.rtol, self.atol)
+        return y_new, error_norm(model, k[5], sc)
 
     def step(self):
         """Advance by one accepted step (not past t_bound)."""
@@ -175,24 +194,19 @@ class Rodas4:
                     f"{_where(self.model, self.y)}. Try a smaller solver.rtol or another "
                     "solver.method."
                 )
-            res = self._attempt(h)
+            res = self._attempt(h) if self.time_dependent else self._attempt_compiled(h)
             if res is None:
                 self.stats["rejected"] += 1
                 h *= 0.25
                 rejected = True
                 continue
-            y_new, err = res
-            sc = _error_weights(self.model, self.y, y_new, self.rtol, self.atol)
-            e = error_norm(self.model, err, sc)
+            y_new, e = res
             fac = 0.9 * e ** -0.25 if e > 0 else 6.0
             if e <= 1.0:
                 break
             self.stats["rejected"] += 1
             h *= min(1.0, max(0.2, fac))
             rejected = True
-        k = self.k
-        for r in range(2):
-            self.kd[r] = sum(_H[r][j] * k[j] for j in range(5))
         self.t_old, self.y_old = self.t, self.y
         self.t, self.y = self.t + h, y_new
         self.h = h * (min(1.0, fac) if rejected else min(6.0, max(0.2, fac)))

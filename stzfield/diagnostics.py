@@ -57,7 +57,13 @@ def localization(gpl: np.ndarray, h: float) -> tuple[float, float, float, float]
 
 def localization_series(gamma_pl: np.ndarray, h: float) -> dict[str, np.ndarray]:
     """The four diagnostics for every row (time sample) of gamma_pl [nt × nz]."""
-    rows = np.array([localization(g, h) for g in np.atleast_2d(gamma_pl)]).reshape(-1, 4)
+    G = np.atleast_2d(gamma_pl)
+    if G.shape[1] == 1:  # one cell: uniform by definition
+        flows = np.abs(G[:, 0]) > 0
+        one = np.where(flows, 1.0, np.nan)
+        return {"band_center": 0.5 * h * one, "band_width": h * one,
+                "localization_index": 0.9 * one, "peak_to_mean": one}
+    rows = np.array([localization(g, h) for g in G]).reshape(-1, 4)
     return {name: rows[:, k] for k, name in enumerate(NAMES)}
 
 

@@ -51,7 +51,7 @@ class OutputWriter:
     and appends to it.
     """
 
-    def __init__(self, path, scene, model, vibration, batch=64, flush_seconds=2.0, resume=False):
+    def __init__(self, path, scene, model, vibration, batch=512, flush_seconds=2.0, resume=False):
         self.path = Path(path)
         self.model = model
         self.vib = vibration
@@ -187,9 +187,8 @@ class Sampler:
             self.k += 1
         # extrema of the cubic μ(θ) on this step
         c0, c1, c2, c3 = integ.interpolate_mu_coefficients()
-        for th in np.roots([3 * c3, 2 * c2, c1]) if abs(c3) + abs(c2) > 0 else []:
-            if np.isreal(th) and 0.0 < th.real < 1.0:
-                times.append(t0 + th.real * (t1 - t0))
+        for th in _critical_points(c1, 2.0 * c2, 3.0 * c3):
+            times.append(t0 + th * (t1 - t0))
         for t in sorted(times):
             self.store(t, integ.interpolate(t) if t < t1 else integ.y)
         y = integ.y
@@ -199,6 +198,19 @@ class Sampler:
             return
         if abs(y[n] - self.last_mu) >= self.dmu or abs(self._log_rate(y) - self.last_lr) >= self.dlog:
             self.store(t1, y)
+
+
+def _critical_points(a, b, c):
+    """Roots in (0, 1) of a + b θ + c θ² (the derivative of the μ cubic)."""
+    if c == 0.0:
+        return [-a / b] if b != 0.0 and 0.0 < -a / b < 1.0 else []
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return []
+    sq = math.sqrt(disc)
+    q = -0.5 * (b + math.copysign(sq, b))  # roots q/c and a/q without cancellation
+    roots = [q / c] + ([a / q] if q != 0.0 else [])
+    return sorted(r for r in roots if 0.0 < r < 1.0)
 
 
 def read_output(path) -> dict:

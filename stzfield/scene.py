@@ -33,6 +33,7 @@ class Key:
     allowed: str = "any finite number"
 
 
+METHODS = ("rodas4", "bdf", "radau", "cvode", "cvode-sparse", "cvode-dense")
 PROFILES = ("uniform", "gaussian", "noise", "step", "table")
 VIB_PROFILES = ("uniform", "bottom", "top", "both", "table")
 SCHEDULES = ("always", "windows", "ramp", "steps")
@@ -156,8 +157,9 @@ KEYS: tuple[Key, ...] = (
        "ℓ in D = D0 + ℓ²|γ̇pl| (ℓ of order a grain size)", _nonneg, "a finite number >= 0"),
     _f("effects.diffusion.D0", 0.0, "m^2/s", "constant part D0 of the diffusivity",
        _nonneg, "a finite number >= 0"),
-    Key("solver.method", "rodas4", "-", "time integrator", str,
-        lambda x: x in ("rodas4", "bdf", "radau"), "one of 'rodas4', 'bdf', 'radau'"),
+    Key("solver.method", "rodas4", "-", "time integrator (cvode = CVODE with GMRES and the "
+        "structured preconditioner; cvode-sparse, cvode-dense: analytic Jacobian)", str,
+        lambda x: x in METHODS, "one of " + ", ".join(repr(m) for m in METHODS)),
     _f("solver.rtol", 1e-6, "-", "relative tolerance", lambda x: 1e-13 <= x <= 0.1,
        "a number from 1e-13 to 0.1"),
     _f("solver.atol", 1e-9, "-", "absolute tolerance on χ and μ (slip: atol·h [m])"),

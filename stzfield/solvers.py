@@ -9,6 +9,8 @@
   Rosenbrock method that accepts a structured (bordered tridiagonal) linear solve.
 - ``ScipyIntegrator``: scipy's BDF or Radau driven step by step (never restarted)
   with the analytic sparse Jacobian.
+- ``CvodeIntegrator``: SUNDIALS CVODE (scikit-sundae) with the bordered solve as an
+  exact preconditioner for GMRES, or with the analytic sparse/dense Jacobian.
 
 An integrator has ``t``, ``y``, ``t_old``, ``step()``, ``interpolate(t)`` on the last
 step and ``stats``. A step whose state is non-finite or has χ ≤ 0 is rejected and
@@ -242,11 +244,7 @@ class ScipyIntegrator:
         self.name = method.lower()
         n = model.n
         # pattern of the Jacobian: tridiagonal block, μ column, μ and slip rows
-        rows = np.r_[np.arange(n), np.arange(n - 1), np.arange(1, n), np.arange(n),
-                     np.full(n + 1, n), np.full(n + 1, n + 1)]
-        cols = np.r_[np.arange(n), np.arange(1, n), np.arange(n - 1), np.full(n, n),
-                     np.arange(n + 1), np.arange(n + 1)]
-        self._rc = (rows, cols)
+        self._rc = _pattern(n)
         self._f = np.empty(n + 2)
         self._sp = sp
         atol_vec = np.full(n + 2, atol)
@@ -260,10 +258,7 @@ class ScipyIntegrator:
         def jac(t, y):
             if time_dependent:
                 model.set_time(t)
-            dl, dd, du, bcol, crow, dmu = model.jacobian(y, self._f)
-            srow = -(model.h / model.G_p)
-            data = np.r_[dd, du[:-1], dl[:-1], bcol, crow, dmu, srow * crow, srow * dmu]
-            return sp.csc_matrix((data, self._rc), shape=(n + 2, n + 2))
+            return sp.csc_matrix((_jac_values(model, y, self._f), self._rc), shape=(n + 2, n + 2))
 
         cls = {"bdf": si.BDF, "radau": si.Radau}[self.name]
         self._s = cls(fun, t0, np.array(y0, dtype=float), t_bound, rtol=rtol, atol=atol_vec,
@@ -302,7 +297,121 @@ class ScipyIntegrator:
         return tuple(np.polynomial.polynomial.polyfit(th, mu, 3))
 
 
-METHODS = {"rodas4": Rodas4, "bdf": ScipyIntegrator, "radau": ScipyIntegrator}
+class CvodeIntegrator:
+    """SUNDIALS CVODE (BDF, through scikit-sundae) stepped one internal step at a time.
+
+    ``linsolver='gmres'`` (default) uses GMRES preconditioned by the exact O(N) bordered
+    solve of I - γJ (``linalg.BorderedSystem`` with the analytic Jacobian), so each
+    Krylov solve converges in about one iteration; ``'sparse'`` gives CVODE the analytic
+    Jacobian in CSC form for SuperLU_MT; ``'dense'`` the dense analytic Jacobian.
+    """
+
+    def __init__(self, model, t0, y0, t_bound, rtol=1e-6, atol=1e-9, first_step=None,
+                 max_step=np.inf, time_dependent=False, linsolver="gmres"):
+        import sksundae as sun
+
+        self.model, self.name = model, f"cvode-{linsolver}"
+        n = model.n
+        m = n + 2
+        self.t_bound = float(t_bound)
+        atol_vec = np.full(m, atol)
+        atol_vec[n + 1] = atol * model.h
+        f_buf = np.empty(m)
+        lin = BorderedSystem(n)
+        self.stats = {"steps": 0, "rejected": 0, "nfev": 0, "njev": 0, "nlu": 0, "nsolve": 0}
+        stats = self.stats
+
+        def rhsfn(t, y, yp):
+            if time_dependent:
+                model.set_time(t)
+            model.rhs(np.asarray(y), f_buf)
+            yp[:] = f_buf
+            stats["nfev"] += 1
+
+        opts = dict(method="BDF", rtol=rtol, atol=atol_vec, max_num_steps=10**9,
+                    first_step=first_step or 0.0, max_step=0.0 if not np.isfinite(max_step)
+                    else max_step)
+        if linsolver == "gmres":
+            def setup(t, y, yp, jok, jnew, gamma):
+                y = np.asarray(y).copy()
+                dl, dd, du, bcol, crow, dmu = model.jacobian(y, f_buf)
+                lin.factor(y, dl, dd, du, bcol, crow, dmu, gamma, model.h / model.G_p)
+                self._crow = crow
+                jnew[0] = 1
+                stats["njev"] += 1
+                stats["nlu"] += 1
+
+            def solve(t, y, yp, rvec, zvec, gamma, delta, lr):
+                out = lin.solve(np.asarray(rvec).copy(), self._crow, np.empty(m))
+                zvec[:] = out / gamma  # P = I - γJ = γ (I/γ - J)
+                stats["nsolve"] += 1
+
+            opts.update(linsolver="gmres", krylov_dim=5,
+                        precond=sun.cvode.CVODEPrecond(setup, solve, side="left"))
+        else:
+            rows, cols = _pattern(n)
+            order = np.lexsort((rows, cols))  # CSC: by column, then row
+            sparsity = np.zeros((m, m))
+            sparsity[rows, cols] = 1
+
+            def jacfn(t, y, yp, JJ):
+                vals = _jac_values(model, np.asarray(y).copy(), f_buf)
+                stats["njev"] += 1
+                if linsolver == "sparse":
+                    JJ[:] = vals[order]
+                else:
+                    JJ[:, :] = 0.0
+                    JJ[rows, cols] = vals
+
+            opts.update(linsolver=linsolver, jacfn=jacfn,
+                        **({"sparsity": sparsity} if linsolver == "sparse" else {}))
+        self._s = sun.cvode.CVODE(rhsfn, **opts)
+        self._s.init_step(t0, np.array(y0, dtype=float))
+        self.t = self.t_old = float(t0)
+        self.y = np.array(y0, dtype=float)
+        self.y_old = self.y.copy()
+
+    def step(self):
+        res = self._s.step(self.t_bound, method="onestep", tstop=self.t_bound)
+        if not res.success:
+            raise SolverError(f"CVODE failed at t = {self.t:.9g} s: {res.message}; last state at "
+                              f"{_where(self.model, self.y)}")
+        self.t_old, self.y_old = self.t, self.y
+        self.t, self.y = float(np.ravel(res.t)[-1]), np.array(res.y).reshape(-1, self.y.size)[-1]
+        if not np.all(np.isfinite(self.y)) or np.any(self.y[: self.model.n] <= 0):
+            raise SolverError(f"CVODE produced χ ≤ 0 or a non-finite state at t = {self.t:.9g} s:"
+                              f" {_where(self.model, self.y)}")
+        self.stats["steps"] += 1
+        self.last_step = self.t - self.t_old
+
+    def interpolate(self, t):
+        """Linear interpolation on the last step (CVODE's own interpolant is not exposed
+        step by step without moving the solver)."""
+        th = (t - self.t_old) / (self.t - self.t_old) if self.t > self.t_old else 1.0
+        return (1 - th) * self.y_old + th * self.y
+
+    def interpolate_mu_coefficients(self):
+        n = self.model.n
+        return self.y_old[n], self.y[n] - self.y_old[n], 0.0, 0.0
+
+
+def _pattern(n):
+    """(rows, cols) of the Jacobian's nonzeros in the order of ``_jac_values``."""
+    rows = np.r_[np.arange(n), np.arange(n - 1), np.arange(1, n), np.arange(n),
+                 np.full(n + 1, n), np.full(n + 1, n + 1)]
+    cols = np.r_[np.arange(n), np.arange(1, n), np.arange(n - 1), np.full(n, n),
+                 np.arange(n + 1), np.arange(n + 1)]
+    return rows, cols
+
+
+def _jac_values(model, y, f):
+    dl, dd, du, bcol, crow, dmu = model.jacobian(y, f)
+    srow = -(model.h / model.G_p)
+    return np.r_[dd, du[:-1], dl[:-1], bcol, crow, dmu, srow * crow, srow * dmu]
+
+
+METHODS = {"rodas4": Rodas4, "bdf": ScipyIntegrator, "radau": ScipyIntegrator,
+           "cvode": CvodeIntegrator}
 
 
 def make_integrator(method, model, t0, y0, t_bound, rtol, atol, max_step=np.inf,
@@ -311,6 +420,11 @@ def make_integrator(method, model, t0, y0, t_bound, rtol, atol, max_step=np.inf,
     if method == "rodas4":
         return Rodas4(model, t0, y0, t_bound, rtol=rtol, atol=atol, max_step=max_step,
                       first_step=first_step, time_dependent=time_dependent)
+    if method.startswith("cvode"):
+        lin = method.split("-", 1)[1] if "-" in method else "gmres"
+        return CvodeIntegrator(model, t0, y0, t_bound, rtol=rtol, atol=atol,
+                               first_step=first_step, max_step=max_step,
+                               time_dependent=time_dependent, linsolver=lin)
     return ScipyIntegrator(model, t0, y0, t_bound, rtol=rtol, atol=atol, method=method,
                            max_step=max_step, first_step=first_step,
                            time_dependent=time_dependent)

@@ -43,6 +43,14 @@ def main(argv=None) -> int:
     pp.add_argument("-o", "--out", default="output/paper")
     pp.add_argument("--scheduler", help="address of an existing Dask scheduler")
     pp.add_argument("--workers", type=int, default=2)
+    bn = sub.add_parser("bench", help="work-precision, space convergence and cost floor")
+    bn.add_argument("-o", "--out", default="output/bench")
+    bn.add_argument("--quick", action="store_true",
+                    help="rtol 1e-4, 1e-6, 1e-8 and N up to 256 only (a few minutes)")
+    bn.add_argument("--methods", help="comma-separated subset of " + ",".join(
+        ("rodas4", "bdf", "radau", "lsoda", "cvode", "cvode-sparse", "pde-rk")))
+    bn.add_argument("--budget", type=float, default=60.0, help="wall-time budget per run [s]")
+    bn.add_argument("--no-space", action="store_true", help="skip the grid convergence study")
     sub.add_parser("keys", help="print every scene key with default, unit and meaning")
     args = ap.parse_args(argv)
 
@@ -61,6 +69,16 @@ def main(argv=None) -> int:
         except SceneError as err:
             print(f"stzfield: error: {err}", file=sys.stderr)
             return 2
+        return 0
+    if args.cmd == "bench":
+        from .bench import METHODS, RTOLS, run_bench
+
+        methods = tuple(args.methods.split(",")) if args.methods else METHODS
+        rtols = (1e-4, 1e-6, 1e-8) if args.quick else RTOLS
+        ns = None if args.no_space else ((32, 64, 128, 256) if args.quick
+                                         else (32, 64, 128, 256, 512, 1024, 2048))
+        print(run_bench(args.out, methods, rtols, space_ns=ns, budget=args.budget,
+                        argv=["stzfield", *sys.argv[1:]] if argv is None else ["stzfield", *argv]))
         return 0
     if args.cmd == "paper":
         from .paper import reproduce

@@ -33,6 +33,11 @@ class Key:
     allowed: str = "any finite number"
 
 
+PRESETS = {  # chosen from `stzfield bench` (README, "What accuracy costs")
+    "draft": {"solver.rtol": 1e-4, "solver.atol": 1e-7, "grid.n": 64},
+    "standard": {"solver.rtol": 1e-6, "solver.atol": 1e-9, "grid.n": 256},
+    "reference": {"solver.rtol": 1e-9, "solver.atol": 1e-12, "grid.n": 1024},
+}
 METHODS = ("rodas4", "bdf", "radau", "cvode", "cvode-sparse", "cvode-dense")
 PROFILES = ("uniform", "gaussian", "noise", "step", "table")
 VIB_PROFILES = ("uniform", "bottom", "top", "both", "table")
@@ -160,6 +165,10 @@ KEYS: tuple[Key, ...] = (
     Key("solver.method", "rodas4", "-", "time integrator (cvode = CVODE with GMRES and the "
         "structured preconditioner; cvode-sparse, cvode-dense: analytic Jacobian)", str,
         lambda x: x in METHODS, "one of " + ", ".join(repr(m) for m in METHODS)),
+    Key("solver.preset", "", "-",
+        "accuracy preset: draft, standard or reference; sets solver.rtol and solver.atol "
+        "(and grid.n in scenes with diffusion) unless the scene sets them", str,
+        lambda x: x in ("", *PRESETS), "one of '', " + ", ".join(repr(p) for p in PRESETS)),
     _f("solver.rtol", 1e-6, "-", "relative tolerance", lambda x: 1e-13 <= x <= 0.1,
        "a number from 1e-13 to 0.1"),
     _f("solver.atol", 1e-9, "-", "absolute tolerance on χ and μ (slip: atol·h [m])"),
@@ -266,6 +275,11 @@ def make_scene(data: dict | None = None, overrides=(), name="scene") -> Scene:
             f"scene key 'material.chi_hatA' = {values['material.chi_hatA']!r}: must be greater "
             f"than material.chi_hat0 = {values['material.chi_hat0']!r}"
         )
+    preset = PRESETS.get(values["solver.preset"], {})
+    explicit = {k for k, _ in given}
+    for key, value in preset.items():
+        if key not in explicit and (key != "grid.n" or values["effects.diffusion.enabled"]):
+            values[key] = value
     sched = values["effects.vibration.schedule"]
     need = {"windows": "effects.vibration.windows", "ramp": "effects.vibration.points",
             "steps": "effects.vibration.points"}.get(sched)

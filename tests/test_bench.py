@@ -1,0 +1,69 @@
+"""The benchmark compares right answers: every method reaches the reference on a short
+window within its tolerance's expected error; presets map to the documented settings."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import stzfield
+from stzfield.bench import METHODS, _integrate, event_metrics, kernel_costs, cost_floor
+from stzfield.scene import PRESETS
+
+WINDOW = ["loading.duration=0.005", "effects.vibration.rho=5e-4"]  # first event at 3.2 ms
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return stzfield.load_scene(Path(__file__).resolve().parents[1] / "scenarios" / "paper_fig4_vibrated.toml", WINDOW + ["grid.n=4"])
+
+
+@pytest.fixture(scope="module")
+def reference(scene):
+    return _integrate(scene, "rodas4", 1e-11)[2]
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_every_method_reaches_the_reference(scene, reference, method):
+    rtol = 1e-7
+    wall, stats, y, _ = _integrate(scene, method, rtol, budget=120)
+    n = scene["grid.n"]
+    assert stats["nfev"] > 0 and wall > 0
+    # global error after a slip event: within a few hundred times the local tolerance
+    assert np.max(np.abs(y[:n] / reference[:n] - 1)) < 300 * rtol
+    assert abs(y[n] - reference[n]) < 300 * rtol
+
+
+def test_event_metrics_of_a_sampled_parabola():
+    """The peak is a parabola between samples: the refined time and height are exact."""
+    t = np.linspace(0, 1, 1001)
+    par = 1 - 50 * (t - 0.4003) ** 2
+    drop_end = 0.46
+    mu = np.where(t <= 0.45, par, np.interp(t, [0.45, drop_end, 1.0],
+                                            [1 - 50 * 0.0497**2, 0.5, 0.8]))
+    m = event_metrics(t, mu)
+    assert m["t_event"] == pytest.approx(0.4003, abs=1e-12)
+    assert m["mu_peak"] == pytest.approx(1.0, abs=1e-12)
+    assert m["stress_drop"] == pytest.approx(par[400] - 0.5, abs=1e-12)
+
+
+def test_cost_floor_counts(scene):
+    from stzfield.run import initial_vector
+
+    y0 = initial_vector(scene, stzfield.build_model(scene))
+    model_costs = kernel_costs(scene, [y0], repeat=10)
+    stats = {"nfev": 12, "njev": 2, "nlu": 2, "nsolve": 12}
+    expect = 10 * model_costs["rhs"] + 2 * model_costs["jac"] + 2 * model_costs["factor"] \
+        + 12 * model_costs["solve"]
+    assert cost_floor(stats, model_costs) == pytest.approx(expect)
+
+
+def test_presets_set_tolerances_unless_given():
+    s = stzfield.make_scene({"solver": {"preset": "draft"}})
+    assert s["solver.rtol"] == PRESETS["draft"]["solver.rtol"] and s["grid.n"] == 1
+    s = stzfield.make_scene({"solver": {"preset": "reference", "rtol": 1e-7},
+                             "effects": {"diffusion": {"enabled": True}}})
+    assert s["solver.rtol"] == 1e-7 and s["solver.atol"] == PRESETS["reference"]["solver.atol"]
+    assert s["grid.n"] == PRESETS["reference"]["grid.n"]
+    with pytest.raises(stzfield.SceneError, match="solver.preset"):
+        stzfield.make_scene({"solver": {"preset": "fast"}})

@@ -334,10 +334,45 @@ def _machine():
            f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}"
 
 
+def equal_error_walls(rows, key, target):
+    """Per method, the least wall time among its runs with error <= target (or None)."""
+    best = {}
+    for r in rows:
+        if r["status"] == "ok" and r[key] <= target:
+            m = r["method"]
+            best[m] = min(best.get(m, math.inf), r["wall"])
+    return best
+
+
+def speedup_lines(res, keys=("series_mu", "final_mu", "t_event"), targets=(1e-3, 1e-5, 1e-7)):
+    """Markdown rows: wall time of each method at equal error, relative to rodas4."""
+    methods = list(dict.fromkeys(r["method"] for r in res["rows"]))
+    lines = ["| error measure ≤ target | " + " | ".join(methods) + " |",
+             "|---|" + "---|" * len(methods)]
+    for key in keys:
+        for target in targets:
+            best = equal_error_walls(res["rows"], key, target)
+            ref = best.get("rodas4")
+            cells = []
+            for m in methods:
+                if m not in best:
+                    cells.append("—")
+                elif ref:
+                    cells.append(f"{best[m]:.3g} s (×{best[m] / ref:.1f})")
+                else:
+                    cells.append(f"{best[m]:.3g} s")
+            lines.append(f"| {key} ≤ {target:.0e} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def write_report(out, ti, space, startup, argv):
     out = Path(out)
     lines = ["# stzfield bench", "", f"Machine: {_machine()}.", "",
-             f"Regenerate: `{' '.join(argv)}`", ""]
+             f"Regenerate: `{' '.join(argv)}`", "",
+             "Wall times are integration only (after compilation, no output). `pde-rk` is "
+             "py-pde's explicit adaptive Runge–Kutta. Its accuracy pass stops at every "
+             "output time, because py-pde's trackers truncate its steps there, so its errors "
+             "reflect the output grid more than its tolerance.", ""]
     for name, res in ti.items():
         c = res["costs"]
         lines += [f"## {name} (N = {c['n']})", "",
@@ -348,6 +383,9 @@ def write_report(out, ti, space, startup, argv):
                       *(1e6 * c[k] / (c["n"] + 2) for k in ("rhs", "jac", "factor", "solve"))),
                   "", "Reference disagreement (radau vs rodas4 at rtol 1e-11, the floor): "
                   + ", ".join(f"{k} {res['floor'][k]:.1e}" for k in ERR_KEYS), "",
+                  "Least wall time at equal error (a method's fastest run whose error is at or "
+                  "below the target; ×: relative to rodas4; —: no run reached it):", "",
+                  *speedup_lines(res), "",
                   "| method | rtol | wall [s] | steps | nfev | njev | " + " | ".join(ERR_KEYS)
                   + " | wall / cost floor |", "|" + "---|" * (7 + len(ERR_KEYS))]
         for r in res["rows"]:
@@ -429,6 +467,14 @@ def plot_report(out, ti, space):
         fig.tight_layout()
         fig.savefig(out / "space.png", dpi=100)
         plt.close(fig)
+
+
+def rewrite_report(out="output/bench", argv=("stzfield", "bench")):
+    """Rewrite README.md and the plots from an earlier run's results.json."""
+    res = json.load(open(Path(out) / "results.json"))
+    write_report(out, res["time_integration"], res["space"], res["startup"], argv)
+    plot_report(out, res["time_integration"], res["space"])
+    return Path(out) / "README.md"
 
 
 def run_bench(out="output/bench", methods=METHODS, rtols=RTOLS, scenes=None, space_ns=None,

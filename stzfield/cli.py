@@ -51,6 +51,8 @@ def main(argv=None) -> int:
         ("rodas4", "bdf", "radau", "lsoda", "cvode", "cvode-sparse", "pde-rk")))
     bn.add_argument("--budget", type=float, default=60.0, help="wall-time budget per run [s]")
     bn.add_argument("--no-space", action="store_true", help="skip the grid convergence study")
+    bn.add_argument("--report-only", action="store_true",
+                    help="rewrite the report and plots from OUT/results.json")
     sub.add_parser("keys", help="print every scene key with default, unit and meaning")
     args = ap.parse_args(argv)
 
@@ -71,8 +73,11 @@ def main(argv=None) -> int:
             return 2
         return 0
     if args.cmd == "bench":
-        from .bench import METHODS, RTOLS, run_bench
+        from .bench import METHODS, RTOLS, rewrite_report, run_bench
 
+        if args.report_only:
+            print(rewrite_report(args.out, ["stzfield", "bench"]))
+            return 0
         methods = tuple(args.methods.split(",")) if args.methods else METHODS
         rtols = (1e-4, 1e-6, 1e-8) if args.quick else RTOLS
         ns = None if args.no_space else ((32, 64, 128, 256) if args.quick

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .laws import chi_rate
+from .laws import chi_rate, plastic_rate_array
 
 
 @nb.njit(cache=True)
@@ -170,6 +170,4 @@ class LayerModel:
 
     def plastic_rate(self, y):
         """γ̇pl(z) [1/s] of state y (a new array)."""
-        from .laws import plastic_rate_array
-
         return plastic_rate_array(y[self.n], y[: self.n], self.rho, self.P, np.empty(self.n))

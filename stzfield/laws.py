@@ -41,10 +41,12 @@ def inertial_time(a: float, rho_g: float, p: float) -> float:
 
 
 def pack_params(material: dict, p: float) -> np.ndarray:
-    """Material parameters (Table 1, Appendix C) and τ(p) as one float64 array."""
+    """Material parameters (Table 1, Appendix C), τ(p) and the χ̂ first-guess table as one
+    float64 array (indices ``I_*``; the table from ``I_TAB`` on)."""
     values = dict(material)
     values["tau"] = inertial_time(material["a"], material["rho_g"], p)
-    return np.array([float(values[k]) for k in PARAM_NAMES], dtype=np.float64)
+    P = np.array([float(values[k]) for k in PARAM_NAMES], dtype=np.float64)
+    return np.concatenate([P, build_table(P)])
 
 
 # ---------------------------------------------------------------------------------
@@ -65,29 +67,20 @@ def _log_q_ratio(u, P):
     return f, df
 
 
+TAB_N = 1024  # nodes of the first-guess table of w = ln(χ̂ - χ̂0) over s = ln ln(q0/q)
+TAB_S0, TAB_S1 = -18.0, 6.6  # q from q0(1 - 1.5e-8) down to ~1e-320
+I_TAB = len(PARAM_NAMES)  # P[I_TAB:] holds the table: w_k, then dw/ds_k
+
+
 @nb.njit(cache=True)
-def inv_chi_hat(q, P):
-    """1/χ̂(q) and d(1/χ̂)/d(ln q) for q = τ|γ̇pl| ≥ 0 (C1, C2).
+def _solve_w(target, w, P):
+    """w = ln(χ̂ - χ̂0) with ln(q0/q)(χ̂) = target: bracketed Newton from the guess w.
 
-    The derivative is taken with respect to ln q because d(1/χ̂)/dq diverges like
-    1/(q ln² q) as q → 0 while the products the Jacobian needs stay finite.
-
-    ln(q0/q) = A/χ̂ + α_eff(χ̂) is decreasing in u = χ̂ - χ̂0 > 0; it is solved by a
-    bracketed Newton iteration in ln u. For q ≥ q0 χ̂ is infinite: 1/χ̂ = 0.
+    g(w) = ln(q0/q)(χ̂0 + e^w) - target decreases in w; a Newton step that leaves the
+    bracket is replaced by bisection. Newton converges quadratically, so once a Newton
+    step is below 1e-8 the next error is at round-off and the iteration stops.
     """
-    q0 = P[I_Q0]
-    if q <= 0.0:
-        return 1.0 / P[I_CH0], 0.0
-    if q >= q0:
-        return 0.0, 0.0
-    target = math.log(q0) - math.log(q)  # finite also for subnormal q
-    # bracket in w = ln u: g(w) = ln(q0/q)(u) - target is decreasing in w
     w_lo, w_hi = -745.0, 745.0
-    # starting guess from the two asymptotes: α_eff ≈ χ̂1/u (small u), A/χ̂ (large u)
-    u_small = P[I_CH1] / target
-    u_large = P[I_A] / target - P[I_CH0]
-    u = u_large if u_large > u_small else u_small
-    w = math.log(u)
     for _ in range(100):
         u = math.exp(w)
         f, df = _log_q_ratio(u, P)
@@ -99,12 +92,73 @@ def inv_chi_hat(q, P):
         else:
             w_hi = w
         w_new = w - g / (df * u)
-        if not (w_lo <= w_new <= w_hi):  # Newton left the bracket: bisect
+        newton = w_lo <= w_new <= w_hi
+        if not newton:
             w_new = 0.5 * (w_lo + w_hi)
         step = w_new - w
         w = w_new
-        if abs(step) <= 1e-14 * max(1.0, abs(w)):
+        if abs(step) <= (1e-8 if newton else 1e-14) * max(1.0, abs(w)):
             break
+    return w
+
+
+@nb.njit(cache=True)
+def _first_guess(target, P):
+    """Cubic Hermite interpolation of the table in s = ln(target), else the asymptotes
+    α_eff ≈ χ̂1/u (small u) and A/χ̂ (large u)."""
+    if P.size >= I_TAB + 2 * TAB_N and target > 0.0:
+        sv = math.log(target)
+        if TAB_S0 <= sv < TAB_S1:
+            ds = (TAB_S1 - TAB_S0) / (TAB_N - 1)
+            x = (sv - TAB_S0) / ds
+            k = int(x)
+            t = x - k
+            w0, w1 = P[I_TAB + k], P[I_TAB + k + 1]
+            m0, m1 = P[I_TAB + TAB_N + k] * ds, P[I_TAB + TAB_N + k + 1] * ds
+            t2, t3 = t * t, t * t * t
+            return ((2 * t3 - 3 * t2 + 1) * w0 + (t3 - 2 * t2 + t) * m0
+                    + (-2 * t3 + 3 * t2) * w1 + (t3 - t2) * m1)
+    u_small = P[I_CH1] / target
+    u_large = P[I_A] / target - P[I_CH0]
+    return math.log(u_large if u_large > u_small else u_small)
+
+
+@nb.njit(cache=True)
+def build_table(P):
+    """The first-guess table [w_k, dw/ds_k] for the parameters in P[:I_TAB]."""
+    out = np.empty(2 * TAB_N)
+    ds = (TAB_S1 - TAB_S0) / (TAB_N - 1)
+    for k in range(TAB_N):
+        target = math.exp(TAB_S0 + k * ds)
+        u_small = P[I_CH1] / target
+        u_large = P[I_A] / target - P[I_CH0]
+        w = _solve_w(target, math.log(u_large if u_large > u_small else u_small), P)
+        w = _solve_w(target, w, P)  # polish to round-off
+        u = math.exp(w)
+        f, df = _log_q_ratio(u, P)
+        out[k] = w
+        out[TAB_N + k] = target / (df * u)  # dw/ds = (d target/ds) / (dg/dw)
+    return out
+
+
+@nb.njit(cache=True)
+def inv_chi_hat(q, P):
+    """1/χ̂(q) and d(1/χ̂)/d(ln q) for q = τ|γ̇pl| ≥ 0 (C1, C2).
+
+    The derivative is taken with respect to ln q because d(1/χ̂)/dq diverges like
+    1/(q ln² q) as q → 0 while the products the Jacobian needs stay finite.
+
+    ln(q0/q) = A/χ̂ + α_eff(χ̂) is decreasing in u = χ̂ - χ̂0 > 0; it is solved for
+    w = ln u by Newton's method from a tabulated first guess (``build_table``), which
+    needs one or two iterations. For q ≥ q0 χ̂ is infinite: 1/χ̂ = 0.
+    """
+    q0 = P[I_Q0]
+    if q <= 0.0:
+        return 1.0 / P[I_CH0], 0.0
+    if q >= q0:
+        return 0.0, 0.0
+    target = math.log(q0) - math.log(q)  # finite also for subnormal q
+    w = _solve_w(target, _first_guess(target, P), P)
     u = math.exp(w)
     chi_hat = P[I_CH0] + u
     f, df = _log_q_ratio(u, P)

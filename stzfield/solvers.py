@@ -33,34 +33,6 @@ class SolverError(RuntimeError):
     """The integrator could not continue; the message says when and where."""
 
 
-# RODAS4 (Hairer & Wanner rodas.f, METH=1)
-_G = 0.25
-_A = (
-    (),
-    (1.544,),
-    (0.9466785280815826, 0.2557011698983284),
-    (3.314825187068521, 2.896124015972201, 0.9986419139977817),
-    (1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950),
-)
-_C = (
-    (),
-    (-5.6688,),
-    (-2.430093356833875, -0.2063599157091915),
-    (-0.1073529058151375, -9.594562251023355, -20.47028614809616),
-    (7.496443313967647, -10.24680431464352, -33.99990352819905, 11.70890893206160),
-    (8.083246795921522, -7.981132988064893, -31.52159432874371, 16.31930543123136,
-     -6.058818238834054),
-)
-_CT = (0.0, 0.386, 0.21, 0.63, 1.0, 1.0)  # stage times
-_D = (0.25, -0.1043, 0.1035, -0.03620000000000023, 0.0, 0.0)  # ∂f/∂t weights
-_H = (
-    (10.12623508344586, -7.487995877610167, -34.80091861555747, -7.992771707568823,
-     1.025137723295662),
-    (-0.6762803392801253, 6.087714651680015, 16.43084320892478, 24.76722511418386,
-     -6.594389125716872),
-)
-
-
 def _error_weights(model, y, y_new, rtol, atol):
     n = model.n
     sc = atol + rtol * np.maximum(np.abs(y), np.abs(y_new))
@@ -147,11 +119,11 @@ class Rodas4:
         dl, dd, du, bcol, crow, dmu = model.jacobian(y, self.f0)
         if td:
             f_t = (f_t - self.f0) / dt_fd
-            self.f0 += (h * _D[0]) * f_t
+            self.f0 += (h * rodas.D[0]) * f_t
         self.stats["njev"] += 1
         self.stats["nfev"] += 1
         self.stats["nlu"] += 1
-        if lin.factor(y, dl, dd, du, bcol, crow, dmu, _G * h, model.h / model.G_p) >= 0:
+        if lin.factor(y, dl, dd, du, bcol, crow, dmu, rodas.GAMMA * h, model.h / model.G_p) >= 0:
             return None
         lin.solve(self.f0, crow, k[0])
         u = np.empty_like(y)
@@ -159,18 +131,18 @@ class Rodas4:
             if i < 5:
                 np.copyto(u, y)
                 for j in range(i):
-                    u += _A[i][j] * k[j]
+                    u += rodas.A[i, j] * k[j]
             else:
                 u += k[4]
             if td:
-                model.set_time(self.t + _CT[i] * h)
+                model.set_time(self.t + rodas.CT[i] * h)
             model.rhs(u, self.fu)
             self.stats["nfev"] += 1
             rhs = self.fu
             for j in range(i):
-                rhs += (_C[i][j] / h) * k[j]
-            if td and _D[i] != 0.0:
-                rhs += (h * _D[i]) * f_t
+                rhs += (rodas.C[i, j] / h) * k[j]
+            if td and rodas.D[i] != 0.0:
+                rhs += (h * rodas.D[i]) * f_t
             lin.solve(rhs, crow, k[i])
         self.stats["nsolve"] += 6
         if td:
@@ -179,7 +151,7 @@ class Rodas4:
         if not np.all(np.isfinite(y_new)) or np.any(y_new[:n] <= 0.0):
             return None
         for r in range(2):
-            self.kd[r] = sum(_H[r][j] * k[j] for j in range(5))
+            self.kd[r] = rodas.H[r] @ k[:5]
         sc = _error_weights(model, y, y_new, self.rtol, self.atol)
         return y_new, error_norm(model, k[5], sc)
 

@@ -13,7 +13,8 @@ Layout (SI units; each dataset carries a ``units`` attribute):
                                      ρ(z, t) = rho_profile · rho_factor
     band_center [m], band_width [m], localization_index [-], peak_to_mean [-]   (nt,)
                                      localization diagnostics of γ̇pl(z) (``diagnostics``)
-    attrs: scene (full scene as TOML, defaults filled in), version, status
+    attrs: scene (full scene as TOML, defaults filled in), version, dependencies (JSON of
+           the library versions), status
            ('running', 'complete' or 'failed'), error, solver_* statistics
            (steps, rejected, nfev, njev, nlu, nsolve, wall_time).
 
@@ -38,6 +39,21 @@ from .laws import plastic_rate_array
 UNITS = {"t": "s", "mu": "1", "slip_rate": "m/s", "slip": "m", "z": "m", "chi": "1",
          "gamma_pl": "1/s", "rho_profile": "1", "rho_factor": "1", **diagnostics.UNITS}
 SERIES = ("t", "mu", "slip_rate", "slip", "rho_factor", *diagnostics.NAMES)
+
+
+def _dependency_versions() -> str:
+    """Versions of the libraries that shape the numbers (JSON), for reproducing a run."""
+    import json
+    import platform
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for name in ("numpy", "scipy", "numba", "py-pde", "h5py", "scikit-sundae"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = None
+    return json.dumps(out)
 
 
 class OutputWriter:
@@ -84,6 +100,7 @@ class OutputWriter:
         f.attrs["scene"] = scene.to_toml()
         f.attrs["scene_name"] = scene.name
         f.attrs["version"] = __version__
+        f.attrs["dependencies"] = _dependency_versions()
         f.attrs["status"] = "running"
         f.attrs["error"] = ""
         self.count = f["t"].shape[0]

@@ -32,6 +32,7 @@ def test_output_layout_and_metadata(tmp_path):
     assert np.all(np.diff(d["t"]) > 0) and d["t"][0] == 0 and d["t"][-1] == pytest.approx(0.006)
     a = d["attrs"]
     assert a["status"] == "complete" and a["version"] == stzfield.__version__
+    assert __import__("json").loads(a["dependencies"])["numba"]
     assert stzfield.make_scene(__import__("tomllib").loads(a["scene"])) == scene
     for k in ("steps", "rejected", "nfev", "njev", "nlu", "wall_time"):
         assert a[f"solver_{k}"] > 0 or k == "rejected"

@@ -16,7 +16,6 @@ from pathlib import Path
 
 import numpy as np
 
-from .output import read_output
 from .plots import plot_compare, plt
 from .scene import load_scene
 from .sweep import read_summary, sweep

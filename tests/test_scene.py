@@ -6,7 +6,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import stzfield
 from stzfield.cli import main
 from stzfield.scene import KEYS, SCHEMA, SceneError, load_scene, make_scene, parse_set
 

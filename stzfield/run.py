@@ -113,17 +113,19 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
     tracker = list(trackers) + (["progress"] if progress else [])
     controller = pde.Controller(solver, t_range=(t0, duration), tracker=tracker or None)
     wall0 = time.perf_counter()
-    status, error = "complete", ""
+    status, error = "failed", ""
     try:
         controller.run(eq.make_state(y0[: model.n], y0[model.n]))
-    except (SolverError, KeyboardInterrupt) as err:
+        status = "complete"
+    except BaseException as err:  # whatever stops the run, the file says so
         if integ.t > t0:
             writer.append(integ.t, integ.y)  # the last good state, for --resume
-        status = "failed"
         error = (f"{type(err).__name__}: {err}. Every sample up to t = {integ.t:.9g} s is "
                  f"stored; continue with: stzfield run --resume {path} "
                  "[--set solver.rtol=... --set solver.method=radau]")
-        raise type(err)(error) from err
+        if isinstance(err, (SolverError, KeyboardInterrupt)):
+            raise type(err)(error) from err
+        raise
     finally:
         stats = dict(integ.stats, wall_time=time.perf_counter() - wall0)
         for key, value in prev_stats.items():

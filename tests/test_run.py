@@ -148,3 +148,23 @@ def test_tracker_interrupts_do_not_change_results(tmp_path):
     # the tracker saw the continuous extension: close to the stored μ at its times
     t_seen = np.arange(len(seen)) * 1e-4
     np.testing.assert_allclose(seen, np.interp(t_seen, a["t"], a["mu"]), atol=5e-3)
+
+
+def test_any_exception_marks_the_file_failed(tmp_path, monkeypatch):
+    """Not only solver errors: whatever stops a run, the file is not marked complete."""
+    from stzfield import output
+
+    calls = {"n": 0}
+    orig = output.Sampler.__call__
+
+    def boom(self, integ):
+        calls["n"] += 1
+        if calls["n"] > 20:
+            raise MemoryError("simulated")
+        orig(self, integ)
+
+    monkeypatch.setattr(output.Sampler, "__call__", boom)
+    with pytest.raises(MemoryError):
+        stzfield.run(stzfield.make_scene(), tmp_path / "m.h5", progress=False)
+    d = read_output(tmp_path / "m.h5")
+    assert d["attrs"]["status"] == "failed" and "MemoryError" in d["attrs"]["error"]

@@ -70,8 +70,7 @@ def _integrate(scene, method, rtol, grid=None, budget=60.0, snapshots=None):
     if method == "lsoda":
         from scipy.integrate import solve_ivp
 
-        atol_vec = np.full(n + 2, atol)
-        atol_vec[n + 1] = atol * model.h
+        atol_vec = model.atol_vector(atol)
         t0 = time.perf_counter()
         sol = solve_ivp(lambda t, y: model.rhs(y).copy(), (0, T), y0, method="LSODA",
                         rtol=rtol, atol=atol_vec, t_eval=grid)

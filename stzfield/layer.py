@@ -103,23 +103,31 @@ def layer_jacobian(y, rho, ichit, P, friction, vibration, D0, ell2, G_p, v, h,
     return -G_p * dmu_sum / n
 
 
+def jacobian_pattern(n):
+    """(rows, cols) of the Jacobian's nonzeros, in the order of ``jacobian_values``."""
+    rows = np.r_[np.arange(n), np.arange(n - 1), np.arange(1, n), np.arange(n),
+                 np.full(n + 1, n), np.full(n + 1, n + 1)]
+    cols = np.r_[np.arange(n), np.arange(1, n), np.arange(n - 1), np.full(n, n),
+                 np.arange(n + 1), np.arange(n + 1)]
+    return rows, cols
+
+
+def jacobian_values(dl, dd, du, bcol, crow, dmu, h_over_Gp):
+    """Nonzeros of the Jacobian from the pieces of ``layer_jacobian`` (slip row = -(h p/G)
+    times the μ row)."""
+    return np.r_[dd, du[:-1], dl[:-1], bcol, crow, dmu, -h_over_Gp * crow, -h_over_Gp * dmu]
+
+
 def layer_jacobian_dense(y, *args):
-    """Dense (N+2)×(N+2) Jacobian assembled from ``layer_jacobian`` (tests, scipy)."""
+    """Dense (N+2)×(N+2) Jacobian assembled from ``layer_jacobian`` (tests)."""
     n = y.size - 2
     f = np.empty_like(y)
     gpl = np.empty(n)
     dl, dd, du, bcol, crow = (np.zeros(n) for _ in range(5))
     dmu = layer_jacobian(y, *args, f, gpl, dl, dd, du, bcol, crow)
-    J = np.zeros((n + 2, n + 2))
-    idx = np.arange(n)
-    J[idx, idx] = dd
-    J[idx[:-1], idx[:-1] + 1] = du[:-1]
-    J[idx[:-1] + 1, idx[:-1]] = dl[:-1]
-    J[:n, n] = bcol
-    J[n, :n] = crow
-    J[n, n] = dmu
     h, G_p = args[-1], args[-3]
-    J[n + 1, : n + 1] = -(h / G_p) * J[n, : n + 1]
+    J = np.zeros((n + 2, n + 2))
+    J[jacobian_pattern(n)] = jacobian_values(dl, dd, du, bcol, crow, dmu, h / G_p)
     return J
 
 
@@ -167,6 +175,16 @@ class LayerModel:
         """Fill f = dy/dt and the Jacobian pieces; returns (dl, dd, du, bcol, crow, ∂μ̇/∂μ)."""
         dmu = layer_jacobian(y, *self.args, f, self.gpl, *self.jac_pieces)
         return (*self.jac_pieces, dmu)
+
+    def jacobian_values(self, y, f):
+        """Nonzeros of the Jacobian at y (order of ``jacobian_pattern``); fills f = dy/dt."""
+        return jacobian_values(*self.jacobian(y, f), self.h / self.G_p)
+
+    def atol_vector(self, atol):
+        """Absolute tolerance per component: atol on χ and μ, atol·h [m] on the slip."""
+        vec = np.full(self.n + 2, float(atol))
+        vec[self.n + 1] = atol * self.h
+        return vec
 
     def plastic_rate(self, y):
         """γ̇pl(z) [1/s] of state y (a new array)."""

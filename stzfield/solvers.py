@@ -26,6 +26,7 @@ import time
 import numpy as np
 
 from . import rodas
+from .layer import jacobian_pattern
 from .linalg import BorderedSystem
 
 
@@ -105,21 +106,18 @@ class Rodas4:
         return None if e < 0 else (y_new, e)
 
     def _attempt(self, h):
-        """One RODAS4 step of size h from (t, y) in Python with ∂f/∂t terms (ramps):
-        (y_new, error norm) or None."""
+        """One RODAS4 step of size h from (t, y) for time-dependent forcing (ramps), in
+        Python, with stage times and ∂f/∂t terms: (y_new, error norm) or None."""
         model, y, k, lin = self.model, self.y, self.k, self.lin
         n = model.n
-        td = self.time_dependent
-        if td:  # ∂f/∂t by a forward difference in t (ramped forcing only)
-            dt_fd = 1e-7 * max(h, 1e-12)
-            model.set_time(self.t + dt_fd)
-            f_t = model.rhs(y).copy()
-            model.set_time(self.t)
-            self.stats["nfev"] += 1
+        dt_fd = 1e-7 * max(h, 1e-12)  # ∂f/∂t by a forward difference in t
+        model.set_time(self.t + dt_fd)
+        f_t = model.rhs(y).copy()
+        model.set_time(self.t)
+        self.stats["nfev"] += 1
         dl, dd, du, bcol, crow, dmu = model.jacobian(y, self.f0)
-        if td:
-            f_t = (f_t - self.f0) / dt_fd
-            self.f0 += (h * rodas.D[0]) * f_t
+        f_t = (f_t - self.f0) / dt_fd
+        self.f0 += (h * rodas.D[0]) * f_t
         self.stats["njev"] += 1
         self.stats["nfev"] += 1
         self.stats["nlu"] += 1
@@ -134,19 +132,17 @@ class Rodas4:
                     u += rodas.A[i, j] * k[j]
             else:
                 u += k[4]
-            if td:
-                model.set_time(self.t + rodas.CT[i] * h)
+            model.set_time(self.t + rodas.CT[i] * h)
             model.rhs(u, self.fu)
             self.stats["nfev"] += 1
             rhs = self.fu
             for j in range(i):
                 rhs += (rodas.C[i, j] / h) * k[j]
-            if td and rodas.D[i] != 0.0:
+            if rodas.D[i] != 0.0:
                 rhs += (h * rodas.D[i]) * f_t
             lin.solve(rhs, crow, k[i])
         self.stats["nsolve"] += 6
-        if td:
-            model.set_time(self.t)
+        model.set_time(self.t)
         y_new = u + k[5]
         if not np.all(np.isfinite(y_new)) or np.any(y_new[:n] <= 0.0):
             return None
@@ -216,11 +212,9 @@ class ScipyIntegrator:
         self.name = method.lower()
         n = model.n
         # pattern of the Jacobian: tridiagonal block, μ column, μ and slip rows
-        self._rc = _pattern(n)
+        self._rc = jacobian_pattern(n)
         self._f = np.empty(n + 2)
-        self._sp = sp
-        atol_vec = np.full(n + 2, atol)
-        atol_vec[n + 1] = atol * model.h
+        atol_vec = model.atol_vector(atol)
 
         def fun(t, y):
             if time_dependent:
@@ -230,7 +224,8 @@ class ScipyIntegrator:
         def jac(t, y):
             if time_dependent:
                 model.set_time(t)
-            return sp.csc_matrix((_jac_values(model, y, self._f), self._rc), shape=(n + 2, n + 2))
+            return sp.csc_matrix((model.jacobian_values(y, self._f), self._rc),
+                                 shape=(n + 2, n + 2))
 
         cls = {"bdf": si.BDF, "radau": si.Radau}[self.name]
         self._s = cls(fun, t0, np.array(y0, dtype=float), t_bound, rtol=rtol, atol=atol_vec,
@@ -286,8 +281,7 @@ class CvodeIntegrator:
         n = model.n
         m = n + 2
         self.t_bound = float(t_bound)
-        atol_vec = np.full(m, atol)
-        atol_vec[n + 1] = atol * model.h
+        atol_vec = model.atol_vector(atol)
         f_buf = np.empty(m)
         lin = BorderedSystem(n)
         self.stats = {"steps": 0, "rejected": 0, "nfev": 0, "njev": 0, "nlu": 0, "nsolve": 0}
@@ -321,13 +315,13 @@ class CvodeIntegrator:
             opts.update(linsolver="gmres", krylov_dim=5,
                         precond=sun.cvode.CVODEPrecond(setup, solve, side="left"))
         else:
-            rows, cols = _pattern(n)
+            rows, cols = jacobian_pattern(n)
             order = np.lexsort((rows, cols))  # CSC: by column, then row
             sparsity = np.zeros((m, m))
             sparsity[rows, cols] = 1
 
             def jacfn(t, y, yp, JJ):
-                vals = _jac_values(model, np.asarray(y).copy(), f_buf)
+                vals = model.jacobian_values(np.asarray(y).copy(), f_buf)
                 stats["njev"] += 1
                 if linsolver == "sparse":
                     JJ[:] = vals[order]
@@ -365,25 +359,6 @@ class CvodeIntegrator:
     def interpolate_mu_coefficients(self):
         n = self.model.n
         return self.y_old[n], self.y[n] - self.y_old[n], 0.0, 0.0
-
-
-def _pattern(n):
-    """(rows, cols) of the Jacobian's nonzeros in the order of ``_jac_values``."""
-    rows = np.r_[np.arange(n), np.arange(n - 1), np.arange(1, n), np.arange(n),
-                 np.full(n + 1, n), np.full(n + 1, n + 1)]
-    cols = np.r_[np.arange(n), np.arange(1, n), np.arange(n - 1), np.full(n, n),
-                 np.arange(n + 1), np.arange(n + 1)]
-    return rows, cols
-
-
-def _jac_values(model, y, f):
-    dl, dd, du, bcol, crow, dmu = model.jacobian(y, f)
-    srow = -(model.h / model.G_p)
-    return np.r_[dd, du[:-1], dl[:-1], bcol, crow, dmu, srow * crow, srow * dmu]
-
-
-METHODS = {"rodas4": Rodas4, "bdf": ScipyIntegrator, "radau": ScipyIntegrator,
-           "cvode": CvodeIntegrator}
 
 
 def make_integrator(method, model, t0, y0, t_bound, rtol, atol, max_step=np.inf,

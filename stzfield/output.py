@@ -110,13 +110,15 @@ class OutputWriter:
         self.f.swmr_mode = True
 
     def append(self, t, y):
-        """Buffer the sample (t, y), with γ̇pl evaluated at ρ(z, t) of that time."""
+        """Buffer the sample (t, y), with γ̇pl evaluated at ρ(z, t) of that time; returns
+        its slip rate h⟨γ̇pl⟩ [m/s]."""
         n = self.model.n
         rho = self.vib.rho(t)
         gpl = plastic_rate_array(y[n], y[:n], rho, self.model.P, np.empty(n))
         self.buf.append((t, y.copy(), gpl, self.vib.g(t)))
         if len(self.buf) >= self.batch or time.monotonic() - self.last_flush > self.flush_seconds:
             self.flush()
+        return self.model.h * gpl.mean()
 
     def flush(self):
         self.last_flush = time.monotonic()
@@ -177,8 +179,7 @@ class Sampler:
         self.last_lr = None
 
     def _log_rate(self, y):
-        g = self.w.model.plastic_rate(y).mean() * self.w.model.h
-        return math.log10(max(abs(g), 1e-300))
+        return _log10_rate(self.w.model.plastic_rate(y).mean() * self.w.model.h)
 
     def start_after(self, t):
         """Continue the regular grid after time t (for resumed runs)."""
@@ -189,9 +190,8 @@ class Sampler:
         if t <= self.last_t:
             return
         self.last_t = t
-        self.w.append(t, y)
+        self.last_lr = _log10_rate(self.w.append(t, y))
         self.last_mu = y[self.w.model.n]
-        self.last_lr = self._log_rate(y)
 
     def __call__(self, integ):
         n = self.w.model.n
@@ -215,6 +215,10 @@ class Sampler:
             return
         if abs(y[n] - self.last_mu) >= self.dmu or abs(self._log_rate(y) - self.last_lr) >= self.dlog:
             self.store(t1, y)
+
+
+def _log10_rate(rate):
+    return math.log10(max(abs(rate), 1e-300))
 
 
 def _critical_points(a, b, c):

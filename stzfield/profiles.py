@@ -30,20 +30,22 @@ def _noise(z, h, amplitude, corr, seed):
     return amplitude * field / np.sqrt(0.5 * np.sum(a**2))
 
 
-def _table(path, z):
+def interpolate_table(path, key, z, quantity, nonneg=False):
+    """Linear interpolation at z of a two-column text table (z [m], quantity) named by the
+    scene key ``key``; SceneError if it is unreadable, too short, not finite, z not
+    strictly increasing, or (``nonneg``) a negative value."""
+    path = Path(path)
     try:
         data = np.loadtxt(path, ndmin=2)
     except (OSError, ValueError) as err:
-        raise SceneError(f"scene key 'initial.table' = {str(path)!r}: cannot read a two-column "
-                         f"table of z [m], χ ({err})") from None
-    if data.shape[1] != 2 or data.shape[0] < 2:
-        raise SceneError(f"scene key 'initial.table' = {str(path)!r}: needs >= 2 rows of "
-                         "two columns z [m], χ")
-    zt, chi = data[:, 0], data[:, 1]
-    if not np.all(np.isfinite(data)) or np.any(np.diff(zt) <= 0):
-        raise SceneError(f"scene key 'initial.table' = {str(path)!r}: z must be finite and "
-                         "strictly increasing")
-    return np.interp(z, zt, chi)
+        raise SceneError(f"scene key '{key}' = {str(path)!r}: cannot read a two-column table "
+                         f"of z [m], {quantity} ({err})") from None
+    if data.shape[1] != 2 or data.shape[0] < 2 or not np.all(np.isfinite(data)) \
+            or np.any(np.diff(data[:, 0]) <= 0) or (nonneg and np.any(data[:, 1] < 0)):
+        raise SceneError(f"scene key '{key}' = {str(path)!r}: needs >= 2 rows of two finite "
+                         f"columns z [m], {quantity}, with z strictly increasing"
+                         + (f" and {quantity} >= 0" if nonneg else ""))
+    return np.interp(z, data[:, 0], data[:, 1])
 
 
 def initial_chi(scene: Scene) -> np.ndarray:
@@ -61,7 +63,7 @@ def initial_chi(scene: Scene) -> np.ndarray:
     elif kind == "noise":
         chi = chi0 + _noise(z, h, A, scene["initial.correlation_length"], scene["initial.seed"])
     else:
-        chi = _table(Path(scene["initial.table"]), z)
+        chi = interpolate_table(scene["initial.table"], "initial.table", z, "χ")
     if not np.all(chi > 0):
         i = int(np.argmin(chi))
         raise SceneError(f"initial profile '{kind}' gives χ = {chi[i]:.4g} <= 0 at z = {z[i]:.4g} m;"

@@ -17,11 +17,11 @@ whatever is used is an assumption of the scene.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 
-from .scene import Scene, SceneError
+from .profiles import interpolate_table
+from .scene import Scene
 
 
 class Vibration:
@@ -57,18 +57,8 @@ class Vibration:
             return np.exp(-(h - z) / L)
         if kind == "both":
             return np.exp(-z / L) + np.exp(-(h - z) / L)
-        path = Path(scene["effects.vibration.profile_table"])
-        key = "effects.vibration.profile_table"
-        try:
-            data = np.loadtxt(path, ndmin=2)
-        except (OSError, ValueError) as err:
-            raise SceneError(f"scene key '{key}' = {str(path)!r}: cannot read a two-column table "
-                             f"z [m], f ({err})") from None
-        if data.shape[1] != 2 or data.shape[0] < 2 or not np.all(np.isfinite(data)) \
-                or np.any(np.diff(data[:, 0]) <= 0) or np.any(data[:, 1] < 0):
-            raise SceneError(f"scene key '{key}' = {str(path)!r}: needs >= 2 rows z [m], f with z "
-                             "strictly increasing and f >= 0")
-        return np.interp(z, data[:, 0], data[:, 1])
+        return interpolate_table(scene["effects.vibration.profile_table"],
+                                 "effects.vibration.profile_table", z, "f", nonneg=True)
 
     def g(self, t: float) -> float:
         """Schedule value g(t) (right-continuous at switches)."""

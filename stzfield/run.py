@@ -14,7 +14,7 @@ from .layer import LayerModel
 from .output import OutputWriter, Sampler, last_state
 from .pde import GougePDE, STZSolver
 from .profiles import initial_chi
-from .scene import Scene, SceneError, load_scene, make_scene, parse_set
+from .scene import Scene, SceneError, as_pairs, load_scene, make_scene
 from .solvers import Segmented, SolverError
 from .vibration import Vibration
 
@@ -74,7 +74,7 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         toml_text, name, t0, y0, status, prev_stats = last_state(resume)
         if status == "complete":
             raise SceneError(f"{resume}: run is already complete; nothing to resume")
-        pairs = [parse_set(o) if isinstance(o, str) else o for o in overrides]
+        pairs = as_pairs(overrides)
         for key, _ in pairs:
             if not key.startswith(RESUMABLE):
                 raise SceneError(f"--set {key}: a resumed run keeps its physics; only "
@@ -85,8 +85,7 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         if not isinstance(scene, Scene):
             scene = load_scene(scene, overrides)
         elif overrides:
-            scene = make_scene(scene.to_dict(), [parse_set(o) if isinstance(o, str) else o
-                                                 for o in overrides], scene.name)
+            scene = make_scene(scene.to_dict(), overrides, scene.name)
         path = Path(out) if out else default_output_path(scene)
     vib = Vibration(scene)  # validates profile tables before any file is written
     model = build_model(scene, vib)

@@ -235,6 +235,11 @@ def parse_set(assignment: str) -> tuple[str, Any]:
     return name, value
 
 
+def as_pairs(overrides) -> list[tuple[str, Any]]:
+    """Overrides as (key, value) pairs; 'section.key=value' strings are parsed."""
+    return [parse_set(o) if isinstance(o, str) else tuple(o) for o in overrides]
+
+
 class Scene(dict):
     """Flat mapping of every dotted key to its validated value, plus the scene's name."""
 
@@ -260,9 +265,10 @@ class Scene(dict):
 
 
 def make_scene(data: dict | None = None, overrides=(), name="scene") -> Scene:
-    """Validate a nested scene dict plus (key, value) overrides; defaults fill the rest."""
+    """Validate a nested scene dict plus overrides ((key, value) pairs or 'key=value'
+    strings); defaults fill the rest."""
     values = {k.name: k.default for k in KEYS}
-    given = list(_flatten(data or {})) + list(overrides)
+    given = list(_flatten(data or {})) + as_pairs(overrides)
     for key, value in given:
         if key not in SCHEMA:
             section = key.rsplit(".", 1)[0] if "." in key else key
@@ -300,7 +306,6 @@ def load_scene(path: str | Path | None = None, overrides=()) -> Scene:
 
     ``overrides`` are 'section.key=value' strings or (key, value) pairs.
     """
-    pairs = [parse_set(o) if isinstance(o, str) else o for o in overrides]
     if path is None:
         text = (Path(__file__).parent / "default_scene.toml").read_text()
         name = "default"
@@ -315,7 +320,7 @@ def load_scene(path: str | Path | None = None, overrides=()) -> Scene:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as err:
         raise SceneError(f"scene file '{path or 'default'}' is not valid TOML: {err}") from None
-    return make_scene(data, pairs, name)
+    return make_scene(data, overrides, name)
 
 
 def schema_table() -> str:

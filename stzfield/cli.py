@@ -1,32 +1,97 @@
-"""Command line: a thin layer over ``stzfield.run``, ``stzfield.plots.plot_run``."""
+"""Command line: a thin layer over stzfield's Python calls.
+
+Every user mistake ends in one line on stderr and a non-zero exit status (see
+``stzfield.errors`` for the codes); ``--debug`` shows the traceback instead.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+import os
 import sys
 
-from .scene import SceneError, load_scene, parse_set, schema_table
-from .solvers import SolverError
+from ._version import __version__
+from .errors import RunInterrupted, SceneError, StzfieldError
+
+EPILOG = ("exit status: 0 done, 2 bad input or file, 3 solver failed, 4 sweep cases failed, "
+          "124 wall-time limit, 130 SIGINT, 143 SIGTERM, 1 internal error")
 
 
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(prog="stzfield", description=__doc__)
-    sub = ap.add_subparsers(dest="cmd", required=True)
-    r = sub.add_parser("run", help="solve a scene and write its HDF5 file")
+class UsageError(StzfieldError):
+    exit_code = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        raise UsageError(f"{message} (see {self.prog} --help)")
+
+
+def _times(text):
+    try:
+        values = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected comma-separated times in s") from None
+    if not values or not all(math.isfinite(v) and v >= 0 for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r}: times must be finite and >= 0 [s]")
+    return values
+
+
+def _seconds(text):
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected a number of seconds") from None
+    if not (0 < value < math.inf):
+        raise argparse.ArgumentTypeError(f"{text!r}: must be a number of seconds > 0")
+    return value
+
+
+def _workers(text):
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer from 1 to 256") from None
+    if not 1 <= value <= 256:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected an integer from 1 to 256")
+    return value
+
+
+def _parser() -> _Parser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", help="show tracebacks of errors")
+    ap = _Parser(prog="stzfield", parents=[common], epilog=EPILOG,
+                 description="STZ model of sheared, vibrated fault gouge resolved across the layer.")
+    ap.add_argument("--version", action="version", version=f"stzfield {__version__}")
+    sub = ap.add_subparsers(dest="cmd", required=True, parser_class=_Parser)
+    r = sub.add_parser("run", parents=[common], help="solve a scene and write its HDF5 file",
+                       epilog=EPILOG)
     r.add_argument("scene", nargs="?", help="scene TOML file (default: the embedded default scene)")
-    r.add_argument("-o", "--out", help="output HDF5 file (default: output.path or output/<scene>.h5)")
+    r.add_argument("-o", "--out", help="output HDF5 file (default: output.path, or "
+                   "output/<scene>[__<--set values>].h5)")
     r.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                    help="override a scene key (repeatable)")
     r.add_argument("--plot", action="store_true", help="also write the plots")
     r.add_argument("--resume", metavar="OUT.h5",
-                   help="continue an unfinished run from its last stored state")
+                   help="continue an interrupted, failed or killed run from its checkpoint")
+    r.add_argument("--force", action="store_true",
+                   help="replace an existing output file (only a stzfield output file)")
+    r.add_argument("--allow-large", action="store_true",
+                   help="run even if the output is estimated above 2 GB")
+    r.add_argument("--wall-limit", type=_seconds, metavar="SECONDS",
+                   help="stop (resumably) after this much wall time")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
-    pl = sub.add_parser("plot", help="write PNG plots next to each output file")
+    pl = sub.add_parser("plot", parents=[common], help="write PNG plots next to each output file")
     pl.add_argument("files", nargs="+")
     pl.add_argument("--compare", metavar="PNG", help="also overlay all files in one PNG")
     pl.add_argument("--log-time", action="store_true", help="logarithmic time axis")
-    pl.add_argument("--times", metavar="T1,T2,...", help="times [s] of the χ(z), γ̇pl(z) profiles")
-    sw = sub.add_parser("sweep", help="run a scene for every combination of varied keys")
+    pl.add_argument("--times", type=_times, metavar="T1,T2,...",
+                    help="times [s] of the χ(z), γ̇pl(z) profiles")
+    inf = sub.add_parser("info", parents=[common], help="one line per output file: status, "
+                         "progress, samples, solver statistics")
+    inf.add_argument("files", nargs="+")
+    sw = sub.add_parser("sweep", parents=[common], epilog=EPILOG,
+                        help="run a scene for every combination of varied keys")
     sw.add_argument("scene", help="base scene TOML file")
     sw.add_argument("--vary", action="append", default=[], metavar="SECTION.KEY=V1,V2,...",
                     required=True, help="a varied key and its values (repeatable)")
@@ -35,42 +100,110 @@ def main(argv=None) -> int:
     sw.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override a key of the base scene (repeatable)")
     sw.add_argument("--scheduler", help="address of an existing Dask scheduler")
-    sw.add_argument("--workers", type=int, default=2, help="local Dask workers (default 2)")
+    sw.add_argument("--workers", type=_workers, default=2, help="local Dask workers (default 2)")
     sw.add_argument("--baseline", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="the case clock advance is measured against")
+    sw.add_argument("--case-wall-time", type=_seconds, metavar="SECONDS",
+                    help="stop a case (resumably) after this much wall time")
+    sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.add_argument("-o", "--out", help="output folder (default output/sweep_<scene>)")
-    pp = sub.add_parser("paper", help="regenerate the paper's Figs. 1, 3, 4, 5 in output/paper")
+    pp = sub.add_parser("paper", parents=[common],
+                        help="regenerate the paper's Figs. 1, 3, 4, 5 in output/paper")
     pp.add_argument("-o", "--out", default="output/paper")
     pp.add_argument("--scheduler", help="address of an existing Dask scheduler")
-    pp.add_argument("--workers", type=int, default=2)
-    bn = sub.add_parser("bench", help="work-precision, space convergence and cost floor")
+    pp.add_argument("--workers", type=_workers, default=2)
+    bn = sub.add_parser("bench", parents=[common],
+                        help="work-precision, space convergence and cost floor")
     bn.add_argument("-o", "--out", default="output/bench")
     bn.add_argument("--quick", action="store_true",
                     help="rtol 1e-4, 1e-6, 1e-8 and N up to 256 only (a few minutes)")
-    bn.add_argument("--methods", help="comma-separated subset of " + ",".join(
-        ("rodas4", "bdf", "radau", "lsoda", "cvode", "cvode-sparse", "pde-rk")))
-    bn.add_argument("--budget", type=float, default=60.0, help="wall-time budget per run [s]")
+    bn.add_argument("--methods", help="comma-separated subset of the bench methods")
+    bn.add_argument("--budget", type=_seconds, default=60.0, help="wall-time budget per run [s]")
     bn.add_argument("--no-space", action="store_true", help="skip the grid convergence study")
     bn.add_argument("--report-only", action="store_true",
                     help="rewrite the report and plots from OUT/results.json")
-    sub.add_parser("keys", help="print every scene key with default, unit and meaning")
-    args = ap.parse_args(argv)
+    sub.add_parser("keys", parents=[common],
+                   help="print every scene key with default, unit and meaning")
+    return ap
 
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    debug = "--debug" in argv
+    try:
+        return _main(argv)
+    except RunInterrupted as err:
+        if debug:
+            raise
+        print(f"stzfield: {err}", file=sys.stderr)
+        return err.exit_code
+    except StzfieldError as err:
+        if debug:
+            raise
+        kind = "solver failed" if err.exit_code == 3 else "error"
+        print(f"stzfield: {kind}: {err}", file=sys.stderr)
+        return err.exit_code
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print("stzfield: interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:
+        return 0
+    except Exception as err:  # noqa: BLE001  a bug: one line, the traceback behind --debug
+        if debug:
+            raise
+        print(f"stzfield: internal error: {type(err).__name__}: {err} (run again with --debug "
+              "for the traceback, and please report it)", file=sys.stderr)
+        return 1
+
+
+def _exit_with_parent():
+    """Stop (SIGTERM, a clean interrupt) when the process that started us dies: sweeps
+    run each case as a child of a Dask worker."""
+    parent = os.environ.pop("STZFIELD_PARENT_PID", None)
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        return
+    if str(os.getppid()) != parent:
+        raise RunInterrupted("the process that started this run has already ended",
+                             signal.SIGTERM)
+
+
+def _main(argv) -> int:
+    args = _parser().parse_args(argv)
     if args.cmd == "keys":
+        from .scene import schema_table
+
         print(schema_table())
         return 0
+    if args.cmd == "info":
+        from .output import describe
+
+        for f in args.files:
+            print(describe(f))
+        return 0
     if args.cmd == "sweep":
+        from .scene import load_scene, parse_set
         from .sweep import parse_vary, sweep
 
-        try:
-            scene = load_scene(args.scene, args.set)
-            vary = dict(parse_vary(v) for v in args.vary)
-            baseline = dict(parse_set(b) for b in args.baseline) or None
-            print(sweep(scene, vary, args.out, zip_values=args.zip, scheduler=args.scheduler,
-                        n_workers=args.workers, baseline=baseline))
-        except SceneError as err:
-            print(f"stzfield: error: {err}", file=sys.stderr)
-            return 2
+        scene = load_scene(args.scene, args.set)
+        vary = {}
+        for spec in args.vary:
+            key, values = parse_vary(spec)
+            if key in vary:
+                raise SceneError(f"--vary {key}: given twice; list all its values in one --vary")
+            vary[key] = values
+        baseline = dict(parse_set(b) for b in args.baseline) or None
+        print(sweep(scene, vary, args.out, zip_values=args.zip, scheduler=args.scheduler,
+                    n_workers=args.workers, baseline=baseline, progress=not args.quiet,
+                    case_wall_time=args.case_wall_time))
         return 0
     if args.cmd == "bench":
         from .bench import METHODS, RTOLS, rewrite_report, run_bench
@@ -79,44 +212,50 @@ def main(argv=None) -> int:
             print(rewrite_report(args.out, ["stzfield", "bench"]))
             return 0
         methods = tuple(args.methods.split(",")) if args.methods else METHODS
+        unknown = [m for m in methods if m not in METHODS]
+        if unknown:
+            raise UsageError(f"--methods {args.methods!r}: unknown {', '.join(unknown)}; "
+                             f"choose from {', '.join(METHODS)}")
         rtols = (1e-4, 1e-6, 1e-8) if args.quick else RTOLS
         ns = None if args.no_space else ((32, 64, 128, 256) if args.quick
                                          else (32, 64, 128, 256, 512, 1024, 2048))
         print(run_bench(args.out, methods, rtols, space_ns=ns, budget=args.budget,
-                        argv=["stzfield", *sys.argv[1:]] if argv is None else ["stzfield", *argv]))
+                        argv=["stzfield", *argv]))
         return 0
     if args.cmd == "paper":
         from .paper import reproduce
+        from .sweep import _check_resources
 
+        _check_resources(args.workers, args.scheduler, None)
         for p in reproduce(args.out, args.scheduler, args.workers):
             print(p)
         return 0
     if args.cmd == "plot":
+        from .output import read_output
         from .plots import plot_compare, plot_run
 
-        times = [float(x) for x in args.times.split(",")] if args.times else None
+        for f in args.files:  # every file is checked before any plot is written
+            read_output(f)
+        if args.compare and not args.compare.lower().endswith(".png"):
+            raise UsageError(f"--compare {args.compare!r}: the name must end in .png")
         for f in args.files:
-            for p in plot_run(f, log_time=args.log_time, profile_times=times):
+            for p in plot_run(f, log_time=args.log_time, profile_times=args.times):
                 print(p)
         if args.compare:
             print(plot_compare(args.files, args.compare))
         return 0
     from .run import run
 
-    try:
-        if args.resume:
-            path = run(resume=args.resume, overrides=args.set, progress=not args.quiet)
-        else:
-            path = run(load_scene(args.scene, args.set), args.out, progress=not args.quiet)
-    except SceneError as err:
-        print(f"stzfield: error: {err}", file=sys.stderr)
-        return 2
-    except SolverError as err:
-        print(f"stzfield: solver failed: {err}", file=sys.stderr)
-        return 3
-    except KeyboardInterrupt as err:
-        print(f"stzfield: interrupted: {err}", file=sys.stderr)
-        return 130
+    _exit_with_parent()
+    if args.resume:
+        if args.scene or args.out or args.force:
+            raise UsageError("--resume FILE continues FILE with its stored scene: give no scene, "
+                             "-o or --force with it")
+        path = run(resume=args.resume, overrides=args.set, progress=not args.quiet,
+                   allow_large=args.allow_large, wall_limit=args.wall_limit)
+    else:
+        path = run(args.scene, args.out, progress=not args.quiet, overrides=args.set,
+                   overwrite=args.force, allow_large=args.allow_large, wall_limit=args.wall_limit)
     print(path)
     if args.plot:
         from .plots import plot_run

@@ -1,4 +1,4 @@
-"""HDF5 output: one file per run, written incrementally, marked complete at the end.
+"""HDF5 output: one file per run, written incrementally, truthful about how far it got.
 
 Layout (SI units; each dataset carries a ``units`` attribute):
 
@@ -13,37 +13,60 @@ Layout (SI units; each dataset carries a ``units`` attribute):
                                      ρ(z, t) = rho_profile · rho_factor
     band_center [m], band_width [m], localization_index [-], peak_to_mean [-]   (nt,)
                                      localization diagnostics of γ̇pl(z) (``diagnostics``)
-    attrs: scene (full scene as TOML, defaults filled in), version, dependencies (JSON of
-           the library versions), status
-           ('running', 'complete' or 'failed'), error, solver_* statistics
-           (steps, rejected, nfev, njev, nlu, nsolve, wall_time).
+    checkpoint [mixed]    (2, K + nz + 2)  the integrator's exact state, two CRC-checked
+                                     slots written alternately (``Checkpoint``)
+    attrs: stzfield_format, scene (full scene as TOML, defaults filled in), scene_name,
+           tables (JSON: path, sha256 and text of every table file the scene reads),
+           version, dependencies (JSON of library versions), status, error,
+           t_reached [s], solver_* statistics (steps, rejected, nfev, njev, nlu, nsolve,
+           wall_time [s], method).
 
-Samples are flushed in batches in HDF5 SWMR mode, so a file whose run is killed stays
-readable and holds every flushed sample; only a file with status 'complete' is a
-finished run, and ``run(..., resume=True)`` continues an unfinished one.
+Status: 'running' while a live process writes the file (it holds the writer lock,
+``lock``); 'complete' only when the integrator reached loading.duration; 'interrupted'
+(SIGINT, SIGTERM, a wall-time limit) and 'failed' (solver or write error) when the run
+stopped early and said so; 'killed' when the writer vanished without a word (SIGKILL, a
+crash): its status still reads 'running' but nobody holds the lock. Every state but
+'complete' can be resumed from the checkpoint, exactly.
+
+The file is written in HDF5 SWMR mode and flushed (samples, then the checkpoint) about
+once a second, so it stays consistent if the process is killed at any moment. A killed
+file opens only as a SWMR reader; ``read_output`` repairs it (a plain copy, status
+'killed') so that plain h5py and xarray open it afterwards.
 """
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import time
+import zlib
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from . import __version__, diagnostics
-from .laws import plastic_rate_array
+from . import diagnostics
+from ._version import __version__
+from .errors import OutputError
+from .h5safe import check_hdf5, open_read
+from .lock import WriterLock, is_locked
 
+FORMAT = 2
 UNITS = {"t": "s", "mu": "1", "slip_rate": "m/s", "slip": "m", "z": "m", "chi": "1",
          "gamma_pl": "1/s", "rho_profile": "1", "rho_factor": "1", **diagnostics.UNITS}
 SERIES = ("t", "mu", "slip_rate", "slip", "rho_factor", *diagnostics.NAMES)
+FIELDS = ("chi", "gamma_pl")
+STATS = ("steps", "rejected", "nfev", "njev", "nlu", "nsolve", "wall_time")
+SLOTS = ("seq", "crc", "n_samples", "t", "h_next", "sample_k", "sample_last_t",
+         "sample_last_mu", "sample_last_lr", "status", *STATS)
+STATUS_CODES = {"running": 0, "complete": 1, "failed": 2, "interrupted": 3}
+LARGE_BYTES = 2e9  # refuse runs whose output is estimated above this unless allowed
 
 
 def _dependency_versions() -> str:
     """Versions of the libraries that shape the numbers (JSON), for reproducing a run."""
-    import json
     import platform
     from importlib.metadata import PackageNotFoundError, version
 
@@ -56,188 +79,363 @@ def _dependency_versions() -> str:
     return json.dumps(out)
 
 
-class OutputWriter:
-    """Appends samples (t, y) to the HDF5 file of one run.
+@dataclass
+class Checkpoint:
+    """Everything a run needs to continue exactly where it stopped.
 
-    The file is written in HDF5's single-writer/multiple-reader (SWMR) mode: it stays
-    consistent and readable (also by ``read_output`` while the run goes on) if the process
-    is killed at any moment. Samples reach the file in batches (``batch`` samples or
-    ``flush_seconds`` of wall time, whichever comes first); ``status`` is set to
-    'complete' or 'failed' only by ``finish``. ``resume=True`` reopens an unfinished file
-    and appends to it.
+    t [s], y = [χ, μ, slip]; h_next [s]: the integrator's next step size (NaN: choose
+    one); sampler = (next regular index, time, μ and log10 slip rate of the last
+    sample); n_samples: samples stored up to this state; stats: solver counters.
     """
 
-    def __init__(self, path, scene, model, vibration, batch=512, flush_seconds=2.0, resume=False):
+    t: float
+    y: np.ndarray
+    h_next: float = math.nan
+    sampler: tuple = (1, 0.0, math.nan, math.nan)
+    n_samples: int = 0
+    stats: dict = field(default_factory=dict)
+    status: str = "running"
+
+    def row(self, seq: int) -> np.ndarray:
+        head = [seq, 0.0, self.n_samples, self.t, self.h_next, *self.sampler,
+                STATUS_CODES[self.status], *(float(self.stats.get(k, 0)) for k in STATS)]
+        row = np.r_[np.array(head, dtype=float), self.y]
+        row[1] = zlib.crc32(row.tobytes())
+        return row
+
+    @classmethod
+    def from_rows(cls, rows: np.ndarray) -> tuple["Checkpoint", int] | None:
+        """The valid slot with the highest sequence number, or None."""
+        best = None
+        for row in rows:
+            check = row.copy()
+            check[1] = 0.0
+            if np.isfinite(row[0]) and row[1] == zlib.crc32(check.tobytes()):
+                if best is None or row[0] > best[0]:
+                    best = row
+        if best is None:
+            return None
+        s = dict(zip(SLOTS, best[: len(SLOTS)]))
+        status = {v: k for k, v in STATUS_CODES.items()}[int(s["status"])]
+        ck = cls(t=s["t"], y=best[len(SLOTS):].copy(), h_next=s["h_next"],
+                 sampler=(int(s["sample_k"]), s["sample_last_t"], s["sample_last_mu"],
+                          s["sample_last_lr"]),
+                 n_samples=int(s["n_samples"]), status=status,
+                 stats={k: s[k] if k == "wall_time" else int(s[k]) for k in STATS})
+        return ck, int(s["seq"])
+
+
+class OutputWriter:
+    """Appends samples to the HDF5 file of one run and keeps its checkpoint current.
+
+    ``append`` buffers a sample; ``flush(checkpoint)`` writes the buffered samples, then
+    the checkpoint (call ``flush_due()`` to ask whether a second has passed); ``finish``
+    writes the final status. ``resume=OLD`` copies the first ``checkpoint.n_samples``
+    samples of the file OLD (usually the same path) and continues it.
+    """
+
+    def __init__(self, path, scene, model, z, rho_profile, attrs=None, resume=None,
+                 flush_seconds=1.0, max_buffer_bytes=32e6):
         self.path = Path(path)
-        self.model = model
-        self.vib = vibration
-        self.batch, self.flush_seconds = batch, flush_seconds
+        self.n = n = model.n
+        self.h = model.h
+        self.flush_seconds = flush_seconds
+        self.max_rows = max(1, int(max_buffer_bytes // (8 * (2 * n + 12))))
         self.buf: list = []
         self.last_flush = time.monotonic()
-        n = model.n
-        # A file killed in SWMR-write mode cannot be reopened for writing without h5clear;
-        # a resumed run therefore copies it into a new file that replaces it atomically.
-        old = read_output(self.path) if resume else None
+        self.seq = 0
+        self.t_reached = 0.0
+        # A killed SWMR file cannot be reopened for writing: a resumed run writes a new
+        # file and moves it over the old one once it holds the copied samples.
         target = self.path.with_name(self.path.name + ".resume") if resume else self.path
-        target.parent.mkdir(parents=True, exist_ok=True)
-        self.f = f = h5py.File(target, "w", libver="latest")
-        for name in SERIES:
-            f.create_dataset(name, (0,), maxshape=(None,), chunks=(1024,), dtype="f8")
-        for name in ("chi", "gamma_pl"):
-            f.create_dataset(name, (0, n), maxshape=(None, n), dtype="f8",
-                             chunks=(max(1, min(1024, 65536 // n)), n))
-        f["z"] = (np.arange(n) + 0.5) * model.h / n
-        f["rho_profile"] = vibration.rho_w * vibration.profile
-        for name, unit in UNITS.items():
-            f[name].attrs["units"] = unit
-        if old is not None:
-            for key, value in old["attrs"].items():
-                f.attrs[key] = value
-            for name in (*SERIES, "chi", "gamma_pl"):
-                if name in old:
-                    f[name].resize(old["t"].size, axis=0)
-                    f[name][:] = old[name]
-        f.attrs["scene"] = scene.to_toml()
-        f.attrs["scene_name"] = scene.name
-        f.attrs["version"] = __version__
-        f.attrs["dependencies"] = _dependency_versions()
-        f.attrs["status"] = "running"
-        f.attrs["error"] = ""
-        self.count = f["t"].shape[0]
-        f.flush()
-        if resume:
+        try:
+            self.f = f = h5py.File(target, "w", libver="latest")
+        except OSError as err:
+            raise OutputError(f"cannot create '{target}': {_reason(err)}") from None
+        try:
+            for name in SERIES:
+                f.create_dataset(name, (0,), maxshape=(None,), chunks=(1024,), dtype="f8")
+            for name in FIELDS:
+                f.create_dataset(name, (0, n), maxshape=(None, n), dtype="f8",
+                                 chunks=(max(1, min(1024, 65536 // n)), n))
+            f["z"] = z
+            f["rho_profile"] = rho_profile
+            for name, unit in UNITS.items():
+                f[name].attrs["units"] = unit
+            ck = f.create_dataset("checkpoint", data=np.full((2, len(SLOTS) + n + 2), np.nan))
+            ck.attrs["slots"] = ",".join(SLOTS)
+            ck.attrs["units"] = "see stzfield.output.Checkpoint"
+            f.attrs.update({"stzfield_format": FORMAT, "scene": scene.to_toml(),
+                            "scene_name": scene.name, "version": __version__,
+                            "dependencies": _dependency_versions(), "status": "running",
+                            "error": "", **(attrs or {})})
+            self.count = 0
+            if resume is not None:
+                self._copy(resume)
+            f.flush()
+        except OSError as err:
+            f.close()
+            raise OutputError(f"cannot write '{target}': {_reason(err)}") from None
+        if resume is not None:
             os.replace(target, self.path)
         self.f.swmr_mode = True
 
-    def append(self, t, y):
-        """Buffer the sample (t, y), with γ̇pl evaluated at ρ(z, t) of that time; returns
-        its slip rate h⟨γ̇pl⟩ [m/s]."""
-        n = self.model.n
-        rho = self.vib.rho(t)
-        gpl = plastic_rate_array(y[n], y[:n], rho, self.model.P, np.empty(n))
-        self.buf.append((t, y.copy(), gpl, self.vib.g(t)))
-        if len(self.buf) >= self.batch or time.monotonic() - self.last_flush > self.flush_seconds:
-            self.flush()
-        return self.model.h * gpl.mean()
+    def _copy(self, old: Path, block=4096):
+        src, _ = open_read(old)
+        try:
+            found = Checkpoint.from_rows(src["checkpoint"][()])
+            ck, self.seq = found
+            k = ck.n_samples
+            for name in (*SERIES, *FIELDS):
+                ds = self.f[name]
+                ds.resize(k, axis=0)
+                for a in range(0, k, block):
+                    ds[a: a + block] = src[name][a: min(k, a + block)]
+            self.count = k
+            self.f["checkpoint"][ck_slot(self.seq)] = ck.row(self.seq)
+        finally:
+            src.close()
 
-    def flush(self):
-        self.last_flush = time.monotonic()
+    @property
+    def total(self) -> int:
+        """Samples stored so far, buffered ones included."""
+        return self.count + len(self.buf)
+
+    def append(self, t, y, gpl, g):
+        """Buffer the sample (t, y) with its γ̇pl(z) [1/s] and schedule value g(t)."""
+        self.buf.append((t, y.copy(), gpl.copy(), g))
+        if len(self.buf) >= self.max_rows:
+            self._write_samples()
+
+    def flush_due(self) -> bool:
+        return time.monotonic() - self.last_flush >= self.flush_seconds
+
+    def _write_samples(self):
         if not self.buf:
             return
-        m, n = self.model, self.model.n
-        k = len(self.buf)
+        n, k = self.n, len(self.buf)
         t = np.array([b[0] for b in self.buf])
         Y = np.array([b[1] for b in self.buf])
         G = np.array([b[2] for b in self.buf])
-        cols = {"t": t, "mu": Y[:, n], "slip_rate": m.h * G.mean(axis=1), "slip": Y[:, n + 1],
-                "rho_factor": np.array([b[3] for b in self.buf]),
-                "chi": Y[:, :n], "gamma_pl": G, **diagnostics.localization_series(G, m.h)}
-        for name, data in cols.items():
-            ds = self.f[name]
-            ds.resize(self.count + k, axis=0)
-            ds[self.count:] = data
-        # "t" last: a reader that sees a sample time sees its whole sample
-        for name in (*cols.keys() - {"t"}, "t"):
-            self.f[name].flush()
+        cols = {"mu": Y[:, n], "slip_rate": self.h * G.mean(axis=1), "slip": Y[:, n + 1],
+                "rho_factor": np.array([b[3] for b in self.buf]), "chi": Y[:, :n],
+                "gamma_pl": G, **diagnostics.localization_series(G, self.h), "t": t}
+        try:
+            for name, data in cols.items():  # "t" last
+                ds = self.f[name]
+                ds.resize(self.count + k, axis=0)
+                ds[self.count:] = data
+            for name in cols:
+                self.f[name].flush()
+        except OSError as err:
+            raise OutputError(f"cannot write '{self.path}': {_reason(err)}; the file keeps "
+                              f"every sample up to t = {self.t_reached:.9g} s") from None
         self.count += k
         self.buf.clear()
 
-    def finish(self, status, stats, error=""):
-        """Flush, close, then write solver statistics and the final status."""
-        self.flush()
-        self.f.close()
+    def flush(self, checkpoint: Checkpoint | None = None):
+        """Write the buffered samples, then (if given) the checkpoint; a checkpoint covers
+        only the first ``checkpoint.n_samples`` samples (later ones are dropped)."""
+        self.last_flush = time.monotonic()
+        if checkpoint is not None:
+            del self.buf[max(0, checkpoint.n_samples - self.count):]
+        self._write_samples()
+        if checkpoint is None:
+            return
+        self.seq += 1
+        try:
+            ds = self.f["checkpoint"]
+            ds[ck_slot(self.seq)] = checkpoint.row(self.seq)
+            ds.flush()
+        except OSError as err:
+            raise OutputError(f"cannot write '{self.path}': {_reason(err)}") from None
+        self.t_reached = checkpoint.t
+
+    def finish(self, checkpoint: Checkpoint, stats: dict, error: str = ""):
+        """Final flush, close, then the status, error and solver statistics as attributes.
+        If the attributes cannot be written (a full disk), the checkpoint written first
+        still tells the status."""
+        try:
+            self.flush(checkpoint)
+        finally:
+            self.f.close()
         with h5py.File(self.path, "r+") as f:
-            for key, value in stats.items():
-                f.attrs[f"solver_{key}"] = value
+            f.attrs.update({f"solver_{k}": v for k, v in stats.items()})
+            f.attrs["t_reached"] = checkpoint.t
             f.attrs["error"] = error
-            f.attrs["status"] = status
+            f.attrs["status"] = checkpoint.status
+
+    def abandon(self):
+        """Close after a write error (whatever HDF5 can still write)."""
+        try:
+            self.f.close()
+        except Exception:  # noqa: BLE001  the file is already in trouble; its checkpoint stands
+            pass
 
 
-def last_state(path):
-    """(scene TOML, scene name, t, y, status, solver stats) of a run's last sample."""
-    with h5py.File(path, "r", libver="latest", swmr=True) as f:
-        n = f["t"].shape[0]
-        if n == 0:
-            raise ValueError(f"{path}: no samples stored, nothing to resume")
-        k = n - 1
-        y = np.r_[f["chi"][k], f["mu"][k], f["slip"][k]]
-        stats = {k[7:]: v for k, v in f.attrs.items() if k.startswith("solver_")}
-        return f.attrs["scene"], f.attrs["scene_name"], float(f["t"][k]), y, f.attrs["status"], stats
+def ck_slot(seq: int) -> int:
+    return seq % 2
 
 
-class Sampler:
-    """Decides which states to store: a regular grid in time, every step where μ or
-    log10(slip rate) moved by more than a threshold, and each extremum of μ (stress
-    peaks and minima, located on the integrator's continuous extension)."""
-
-    def __init__(self, writer, dt, dmu, dlog_rate):
-        self.w = writer
-        self.dt, self.dmu, self.dlog = dt, dmu, dlog_rate
-        self.k = 1  # next regular sample at k·dt
-        self.last_t = -math.inf
-        self.last_mu = None
-        self.last_lr = None
-
-    def _log_rate(self, y):
-        return _log10_rate(self.w.model.plastic_rate(y).mean() * self.w.model.h)
-
-    def start_after(self, t):
-        """Continue the regular grid after time t (for resumed runs)."""
-        self.k = math.floor(t / self.dt + 1e-9) + 1
-        self.last_t = t
-
-    def store(self, t, y):
-        if t <= self.last_t:
-            return
-        self.last_t = t
-        self.last_lr = _log10_rate(self.w.append(t, y))
-        self.last_mu = y[self.w.model.n]
-
-    def __call__(self, integ):
-        n = self.w.model.n
-        t0, t1 = integ.t_old, integ.t
-        times = []
-        while self.k * self.dt <= t1 * (1 + 1e-12):
-            tk = min(self.k * self.dt, t1)
-            if tk > t0:
-                times.append(tk)
-            self.k += 1
-        # extrema of the cubic μ(θ) on this step
-        c0, c1, c2, c3 = integ.interpolate_mu_coefficients()
-        for th in _critical_points(c1, 2.0 * c2, 3.0 * c3):
-            times.append(t0 + th * (t1 - t0))
-        for t in sorted(times):
-            self.store(t, integ.interpolate(t) if t < t1 else integ.y)
-        y = integ.y
-        if t1 >= integ.t_bound or getattr(integ, "at_break", False):
-            self.store(t1, y)  # the final state and each switching time are stored
-        if self.last_t >= t1:
-            return
-        if abs(y[n] - self.last_mu) >= self.dmu or abs(self._log_rate(y) - self.last_lr) >= self.dlog:
-            self.store(t1, y)
+def _reason(err: Exception) -> str:
+    text = str(err)
+    if "(" in text and text.endswith(")"):
+        text = text.rsplit("(", 1)[1].rstrip(")")
+    return text.replace("errno = 28, error message = '", "").strip("' ") or type(err).__name__
 
 
-def _log10_rate(rate):
-    return math.log10(max(abs(rate), 1e-300))
+# ---------------------------------------------------------------------------------
+# reading
+# ---------------------------------------------------------------------------------
 
 
-def _critical_points(a, b, c):
-    """Roots in (0, 1) of a + b θ + c θ² (the derivative of the μ cubic)."""
-    if c == 0.0:
-        return [-a / b] if b != 0.0 and 0.0 < -a / b < 1.0 else []
-    disc = b * b - 4.0 * a * c
-    if disc < 0.0:
-        return []
-    sq = math.sqrt(disc)
-    q = -0.5 * (b + math.copysign(sq, b))  # roots q/c and a/q without cancellation
-    roots = [q / c] + ([a / q] if q != 0.0 else [])
-    return sorted(r for r in roots if 0.0 < r < 1.0)
+def _attrs(f) -> dict:
+    return {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
 
 
-def read_output(path) -> dict:
-    """All datasets and attributes of an output file as numpy arrays and strings."""
-    with h5py.File(path, "r", libver="latest", swmr=True) as f:
-        n = f["t"].shape[0]  # datasets may be longer than t while a writer appends
-        out = {k: (f[k][:n] if f[k].ndim and k not in ("z", "rho_profile") else f[k][()]) for k in f.keys()}
-        out["attrs"] = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in f.attrs.items()}
+def _check_ours(path, attrs):
+    if "scene" not in attrs or "version" not in attrs:
+        raise OutputError(f"'{path}' is an HDF5 file but not a stzfield output file")
+
+
+def _state(path, f, attrs) -> tuple[str, Checkpoint | None]:
+    """(effective status, best checkpoint) of an open output file."""
+    found = Checkpoint.from_rows(f["checkpoint"][()]) if "checkpoint" in f else None
+    ck = found[0] if found else None
+    status = attrs.get("status", "running")
+    if status == "running" and ck is not None and ck.status != "running":
+        status = ck.status  # the final attributes could not be written
+    if status == "running" and not is_locked(path):
+        status = "killed"
+    return status, ck
+
+
+def file_info(path) -> dict:
+    """Status and progress of an output file without reading its arrays: status,
+    t_reached [s], n_samples, error, scene (TOML), scene_name, format, checkpoint."""
+    f, _ = open_read(path)
+    try:
+        attrs = _attrs(f)
+        _check_ours(path, attrs)
+        status, ck = _state(path, f, attrs)
+        n = f["t"].shape[0] if status == "complete" or ck is None else min(ck.n_samples, f["t"].shape[0])
+        return {"status": status, "t_reached": ck.t if ck else float(attrs.get("t_reached", math.nan)),
+                "n_samples": n, "error": attrs.get("error", ""), "scene": attrs["scene"],
+                "scene_name": attrs.get("scene_name", ""), "format": int(attrs.get("stzfield_format", 1)),
+                "checkpoint": ck, "attrs": attrs}
+    except (OSError, KeyError, ValueError) as err:
+        if isinstance(err, OutputError):
+            raise
+        raise OutputError(f"'{path}' is damaged ({_reason(err)})") from None
+    finally:
+        f.close()
+
+
+KILLED = ("the writer stopped without closing the file (killed, crashed or out of memory); "
+          "every sample up to t = {t:.9g} s is stored; continue with: stzfield run --resume {path}")
+
+
+def repair(path) -> bool:
+    """Rewrite a killed file (SWMR flag left set) as a plain HDF5 file with status
+    'killed' and its samples up to the checkpoint; False if its writer is alive."""
+    path = Path(path)
+    info = file_info(path)
+    if info["status"] != "killed":
+        return False
+    try:
+        lock = WriterLock(path).acquire()
+    except OutputError:
+        return False
+    tmp = path.with_name(path.name + ".repair")
+    try:
+        src, swmr = open_read(path)
+        if not swmr:
+            src.close()
+            with h5py.File(path, "r+") as f:
+                f.attrs["status"] = "killed"
+            return True
+        with src, h5py.File(tmp, "w", libver="latest") as dst:
+            k = info["n_samples"]
+            for name, ds in src.items():
+                if ds.ndim and ds.maxshape[0] is None:
+                    dst.create_dataset(name, data=ds[:k], maxshape=ds.maxshape, chunks=ds.chunks)
+                else:
+                    dst.create_dataset(name, data=ds[()])
+                dst[name].attrs.update(ds.attrs)
+            dst.attrs.update(src.attrs)
+            ck = info["checkpoint"]
+            dst.attrs.update(status="killed", t_reached=ck.t if ck else math.nan,
+                             error=KILLED.format(t=ck.t if ck else 0.0, path=path))
+        os.replace(tmp, path)
+        return True
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        return False
+    finally:
+        lock.release()
+
+
+def read_output(path, repair_killed: bool = True) -> dict:
+    """All datasets and attributes of an output file as numpy arrays and strings.
+
+    ``attrs['status']`` is the effective status (see the module docstring); the arrays
+    hold the samples the checkpoint vouches for. A killed file is repaired first (unless
+    ``repair_killed=False`` or it cannot be written). Raises OutputError, with one line
+    naming the file and the problem, for missing, empty, foreign or damaged files.
+    """
+    path = check_hdf5(path)
+    info = file_info(path)
+    if info["status"] == "killed" and repair_killed:
+        repair(path)
+        info = file_info(path)
+    f, _ = open_read(path)
+    try:
+        n = info["n_samples"]
+        out = {k: (f[k][:n] if f[k].ndim and f[k].maxshape[0] is None else f[k][()])
+               for k in f.keys() if k != "checkpoint"}
+    except (OSError, KeyError, ValueError) as err:
+        raise OutputError(f"'{path}' is damaged ({_reason(err)})") from None
+    finally:
+        f.close()
+    attrs = dict(info["attrs"])
+    attrs["status"] = info["status"]
+    attrs.setdefault("t_reached", info["t_reached"])
+    if info["status"] == "killed" and not attrs.get("error"):
+        attrs["error"] = KILLED.format(t=info["t_reached"], path=path)
+    out["attrs"] = attrs
     return out
+
+
+def estimate_size(scene) -> tuple[int, float]:
+    """(samples, bytes) a run of ``scene`` is expected to write: the regular grid plus the
+    samples at slip events, bounded by the total variation of μ (about twice the loading,
+    2 (G/p)(|v|/h) T) over output.dmu, doubled for the slip-rate samples."""
+    T, n = scene["loading.duration"], scene["grid.n"]
+    dt = scene["output.dt"] or T / 1000
+    regular = T / dt + 1
+    loading = 2 * scene["material.G"] / scene["loading.p"] * abs(scene["loading.v"]) / scene["loading.h"] * T
+    events = 2 * loading / scene["output.dmu"]
+    rows = regular + events
+    return int(min(rows, 1e18)), rows * 8.0 * (2 * n + len(SERIES))
+
+
+def describe(path) -> str:
+    """One line about an output file: status, progress, samples, solver statistics."""
+    import tomllib
+
+    info = file_info(path)
+    a = info["attrs"]
+    try:
+        T = tomllib.loads(info["scene"])["loading"]["duration"]
+    except (tomllib.TOMLDecodeError, KeyError):
+        T = math.nan
+    ck = info["checkpoint"]
+    stats = ck.stats if ck else {k: a.get(f"solver_{k}", 0) for k in STATS}
+    line = (f"{path}: {info['status']}, t = {info['t_reached']:.6g} of {T:.6g} s, "
+            f"{info['n_samples']} samples, scene {info['scene_name']!r}, "
+            f"{a.get('solver_method', '?')}, {int(stats.get('steps', 0))} steps "
+            f"({int(stats.get('rejected', 0))} rejected), {stats.get('wall_time', 0):.3g} s, "
+            f"stzfield {a.get('version', '?')}")
+    if info["status"] != "complete" and (info["error"] or info["status"] == "killed"):
+        line += f"; {info['error'] or KILLED.format(t=info['t_reached'], path=path)}"
+    return line

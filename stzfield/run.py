@@ -1,22 +1,48 @@
-"""From a validated scene to a finished output file: ``run(scene)``."""
+"""From a validated scene to a finished output file: ``run(scene)``.
+
+Before any computation a run validates the scene (and its tables), estimates the size of
+its output, checks the output path (never over an existing file unless asked, never over
+a file that is not a stzfield output) and takes the file's writer lock. While it runs,
+SIGINT and SIGTERM only raise a flag that is checked after every accepted step: the run
+then stores a checkpoint of the integrator's exact state, marks the file 'interrupted'
+and raises ``RunInterrupted`` (a second Ctrl-C interrupts at once and falls back on the
+checkpoint of the last flush, at most about a second old). ``run(resume=FILE)``
+continues from the checkpoint; with rodas4 the resumed file equals the uninterrupted
+one bit for bit.
+"""
 
 from __future__ import annotations
 
+import hashlib
+import json
+import math
+import signal
+import sys
+import threading
 import time
 import tomllib
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pde
 
+from .errors import OutputError, RunInterrupted, SceneError, SolverError, signal_name
 from .laws import pack_params
 from .layer import LayerModel
-from .output import OutputWriter, Sampler, last_state
+from .output import (FORMAT, LARGE_BYTES, Checkpoint, OutputWriter, estimate_size, file_info)
+from .lock import WriterLock
 from .pde import GougePDE, STZSolver
 from .profiles import initial_chi
-from .scene import Scene, SceneError, as_pairs, load_scene, make_scene
-from .solvers import Segmented, SolverError
+from .sampling import Sampler
+from .scene import Scene, as_pairs, load_scene, make_scene, variant_name
+from .solvers import Segmented
 from .vibration import Vibration
+
+RESUMABLE = ("solver.method", "solver.rtol", "solver.atol", "output.dt", "output.dmu",
+             "output.dlog_rate")
+NOTICE_BYTES = 1e8
+RESUMABLE_STATUS = ("interrupted", "failed", "killed")
 
 
 def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
@@ -48,88 +74,275 @@ def initial_vector(scene: Scene, model: LayerModel) -> np.ndarray:
     return np.r_[initial_chi(scene), scene["initial.mu"], 0.0]
 
 
+def output_path(scene: Scene, out=None) -> Path:
+    """``out``, else output.path, else output/<scene name>[__<overrides>].h5 (so variants
+    of one scene made with different --set values do not share a file)."""
+    path = Path(out) if out else Path(scene["output.path"]) if scene["output.path"] \
+        else Path("output") / f"{variant_name(scene.name, scene.overrides)}.h5"
+    if path.suffix.lower() not in (".h5", ".hdf5"):
+        raise OutputError(f"output file '{path}': the name must end in .h5 or .hdf5")
+    return path
+
+
 def default_output_path(scene: Scene) -> Path:
-    return Path(scene["output.path"] or Path("output") / f"{scene.name}.h5")
+    return output_path(scene)
 
 
-RESUMABLE = ("solver.", "output.dt", "output.dmu", "output.dlog_rate")
+def table_record(scene: Scene) -> str:
+    """JSON of the table files a scene reads: path, sha256 and text (so the output file
+    alone reproduces the run)."""
+    out = {}
+    for key, used in (("initial.table", scene["initial.profile"] == "table"),
+                      ("effects.vibration.profile_table", scene["effects.vibration.enabled"]
+                       and scene["effects.vibration.profile"] == "table")):
+        if used:
+            data = Path(scene[key]).read_bytes()
+            out[key] = {"path": scene[key], "sha256": hashlib.sha256(data).hexdigest(),
+                        "text": data.decode(errors="replace")}
+    return json.dumps(out)
+
+
+def check_size(scene: Scene, allow_large=False, notice=True) -> float:
+    """Estimated output size [bytes]; SceneError above LARGE_BYTES unless allowed."""
+    rows, size = estimate_size(scene)
+    what = (f"about {_bytes(size)} ({rows:.3g} samples x {scene['grid.n']} cells; "
+            f"output.dt = {scene['output.dt']!r} s, loading.duration = "
+            f"{scene['loading.duration']!r} s, grid.n = {scene['grid.n']})")
+    if size > LARGE_BYTES and not allow_large:
+        raise SceneError(f"this run would write {what}, above the limit of "
+                         f"{_bytes(LARGE_BYTES)}: raise output.dt or output.dmu, lower grid.n "
+                         "or loading.duration, or pass --allow-large (allow_large=True)")
+    if size > NOTICE_BYTES and notice:
+        print(f"stzfield: this run will write {what}", file=sys.stderr)
+    return size
+
+
+def _bytes(x):
+    for unit in ("B", "kB", "MB", "GB", "TB", "PB"):
+        if x < 1000 or unit == "PB":
+            return f"{x:.3g} {unit}"
+        x /= 1000
+
+
+def _check_target(path: Path, scene: Scene, overwrite: bool):
+    """May a new run write ``path``? OutputError if not (before and under the lock)."""
+    if path.is_dir():
+        raise OutputError(f"output file '{path}' is a directory")
+    if not path.exists():
+        return
+    even = " even with --force (overwrite=True)" if overwrite else ""
+    try:
+        info = file_info(path)
+    except OutputError as err:
+        raise OutputError(f"'{path}' exists and is not a readable stzfield output file ({err}); "
+                          f"refusing to overwrite it{even}: choose another output file") from None
+    if info["status"] == "running":
+        raise OutputError(f"'{path}' is being written by another stzfield process; wait for it "
+                          "to finish or choose another output file")
+    if not overwrite:
+        hint = f", or --resume {path} to continue it" if info["status"] in RESUMABLE_STATUS else ""
+        raise OutputError(f"'{path}' exists ({info['status']}, t = {info['t_reached']:.6g} s); "
+                          f"pass --force (overwrite=True) to replace it{hint}")
+
+
+def _resume_source(resume, overrides):
+    """(path, scene, checkpoint) of a file to resume, after every check."""
+    path = Path(resume)
+    info = file_info(path)
+    if info["format"] < FORMAT:
+        raise OutputError(f"'{path}' was written by stzfield {info['attrs'].get('version', '?')} "
+                          "(no checkpoint); it cannot be resumed: run its scene again")
+    status = info["status"]
+    if status == "complete":
+        raise OutputError(f"'{path}': run is already complete; nothing to resume")
+    if status == "running":
+        raise OutputError(f"'{path}' is being written by another stzfield process")
+    if info["checkpoint"] is None:
+        raise OutputError(f"'{path}' has no valid checkpoint (damaged); run its scene again")
+    pairs = as_pairs(overrides)
+    for key, _ in pairs:
+        if key not in RESUMABLE:
+            raise SceneError(f"--set {key}: a resumed run keeps its physics and grid; only "
+                             + ", ".join(RESUMABLE) + " may change")
+    try:
+        stored = tomllib.loads(info["scene"])
+    except tomllib.TOMLDecodeError:
+        raise OutputError(f"'{path}' is damaged (its stored scene is not TOML)") from None
+    scene = make_scene(stored, pairs, name=info["scene_name"] or path.stem, strict=False)
+    return path, scene, info["checkpoint"]
+
+
+class _Stop:
+    """SIGINT / SIGTERM raise a flag (checked after each step) instead of an exception
+    at a random place; a second SIGINT raises KeyboardInterrupt at once. Handlers are
+    installed only in the main thread (signals cannot be caught elsewhere)."""
+
+    def __init__(self, wall_limit=None):
+        self.signum = None
+        self.deadline = time.monotonic() + wall_limit if wall_limit else math.inf
+        self.old = {}
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM):
+                self.old[sig] = signal.signal(sig, self._handler)
+        return self
+
+    def __exit__(self, *exc):
+        for sig, handler in self.old.items():
+            signal.signal(sig, handler)
+
+    def _handler(self, signum, frame):
+        if self.signum == signal.SIGINT and signum == signal.SIGINT:
+            raise KeyboardInterrupt
+        self.signum = signum
+
+    def requested(self) -> bool:
+        return self.signum is not None or time.monotonic() > self.deadline
+
+
+class _Stopped(Exception):
+    """Raised between steps once a stop was requested (py-pde's controller passes
+    exceptions on; it would swallow a KeyboardInterrupt)."""
 
 
 def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         progress: bool = True, trackers=(), resume: str | Path | None = None,
-        overrides=()) -> Path:
+        overrides=(), overwrite: bool = False, allow_large: bool = False,
+        wall_limit: float | None = None) -> Path:
     """Solve a scene and write its HDF5 file; returns the file's path.
 
     ``scene`` is a ``Scene``, a TOML path, or None for the embedded default scene;
-    ``overrides`` are 'section.key=value' strings applied on top. ``trackers`` are extra
-    py-pde trackers (they see the state [χ, μ] at their times).
+    ``overrides`` are 'section.key=value' strings applied on top. ``out`` defaults to
+    ``output_path(scene)``. An existing file is replaced only with ``overwrite=True``
+    and only if it is a stzfield output file. ``trackers`` are extra py-pde trackers
+    (they see the state [χ, μ] at their times). Runs estimated to write more than 2 GB
+    need ``allow_large=True``. ``wall_limit`` [s] stops the run (resumably) after that
+    much wall time.
 
-    ``resume=FILE`` continues an unfinished run (killed, interrupted or failed) from the
-    last sample stored in FILE, with the scene stored there; only solver and sampling
-    keys may be overridden. A failure or interrupt stores the last accepted state, marks
-    the file 'failed' and re-raises with a hint on how to resume.
+    ``resume=FILE`` continues an interrupted, failed or killed run from its checkpoint,
+    with the scene stored in FILE; only solver tolerances and method and the sampling
+    keys may be overridden. Errors: SceneError, OutputError (before any computation),
+    SolverError, RunInterrupted; each leaves the file truthful and resumable.
     """
-    prev_stats: dict = {}
+    checkpoint = None
     if resume is not None:
-        toml_text, name, t0, y0, status, prev_stats = last_state(resume)
-        if status == "complete":
-            raise SceneError(f"{resume}: run is already complete; nothing to resume")
-        pairs = as_pairs(overrides)
-        for key, _ in pairs:
-            if not key.startswith(RESUMABLE):
-                raise SceneError(f"--set {key}: a resumed run keeps its physics; only "
-                                 "solver.* and output.dt/dmu/dlog_rate may change")
-        scene = make_scene(tomllib.loads(toml_text), pairs, name=name)
-        path = Path(resume)
+        path, scene, checkpoint = _resume_source(resume, overrides)
     else:
         if not isinstance(scene, Scene):
             scene = load_scene(scene, overrides)
         elif overrides:
-            scene = make_scene(scene.to_dict(), overrides, scene.name)
-        path = Path(out) if out else default_output_path(scene)
+            scene = scene.derive(overrides)
+        path = output_path(scene, out)
     vib = Vibration(scene)  # validates profile tables before any file is written
     model = build_model(scene, vib)
+    y0 = initial_vector(scene, model)  # validates the initial profile
+    tables = table_record(scene)
+    check_size(scene, allow_large, notice=progress)
     if resume is None:
-        t0, y0 = 0.0, initial_vector(scene, model)  # validates the profile before any file
-    duration = scene["loading.duration"]
+        _check_target(path, scene, overwrite)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(f"cannot create the folder of '{path}': {err.strerror}") from None
+    with WriterLock(path):
+        if resume is None:
+            _check_target(path, scene, overwrite)
+        else:
+            path, scene, checkpoint = _resume_source(resume, overrides)
+        with _Stop(wall_limit) as stop:
+            return _solve(scene, path, model, vib, y0, checkpoint, tables, progress, trackers,
+                          stop)
+
+
+def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
+    T = scene["loading.duration"]
+    t0, y_start = (ck.t, ck.y) if ck else (0.0, y0)
 
     def start_segment(t):
         model.set_time(t)
         return vib.time_dependent(t)
 
-    integ = Segmented(scene["solver.method"], model, t0, y0, duration, scene["solver.rtol"],
-                      scene["solver.atol"], breaks=vib.breaks(t0, duration), start=start_segment)
-    writer = OutputWriter(path, scene, model, vib, resume=resume is not None)
-    dt = scene["output.dt"] or duration / 1000
-    sampler = Sampler(writer, dt, scene["output.dmu"], scene["output.dlog_rate"])
-    if resume is None:
-        sampler.store(0.0, y0)
-    else:
-        sampler.last_mu, sampler.last_lr = y0[model.n], sampler._log_rate(y0)
-    sampler.start_after(t0)
-    eq = GougePDE(model)
-    solver = STZSolver(eq, integrator=integ, on_step=sampler)
-    tracker = list(trackers) + (["progress"] if progress else [])
-    controller = pde.Controller(solver, t_range=(t0, duration), tracker=tracker or None)
+    integ = Segmented(scene["solver.method"], model, t0, y_start, T, scene["solver.rtol"],
+                      scene["solver.atol"], breaks=vib.breaks(t0, T), start=start_segment,
+                      first_step=ck.h_next if ck else None)
+    z = (np.arange(model.n) + 0.5) * model.h / model.n
+    writer = OutputWriter(path, scene, model, z, vib.rho_w * vib.profile,
+                          attrs={"tables": tables}, resume=path if ck else None)
+    dt = scene["output.dt"] or T / 1000
+    sampler = Sampler(writer, model, vib, dt, scene["output.dmu"], scene["output.dlog_rate"],
+                      state=ck.sampler if ck else None)
+    prev = dict(ck.stats) if ck else {}
     wall0 = time.perf_counter()
-    status, error = "failed", ""
+
+    def stats():
+        out = {k: prev.get(k, 0) + v for k, v in integ.stats.items()}
+        out["wall_time"] = prev.get("wall_time", 0.0) + time.perf_counter() - wall0
+        return out
+
+    def checkpoint(status="running"):
+        return Checkpoint(t=integ.t, y=integ.y.copy(), h_next=integ.next_step,
+                          sampler=sampler.state, n_samples=writer.total, stats=stats(),
+                          status=status)
+
+    state = {"in_sampler": False, "last": ck}
+
+    def on_step(integ):
+        state["in_sampler"] = True
+        sampler(integ)
+        state["in_sampler"] = False
+        if writer.flush_due():
+            state["last"] = checkpoint()
+            writer.flush(state["last"])
+        if stop.requested():
+            raise _Stopped
+
+    def finish(final: Checkpoint, error=""):
+        st = dict(final.stats, t_reached=final.t, method=scene["solver.method"])
+        try:
+            writer.finish(final, st, error)
+        except OutputError:
+            writer.abandon()
+            raise
+
+    hint = (f"continue with: stzfield run --resume {path}")
     try:
-        controller.run(eq.make_state(y0[: model.n], y0[model.n]))
-        status = "complete"
-    except BaseException as err:  # whatever stops the run, the file says so
-        if integ.t > t0:
-            writer.append(integ.t, integ.y)  # the last good state, for --resume
-        error = (f"{type(err).__name__}: {err}. Every sample up to t = {integ.t:.9g} s is "
-                 f"stored; continue with: stzfield run --resume {path} "
-                 "[--set solver.rtol=... --set solver.method=radau]")
-        if isinstance(err, (SolverError, KeyboardInterrupt)):
-            raise type(err)(error) from err
+        if ck is None:
+            sampler.store(0.0, y0)
+            state["last"] = checkpoint()
+            writer.flush(state["last"])
+        eq = GougePDE(model)
+        solver = STZSolver(eq, integrator=integ, on_step=on_step)
+        tracker = list(trackers) + (["progress"] if progress else [])
+        controller = pde.Controller(solver, t_range=(t0, T), tracker=tracker or None)
+        controller.run(eq.make_state(y_start[: model.n], y_start[model.n]))
+        if integ.t < T:  # py-pde's controller swallowed a KeyboardInterrupt
+            raise KeyboardInterrupt
+    except _Stopped:
+        final = checkpoint("interrupted")
+        msg = (f"interrupted by {signal_name(stop.signum)} at t = {final.t:.9g} s of {T:g} s; "
+               f"every sample up to there is stored; {hint}")
+        finish(final, msg)
+        raise RunInterrupted(msg, stop.signum) from None
+    except KeyboardInterrupt:
+        final = replace(state["last"] or checkpoint(), status="interrupted", stats=stats())
+        msg = (f"interrupted at once by a second SIGINT; the file holds every sample up to its "
+               f"last checkpoint, t = {final.t:.9g} s of {T:g} s; {hint}")
+        finish(final, msg)
+        raise RunInterrupted(msg, signal.SIGINT) from None
+    except SolverError as err:
+        final = checkpoint("failed")
+        msg = (f"{err}. Every sample up to t = {final.t:.9g} s is stored; {hint} "
+               "[--set solver.rtol=... --set solver.method=radau]")
+        finish(final, msg)
+        raise SolverError(msg) from None
+    except OutputError:
+        writer.abandon()
         raise
-    finally:
-        stats = dict(integ.stats, wall_time=time.perf_counter() - wall0)
-        for key, value in prev_stats.items():
-            if key in stats:
-                stats[key] += value  # a resumed run adds to the earlier counts
-        stats.update(t_reached=integ.t, method=scene["solver.method"])
-        writer.finish(status, stats, error)
+    except BaseException as err:  # a bug: say so in the file, keep what is consistent
+        final = replace(state["last"] if state["in_sampler"] and state["last"] else checkpoint(),
+                        status="failed", stats=stats())
+        finish(final, f"{type(err).__name__}: {err}")
+        raise
+    finish(checkpoint("complete"))
     return path

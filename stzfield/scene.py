@@ -18,12 +18,15 @@ from typing import Any, Callable
 import tomli_w
 
 
-class SceneError(ValueError):
-    """Invalid scene input (message names the key, the value and what is allowed)."""
+from .errors import SceneError  # noqa: F401  (re-exported)
 
 
 @dataclass(frozen=True)
 class Key:
+    """One scene key: default, unit, help, type, allowed range or check, and when it is
+    used (``used_when``: a predicate on the other values and its description; a key
+    set explicitly where it is not used is an error)."""
+
     name: str  # dotted
     default: Any
     unit: str
@@ -31,6 +34,7 @@ class Key:
     kind: type = float
     check: Callable[[Any], bool] | None = None
     allowed: str = "any finite number"
+    used_when: tuple | None = None
 
 
 PRESETS = {  # chosen from `stzfield bench` (README, "What accuracy costs")
@@ -67,19 +71,26 @@ def _pairs(x, increasing=False, windows=False, nonneg_second=False, positive=Fal
     return True
 
 
-def _pos(x):
-    return x > 0
+def _r(name, default, unit, help, lo, hi, lo_open=False, used_when=None):
+    """A float key with the physical range [lo, hi] ((lo, hi] if ``lo_open``)."""
+    check = (lambda x: lo < x <= hi) if lo_open else (lambda x: lo <= x <= hi)
+    allowed = (f"a finite number > {lo:g} and <= {hi:g}" if lo_open
+               else f"a finite number from {lo:g} to {hi:g}")
+    return Key(name, default, unit, help, float, check, allowed, used_when)
 
 
-def _nonneg(x):
-    return x >= 0
+def _when(key, values, text=None):
+    """used_when: ``key`` has one of ``values``."""
+    values = values if isinstance(values, tuple) else (values,)
+    shown = " or ".join(repr(v).lower() if isinstance(v, bool) else repr(v) for v in values)
+    return (lambda v: v[key] in values, text or f"{key} = {shown}")
 
 
-def _f(name, default, unit, help, check=_pos, allowed="a finite number > 0"):
-    return Key(name, default, unit, help, float, check, allowed)
+VIBRATED = _when("effects.vibration.enabled", True)
+DIFFUSING = _when("effects.diffusion.enabled", True)
 
 
-MATERIAL = {  # Table 1 and Appendix C of Lieou, Elbanna & Carlson (2016)
+MATERIAL = {  # Table 1 and Appendix C of Lieou, Elbanna & Carlson (2016); allowed: x1000 either way
     "mu1": (0.3, "-", "yield stress parameter μ1 of μ0 = μ1 + μ2 e^{1/χ} (eq. 2)"),
     "mu2": (3.7e-3, "-", "yield stress parameter μ2 (eq. 2)"),
     "a": (3.5e-4, "m", "grain size a in τ = a√(ρ_g/p)"),
@@ -99,69 +110,94 @@ MATERIAL = {  # Table 1 and Appendix C of Lieou, Elbanna & Carlson (2016)
     "q0": (2.0, "-", "q0 of q(χ̂) (C1): no χ̂ exists for q ≥ q0"),
 }
 
+GAUSS_STEP = _when("initial.profile", ("gaussian", "step"))
+NOT_TABLE = (lambda v: v["initial.profile"] != "table", "initial.profile is not 'table'")
+FRICTION = _when("effects.friction_noise.enabled", True)
+
+
+def _material(k, d, u, h):
+    used = VIBRATED if k == "A0" else FRICTION if k in ("xi0", "tau_f") else None
+    return _r(f"material.{k}", d, u, h, d / 1e3, d * 1e3, used_when=used)
+
+
 KEYS: tuple[Key, ...] = (
-    Key("loading.v", 0.1, "m/s", "imposed loading rate v = h γ̇ (negative unloads)"),
-    _f("loading.p", 40e6, "Pa", "confining pressure p"),
-    _f("loading.h", 1e-3, "m", "gouge layer thickness h"),
-    _f("loading.duration", 0.02, "s", "simulated time"),
-    Key("initial.mu", 0.001, "-", "initial stress ratio μ(0) = s/p"),
-    _f("initial.chi", 0.18, "-", "initial compactivity χ(0): the base level of the profile"),
+    _r("loading.v", 0.1, "m/s", "imposed loading rate v = h γ̇ (negative unloads)", -100.0, 100.0),
+    _r("loading.p", 40e6, "Pa", "confining pressure p", 1e3, 1e10),
+    _r("loading.h", 1e-3, "m", "gouge layer thickness h", 1e-6, 1.0),
+    _r("loading.duration", 0.02, "s", "simulated time", 0.0, 1e6, lo_open=True),
+    _r("initial.mu", 0.001, "-", "initial stress ratio μ(0) = s/p", -10.0, 10.0),
+    _r("initial.chi", 0.18, "-", "initial compactivity χ(0): the base level of the profile",
+       0.005, 10.0, used_when=NOT_TABLE),
     Key("initial.profile", "uniform", "-",
         "shape of χ(z, 0) added to initial.chi (see stzfield.profiles)", str,
         lambda x: x in PROFILES, "one of " + ", ".join(repr(p) for p in PROFILES)),
-    Key("initial.amplitude", 0.0, "-",
-        "gaussian: peak Δχ; noise: RMS of Δχ; step: Δχ above initial.center",
-        float, None),
-    _f("initial.center", 5e-4, "m", "gaussian: centre; step: position of the step",
-       _nonneg, "a finite number >= 0"),
-    _f("initial.width", 5e-5, "m", "gaussian: standard deviation"),
-    _f("initial.correlation_length", 5e-5, "m", "noise: correlation length"),
+    _r("initial.amplitude", 0.0, "-",
+       "gaussian: peak Δχ; noise: RMS of Δχ; step: Δχ above initial.center", -10.0, 10.0,
+       used_when=_when("initial.profile", ("gaussian", "noise", "step"))),
+    _r("initial.center", 5e-4, "m", "gaussian: centre; step: position of the step (within "
+       "[0, loading.h])", 0.0, 1.0, used_when=GAUSS_STEP),
+    _r("initial.width", 5e-5, "m", "gaussian: standard deviation", 0.0, 1.0, lo_open=True,
+       used_when=_when("initial.profile", "gaussian")),
+    _r("initial.correlation_length", 5e-5, "m", "noise: correlation length", 0.0, 1.0,
+       lo_open=True, used_when=_when("initial.profile", "noise")),
     Key("initial.seed", 0, "-", "noise: random seed (same seed, same field on any grid)", int,
-        lambda x: x >= 0, "an integer >= 0"),
-    Key("initial.table", "", "-",
-        "table: text file with columns z [m], χ (χ(z, 0), replaces initial.chi)", str, None,
-        "a path"),
+        lambda x: 0 <= x < 2**63, "an integer from 0 to 2**63 - 1",
+        _when("initial.profile", "noise")),
+    Key("initial.table", "", "-", "table: text file with columns z [m], χ (χ(z, 0), replaces "
+        "initial.chi); relative to the scene file", str, None, "a path",
+        _when("initial.profile", "table")),
     Key("grid.n", 1, "-", "number of cells across the layer (1 = the paper's homogeneous model)",
         int, lambda x: 1 <= x <= 1_000_000, "an integer from 1 to 1000000"),
-    *(_f(f"material.{k}", d, u, h) for k, (d, u, h) in MATERIAL.items()),
+    *(_material(k, d, u, h) for k, (d, u, h) in MATERIAL.items()),
     Key("effects.friction_noise.enabled", True, "-",
         "frictional noise ξ = ξ0 tanh[(τ_f γ̇pl)²] in eq. (5)", bool, None, "true or false"),
-    Key("effects.vibration.enabled", False, "-", "acoustic vibration terms of eqs. (5), (A11)",
-        bool, None, "true or false"),
-    _f("effects.vibration.rho", 0.0, "-",
-       "wall vibration intensity ρ_w in ρ(z, t) = ρ_w f(z) g(t)", _nonneg, "a finite number >= 0"),
+    Key("effects.vibration.enabled", False, "-", "acoustic vibration terms of eqs. (5), (A11); "
+        "the other effects.vibration keys are used only when true", bool, None, "true or false"),
+    _r("effects.vibration.rho", 0.0, "-",
+       "wall vibration intensity ρ_w in ρ(z, t) = ρ_w f(z) g(t)", 0.0, 1.0, used_when=VIBRATED),
     Key("effects.vibration.profile", "uniform", "-",
         "depth profile f(z): uniform; bottom = e^{-z/L}; top = e^{-(h-z)/L}; "
         "both = e^{-z/L} + e^{-(h-z)/L}; table", str,
-        lambda x: x in VIB_PROFILES, "one of " + ", ".join(repr(p) for p in VIB_PROFILES)),
-    _f("effects.vibration.length", 1e-3, "m", "attenuation length L of the profile"),
+        lambda x: x in VIB_PROFILES, "one of " + ", ".join(repr(p) for p in VIB_PROFILES),
+        VIBRATED),
+    _r("effects.vibration.length", 1e-3, "m", "attenuation length L of the profile", 0.0, 1e3,
+       lo_open=True, used_when=_when("effects.vibration.profile", ("bottom", "top", "both"))),
     Key("effects.vibration.profile_table", "", "-",
-        "table profile: text file with columns z [m], f >= 0 (linear interpolation)", str, None,
-        "a path"),
+        "table profile: text file with columns z [m], f >= 0 (linear interpolation); relative "
+        "to the scene file", str, None, "a path", _when("effects.vibration.profile", "table")),
     Key("effects.vibration.schedule", "always", "-",
         "time schedule g(t): always (1); windows (1 inside, 0 outside); ramp (piecewise "
         "linear through points); steps (piecewise constant from each point on)", str,
-        lambda x: x in SCHEDULES, "one of " + ", ".join(repr(p) for p in SCHEDULES)),
+        lambda x: x in SCHEDULES, "one of " + ", ".join(repr(p) for p in SCHEDULES), VIBRATED),
     Key("effects.vibration.windows", [], "s", "windows schedule: [[t_on, t_off], ...]", list,
         lambda x: _pairs(x, increasing=True, windows=True),
-        "a list of [t_on, t_off] pairs with 0 <= t_on < t_off <= next t_on"),
+        "a list of [t_on, t_off] pairs with 0 <= t_on < t_off <= next t_on",
+        _when("effects.vibration.schedule", "windows")),
     Key("effects.vibration.points", [], "s, -", "ramp/steps schedule: [[t, g], ...]", list,
         lambda x: _pairs(x, increasing=True, nonneg_second=True),
-        "a list of [t, g] pairs, t strictly increasing from >= 0, g >= 0"),
-    _f("effects.vibration.chi_tilde", 0.25, "-",
+        "a list of [t, g] pairs, t strictly increasing from >= 0, g >= 0",
+        _when("effects.vibration.schedule", ("ramp", "steps"))),
+    _r("effects.vibration.chi_tilde", 0.25, "-",
        "χ̃, steady χ of a vibrated unsheared layer, if chi_tilde_table is empty. ASSUMPTION: "
-       "the paper gives χ̃(ρ) only graphically (Fig. 2); 0.25 is stzfield's default"),
+       "the paper gives χ̃(ρ) only graphically (Fig. 2); 0.25 is stzfield's default",
+       0.01, 10.0, used_when=(lambda v: v["effects.vibration.enabled"]
+                              and not v["effects.vibration.chi_tilde_table"],
+                              "effects.vibration.enabled = true and an empty "
+                              "effects.vibration.chi_tilde_table")),
     Key("effects.vibration.chi_tilde_table", [], "-",
         "χ̃(ρ) as [[ρ, χ̃], ...]: monotone (PCHIP) interpolation in log ρ, constant beyond "
         "the ends; empty: use chi_tilde", list,
-        lambda x: _pairs(x, increasing=True, positive=True) and len(x) != 1,
-        "empty or a list of >= 2 [ρ, χ̃] pairs, ρ > 0 strictly increasing, χ̃ > 0"),
-    Key("effects.diffusion.enabled", False, "-", "compactivity diffusion ∂z(D ∂zχ)",
-        bool, None, "true or false"),
-    _f("effects.diffusion.length", 3.5e-4, "m",
-       "ℓ in D = D0 + ℓ²|γ̇pl| (ℓ of order a grain size)", _nonneg, "a finite number >= 0"),
-    _f("effects.diffusion.D0", 0.0, "m^2/s", "constant part D0 of the diffusivity",
-       _nonneg, "a finite number >= 0"),
+        lambda x: _pairs(x, increasing=True, positive=True) and len(x) != 1
+        and all(0.01 <= c <= 10 for _, c in x),
+        "empty or a list of >= 2 [ρ, χ̃] pairs, ρ > 0 strictly increasing, 0.01 <= χ̃ <= 10",
+        VIBRATED),
+    Key("effects.diffusion.enabled", False, "-", "compactivity diffusion ∂z(D ∂zχ); the other "
+        "effects.diffusion keys are used only when true", bool, None, "true or false"),
+    _r("effects.diffusion.length", 3.5e-4, "m",
+       "ℓ in D = D0 + ℓ²|γ̇pl| (ℓ of order a grain size)", 0.0, 1.0,
+       used_when=DIFFUSING),
+    _r("effects.diffusion.D0", 0.0, "m^2/s", "constant part D0 of the diffusivity", 0.0, 1.0,
+       used_when=DIFFUSING),
     Key("solver.method", "rodas4", "-", "time integrator (cvode = CVODE with GMRES and the "
         "structured preconditioner; cvode-sparse, cvode-dense: analytic Jacobian)", str,
         lambda x: x in METHODS, "one of " + ", ".join(repr(m) for m in METHODS)),
@@ -169,16 +205,16 @@ KEYS: tuple[Key, ...] = (
         "accuracy preset: draft, standard or reference; sets solver.rtol and solver.atol "
         "(and grid.n in scenes with diffusion) unless the scene sets them", str,
         lambda x: x in ("", *PRESETS), "one of '', " + ", ".join(repr(p) for p in PRESETS)),
-    _f("solver.rtol", 1e-6, "-", "relative tolerance", lambda x: 1e-13 <= x <= 0.1,
-       "a number from 1e-13 to 0.1"),
-    _f("solver.atol", 1e-9, "-", "absolute tolerance on χ and μ (slip: atol·h [m])"),
-    Key("output.path", "", "-", "output HDF5 file; empty: output/<scene name>.h5", str,
-        None, "a string"),
-    _f("output.dt", 0.0, "s", "regular sampling interval; 0: duration/1000",
-       _nonneg, "a finite number >= 0"),
-    _f("output.dmu", 0.01, "-", "also sample when μ changed by this much since the last sample"),
-    _f("output.dlog_rate", 0.1, "-",
-       "also sample when log10 of the slip rate changed by this much"),
+    _r("solver.rtol", 1e-6, "-", "relative tolerance", 1e-13, 0.01),
+    _r("solver.atol", 1e-9, "-", "absolute tolerance on χ and μ (slip: atol·h [m])", 1e-20, 1e-4),
+    Key("output.path", "", "-", "output HDF5 file (.h5 or .hdf5), relative to the scene file; "
+        "empty: output/<scene name>[__<--set values>].h5", str, None, "a string"),
+    _r("output.dt", 0.0, "s", "regular sampling interval (<= loading.duration); 0: duration/1000",
+       0.0, 1e6),
+    _r("output.dmu", 0.01, "-", "also sample when μ changed by this much since the last sample",
+       1e-9, 10.0),
+    _r("output.dlog_rate", 0.1, "-",
+       "also sample when log10 of the slip rate changed by this much", 1e-6, 100.0),
 )
 SCHEMA = {k.name: k for k in KEYS}
 SECTIONS = sorted({k.name.rsplit(".", 1)[0] for k in KEYS})
@@ -188,15 +224,19 @@ def _check(key: Key, value):
     given = value
 
     def fail():
+        shown = repr(given) if len(repr(given)) <= 60 else repr(given)[:57] + "..."
         raise SceneError(
-            f"scene key '{key.name}' = {given!r}: must be {key.allowed}"
+            f"scene key '{key.name}' = {shown}: must be {key.allowed}"
             f" [{key.unit}] ({key.help})"
         )
 
     if key.kind is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             fail()
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:
+            fail()
         if not math.isfinite(value):
             fail()
     elif key.kind is int:
@@ -225,34 +265,51 @@ def _flatten(d, prefix=""):
 
 def parse_set(assignment: str) -> tuple[str, Any]:
     """'section.key=value' → (key, value); value read as TOML, else as a string."""
-    if "=" not in assignment:
+    if not isinstance(assignment, str) or "=" not in assignment:
         raise SceneError(f"--set {assignment!r}: expected section.key=value")
     name, text = (s.strip() for s in assignment.split("=", 1))
     try:
         value = tomllib.loads(f"x = {text}")["x"]
-    except tomllib.TOMLDecodeError:
+    except (tomllib.TOMLDecodeError, ValueError, RecursionError):
         value = text
     return name, value
 
 
 def as_pairs(overrides) -> list[tuple[str, Any]]:
     """Overrides as (key, value) pairs; 'section.key=value' strings are parsed."""
-    return [parse_set(o) if isinstance(o, str) else tuple(o) for o in overrides]
+    if isinstance(overrides, (str, bytes)):
+        overrides = [overrides]
+    out = []
+    for o in overrides:
+        if isinstance(o, str):
+            out.append(parse_set(o))
+        elif isinstance(o, (tuple, list)) and len(o) == 2 and isinstance(o[0], str):
+            out.append(tuple(o))
+        else:
+            raise SceneError(f"override {o!r}: expected 'section.key=value' or (key, value)")
+    return out
 
 
 class Scene(dict):
-    """Flat mapping of every dotted key to its validated value, plus the scene's name."""
+    """Flat mapping of every dotted key to its validated value, plus the scene's name.
+
+    ``given`` holds the (key, value) pairs that were set explicitly (scene file first,
+    then overrides), ``overrides`` the overrides alone: ``derive`` builds a variant.
+    """
 
     name: str = "scene"
+    given: tuple = ()
+    overrides: tuple = ()
 
     def section(self, prefix: str) -> dict:
         """Keys under ``prefix`` (e.g. 'material') without the prefix."""
         p = prefix + "."
         return {k[len(p):]: v for k, v in self.items() if k.startswith(p)}
 
-    def to_dict(self) -> dict:
+    def to_dict(self, only_given: bool = False) -> dict:
         out: dict = {}
-        for name, value in self.items():
+        items = dict(self.given).items() if only_given else self.items()
+        for name, value in items:
             *path, leaf = name.split(".")
             d = out
             for part in path:
@@ -260,66 +317,142 @@ class Scene(dict):
             d[leaf] = value
         return out
 
-    def to_toml(self) -> str:
-        return tomli_w.dumps(self.to_dict())
+    def to_toml(self, only_given: bool = False) -> str:
+        return tomli_w.dumps(self.to_dict(only_given))
+
+    def derive(self, overrides, name: str | None = None) -> "Scene":
+        """This scene with more overrides (validated as if given on the command line)."""
+        pairs = as_pairs(overrides)
+        scene = make_scene(None, [*self.given, *pairs], name or self.name)
+        scene.overrides = (*self.overrides, *pairs)
+        return scene
 
 
-def make_scene(data: dict | None = None, overrides=(), name="scene") -> Scene:
+def _unknown(key, value):
+    section = key.rsplit(".", 1)[0] if "." in key else key
+    near = [k for k in SCHEMA if k.startswith(section + ".")]
+    allowed = ", ".join(near) if near else "sections " + ", ".join(SECTIONS)
+    shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+    return SceneError(f"unknown scene key '{key}' (value {shown}); allowed: {allowed}")
+
+
+def _cross_checks(v: dict, explicit: set):
+    """Rules between keys: a key set to a value other than its default is used (a full
+    scene, every key at its default where unused, still loads), positions lie in the
+    layer, the schedule starts before the end, ..."""
+    for key in explicit:
+        rule = SCHEMA[key].used_when
+        if rule is not None and not rule[0](v) and v[key] != SCHEMA[key].default:
+            raise SceneError(f"scene key '{key}' = {v[key]!r} is set but not used: it needs "
+                             f"{rule[1]} (remove the key or change that setting)")
+    h = v["loading.h"]
+    if v["material.chi_hatA"] <= v["material.chi_hat0"]:
+        raise SceneError(f"scene key 'material.chi_hatA' = {v['material.chi_hatA']!r}: must be "
+                         f"greater than material.chi_hat0 = {v['material.chi_hat0']!r}")
+    if v["initial.profile"] in ("gaussian", "step") and v["initial.center"] > h:
+        raise SceneError(f"scene key 'initial.center' = {v['initial.center']!r} m: must lie in "
+                         f"the layer, 0 <= z <= loading.h = {h!r} m")
+    T = v["loading.duration"]
+    if v["output.dt"] > T:
+        raise SceneError(f"scene key 'output.dt' = {v['output.dt']!r} s: must be <= "
+                         f"loading.duration = {T!r} s (0: duration/1000)")
+    if v["effects.vibration.enabled"]:
+        sched = v["effects.vibration.schedule"]
+        need = {"windows": "effects.vibration.windows", "ramp": "effects.vibration.points",
+                "steps": "effects.vibration.points"}.get(sched)
+        if need and not v[need]:
+            raise SceneError(f"scene key '{need}' = []: effects.vibration.schedule = '{sched}' "
+                             "needs at least one entry")
+        if need and v[need][0][0] >= T:
+            raise SceneError(f"scene key '{need}' = {v[need]!r}: the schedule starts at "
+                             f"t = {v[need][0][0]!r} s, after loading.duration = {T!r} s")
+    for key, kind in (("effects.vibration.profile_table", "effects.vibration.profile"),
+                      ("initial.table", "initial.profile")):
+        if v[kind] == "table" and not v[key] and (kind == "initial.profile"
+                                                  or v["effects.vibration.enabled"]):
+            raise SceneError(f"scene key '{key}' = '': {kind} = 'table' needs a file")
+
+
+def make_scene(data: dict | None = None, overrides=(), name="scene", strict: bool = True) -> Scene:
     """Validate a nested scene dict plus overrides ((key, value) pairs or 'key=value'
-    strings); defaults fill the rest."""
+    strings); defaults fill the rest. ``strict=False`` skips the rule that every key
+    set is used (for the full scenes stored in output files)."""
+    if data is not None and not isinstance(data, dict):
+        raise SceneError(f"a scene is a table of sections, not {type(data).__name__}")
     values = {k.name: k.default for k in KEYS}
     given = list(_flatten(data or {})) + as_pairs(overrides)
     for key, value in given:
         if key not in SCHEMA:
-            section = key.rsplit(".", 1)[0] if "." in key else key
-            near = [k for k in SCHEMA if k.startswith(section + ".")]
-            allowed = ", ".join(near) if near else "sections " + ", ".join(SECTIONS)
-            raise SceneError(f"unknown scene key '{key}' (value {value!r}); allowed: {allowed}")
+            raise _unknown(key, value)
         values[key] = _check(SCHEMA[key], value)
-    if values["material.chi_hatA"] <= values["material.chi_hat0"]:
-        raise SceneError(
-            f"scene key 'material.chi_hatA' = {values['material.chi_hatA']!r}: must be greater "
-            f"than material.chi_hat0 = {values['material.chi_hat0']!r}"
-        )
-    preset = PRESETS.get(values["solver.preset"], {})
     explicit = {k for k, _ in given}
+    _cross_checks(values, explicit if strict else set())
+    preset = PRESETS.get(values["solver.preset"], {})
     for key, value in preset.items():
         if key not in explicit and (key != "grid.n" or values["effects.diffusion.enabled"]):
             values[key] = value
-    sched = values["effects.vibration.schedule"]
-    need = {"windows": "effects.vibration.windows", "ramp": "effects.vibration.points",
-            "steps": "effects.vibration.points"}.get(sched)
-    if need and not values[need]:
-        raise SceneError(f"scene key '{need}' = []: effects.vibration.schedule = '{sched}' needs "
-                         "at least one entry")
-    for key, kind in (("effects.vibration.profile_table", "effects.vibration.profile"),
-                      ("initial.table", "initial.profile")):
-        if values[kind] == "table" and not values[key]:
-            raise SceneError(f"scene key '{key}' = '': {kind} = 'table' needs a file")
     scene = Scene(values)
     scene.name = name
+    scene.given = tuple((k, values[k]) for k in dict(given))
+    scene.overrides = tuple(as_pairs(overrides))
     return scene
+
+
+def variant_name(base: str, overrides=()) -> str:
+    """File-name-safe name of a scene variant: base__key=value__... (leaf key names unless
+    two overridden keys share one), shortened with a hash beyond 120 characters."""
+    import hashlib
+    import re
+
+    pairs = as_pairs(overrides)
+    leaves = [k.rsplit(".", 1)[-1] for k, _ in pairs]
+    names = leaves if len(set(leaves)) == len(leaves) else [k for k, _ in pairs]
+    parts = [f"{k}={v}" for k, (_, v) in zip(names, pairs)]
+    name = re.sub(r"[^A-Za-z0-9_.=+-]", "_", "__".join([base, *parts]))
+    if len(name) > 120:
+        digest = hashlib.sha256(repr(pairs).encode()).hexdigest()[:12]
+        name = f"{re.sub(r'[^A-Za-z0-9_.=+-]', '_', base)[:80]}__{digest}"
+    return name
+
+
+PATH_KEYS = ("output.path", "initial.table", "effects.vibration.profile_table")
 
 
 def load_scene(path: str | Path | None = None, overrides=()) -> Scene:
     """Read a scene TOML file (None: the embedded default scene) and validate it.
 
-    ``overrides`` are 'section.key=value' strings or (key, value) pairs.
+    ``overrides`` are 'section.key=value' strings or (key, value) pairs. Paths in the
+    file (output.path and tables) are relative to the file's folder; paths in overrides
+    are relative to the current folder.
     """
     if path is None:
         text = (Path(__file__).parent / "default_scene.toml").read_text()
         name = "default"
     else:
         path = Path(path)
+        if path.is_dir():
+            raise SceneError(f"scene file '{path}' is a directory")
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as err:
             raise SceneError(f"cannot read scene file '{path}': {err.strerror}") from None
+        except UnicodeDecodeError as err:
+            raise SceneError(f"scene file '{path}' is not UTF-8 text (byte {err.start}); "
+                             "a scene is a TOML file") from None
         name = path.stem
     try:
         data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as err:
+    except (tomllib.TOMLDecodeError, RecursionError) as err:
         raise SceneError(f"scene file '{path or 'default'}' is not valid TOML: {err}") from None
+    if path is not None:
+        for key, value in _flatten(data):
+            if key in PATH_KEYS and isinstance(value, str) and value:
+                *sections, leaf = key.split(".")
+                d = data
+                for part in sections:
+                    d = d[part]
+                d[leaf] = str((path.parent / value).absolute()) if not Path(value).is_absolute() \
+                    else value
     return make_scene(data, overrides, name)
 
 

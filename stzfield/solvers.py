@@ -30,8 +30,7 @@ from .layer import jacobian_pattern
 from .linalg import BorderedSystem
 
 
-class SolverError(RuntimeError):
-    """The integrator could not continue; the message says when and where."""
+from .errors import SolverError  # noqa: F401  (re-exported: stzfield.solvers.SolverError)
 
 
 def _error_weights(model, y, y_new, rtol, atol):
@@ -85,6 +84,11 @@ class Rodas4:
     def _initial_step(self):
         f = self.model.rhs(self.y)
         self.stats["nfev"] += 1
+        if not np.all(np.isfinite(f)):
+            i = int(np.argmax(~np.isfinite(f)))
+            what = f"cell {i}" if i < self.model.n else ("μ" if i == self.model.n else "slip")
+            raise SolverError(f"the right side is not finite at t = {self.t:.9g} s ({what}: "
+                              f"{f[i]!r}); state at {_where(self.model, self.y)}")
         sc = _error_weights(self.model, self.y, self.y, self.rtol, self.atol)
         d0 = error_norm(self.model, self.y, sc)
         d1 = error_norm(self.model, f, sc)
@@ -158,7 +162,7 @@ class Rodas4:
         while True:
             if self.t + h >= self.t_bound or self.t_bound - (self.t + h) < 1e-3 * h:
                 h = self.t_bound - self.t
-            if h < self.min_step * max(1.0, abs(self.t)):
+            if not h >= self.min_step * max(1.0, abs(self.t)):  # also catches NaN
                 raise SolverError(
                     f"step size collapsed to {h:.3g} s at t = {self.t:.9g} s; last state at "
                     f"{_where(self.model, self.y)}. Try a smaller solver.rtol or another "
@@ -171,6 +175,11 @@ class Rodas4:
                 rejected = True
                 continue
             y_new, e = res
+            if not math.isfinite(e):  # a non-finite error estimate is a rejected step
+                self.stats["rejected"] += 1
+                h *= 0.25
+                rejected = True
+                continue
             fac = 0.9 * e ** -0.25 if e > 0 else 6.0
             if e <= 1.0:
                 break
@@ -182,6 +191,11 @@ class Rodas4:
         self.h = h * (min(1.0, fac) if rejected else min(6.0, max(0.2, fac)))
         self.stats["steps"] += 1
         self.last_step = h
+
+    @property
+    def next_step(self) -> float:
+        """The step size the next ``step()`` starts from (with (t, y), RODAS4's whole state)."""
+        return self.h
 
     def interpolate(self, t):
         """State at t within the last step (continuous extension of RODAS4)."""
@@ -252,6 +266,10 @@ class ScipyIntegrator:
         self._dense = s.dense_output()
         self.stats.update(steps=self.stats["steps"] + 1, nfev=s.nfev, njev=s.njev, nlu=s.nlu)
         self.last_step = self.t - self.t_old
+
+    @property
+    def next_step(self) -> float:
+        return getattr(self, "last_step", math.nan)
 
     def interpolate(self, t):
         return self._dense(t) if self._dense is not None else self.y.copy()
@@ -350,6 +368,10 @@ class CvodeIntegrator:
         self.stats["steps"] += 1
         self.last_step = self.t - self.t_old
 
+    @property
+    def next_step(self) -> float:
+        return getattr(self, "last_step", math.nan)
+
     def interpolate(self, t):
         """Linear interpolation on the last step (CVODE's own interpolant is not exposed
         step by step without moving the solver)."""
@@ -386,7 +408,8 @@ class Segmented:
     step that ended on a break, so a sample can be stored there.
     """
 
-    def __init__(self, method, model, t0, y0, t_bound, rtol, atol, breaks=(), start=None):
+    def __init__(self, method, model, t0, y0, t_bound, rtol, atol, breaks=(), start=None,
+                 first_step=None):
         self.method, self.model, self.rtol, self.atol = method, model, rtol, atol
         self.name = method
         self.t_bound = float(t_bound)
@@ -394,7 +417,8 @@ class Segmented:
         self.start = start or (lambda t: False)
         self.done = {k: 0 for k in ("steps", "rejected", "nfev", "njev", "nlu", "nsolve")}
         self.at_break = False
-        self.cur = self._segment(t0, np.asarray(y0, dtype=float), None)
+        first_step = first_step if first_step and math.isfinite(first_step) else None
+        self.cur = self._segment(t0, np.asarray(y0, dtype=float), first_step)
 
     def _segment(self, t, y, first_step):
         end = self.ends.pop(0)
@@ -412,6 +436,14 @@ class Segmented:
             self.cur = cur = self._segment(cur.t, cur.y, h)
         cur.step()
         self.at_break = cur.t >= cur.t_bound and cur.t < self.t_bound
+
+    @property
+    def next_step(self) -> float:
+        """The first step size of the integrator that would continue from (t, y): with
+        t, y and the segment (given by t), what a resumed run needs to continue exactly."""
+        if self.at_break:
+            return getattr(self.cur, "last_step", math.nan)
+        return self.cur.next_step
 
     def __getattr__(self, name):  # t, y, t_old, y_old, interpolate, interpolate_mu_coefficients
         return getattr(self.cur, name)

@@ -1,48 +1,76 @@
 """Parameter sweeps: every case its own scene and HDF5 file, run through Dask.
 
 ``sweep(scene, {"effects.vibration.rho": [0, 5e-4, 1e-3]})`` runs the grid (Cartesian
-product) of the varied keys, or with ``zip=True`` the listed combinations, each case as
-its own scene written to ``<out>/cases/<case>.h5``, then writes ``<out>/summary.csv`` and
-``<out>/summary.h5``: one row per case with the varied values, status, error, and the
-event metrics of ``diagnostics.event_summary`` (clock advance against the baseline case).
+product) of the varied keys, or with ``zip_values=True`` the listed combinations. Each
+case is written as ``<out>/cases/<case>.toml`` (the keys it sets) and run into
+``<out>/cases/<case>.h5``; then ``<out>/summary.csv`` and ``<out>/summary.h5`` get one
+row per case: the varied values, status, error, and the event metrics of
+``diagnostics.event_summary`` (clock advance against the baseline case).
+
+Everything is checked before any case runs: the keys and every value of every case, no
+two identical cases, the baseline, the number of workers and the scheduler. A case file
+already on disk is reused only if it is complete and holds the same case (the same
+scene, tables and stzfield version); an interrupted or killed one of the same case is
+resumed from its checkpoint; anything else is recomputed.
 
 Cases run on a Dask cluster: a local one (2 worker processes by default) or an existing
-cluster given by its scheduler address, so a sweep that outgrows one machine runs
-unchanged on many. A failed case is recorded with its error and does not stop the others;
-a case whose file is already complete is not run again.
+one given by its scheduler address. Each case is its own ``stzfield run`` process (in its
+own session, so a Ctrl-C reaches the sweep, which then stops every case cleanly; the
+case process also stops when its worker dies), with an optional wall-time limit. A
+failed case does not stop the others; ``SweepError`` lists them after the summary is
+written.
 """
 
 from __future__ import annotations
 
 import csv
 import itertools
+import json
 import math
+import os
 import re
+import signal
+import subprocess
+import sys
 import tomllib
+import uuid
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from .scene import Scene, SceneError, make_scene, parse_set
+from ._version import __version__
+from .errors import OutputError, RunInterrupted, SceneError, StzfieldError, SweepError
+from .lock import WriterLock
+from .scene import Scene, make_scene, parse_set, variant_name
 
 METRICS = ("n_events", "first_event_time", "first_event_mu", "clock_advance", "slip_duration",
            "peak_slip_rate", "stress_drop_mu", "slip_distance", "creep_distance",
            "steady_sliding")
 METRIC_UNITS = {"first_event_time": "s", "clock_advance": "s", "slip_duration": "s",
                 "peak_slip_rate": "m/s", "slip_distance": "m", "creep_distance": "m"}
+MAX_WORKERS = 256
+KILL_GRACE = 60.0  # s after a case's wall-time limit before its process is killed
 
 
 def parse_vary(spec: str) -> tuple[str, list]:
     """'section.key=v1,v2,...' → (key, [v1, v2, ...]) with TOML-parsed values."""
-    if "=" not in spec:
+    if not isinstance(spec, str) or "=" not in spec:
         raise SceneError(f"--vary {spec!r}: expected section.key=v1,v2,...")
     key, values = spec.split("=", 1)
-    return key.strip(), [parse_set(f"{key}={v}")[1] for v in values.split(",") if v.strip()]
+    parsed = [parse_set(f"{key}={v}")[1] for v in values.split(",") if v.strip()]
+    if not key.strip() or not parsed:
+        raise SceneError(f"--vary {spec!r}: expected section.key=v1,v2,... with at least one value")
+    return key.strip(), parsed
 
 
 def expand_cases(vary: dict, zip_values: bool = False) -> list[list[tuple[str, object]]]:
     """Override lists for the grid of ``vary`` (or its listed combinations)."""
+    if not isinstance(vary, dict) or not vary:
+        raise SceneError("a sweep needs at least one varied key (--vary section.key=v1,v2,...)")
+    for key, values in vary.items():
+        if not isinstance(values, (list, tuple)) or not values:
+            raise SceneError(f"--vary {key}: needs a non-empty list of values, got {values!r}")
     keys = list(vary)
     if zip_values:
         lengths = {len(v) for v in vary.values()}
@@ -55,99 +83,321 @@ def expand_cases(vary: dict, zip_values: bool = False) -> list[list[tuple[str, o
 
 
 def case_name(base: str, overrides) -> str:
-    parts = [f"{k.rsplit('.', 1)[-1]}={v}" for k, v in overrides]
-    return re.sub(r"[^A-Za-z0-9_.=+-]", "_", "__".join([base, *parts]))
+    return variant_name(base, overrides)
 
 
-def run_case(scene_toml: str, name: str, path: str) -> dict:
-    """Run one case (on a Dask worker); never raises: returns status and error."""
+def _case_scene_text(case: Scene) -> str:
+    """The keys a case sets, as TOML (the case file's scene; output.path is the sweep's)."""
+    given = {k: v for k, v in case.given if k != "output.path"}
+    probe = Scene(case)
+    probe.given = tuple(given.items())
+    return probe.to_toml(only_given=True)
+
+
+def plan_cases(scene: Scene, vary: dict, out: Path, zip_values=False) -> list[dict]:
+    """Validated cases: name, overrides, scene, path. SceneError before any computation
+    for an invalid value, two identical cases or colliding names."""
+    from .run import check_size
+
+    rows, seen, names = [], {}, set()
+    for overrides in expand_cases(vary, zip_values):
+        name = case_name(scene.name, overrides)
+        label = ", ".join(f"{k} = {v!r}" for k, v in overrides)
+        try:
+            case = scene.derive(overrides, name=name)
+            check_size(case, notice=False)
+        except SceneError as err:
+            raise SceneError(f"sweep case {label}: {err}") from None
+        key = tuple(sorted((k, repr(v)) for k, v in case.items() if k != "output.path"))
+        if key in seen:
+            raise SceneError(f"sweep cases {seen[key]} and {label} are the same case "
+                             "(a value is listed twice); list each value once")
+        if name in names:
+            raise SceneError(f"sweep case {label}: its file name {name!r} collides with another "
+                             "case's; use values that differ in their text")
+        seen[key], names = label, names | {name}
+        rows.append({"case": name, "overrides": overrides, "scene": case,
+                     "path": out / "cases" / f"{name}.h5", **dict(overrides)})
+    return rows
+
+
+def _baseline(baseline, rows, keys):
+    if baseline is None:
+        return {"effects.vibration.rho": 0.0} if "effects.vibration.rho" in keys else None
+    if not isinstance(baseline, dict) or not baseline:
+        raise SceneError(f"--baseline {baseline!r}: expected section.key=value")
+    for key, value in baseline.items():
+        if key not in keys:
+            raise SceneError(f"--baseline {key}={value!r}: not a varied key; varied: "
+                             + ", ".join(keys))
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise SceneError(f"--baseline {key}={value!r}: must be a number")
+    if not any(all(_same(r.get(k), v) for k, v in baseline.items()) for r in rows):
+        raise SceneError("--baseline " + ", ".join(f"{k}={v!r}" for k, v in baseline.items())
+                         + ": no case has these values")
+    return baseline
+
+
+def _same(a, b):
+    try:
+        return math.isclose(float(a), float(b), rel_tol=0, abs_tol=0)
+    except (TypeError, ValueError):
+        return False
+
+
+def _plan_action(row) -> tuple[str, str]:
+    """('reuse' | 'resume' | 'run' | 'force' | 'fail', reason) for a case file on disk."""
+    from .output import file_info
+    from .run import RESUMABLE_STATUS, table_record
+
+    path = row["path"]
+    if not path.exists():
+        return "run", ""
+    try:
+        info = file_info(path)
+    except OutputError as err:
+        return "fail", f"OutputError: {err}; remove the file to recompute the case"
+    try:
+        stored = make_scene(tomllib.loads(info["scene"]), strict=False)
+    except (tomllib.TOMLDecodeError, StzfieldError):
+        return "force", "stored scene unreadable"
+    same = ({k: v for k, v in stored.items() if k != "output.path"}
+            == {k: v for k, v in row["scene"].items() if k != "output.path"}
+            and info["attrs"].get("version") == __version__
+            and _table_hashes(info["attrs"].get("tables", "{}"))
+            == _table_hashes(table_record(row["scene"])))
+    if info["status"] == "running":
+        return "fail", f"OutputError: '{path}' is being written by another stzfield process"
+    if same and info["status"] == "complete":
+        return "reuse", ""
+    if same and info["status"] in RESUMABLE_STATUS and info["checkpoint"] is not None:
+        return "resume", info["status"]
+    return "force", "a different case" if not same else info["status"]
+
+
+def _table_hashes(text):
+    try:
+        return {k: v.get("sha256") for k, v in json.loads(text).items()}
+    except (ValueError, AttributeError):
+        return None
+
+
+def run_case(argv: list[str], path: str, stop_event: str | None = None,
+             wall_limit: float | None = None) -> dict:
+    """Run one case as its own process (on a Dask worker); never raises.
+
+    The process starts in a new session (a terminal's Ctrl-C reaches only the sweep) and
+    stops with SIGTERM when its worker dies. It is sent SIGTERM (a clean, resumable stop)
+    when the Dask event ``stop_event`` is set, and SIGKILL if it outlives its wall-time
+    limit by KILL_GRACE.
+    """
     import time
 
-    from .output import read_output
-    from .run import run
-
+    env = dict(os.environ, STZFIELD_PARENT_PID=str(os.getpid()))
+    env.setdefault("OMP_NUM_THREADS", "1")
     t0 = time.perf_counter()
-    try:
-        if Path(path).exists():
+    proc = subprocess.Popen([sys.executable, "-m", "stzfield", *argv], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, env=env, start_new_session=True)
+    event = None
+    if stop_event:
+        try:
+            from dask.distributed import Event
+
+            event = Event(stop_event)
+        except (ImportError, ValueError, OSError):
+            event = None
+    killed = False
+    last_check = 0.0
+    while True:
+        try:
+            proc.wait(timeout=0.2)
+            break
+        except subprocess.TimeoutExpired:
+            pass
+        now = time.perf_counter() - t0
+        if wall_limit and now > wall_limit + KILL_GRACE and not killed:
+            proc.kill()
+            killed = True
+        if event is not None and now - last_check > 1.0:
+            last_check = now
             try:
-                if read_output(path)["attrs"].get("status") == "complete":
-                    return {"status": "complete", "error": "", "skipped": True, "wall_time": 0.0}
-            except (OSError, KeyError):
-                pass
-        scene = make_scene(tomllib.loads(scene_toml), name=name)
-        run(scene, path, progress=False)
-        return {"status": "complete", "error": "", "skipped": False,
-                "wall_time": time.perf_counter() - t0}
-    except Exception as err:  # a failed case is recorded, the sweep goes on
-        return {"status": "failed", "error": f"{type(err).__name__}: {err}", "skipped": False,
-                "wall_time": time.perf_counter() - t0}
+                if event.is_set():
+                    proc.send_signal(signal.SIGTERM)
+            except Exception:  # noqa: BLE001  the scheduler is going away; the worker's death stops the case
+                event = None
+    err = proc.stderr.read().decode(errors="replace").strip().splitlines()
+    proc.stderr.close()
+    return {"returncode": proc.returncode, "error": err[-1] if err else "",
+            "wall_time": time.perf_counter() - t0}
 
 
 def _client(scheduler, n_workers):
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
-        return Client(scheduler), None
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError, ValueError) as err:
+            raise SceneError(f"--scheduler {scheduler!r}: cannot reach a Dask scheduler there "
+                             f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
     cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
                            dashboard_address=None)
     return Client(cluster), cluster
 
 
+def _check_resources(n_workers, scheduler, case_wall_time):
+    if isinstance(n_workers, bool) or not isinstance(n_workers, int) or not 1 <= n_workers <= MAX_WORKERS:
+        raise SceneError(f"--workers {n_workers!r}: must be an integer from 1 to {MAX_WORKERS}")
+    if scheduler is not None and (not isinstance(scheduler, str) or not re.fullmatch(
+            r"((tcp|tls|ucx|ws|wss|inproc)://)?[\w.\-\[\]:]+:\d+/?", scheduler)):
+        raise SceneError(f"--scheduler {scheduler!r}: expected a Dask scheduler address such as "
+                         "tcp://host:8786")
+    if case_wall_time is not None and not (isinstance(case_wall_time, (int, float))
+                                           and not isinstance(case_wall_time, bool)
+                                           and 0 < case_wall_time < math.inf):
+        raise SceneError(f"--case-wall-time {case_wall_time!r}: must be a number of seconds > 0")
+
+
 def sweep(scene: Scene, vary: dict, out_dir: str | Path | None = None, *, zip_values=False,
           scheduler: str | None = None, n_workers: int = 2, baseline: dict | None = None,
-          progress: bool = True) -> Path:
+          progress: bool = True, case_wall_time: float | None = None,
+          allow_failures: bool = False) -> Path:
     """Run every case of ``vary`` through Dask; returns the path of summary.csv.
 
     ``baseline`` (key → value) picks the case that clock advance is measured against;
     by default the case with effects.vibration.rho = 0 if there is one.
+    ``case_wall_time`` [s] stops a case (resumably) after that much wall time. Raises
+    SceneError before any computation for bad input, SweepError after writing the
+    summary if a case did not complete (unless ``allow_failures``), RunInterrupted if
+    the sweep was interrupted (every case file then says how far it got).
     """
-    from dask.distributed import as_completed
+    out = Path(out_dir or Path("output") / f"sweep_{scene.name}")
+    _check_resources(n_workers, scheduler, case_wall_time)
+    rows = plan_cases(scene, vary, out, zip_values)
+    keys = list(vary)
+    baseline = _baseline(baseline, rows, keys)
+    try:
+        (out / "cases").mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(f"cannot create the sweep folder '{out}': {err.strerror}") from None
+    with WriterLock(out / "summary.csv"):
+        interrupted = _run_all(rows, scheduler, n_workers, progress, case_wall_time)
+        _add_metrics(rows, baseline)
+        _write_summary(out, rows, keys)
+    summary = out / "summary.csv"
+    if interrupted:
+        raise RunInterrupted(f"sweep interrupted by {signal.Signals(interrupted).name}; every "
+                             f"case file says how far it got; the summary is {summary}; run the "
+                             "same sweep again to resume it", interrupted)
+    failed = [r for r in rows if r["status"] != "complete"]
+    if failed and not allow_failures:
+        raise SweepError(f"{len(failed)} of {len(rows)} cases did not complete (summary: "
+                         f"{summary}): " + "; ".join(f"{r['case']}: {r['status']}: {r['error']}"
+                                                     for r in failed))
+    return summary
+
+
+def _run_all(rows, scheduler, n_workers, progress, case_wall_time) -> int | None:
+    """Run the cases that need it; fills status, error, skipped, wall_time per row.
+    Returns the signal number if the sweep was interrupted."""
+    from .output import file_info
+
+    jobs = []
+    for row in rows:
+        action, reason = _plan_action(row)
+        row.update(skipped=action == "reuse", wall_time=0.0, action=action)
+        if action == "fail":
+            row.update(status="failed", error=reason)
+            continue
+        if action == "reuse":
+            continue
+        toml_path = row["path"].with_suffix(".toml")
+        toml_path.write_text(_case_scene_text(row["scene"]))
+        argv = ["run", "--quiet"] + (["--resume", str(row["path"])] if action == "resume" else
+                                     [str(toml_path), "-o", str(row["path"])]
+                                     + (["--force"] if action == "force" else []))
+        if case_wall_time:
+            argv += ["--wall-limit", repr(float(case_wall_time))]
+        jobs.append((row, argv))
+    signum = None
+    if jobs:
+        signum = _submit(jobs, scheduler, n_workers, progress, case_wall_time)
+    for row in rows:
+        if row["action"] == "reuse" or row.get("status") == "failed":
+            row.setdefault("status", "complete")
+            row.setdefault("error", "")
+            continue
+        try:
+            info = file_info(row["path"]) if row["path"].exists() else None
+        except OutputError as err:
+            info, row["error"] = None, str(err)
+        if info is None:
+            row["status"] = "failed"
+            row["error"] = row.get("error") or "no output file was written"
+        else:
+            row["status"] = info["status"]
+            if info["status"] != "complete":
+                row["error"] = info["error"] or row.get("error", "")
+            else:
+                row["error"] = ""
+    return signum
+
+
+def _submit(jobs, scheduler, n_workers, progress, case_wall_time) -> int | None:
+    """Run the jobs on Dask; on SIGINT/SIGTERM ask every case to stop and wait for them."""
+    import threading
+
+    from dask.distributed import Event, as_completed, wait
     from tqdm import tqdm
 
-    out = Path(out_dir or Path("output") / f"sweep_{scene.name}")
-    (out / "cases").mkdir(parents=True, exist_ok=True)
-    cases = expand_cases(vary, zip_values)
-    rows = []
-    jobs = []
-    for overrides in cases:
-        name = case_name(scene.name, overrides)
-        row = {"case": name, **{k: v for k, v in overrides}, "path": str(out / "cases" / f"{name}.h5")}
-        try:
-            case_scene = make_scene(scene.to_dict(), overrides, name=name)
-            jobs.append((row, case_scene.to_toml()))
-        except SceneError as err:
-            row.update(status="failed", error=f"SceneError: {err}", skipped=False, wall_time=0.0)
-        rows.append(row)
-    client, cluster = _client(scheduler, n_workers)
+    got = {}
+    old = None
+    if threading.current_thread() is threading.main_thread():
+        def on_term(sig, frame):
+            got["sig"] = sig
+            raise KeyboardInterrupt
+        old = signal.signal(signal.SIGTERM, on_term)
+    client = cluster = stop = None
+    futures: dict = {}
     try:
-        futures = {client.submit(run_case, toml_text, row["case"], row["path"], pure=False): row
-                   for row, toml_text in jobs}
-        bar = tqdm(total=len(futures), desc="sweep", unit="case", disable=not progress)
-        for fut in as_completed(futures):
-            futures[fut].update(fut.result())
-            bar.update()
-        bar.close()
+        client, cluster = _client(scheduler, n_workers)
+        stop_name = f"stzfield-stop-{uuid.uuid4().hex}"
+        stop = Event(stop_name, client=client)
+        futures = {client.submit(run_case, argv, str(row["path"]), stop_name, case_wall_time,
+                                 pure=False): row for row, argv in jobs}
+        with tqdm(total=len(futures), desc="sweep", unit="case", disable=not progress) as bar:
+            for fut in as_completed(futures):
+                try:
+                    futures[fut].update(fut.result())
+                except Exception as err:  # noqa: BLE001  a lost worker fails its case, not the sweep
+                    futures[fut]["error"] = f"{type(err).__name__}: {err}"
+                bar.update()
+        return None
+    except KeyboardInterrupt:
+        if stop is not None and futures:
+            try:
+                stop.set()
+                wait(list(futures), timeout=KILL_GRACE)
+            except (KeyboardInterrupt, Exception):  # noqa: BLE001  a second interrupt: the cases' own handlers still stop them
+                pass
+        return got.get("sig", signal.SIGINT)
     finally:
-        client.close()
+        if old is not None:
+            signal.signal(signal.SIGTERM, old)
+        if client is not None:
+            client.close()
         if cluster is not None:
             cluster.close()
-    _add_metrics(rows, list(vary), baseline)
-    _write_summary(out, rows, list(vary))
-    return out / "summary.csv"
 
 
-def _add_metrics(rows, keys, baseline):
+def _add_metrics(rows, baseline):
     from .diagnostics import event_summary, slip_events
     from .output import read_output
 
-    if baseline is None and "effects.vibration.rho" in keys:
-        baseline = {"effects.vibration.rho": 0.0}
     base_events = None
     if baseline:
         for row in rows:
-            if row["status"] == "complete" and all(
-                    math.isclose(float(row.get(k, math.nan)), float(v), abs_tol=0)
-                    for k, v in baseline.items()):
+            if row["status"] == "complete" and all(_same(row.get(k), v) for k, v in baseline.items()):
                 base_events = slip_events(read_output(row["path"]))
                 break
     for row in rows:
@@ -164,10 +414,10 @@ def _write_summary(out, rows, keys):
         w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
         w.writeheader()
         for row in rows:
-            w.writerow(row)
+            w.writerow({**row, "path": str(row["path"])})
     with h5py.File(out / "summary.h5", "w") as f:
         for c in cols:
-            values = [row.get(c) for row in rows]
+            values = [str(row.get(c)) if c == "path" else row.get(c) for row in rows]
             if all(isinstance(v, (bool, np.bool_)) for v in values):
                 f[c] = np.array(values, dtype=bool)
             elif all(isinstance(v, (int, float, np.number)) and not isinstance(v, bool)

@@ -152,10 +152,10 @@ def test_tracker_interrupts_do_not_change_results(tmp_path):
 
 def test_any_exception_marks_the_file_failed(tmp_path, monkeypatch):
     """Not only solver errors: whatever stops a run, the file is not marked complete."""
-    from stzfield import output
+    from stzfield import sampling
 
     calls = {"n": 0}
-    orig = output.Sampler.__call__
+    orig = sampling.Sampler.__call__
 
     def boom(self, integ):
         calls["n"] += 1
@@ -163,7 +163,7 @@ def test_any_exception_marks_the_file_failed(tmp_path, monkeypatch):
             raise MemoryError("simulated")
         orig(self, integ)
 
-    monkeypatch.setattr(output.Sampler, "__call__", boom)
+    monkeypatch.setattr(sampling.Sampler, "__call__", boom)
     with pytest.raises(MemoryError):
         stzfield.run(stzfield.make_scene(), tmp_path / "m.h5", progress=False)
     d = read_output(tmp_path / "m.h5")

@@ -24,17 +24,17 @@ def test_every_key_has_unit_and_help():
 
 
 @pytest.mark.parametrize("key,value,words", [
-    ("loading.p", -1.0, ["loading.p", "-1.0", "> 0", "Pa"]),
-    ("loading.h", 0.0, ["loading.h", "> 0", "m"]),
+    ("loading.p", -1.0, ["loading.p", "-1.0", "from 1000 to 1e+10", "Pa"]),
+    ("loading.h", 0.0, ["loading.h", "from 1e-06 to 1", "m"]),
     ("loading.v", math.nan, ["loading.v", "nan", "finite"]),
     ("loading.duration", math.inf, ["loading.duration", "inf"]),
     ("grid.n", 0, ["grid.n", "integer from 1"]),
     ("grid.n", 2.5, ["grid.n", "2.5", "integer"]),
     ("grid.n", True, ["grid.n", "True"]),
     ("initial.chi", "0.18", ["initial.chi", "'0.18'", "number"]),
-    ("effects.vibration.rho", -1e-3, ["effects.vibration.rho", ">= 0"]),
+    ("effects.vibration.rho", -1e-3, ["effects.vibration.rho", "from 0 to 1"]),
     ("effects.vibration.enabled", 1, ["effects.vibration.enabled", "true or false"]),
-    ("solver.rtol", 1.0, ["solver.rtol", "1e-13 to 0.1"]),
+    ("solver.rtol", 1.0, ["solver.rtol", "1e-13 to 0.01"]),
     ("solver.method", "euler", ["solver.method", "'euler'", "rodas4"]),
     ("material.G", -5.0, ["material.G", "Pa"]),
 ])
@@ -81,6 +81,9 @@ def test_fuzz_float_keys_accept_only_valid(key, value):
     if valid and key in ("material.chi_hat0", "material.chi_hatA"):  # χ̂_A > χ̂0 as well
         hat = {"material.chi_hat0": 0.3, "material.chi_hatA": 0.33, key: value}
         valid = hat["material.chi_hatA"] > hat["material.chi_hat0"]
+    used = k.used_when is None or k.used_when[0](make_scene()) or value == k.default
+    if valid and (not used or (key == "output.dt" and value > make_scene()["loading.duration"])):
+        valid = False  # a key set where the default scene does not use it; a dt beyond the end
     if valid:
         assert make_scene(overrides=[(key, value)])[key] == value
     else:

@@ -70,13 +70,15 @@ def test_vary_parsing_and_case_expansion():
 def test_sweep_on_two_dask_workers(tmp_path):
     scene = stzfield.make_scene({"loading": {"duration": 0.008}, "grid": {"n": 2},
                                  "effects": {"vibration": {"enabled": True}}}, name="base")
-    vary = {"effects.vibration.rho": [0.0, 5e-4, 1e-3], "solver.rtol": [1e-7, 2.0]}
+    bad = {"effects.vibration.rho": [0.0, 5e-4], "solver.rtol": [1e-7, 2.0]}
+    with pytest.raises(stzfield.SceneError, match=r"sweep case .*solver\.rtol = 2\.0.*solver\.rtol"):
+        sweep(scene, bad, tmp_path, n_workers=2, progress=False)  # refused before any compute
+    assert not any(tmp_path.iterdir())
+    vary = {"effects.vibration.rho": [0.0, 5e-4, 1e-3], "solver.rtol": [1e-7]}
     summary = sweep(scene, vary, tmp_path, n_workers=2, progress=False)
     rows = read_summary(summary)
-    assert len(rows) == 6
-    bad = [r for r in rows if r["solver.rtol"] == 2.0]
+    assert len(rows) == 3
     good = [r for r in rows if r["solver.rtol"] == 1e-7]
-    assert all(r["status"] == "failed" and "solver.rtol" in r["error"] for r in bad)
     assert all(r["status"] == "complete" for r in good)
     base = [r for r in good if r["effects.vibration.rho"] == 0][0]
     assert base["clock_advance"] == 0.0 and base["n_events"] >= 1

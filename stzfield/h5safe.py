@@ -1,0 +1,83 @@
+"""Opening HDF5 files that may be live, killed, truncated or not HDF5 at all, quickly.
+
+A file whose SWMR writer is alive or was killed carries a "open for write" flag that a
+plain ``h5py.File(path)`` refuses; it opens only as a SWMR reader. A SWMR reader retries
+every metadata read whose checksum fails (100 times, with pauses), so a truncated or
+damaged file makes it hang for minutes. h5py does not expose HDF5's
+``H5Pset_metadata_read_attempts``, so ``open_read`` calls it through ctypes on the
+libhdf5 that h5py itself loaded, to fail at the first bad checksum; where that library
+cannot be found (not Linux), SWMR reads keep HDF5's default.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+from pathlib import Path
+
+import h5py
+
+from .errors import OutputError
+
+SIGNATURE = b"\x89HDF\r\n\x1a\n"
+
+
+@functools.lru_cache(maxsize=1)
+def _libhdf5():
+    try:
+        with open("/proc/self/maps") as maps:
+            paths = {line.split()[-1] for line in maps if "libhdf5" in line
+                     and "hdf5_hl" not in line and line.rstrip().endswith(tuple("0123456789o"))}
+        for p in sorted(paths):
+            lib = ctypes.CDLL(p)
+            if hasattr(lib, "H5Pset_metadata_read_attempts"):
+                return lib
+    except OSError:
+        pass
+    return None
+
+
+def check_hdf5(path) -> Path:
+    """``path`` as a Path if it is an existing, non-empty HDF5 file; OutputError otherwise."""
+    path = Path(path)
+    try:
+        if path.is_dir():
+            raise OutputError(f"'{path}' is a directory, not an output file")
+        with open(path, "rb") as fh:
+            head = fh.read(8)
+    except FileNotFoundError:
+        raise OutputError(f"'{path}': no such file") from None
+    except OSError as err:
+        raise OutputError(f"cannot read '{path}': {err.strerror}") from None
+    if not head:
+        raise OutputError(f"'{path}' is empty, not a stzfield output file")
+    if head != SIGNATURE:
+        raise OutputError(f"'{path}' is not an HDF5 file, so not a stzfield output file")
+    return path
+
+
+def open_read(path) -> tuple[h5py.File, bool]:
+    """(open h5py file, opened_as_swmr_reader). SWMR is used only for files whose writer
+    is alive or was killed; any damage is an OutputError naming the file."""
+    path = check_hdf5(path)
+    try:
+        return h5py.File(path, "r"), False
+    except OSError as err:
+        if "already open for write" not in str(err):
+            raise OutputError(f"'{path}' is damaged and cannot be opened ({_reason(err)})") from None
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_libver_bounds(h5py.h5f.LIBVER_LATEST, h5py.h5f.LIBVER_LATEST)
+    lib = _libhdf5()
+    if lib is not None:
+        lib.H5Pset_metadata_read_attempts(ctypes.c_int64(fapl.id), ctypes.c_uint(1))
+    try:
+        fid = h5py.h5f.open(str(path).encode(), h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ,
+                            fapl=fapl)
+    except OSError as err:
+        raise OutputError(f"'{path}' is damaged and cannot be opened ({_reason(err)})") from None
+    return h5py.File(fid), True
+
+
+def _reason(err: Exception) -> str:
+    text = str(err).split("(", 1)[-1].rstrip(")") if "(" in str(err) else str(err)
+    return text.strip() or type(err).__name__

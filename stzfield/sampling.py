@@ -1,0 +1,85 @@
+"""Which states a run stores: ``Sampler``, called after every accepted step.
+
+Samples are a regular grid in time (``output.dt``), every step where μ moved by
+``output.dmu`` or log10 of the slip rate by ``output.dlog_rate`` since the last sample,
+each extremum of μ inside a step (stress peaks and minima, located on the
+integrator's continuous extension), every switching time of the forcing, and the final
+state. γ̇pl of a sample is evaluated at ρ(z, t) of the sample's own time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .laws import plastic_rate_array
+
+
+class Sampler:
+    """Feeds an ``OutputWriter``; ``state`` (and ``state=`` on construction) is what a
+    checkpoint must carry for a resumed run to store exactly the same samples."""
+
+    def __init__(self, writer, model, vibration, dt, dmu, dlog_rate, state=None):
+        self.w, self.model, self.vib = writer, model, vibration
+        self.dt, self.dmu, self.dlog = dt, dmu, dlog_rate
+        k, last_t, last_mu, last_lr = state or (1, -math.inf, math.nan, math.nan)
+        self.k, self.last_t, self.last_mu, self.last_lr = int(k), last_t, last_mu, last_lr
+
+    @property
+    def state(self) -> tuple:
+        return (self.k, self.last_t, self.last_mu, self.last_lr)
+
+    def plastic_rate(self, t, y):
+        """γ̇pl(z) [1/s] of state y at time t."""
+        n = self.model.n
+        return plastic_rate_array(y[n], y[:n], self.vib.rho(t), self.model.P, np.empty(n))
+
+    def store(self, t, y):
+        if t <= self.last_t:
+            return
+        gpl = self.plastic_rate(t, y)
+        self.w.append(t, y, gpl, self.vib.g(t))
+        self.last_t = t
+        self.last_lr = _log10_rate(self.model.h * gpl.mean())
+        self.last_mu = y[self.model.n]
+
+    def __call__(self, integ):
+        n = self.model.n
+        t0, t1 = integ.t_old, integ.t
+        times = []
+        while self.k * self.dt <= t1 * (1 + 1e-12):
+            tk = min(self.k * self.dt, t1)
+            if tk > t0:
+                times.append(tk)
+            self.k += 1
+        c0, c1, c2, c3 = integ.interpolate_mu_coefficients()
+        for th in _critical_points(c1, 2.0 * c2, 3.0 * c3):
+            times.append(t0 + th * (t1 - t0))
+        for t in sorted(times):
+            self.store(t, integ.interpolate(t) if t < t1 else integ.y)
+        y = integ.y
+        if t1 >= integ.t_bound or getattr(integ, "at_break", False):
+            self.store(t1, y)  # the final state and each switching time are stored
+        if self.last_t >= t1:
+            return
+        rate = self.model.h * self.plastic_rate(t1, y).mean()
+        if abs(y[n] - self.last_mu) >= self.dmu or abs(_log10_rate(rate) - self.last_lr) >= self.dlog:
+            self.store(t1, y)
+
+
+def _log10_rate(rate):
+    return math.log10(max(abs(rate), 1e-300))
+
+
+def _critical_points(a, b, c):
+    """Roots in (0, 1) of a + b θ + c θ² (the derivative of the μ cubic)."""
+    if c == 0.0:
+        return [-a / b] if b != 0.0 and 0.0 < -a / b < 1.0 else []
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return []
+    sq = math.sqrt(disc)
+    q = -0.5 * (b + math.copysign(sq, b))  # roots q/c and a/q without cancellation
+    roots = [q / c] + ([a / q] if q != 0.0 else [])
+    return sorted(r for r in roots if 0.0 < r < 1.0)

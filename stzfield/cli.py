@@ -265,5 +265,16 @@ def _main(argv) -> int:
     return 0
 
 
+def console():
+    """Entry point of the ``stzfield`` command: ``main``, then exit; a signal that comes
+    after the work is done changes nothing."""
+    import signal
+
+    code = main()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, signal.SIG_IGN)
+    sys.exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

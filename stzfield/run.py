@@ -245,14 +245,12 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise OutputError(f"cannot create the folder of '{path}': {err.strerror}") from None
-    with WriterLock(path):
+    with _Stop(wall_limit) as stop, WriterLock(path):
         if resume is None:
             _check_target(path, scene, overwrite)
         else:
             path, scene, checkpoint = _resume_source(resume, overrides)
-        with _Stop(wall_limit) as stop:
-            return _solve(scene, path, model, vib, y0, checkpoint, tables, progress, trackers,
-                          stop)
+        return _solve(scene, path, model, vib, y0, checkpoint, tables, progress, trackers, stop)
 
 
 def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):

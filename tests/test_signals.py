@@ -1,0 +1,162 @@
+"""SIGINT, SIGTERM and SIGKILL at random moments of a shear-band run: every file tells the
+truth (status, how far it got, samples that are exactly the uninterrupted run's first
+samples), and every resumed run equals the uninterrupted one bit for bit (rodas4, whose
+whole state is (t, y, step size): see stzfield.run)."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+import stzfield
+from stzfield.output import read_output
+
+SCENE = """
+[loading]
+v = 1.0
+h = 0.01
+duration = 0.03
+[initial]
+profile = "gaussian"
+chi = 0.18
+amplitude = 0.002
+center = 0.005
+width = 5e-4
+[grid]
+n = 256
+[effects.diffusion]
+enabled = true
+length = 3.5e-4
+[output]
+dt = 2e-5
+"""
+DATASETS = ("t", "mu", "slip_rate", "slip", "chi", "gamma_pl", "rho_factor", "band_center",
+            "band_width", "localization_index", "peak_to_mean", "z", "rho_profile")
+EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGKILL: -signal.SIGKILL}
+STATUS = {signal.SIGINT: "interrupted", signal.SIGTERM: "interrupted", signal.SIGKILL: "killed"}
+MOMENTS = np.random.default_rng(20261214).uniform(0.2, 3.2, size=(3, 20))  # s after start
+
+
+def cases():
+    for i, sig in enumerate((signal.SIGINT, signal.SIGTERM, signal.SIGKILL)):
+        for j, delay in enumerate(MOMENTS[i]):
+            marks = () if j < 2 else (pytest.mark.slow,)
+            yield pytest.param(sig, float(delay), id=f"{sig.name}-{delay:.2f}s", marks=marks)
+
+
+@pytest.fixture(scope="module")
+def ref(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ref")
+    (d / "band.toml").write_text(SCENE)
+    return d / "band.toml", read_output(stzfield.run(d / "band.toml", d / "ref.h5", progress=False))
+
+
+def assert_prefix(d, ref, complete):
+    n = d["t"].size
+    assert 1 <= n <= ref["t"].size
+    for k in DATASETS:
+        want = ref[k] if k in ("z", "rho_profile") else ref[k][:n]
+        np.testing.assert_array_equal(d[k], want, err_msg=k)
+    if complete:
+        assert n == ref["t"].size
+
+
+def interrupt(scene, out, sig, delay):
+    proc = subprocess.Popen([sys.executable, "-m", "stzfield", "run", "--quiet", str(scene),
+                             "-o", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    time.sleep(delay)
+    proc.send_signal(sig)
+    _, err = proc.communicate(timeout=120)
+    return proc.returncode, err.decode()
+
+
+@pytest.mark.parametrize("sig,delay", list(cases()))
+def test_signal_leaves_a_truthful_file_that_resumes_exactly(tmp_path, ref, sig, delay):
+    scene, r = ref
+    out = tmp_path / "run.h5"
+    rc, err = interrupt(scene, out, sig, delay)
+    assert "Traceback" not in err
+    if rc == 0:  # finished before the signal: then it is the whole run
+        assert_prefix(read_output(out), r, complete=True)
+        return
+    assert rc == EXIT[sig] or (rc == -sig and not out.exists()), (rc, err)
+    if not out.exists():  # stopped before the run began: nothing written, nothing claimed
+        assert not any(tmp_path.iterdir())
+        return
+    if sig != signal.SIGKILL:
+        assert f"--resume {out}" in err and err.count("\n") == 1
+    d = read_output(out)  # repairs a killed file
+    assert d["attrs"]["status"] == STATUS[sig]
+    assert d["attrs"]["t_reached"] < 0.03 and "--resume" in d["attrs"]["error"]
+    assert d["t"][-1] <= d["attrs"]["t_reached"]
+    assert_prefix(d, r, complete=False)
+    with h5py.File(out) as f:  # plain h5py (and so xarray) opens it
+        assert f.attrs["status"] == STATUS[sig]
+    assert not list(tmp_path.glob(".*.lock"))
+    stzfield.run(resume=out, progress=False)
+    done = read_output(out)
+    assert done["attrs"]["status"] == "complete"
+    assert_prefix(done, r, complete=True)
+    assert done["attrs"]["solver_steps"] == r["attrs"]["solver_steps"]
+
+
+def test_sigkill_after_a_known_number_of_samples(tmp_path, ref):
+    """Killed while it runs (polled, not timed): the same truths hold."""
+    scene, r = ref
+    out = tmp_path / "k.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "stzfield", "run", "--quiet", str(scene),
+                             "-o", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+        try:
+            if out.exists() and stzfield.file_info(out)["n_samples"] > 300:
+                break
+        except stzfield.OutputError:
+            pass
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL, "the run finished before it could be killed"
+    assert stzfield.file_info(out)["status"] == "killed"
+    with pytest.raises(OSError, match="already open for write"):
+        h5py.File(out, "r")  # before the repair, only a SWMR reader can open it ...
+    d = read_output(out)
+    assert d["t"].size > 300 and d["attrs"]["status"] == "killed"
+    with h5py.File(out, "r") as f:  # ... after it, anyone
+        assert f["t"].shape[0] == d["t"].size
+    assert_prefix(d, r, complete=False)
+    stzfield.run(resume=out, progress=False)
+    assert_prefix(read_output(out), r, complete=True)
+
+
+def test_in_process_interrupts_at_many_steps_resume_exactly(tmp_path, ref, monkeypatch):
+    """The signal flag checked after step k, for k spread over the whole run (events
+    included), then resumed: bitwise equal every time."""
+    from stzfield import sampling
+
+    scene, r = ref
+    orig = sampling.Sampler.__call__
+    steps = r["attrs"]["solver_steps"]
+    for k in np.linspace(1, steps - 1, 4).astype(int):
+        calls = {"n": 0}
+
+        def patched(self, integ, k=k, calls=calls):
+            orig(self, integ)
+            calls["n"] += 1
+            if calls["n"] == k:
+                os.kill(os.getpid(), signal.SIGTERM)
+
+        monkeypatch.setattr(sampling.Sampler, "__call__", patched)
+        out = tmp_path / f"s{k}.h5"
+        with pytest.raises(stzfield.RunInterrupted) as err:
+            stzfield.run(scene, out, progress=False)
+        assert err.value.exit_code == 143
+        monkeypatch.setattr(sampling.Sampler, "__call__", orig)
+        assert read_output(out)["attrs"]["status"] == "interrupted"
+        stzfield.run(resume=out, progress=False)
+        assert_prefix(read_output(out), r, complete=True)

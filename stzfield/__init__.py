@@ -1,17 +1,28 @@
-"""stzfield: STZ model of sheared, vibrated fault gouge resolved across the layer."""
+"""stzfield: STZ model of sheared, vibrated fault gouge resolved across the layer.
 
+The names below load on first use (PEP 562), so that ``stzfield --help`` starts at once
+and a Ctrl-C during start-up reaches the command line's handler.
+"""
 
 from ._version import __version__  # noqa: F401
+from .errors import OutputError, RunInterrupted, SceneError, SolverError, SweepError
 
-from ._cache import kernel_cache  # noqa: E402
-
-with kernel_cache():
-    from . import laws, layer, linalg, rodas  # noqa: E402, F401  (compiled kernels, cached on disk)
-
-from .errors import OutputError, RunInterrupted, SceneError, SolverError, SweepError  # noqa: E402
-from .scene import Scene, load_scene, make_scene  # noqa: E402
-from .run import build_model, run  # noqa: E402
-from .output import file_info, read_output  # noqa: E402
+_LAZY = {"Scene": "scene", "load_scene": "scene", "make_scene": "scene", "build_model": "runner",
+         "run": "runner", "read_output": "output", "file_info": "output"}
 
 __all__ = ["Scene", "SceneError", "OutputError", "SolverError", "SweepError", "RunInterrupted",
            "load_scene", "make_scene", "build_model", "run", "read_output", "file_info"]
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module 'stzfield' has no attribute {name!r}")
+
+
+def __dir__():
+    return sorted(set(globals()) | set(_LAZY))

@@ -9,7 +9,6 @@ directory named by a hash of all kernel sources (under $STZFIELD_CACHE_DIR, defa
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import os
 from pathlib import Path
@@ -26,19 +25,33 @@ def kernel_cache_dir() -> Path:
     return base / f"numba-{digest.hexdigest()[:16]}"
 
 
-@contextlib.contextmanager
-def kernel_cache():
-    """Point numba's cache at ``kernel_cache_dir()`` while the kernels are decorated."""
+_depth = 0
+_saved = None
+
+
+def begin():
+    """Called at the top of each kernel module (before its first ``@njit(cache=True)``):
+    numba's cache directory is read when a function is decorated. Nested kernel imports
+    count, so the directory is restored only after the outermost one."""
+    global _depth, _saved
     import numba
 
-    old = numba.config.CACHE_DIR
-    path = kernel_cache_dir()
-    try:
-        path.mkdir(parents=True, exist_ok=True)
-        numba.config.CACHE_DIR = str(path)
-    except OSError:  # unwritable home: fall back to numba's default locations
-        pass
-    try:
-        yield path
-    finally:
-        numba.config.CACHE_DIR = old
+    if _depth == 0:
+        _saved = numba.config.CACHE_DIR
+        path = kernel_cache_dir()
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            numba.config.CACHE_DIR = str(path)
+        except OSError:  # unwritable home: numba's default locations
+            pass
+    _depth += 1
+
+
+def end():
+    """Called at the bottom of each kernel module."""
+    global _depth
+    import numba
+
+    _depth -= 1
+    if _depth == 0:
+        numba.config.CACHE_DIR = _saved

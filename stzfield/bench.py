@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from .diagnostics import localization, stress_events
-from .run import build_model, initial_vector
+from .runner import build_model, initial_vector
 from .scene import load_scene
 from .solvers import SolverError, make_integrator
 
@@ -259,7 +259,7 @@ def space_convergence(ns=(32, 64, 128, 256, 512, 1024, 2048), rtol=1e-9, log=pri
     import pde
     from pde.trackers.interrupts import FixedInterrupts
 
-    from .run import run
+    from .runner import run
 
     out = []
     grid = np.linspace(0, 0.006, 6001)

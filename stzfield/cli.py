@@ -146,7 +146,7 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         if debug:
             raise
-        print("stzfield: interrupted", file=sys.stderr)
+        print("stzfield: interrupted before the run began; nothing was written", file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 0
@@ -244,7 +244,7 @@ def _main(argv) -> int:
         if args.compare:
             print(plot_compare(args.files, args.compare))
         return 0
-    from .run import run
+    from .runner import run
 
     _exit_with_parent()
     if args.resume:
@@ -270,6 +270,11 @@ def console():
     after the work is done changes nothing."""
     import signal
 
+    def terminated(signum, frame):  # before a run takes over: a clean exit, no traceback
+        raise RunInterrupted("terminated by SIGTERM before the run began; nothing was written",
+                             signal.SIGTERM)
+
+    signal.signal(signal.SIGTERM, terminated)
     code = main()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)

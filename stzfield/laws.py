@@ -27,6 +27,10 @@ import math
 import numba as nb
 import numpy as np
 
+from . import _cache
+
+_cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
+
 PARAM_NAMES = (
     "mu1", "mu2", "eps0", "epsZ", "eps1", "R0", "A0", "xi0", "tau_f",
     "chi_hat0", "chi_hat1", "chi_hatA", "A", "q0", "tau",
@@ -357,3 +361,6 @@ def _numpy_rates(mu, chi, rho, inv_chi_tilde, P, friction, vibration):
             r = np.where(rho > 0, np.exp(-(q**2) / np.where(rho > 0, rho, 1)), 0.0)
         S = S + P[I_A0] * rho / (tau * P[I_EPS1]) * (1 - r * chi * inv_chi_tilde)
     return S, gpl
+
+
+_cache.end()

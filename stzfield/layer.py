@@ -20,6 +20,10 @@ import numpy as np
 
 from .laws import chi_rate, plastic_rate_array
 
+from . import _cache
+
+_cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
+
 
 @nb.njit(cache=True)
 def layer_rhs(y, rho, ichit, P, friction, vibration, D0, ell2, G_p, v, h, f, gpl):
@@ -189,3 +193,6 @@ class LayerModel:
     def plastic_rate(self, y):
         """γ̇pl(z) [1/s] of state y (a new array)."""
         return plastic_rate_array(y[self.n], y[: self.n], self.rho, self.P, np.empty(self.n))
+
+
+_cache.end()

@@ -24,6 +24,10 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from . import _cache
+
+_cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
+
 
 @nb.njit(cache=True)
 def gttrf(dl, d, du, du2, ipiv):
@@ -171,3 +175,6 @@ def _solve(rhs, crow, fdl, fd, fdu, du2, ipiv, w, scal, out):
     out[n] = ymu
     out[n + 1] = gdt * (rhs[n + 1] - h_over_Gp * (cx + dmu * ymu))
     return out
+
+
+_cache.end()

@@ -28,7 +28,7 @@ FIG5_RHO = (0.0, 1e-4, 2.5e-4, 5e-4, 7.5e-4, 1e-3, 1.25e-3, 1.5e-3, 2e-3)
 
 def figure1(out: Path, scenarios=SCENARIOS) -> Path:
     """χ^ss(v) at p = 10 MPa (paper Fig. 1), all steady branches."""
-    from .run import build_model
+    from .runner import build_model
     from .steady import steady_states
 
     scene = load_scene(scenarios / "paper_fig4_vibrated.toml", [("loading.p", 10e6)])

@@ -17,6 +17,10 @@ import numpy as np
 from .layer import layer_jacobian, layer_rhs
 from .linalg import _factor, _solve
 
+from . import _cache
+
+_cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
+
 GAMMA = 0.25
 A = np.array([
     [0.0, 0.0, 0.0, 0.0, 0.0],
@@ -102,3 +106,6 @@ def attempt(y, dt, rho, ichit, P, friction, vibration, D0, ell2, G_p, v, h, rtol
                 acc += H[r, s] * k[s, j]
             kd[r, j] = acc
     return math.sqrt((e_chi / n + e_mu + e_s) / 3.0)
+
+
+_cache.end()

@@ -97,7 +97,7 @@ def _case_scene_text(case: Scene) -> str:
 def plan_cases(scene: Scene, vary: dict, out: Path, zip_values=False) -> list[dict]:
     """Validated cases: name, overrides, scene, path. SceneError before any computation
     for an invalid value, two identical cases or colliding names."""
-    from .run import check_size
+    from .runner import check_size
 
     rows, seen, names = [], {}, set()
     for overrides in expand_cases(vary, zip_values):
@@ -148,7 +148,7 @@ def _same(a, b):
 def _plan_action(row) -> tuple[str, str]:
     """('reuse' | 'resume' | 'run' | 'force' | 'fail', reason) for a case file on disk."""
     from .output import file_info
-    from .run import RESUMABLE_STATUS, table_record
+    from .runner import RESUMABLE_STATUS, table_record
 
     path = row["path"]
     if not path.exists():

@@ -58,7 +58,7 @@ class Vibration:
         if kind == "both":
             return np.exp(-z / L) + np.exp(-(h - z) / L)
         return interpolate_table(scene["effects.vibration.profile_table"],
-                                 "effects.vibration.profile_table", z, "f", nonneg=True)
+                                 "effects.vibration.profile_table", z, "f", nonneg=True, h=h)
 
     def g(self, t: float) -> float:
         """Schedule value g(t) (right-continuous at switches)."""

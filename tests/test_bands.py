@@ -10,7 +10,7 @@ from stzfield.diagnostics import localization
 from stzfield.layer import layer_jacobian_dense
 from stzfield.laws import chi_rate
 from stzfield.profiles import initial_chi
-from stzfield.run import build_model
+from stzfield.runner import build_model
 from stzfield.scene import SceneError
 from stzfield.solvers import Rodas4, integrate
 from stzfield.steady import steady_states

@@ -48,7 +48,7 @@ def test_event_metrics_of_a_sampled_parabola():
 
 
 def test_cost_floor_counts(scene):
-    from stzfield.run import initial_vector
+    from stzfield.runner import initial_vector
 
     y0 = initial_vector(scene, stzfield.build_model(scene))
     model_costs = kernel_costs(scene, [y0], repeat=10)

@@ -7,7 +7,7 @@ import pytest
 import stzfield
 from stzfield.laws import I_TAU
 from stzfield.output import read_output
-from stzfield.run import build_model
+from stzfield.runner import build_model
 from stzfield.solvers import SolverError
 
 

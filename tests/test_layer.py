@@ -8,7 +8,7 @@ from pde.backends import get_backend
 from stzfield.layer import layer_jacobian_dense
 from stzfield.linalg import BorderedSystem
 from stzfield.pde import GougePDE
-from stzfield.run import build_model
+from stzfield.runner import build_model
 
 
 def model_for(n=7, **effects):

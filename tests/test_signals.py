@@ -39,7 +39,7 @@ DATASETS = ("t", "mu", "slip_rate", "slip", "chi", "gamma_pl", "rho_factor", "ba
             "band_width", "localization_index", "peak_to_mean", "z", "rho_profile")
 EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGKILL: -signal.SIGKILL}
 STATUS = {signal.SIGINT: "interrupted", signal.SIGTERM: "interrupted", signal.SIGKILL: "killed"}
-MOMENTS = np.random.default_rng(20261214).uniform(0.2, 3.2, size=(3, 20))  # s after start
+MOMENTS = np.random.default_rng(20261214).uniform(0.3, 3.2, size=(3, 20))  # s after start (before 0.3 s Python itself starts)
 
 
 def cases():

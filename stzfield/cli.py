@@ -278,6 +278,10 @@ def console():
     code = main()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, signal.SIG_IGN)
+    if getattr(sys.modules.get("stzfield.output"), "WRITE_FAILED", False):
+        sys.stdout.flush()  # HDF5 can crash while closing a file whose writes failed:
+        sys.stderr.flush()  # the file is as safe as it gets, so skip HDF5's clean-up
+        os._exit(code)
     sys.exit(code)
 
 

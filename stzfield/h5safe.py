@@ -40,9 +40,9 @@ def _libhdf5():
 def check_hdf5(path) -> Path:
     """``path`` as a Path if it is an existing, non-empty HDF5 file; OutputError otherwise."""
     path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"'{path}' is a directory, not an output file")
     try:
-        if path.is_dir():
-            raise OutputError(f"'{path}' is a directory, not an output file")
         with open(path, "rb") as fh:
             head = fh.read(8)
     except FileNotFoundError:
@@ -57,14 +57,15 @@ def check_hdf5(path) -> Path:
 
 
 def open_read(path) -> tuple[h5py.File, bool]:
-    """(open h5py file, opened_as_swmr_reader). SWMR is used only for files whose writer
-    is alive or was killed; any damage is an OutputError naming the file."""
+    """(open h5py file, opened_as_swmr_reader). A file that a plain open refuses (its
+    writer is alive, was killed, or stopped on a write error that left the file shorter
+    than its superblock says) is opened as a SWMR reader; any damage is an OutputError
+    naming the file."""
     path = check_hdf5(path)
     try:
         return h5py.File(path, "r"), False
     except OSError as err:
-        if "already open for write" not in str(err):
-            raise OutputError(f"'{path}' is damaged and cannot be opened ({_reason(err)})") from None
+        plain = err
     fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
     fapl.set_libver_bounds(h5py.h5f.LIBVER_LATEST, h5py.h5f.LIBVER_LATEST)
     lib = _libhdf5()
@@ -73,8 +74,8 @@ def open_read(path) -> tuple[h5py.File, bool]:
     try:
         fid = h5py.h5f.open(str(path).encode(), h5py.h5f.ACC_RDONLY | h5py.h5f.ACC_SWMR_READ,
                             fapl=fapl)
-    except OSError as err:
-        raise OutputError(f"'{path}' is damaged and cannot be opened ({_reason(err)})") from None
+    except OSError:
+        raise OutputError(f"'{path}' is damaged and cannot be opened ({_reason(plain)})") from None
     return h5py.File(fid), True
 
 

@@ -145,6 +145,8 @@ class OutputWriter:
         self.last_flush = time.monotonic()
         self.seq = 0
         self.t_reached = 0.0
+        _silence_h5py()
+        self.errors_seen = len(H5PY_ERRORS)
         # A killed SWMR file cannot be reopened for writing: a resumed run writes a new
         # file and moves it over the old one once it holds the copied samples.
         target = self.path.with_name(self.path.name + ".resume") if resume else self.path
@@ -227,11 +229,21 @@ class OutputWriter:
                 ds[self.count:] = data
             for name in cols:
                 self.f[name].flush()
-        except OSError as err:
+        except (OSError, RuntimeError) as err:
+            _failed()
             raise OutputError(f"cannot write '{self.path}': {_reason(err)}; the file keeps "
                               f"every sample up to t = {self.t_reached:.9g} s") from None
+        self._check_freed()
         self.count += k
         self.buf.clear()
+
+    def _check_freed(self):
+        if len(H5PY_ERRORS) > self.errors_seen:
+            _failed()
+            reason = H5PY_ERRORS[-1]
+            self.errors_seen = len(H5PY_ERRORS)
+            raise OutputError(f"cannot write '{self.path}': {reason}; the file keeps every "
+                              f"sample up to t = {self.t_reached:.9g} s")
 
     def flush(self, checkpoint: Checkpoint | None = None):
         """Write the buffered samples, then (if given) the checkpoint; a checkpoint covers
@@ -247,7 +259,12 @@ class OutputWriter:
             ds = self.f["checkpoint"]
             ds[ck_slot(self.seq)] = checkpoint.row(self.seq)
             ds.flush()
-        except OSError as err:
+            del ds
+            self._check_freed()
+        except OutputError:
+            raise
+        except (OSError, RuntimeError) as err:
+            _failed()
             raise OutputError(f"cannot write '{self.path}': {_reason(err)}") from None
         self.t_reached = checkpoint.t
 
@@ -265,12 +282,66 @@ class OutputWriter:
             f.attrs["error"] = error
             f.attrs["status"] = checkpoint.status
 
-    def abandon(self):
-        """Close after a write error (whatever HDF5 can still write)."""
+    def abandon(self, checkpoint: Checkpoint | None = None, error: str = ""):
+        """After a write error: mark the checkpoint 'failed' (written in place, so it needs
+        no new space) and leave the file as it is. HDF5 can crash when it closes a file
+        whose writes failed, so the file is not closed here; the command line exits
+        without HDF5's clean-up (``cli.console``), and the file's SWMR layout keeps what was
+        flushed readable."""
+        _failed()
         try:
-            self.f.close()
-        except Exception:  # noqa: BLE001  the file is already in trouble; its checkpoint stands
+            if checkpoint is not None:
+                self.f["checkpoint"][ck_slot(self.seq + 1)] = checkpoint.row(self.seq + 1)
+                self.f["checkpoint"].flush()
+        except Exception:  # noqa: BLE001  the file is already in trouble; its last checkpoint stands
             pass
+
+
+def _failed():
+    global WRITE_FAILED
+    WRITE_FAILED = True
+    _silence_h5py()
+
+
+H5PY_ERRORS: list[str] = []  # errors h5py met while freeing objects (see _silence_h5py)
+WRITE_FAILED = False  # set after a write error: HDF5 may then crash when the process exits
+
+
+def _silence_h5py():
+    """Route h5py's object-deallocation errors (a write that fails while an HDF5 object is
+    freed: each open object then reports it, through sys.excepthook or
+    sys.unraisablehook) into H5PY_ERRORS instead of the terminal; the writer turns them
+    into one OutputError. Everything else passes on."""
+    import sys
+    import traceback
+
+    def from_dealloc(exc, tb):
+        return isinstance(exc, (OSError, RuntimeError)) and any(
+            "h5py" in f.filename and "dealloc" in f.name for f in traceback.extract_tb(tb))
+
+    if not getattr(sys.unraisablehook, "stzfield", False):
+        previous_unraisable = sys.unraisablehook
+
+        def unraisable(u):
+            if from_dealloc(u.exc_value, u.exc_traceback) or (
+                    "h5py" in repr(u.object) and isinstance(u.exc_value, (OSError, RuntimeError))):
+                H5PY_ERRORS.append(_reason(u.exc_value))
+            else:
+                previous_unraisable(u)
+
+        unraisable.stzfield = True
+        sys.unraisablehook = unraisable
+    if not getattr(sys.excepthook, "stzfield", False):
+        previous_except = sys.excepthook
+
+        def excepthook(kind, exc, tb):
+            if from_dealloc(exc, tb):
+                H5PY_ERRORS.append(_reason(exc))
+            else:
+                previous_except(kind, exc, tb)
+
+        excepthook.stzfield = True
+        sys.excepthook = excepthook
 
 
 def ck_slot(seq: int) -> int:
@@ -278,10 +349,16 @@ def ck_slot(seq: int) -> int:
 
 
 def _reason(err: Exception) -> str:
+    """The useful part of an HDF5 error message, on one line."""
+    import re
+
     text = str(err)
-    if "(" in text and text.endswith(")"):
-        text = text.rsplit("(", 1)[1].rstrip(")")
-    return text.replace("errno = 28, error message = '", "").strip("' ") or type(err).__name__
+    found = re.search(r"error message = '([^']*)'", text)
+    if found:
+        return found.group(1)
+    if "(" in text and text.rstrip().endswith(")"):
+        text = text.rsplit("(", 1)[1].rstrip().rstrip(")")
+    return " ".join(text.split()) or type(err).__name__
 
 
 # ---------------------------------------------------------------------------------
@@ -304,7 +381,12 @@ def _state(path, f, attrs) -> tuple[str, Checkpoint | None]:
     ck = found[0] if found else None
     status = attrs.get("status", "running")
     if status == "running" and ck is not None and ck.status != "running":
-        status = ck.status  # the final attributes could not be written
+        status = ck.status  # the final attributes could not be written (a write error)
+        attrs.setdefault("error", "")
+        if not attrs["error"]:
+            attrs["error"] = (f"the run stopped on an error while writing this file (see its "
+                              f"log); every sample up to t = {ck.t:.9g} s is stored; continue "
+                              f"with: stzfield run --resume {path}")
     if status == "running" and not is_locked(path):
         status = "killed"
     return status, ck
@@ -313,7 +395,7 @@ def _state(path, f, attrs) -> tuple[str, Checkpoint | None]:
 def file_info(path) -> dict:
     """Status and progress of an output file without reading its arrays: status,
     t_reached [s], n_samples, error, scene (TOML), scene_name, format, checkpoint."""
-    f, _ = open_read(path)
+    f, swmr = open_read(path)
     try:
         attrs = _attrs(f)
         _check_ours(path, attrs)
@@ -322,8 +404,8 @@ def file_info(path) -> dict:
         return {"status": status, "t_reached": ck.t if ck else float(attrs.get("t_reached", math.nan)),
                 "n_samples": n, "error": attrs.get("error", ""), "scene": attrs["scene"],
                 "scene_name": attrs.get("scene_name", ""), "format": int(attrs.get("stzfield_format", 1)),
-                "checkpoint": ck, "attrs": attrs}
-    except (OSError, KeyError, ValueError) as err:
+                "checkpoint": ck, "attrs": attrs, "needs_repair": swmr and status != "running"}
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as err:
         if isinstance(err, OutputError):
             raise
         raise OutputError(f"'{path}' is damaged ({_reason(err)})") from None
@@ -336,11 +418,13 @@ KILLED = ("the writer stopped without closing the file (killed, crashed or out o
 
 
 def repair(path) -> bool:
-    """Rewrite a killed file (SWMR flag left set) as a plain HDF5 file with status
-    'killed' and its samples up to the checkpoint; False if its writer is alive."""
+    """Rewrite a file that only a SWMR reader can open (its writer was killed, or stopped
+    on a write error) as a plain HDF5 file with its effective status and error and the
+    samples its checkpoint vouches for; False if it needs no repair, its writer is alive,
+    or it cannot be rewritten (a full disk, a read-only folder)."""
     path = Path(path)
     info = file_info(path)
-    if info["status"] != "killed":
+    if not info["needs_repair"]:
         return False
     try:
         lock = WriterLock(path).acquire()
@@ -348,12 +432,7 @@ def repair(path) -> bool:
         return False
     tmp = path.with_name(path.name + ".repair")
     try:
-        src, swmr = open_read(path)
-        if not swmr:
-            src.close()
-            with h5py.File(path, "r+") as f:
-                f.attrs["status"] = "killed"
-            return True
+        src, _ = open_read(path)
         with src, h5py.File(tmp, "w", libver="latest") as dst:
             k = info["n_samples"]
             for name, ds in src.items():
@@ -364,8 +443,9 @@ def repair(path) -> bool:
                 dst[name].attrs.update(ds.attrs)
             dst.attrs.update(src.attrs)
             ck = info["checkpoint"]
-            dst.attrs.update(status="killed", t_reached=ck.t if ck else math.nan,
-                             error=KILLED.format(t=ck.t if ck else 0.0, path=path))
+            t = ck.t if ck else 0.0
+            error = info["error"] or KILLED.format(t=t, path=path)
+            dst.attrs.update(status=info["status"], t_reached=t, error=error)
         os.replace(tmp, path)
         return True
     except OSError:
@@ -385,7 +465,7 @@ def read_output(path, repair_killed: bool = True) -> dict:
     """
     path = check_hdf5(path)
     info = file_info(path)
-    if info["status"] == "killed" and repair_killed:
+    if info["needs_repair"] and repair_killed:
         repair(path)
         info = file_info(path)
     f, _ = open_read(path)
@@ -393,7 +473,7 @@ def read_output(path, repair_killed: bool = True) -> dict:
         n = info["n_samples"]
         out = {k: (f[k][:n] if f[k].ndim and f[k].maxshape[0] is None else f[k][()])
                for k in f.keys() if k != "checkpoint"}
-    except (OSError, KeyError, ValueError) as err:
+    except (OSError, RuntimeError, KeyError, ValueError, TypeError) as err:
         raise OutputError(f"'{path}' is damaged ({_reason(err)})") from None
     finally:
         f.close()

@@ -290,8 +290,9 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
         sampler(integ)
         state["in_sampler"] = False
         if writer.flush_due():
-            state["last"] = checkpoint()
-            writer.flush(state["last"])
+            ck = checkpoint()
+            writer.flush(ck)
+            state["last"] = ck  # only once it is on disk
         if stop.requested():
             raise _Stopped
 
@@ -299,16 +300,17 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
         st = dict(final.stats, t_reached=final.t, method=scene["solver.method"])
         try:
             writer.finish(final, st, error)
-        except OutputError:
-            writer.abandon()
+        except OutputError as err:
+            writer.abandon(replace(final, status="failed"), str(err))
             raise
 
     hint = (f"continue with: stzfield run --resume {path}")
     try:
         if ck is None:
             sampler.store(0.0, y0)
-            state["last"] = checkpoint()
-            writer.flush(state["last"])
+            first = checkpoint()
+            writer.flush(first)
+            state["last"] = first
         eq = GougePDE(model)
         solver = STZSolver(eq, integrator=integ, on_step=on_step)
         tracker = list(trackers) + (["progress"] if progress else [])
@@ -334,8 +336,9 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
                "[--set solver.rtol=... --set solver.method=radau]")
         finish(final, msg)
         raise SolverError(msg) from None
-    except OutputError:
-        writer.abandon()
+    except OutputError as err:
+        writer.abandon(replace(state["last"] or checkpoint(), status="failed", stats=stats()),
+                       str(err))
         raise
     except BaseException as err:  # a bug: say so in the file, keep what is consistent
         final = replace(state["last"] if state["in_sampler"] and state["last"] else checkpoint(),

@@ -1,0 +1,427 @@
+"""Bad input and hostile actions, replayed through the command line: each gives one clear
+line, the documented exit status, no traceback, and changes no file it should not.
+
+The classes here are the rows of the README table "Bad input and faults"; interrupts are
+in test_signals.py, property-based fuzzing in test_fuzz.py.
+"""
+
+import hashlib
+import os
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+import stzfield
+from stzfield.cli import main
+
+SMALL = "[loading]\nduration = 0.002\n[grid]\nn = 2\n"
+
+
+def tree(root):
+    """{relative path: sha256} of every file under root."""
+    out = {}
+    for dirpath, _, files in os.walk(root):
+        for f in files:
+            p = os.path.join(dirpath, f)
+            with open(p, "rb") as fh:
+                out[os.path.relpath(p, root)] = hashlib.sha256(fh.read()).hexdigest()
+    return out
+
+
+@pytest.fixture
+def cli(tmp_path, monkeypatch, capsys):
+    """cli(*argv) -> (exit status, stderr) run in tmp_path; stderr must be one line."""
+    monkeypatch.chdir(tmp_path)
+
+    def call(*argv, lines=1):
+        capsys.readouterr()
+        rc = main([str(a) for a in argv])
+        err = capsys.readouterr().err
+        assert "Traceback" not in err
+        if rc != 0:
+            assert err.strip().count("\n") == lines - 1, err
+            assert err.startswith("stzfield"), err
+        return rc, err
+    return call
+
+
+@pytest.fixture
+def files(tmp_path):
+    """Output files of every kind, made once per test in tmp_path/f."""
+    d = tmp_path / "f"
+    d.mkdir()
+    (d / "s.toml").write_text(SMALL)
+    stzfield.run(d / "s.toml", d / "complete.h5", progress=False)
+    (d / "empty.h5").write_bytes(b"")
+    (d / "text.h5").write_text("t,mu\n0,0.1\n")
+    with h5py.File(d / "foreign.h5", "w") as f:
+        f["x"] = np.arange(3)
+    data = (d / "complete.h5").read_bytes()
+    (d / "truncated.h5").write_bytes(data[: len(data) // 2])
+    noisy = bytearray(data)
+    rng = np.random.default_rng(1)
+    for i in rng.integers(0, len(noisy), 2000):
+        noisy[i] = rng.integers(0, 256)
+    (d / "garbage.h5").write_bytes(bytes(noisy))
+    (d / "adir.h5").mkdir()
+    return d
+
+
+DAMAGED = ["missing.h5", "empty.h5", "text.h5", "foreign.h5", "truncated.h5", "adir.h5"]
+WORDS = {"missing.h5": "no such file", "empty.h5": "empty", "text.h5": "not an HDF5 file",
+         "foreign.h5": "not a stzfield output file", "truncated.h5": "damaged",
+         "adir.h5": "directory"}
+
+
+# ---------------------------------------------------------------------------------
+# scene input
+# ---------------------------------------------------------------------------------
+
+BAD_SETS = [
+    (["loading.v=1" + "0" * 400], "loading.v"),
+    (["initial.mu=1e300"], "from -10 to 10"),
+    (["effects.vibration.rho=1e-3"], "effects.vibration.enabled = true"),
+    (["effects.diffusion.length=1e-4"], "effects.diffusion.enabled = true"),
+    (["initial.width=1e-4"], "initial.profile = 'gaussian'"),
+    (["solver.atol=1"], "solver.atol"),
+    (["solver.rtol=0.5"], "solver.rtol"),
+    (["output.dt=1e-12"], "would write about"),
+    (["grid.n=1000000"], "would write about"),
+    (["initial.profile='noise'", "initial.amplitude=0.01", "initial.correlation_length=1e-11"],
+     "modes"),
+    (["initial.profile='gaussian'", "initial.amplitude=0.01", "initial.center=0.002"],
+     "must lie in the layer"),
+    (["initial.profile='gaussian'", "initial.amplitude=0.01", "initial.width=1e-9"],
+     "between cell centres"),
+    (["effects.vibration.enabled=true", "effects.vibration.rho=1e-3",
+      "effects.vibration.schedule='windows'", "effects.vibration.windows=[[0.5, 0.6]]"],
+     "after loading.duration"),
+    (["output.dt=1"], "output.dt"),
+    (["grid.n"], "expected section.key=value"),
+    (["grid.m=3"], "unknown scene key 'grid.m'"),
+    (["loading.p=-3"], "loading.p"),
+]
+
+
+@pytest.mark.parametrize("sets,words", BAD_SETS, ids=[s[0][0][:30] for s in BAD_SETS])
+def test_bad_scene_values(cli, tmp_path, sets, words):
+    argv = ["run", "--quiet"] + [x for s in sets for x in ("--set", s)]
+    rc, err = cli(*argv)
+    assert rc == 2 and words in err
+    assert tree(tmp_path) == {}
+
+
+def test_bad_scene_files(cli, tmp_path):
+    (tmp_path / "latin1.toml").write_bytes("[loading]\n# d\xe9j\xe0\nv = 1\n".encode("latin-1"))
+    (tmp_path / "bad.toml").write_text("[loading\nv = 1")
+    (tmp_path / "deep.toml").write_text("x = " + "[" * 5000 + "]" * 5000)
+    (tmp_path / "adir.toml").mkdir()
+    before = tree(tmp_path)
+    for name, words in [("latin1.toml", "not UTF-8"), ("bad.toml", "not valid TOML"),
+                        ("deep.toml", "scene"), ("adir.toml", "directory"),
+                        ("missing.toml", "cannot read")]:
+        rc, err = cli("run", name)
+        assert rc == 2 and words in err, (name, err)
+    assert tree(tmp_path) == before
+
+
+def test_tables_outside_the_layer_are_refused_with_a_units_hint(cli, tmp_path):
+    (tmp_path / "mm.txt").write_text("0 0.18\n0.5 0.2\n1.0 0.18\n")  # z in mm
+    (tmp_path / "half.txt").write_text("0 0.18\n0.0005 0.2\n")  # covers half the layer
+    for table, words in [("mm.txt", "in mm"), ("half.txt", "must cover the cell centres")]:
+        (tmp_path / "s.toml").write_text(
+            f"[initial]\nprofile = 'table'\ntable = '{table}'\n[grid]\nn = 8\n")
+        before = tree(tmp_path)
+        rc, err = cli("run", "s.toml")
+        assert rc == 2 and words in err and "initial.table" in err
+        assert tree(tmp_path) == before
+
+
+# ---------------------------------------------------------------------------------
+# output targets: nothing is overwritten by accident
+# ---------------------------------------------------------------------------------
+
+def test_existing_outputs_are_kept(cli, tmp_path, files):
+    (tmp_path / "s.toml").write_text(SMALL)
+    before = tree(tmp_path)
+    rc, err = cli("run", "s.toml", "-o", files / "complete.h5")
+    assert rc == 2 and "exists (complete" in err and "--force" in err
+    for name in ("text.h5", "foreign.h5", "truncated.h5", "empty.h5"):
+        rc, err = cli("run", "s.toml", "-o", files / name, "--force")
+        assert rc == 2 and "refusing to overwrite it even with --force" in err, err
+    rc, err = cli("run", "s.toml", "-o", "s.toml")
+    assert rc == 2 and ".h5 or .hdf5" in err
+    rc, err = cli("run", "s.toml", "-o", files / "adir.h5")
+    assert rc == 2 and "directory" in err
+    rc, err = cli("run", "s.toml", "-o", tmp_path / "s.toml" / "x.h5")
+    assert rc == 2 and "cannot create the folder" in err
+    assert tree(tmp_path) == before
+
+
+def test_force_replaces_only_a_stzfield_file(cli, tmp_path, files):
+    (tmp_path / "s.toml").write_text(SMALL.replace("n = 2", "n = 3"))
+    rc, _ = cli("run", "--quiet", "s.toml", "-o", files / "complete.h5", "--force")
+    assert rc == 0 and stzfield.read_output(files / "complete.h5")["chi"].shape[1] == 3
+
+
+def test_paths_in_a_scene_are_relative_to_it(cli, tmp_path):
+    sub = tmp_path / "scenes"
+    sub.mkdir()
+    (sub / "s.toml").write_text(SMALL + "[output]\npath = '../results/r.h5'\n")
+    (tmp_path / "elsewhere").mkdir()
+    os.chdir(tmp_path / "elsewhere")
+    rc, _ = cli("run", "--quiet", sub / "s.toml")
+    assert rc == 0 and (tmp_path / "results" / "r.h5").exists()
+    assert not (tmp_path / "elsewhere" / "results").exists()
+
+
+def test_variants_get_their_own_default_files(cli, tmp_path):
+    (tmp_path / "s.toml").write_text(SMALL)
+    assert cli("run", "--quiet", "s.toml")[0] == 0
+    assert cli("run", "--quiet", "s.toml", "--set", "grid.n=3")[0] == 0
+    assert cli("run", "--quiet", "s.toml", "--set", "grid.n=4")[0] == 0
+    assert sorted(p.name for p in (tmp_path / "output").glob("*.h5")) == [
+        "s.h5", "s__n=3.h5", "s__n=4.h5"]
+    rc, err = cli("run", "--quiet", "s.toml", "--set", "grid.n=3")
+    assert rc == 2 and "exists" in err
+
+
+# ---------------------------------------------------------------------------------
+# damaged, foreign, empty and partial files, in every command
+# ---------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", DAMAGED)
+@pytest.mark.parametrize("command", ["plot", "info", "resume"])
+def test_damaged_files_give_one_line_within_seconds(cli, files, command, name):
+    before = tree(files)
+    t0 = time.monotonic()
+    argv = ["run", "--resume", files / name] if command == "resume" else [command, files / name]
+    rc, err = cli(*argv)
+    assert time.monotonic() - t0 < 10
+    assert rc == 2 and WORDS[name] in err, err
+    assert tree(files) == before
+
+
+def test_garbage_bytes_are_an_error_not_garbage(files):
+    """Random bytes written over a finished file: an OutputError or the original data, never
+    an exception of another kind (HDF5 checksums its metadata; raw data is not checksummed,
+    so a flipped data byte can go unseen, which this test does not claim to catch)."""
+    try:
+        d = stzfield.read_output(files / "garbage.h5")
+    except stzfield.OutputError as err:
+        assert "garbage.h5" in str(err)
+    else:
+        assert d["t"].size > 0
+
+
+def test_resume_refuses_what_it_cannot_continue(cli, files, tmp_path):
+    rc, err = cli("run", "--resume", files / "complete.h5")
+    assert rc == 2 and "already complete" in err
+    with h5py.File(files / "complete.h5", "r+") as f:  # a file of stzfield 0.1 (format 1)
+        del f["checkpoint"]
+        del f.attrs["stzfield_format"]
+        f.attrs["status"] = "failed"
+    rc, err = cli("run", "--resume", files / "complete.h5")
+    assert rc == 2 and "cannot be resumed" in err
+    rc, err = cli("run", "--resume", files / "complete.h5", "-o", "x.h5")
+    assert rc == 2 and "give no scene, -o or --force" in err
+
+
+def test_plot_argument_errors(cli, files):
+    before = tree(files)
+    for argv, words in [(["--times", "abc"], "--times"), (["--times", "-1"], ">= 0"),
+                        (["--compare", "x.txt"], ".png")]:
+        rc, err = cli("plot", files / "complete.h5", *argv)
+        assert rc == 2 and words in err, err
+    assert tree(files) == before
+
+
+# ---------------------------------------------------------------------------------
+# concurrent writers
+# ---------------------------------------------------------------------------------
+
+LONG = ("[loading]\nv = 1.0\nh = 0.01\nduration = 0.03\n[initial]\nprofile = 'gaussian'\n"
+        "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 256\n"
+        "[effects.diffusion]\nenabled = true\nlength = 3.5e-4\n")
+
+
+def start_run(scene, out, *extra):
+    return subprocess.Popen([sys.executable, "-m", "stzfield", "run", "--quiet", str(scene),
+                             "-o", str(out), *extra], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+
+
+def wait_running(out, proc, timeout=60):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline and proc.poll() is None:
+        try:
+            if out.exists() and stzfield.file_info(out)["status"] == "running":
+                return True
+        except stzfield.OutputError:
+            pass
+        time.sleep(0.02)
+    return False
+
+
+def test_a_second_writer_is_refused(cli, tmp_path):
+    (tmp_path / "a.toml").write_text(LONG)
+    (tmp_path / "b.toml").write_text(LONG.replace("n = 256", "n = 64"))
+    proc = start_run(tmp_path / "a.toml", tmp_path / "same.h5")
+    assert wait_running(tmp_path / "same.h5", proc)
+    live = stzfield.read_output(tmp_path / "same.h5")  # readable while it runs
+    assert live["attrs"]["status"] == "running" and live["t"].size >= 1
+    rc, err = cli("run", "b.toml", "-o", "same.h5", "--force")
+    assert rc == 2 and "being written by another stzfield process" in err
+    rc, err = cli("run", "--resume", "same.h5")
+    assert rc == 2 and "being written" in err
+    assert proc.wait(timeout=120) == 0
+    d = stzfield.read_output(tmp_path / "same.h5")
+    assert d["attrs"]["status"] == "complete" and d["chi"].shape[1] == 256
+    assert np.all(np.diff(d["t"]) > 0)
+
+
+def test_full_disk_leaves_a_readable_failed_file(tmp_path):
+    """A write error (here the file-size limit, as a full disk would) mid-run: one line,
+    exit 2, the file readable up to its last flush and marked failed."""
+    (tmp_path / "s.toml").write_text(LONG)
+    code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (5_000_000, 5_000_000)); "
+            "from stzfield.cli import console; sys.argv = ['stzfield'] + sys.argv[1:]; console()")
+    proc = subprocess.run([sys.executable, "-c", code, "run", "--quiet", str(tmp_path / "s.toml"),
+                           "-o", str(tmp_path / "full.h5")], capture_output=True, timeout=300)
+    err = proc.stderr.decode()
+    assert proc.returncode == 2 and "Traceback" not in err and err.count("\n") == 1, err
+    assert "cannot write" in err
+    d = stzfield.read_output(tmp_path / "full.h5")
+    assert d["attrs"]["status"] == "failed" and 0 < d["attrs"]["t_reached"] < 0.03
+    assert d["t"].size >= 1 and np.all(np.isfinite(d["mu"]))
+
+
+def test_solver_failure_is_one_line_and_resumable(cli, tmp_path, monkeypatch):
+    from stzfield import solvers
+
+    orig, calls = solvers.Rodas4.step, {"n": 0}
+
+    def failing(self):
+        calls["n"] += 1
+        if calls["n"] > 30:
+            raise solvers.SolverError("injected")
+        orig(self)
+
+    monkeypatch.setattr(solvers.Rodas4, "step", failing)
+    rc, err = cli("run", "--quiet", "-o", "f.h5")
+    assert rc == 3 and "injected" in err and "--resume f.h5" in err
+    monkeypatch.setattr(solvers.Rodas4, "step", orig)
+    assert stzfield.read_output(tmp_path / "f.h5")["attrs"]["status"] == "failed"
+    rc, _ = cli("run", "--quiet", "--resume", "f.h5", "--set", "solver.rtol=1e-7")
+    assert rc == 0 and stzfield.read_output(tmp_path / "f.h5")["attrs"]["status"] == "complete"
+
+
+def test_a_nan_right_side_is_a_solver_error_not_a_loop(tmp_path, monkeypatch):
+    """A right side that is NaN from the start (the kernels cannot give one for an
+    allowed scene; here it is injected) ends in SolverError at once, before a file."""
+    from stzfield.layer import LayerModel
+
+    orig = LayerModel.rhs
+    monkeypatch.setattr(LayerModel, "rhs", lambda self, y, out=None: orig(self, y, out) * np.nan)
+    with pytest.raises(stzfield.SolverError, match="not finite at t = 0"):
+        stzfield.run(None, tmp_path / "n.h5", progress=False)
+    assert tree(tmp_path) == {}
+
+
+def test_wall_limit_interrupts_resumably(cli, tmp_path):
+    (tmp_path / "s.toml").write_text(LONG)
+    rc, err = cli("run", "--quiet", "s.toml", "-o", "w.h5", "--wall-limit", "0.5")
+    assert rc == 124 and "wall-time limit" in err
+    assert stzfield.read_output(tmp_path / "w.h5")["attrs"]["status"] == "interrupted"
+
+
+# ---------------------------------------------------------------------------------
+# sweeps: validated before compute, stale cases recomputed, failures reported
+# ---------------------------------------------------------------------------------
+
+SWEEP_ERRORS = [
+    (["--vary", "grid.m=1,2"], "unknown scene key 'grid.m'"),
+    (["--vary", "grid.n=4,4"], "are the same case"),
+    (["--vary", "grid.n="], "at least one value"),
+    (["--vary", "solver.rtol=1e-6,5"], "solver.rtol"),
+    (["--vary", "grid.n=1,2", "--vary", "grid.n=3"], "given twice"),
+    (["--vary", "grid.n=1,2", "--workers", "0"], "--workers"),
+    (["--vary", "grid.n=1,2", "--scheduler", "not an address"], "--scheduler"),
+    (["--vary", "grid.n=1,2", "--baseline", "grid.n=abc"], "must be a number"),
+    (["--vary", "grid.n=1,2", "--baseline", "loading.v=1"], "not a varied key"),
+    (["--vary", "grid.n=1,2", "--baseline", "grid.n=7"], "no case has these values"),
+    (["--vary", "grid.n=1,2", "--case-wall-time", "-1"], "--case-wall-time"),
+]
+
+
+@pytest.mark.parametrize("argv,words", SWEEP_ERRORS, ids=[" ".join(a)[:40] for a, _ in SWEEP_ERRORS])
+def test_sweep_arguments_are_checked_before_any_compute(cli, tmp_path, argv, words):
+    (tmp_path / "s.toml").write_text(SMALL)
+    before = tree(tmp_path)
+    rc, err = cli("sweep", "s.toml", "-o", "sw", *argv)
+    assert rc == 2 and words in err, err
+    assert tree(tmp_path) == before and not (tmp_path / "sw").exists()
+
+
+def test_bench_and_paper_arguments(cli, tmp_path):
+    rc, err = cli("bench", "--methods", "foo")
+    assert rc == 2 and "unknown foo" in err
+    rc, err = cli("paper", "--workers", "0")
+    assert rc == 2 and "--workers" in err
+    assert tree(tmp_path) == {}
+
+
+def test_unreachable_scheduler(cli, tmp_path):
+    (tmp_path / "s.toml").write_text(SMALL)
+    rc, err = cli("sweep", "s.toml", "--vary", "grid.n=1,2", "--scheduler", "tcp://127.0.0.1:9",
+                  "-o", "sw")
+    assert rc == 2 and "cannot reach a Dask scheduler" in err
+
+
+def test_stale_cases_are_recomputed_and_interrupted_ones_resumed(cli, tmp_path):
+    from stzfield.sweep import read_summary
+
+    (tmp_path / "s.toml").write_text(SMALL)
+    args = ["sweep", "--quiet", "s.toml", "--vary", "initial.chi=0.18,0.2", "-o", "sw",
+            "--workers", "1"]
+    assert cli(*args)[0] == 0
+    rows = read_summary(tmp_path / "sw" / "summary.csv")
+    assert [r["skipped"] for r in rows] == [False, False]
+    assert cli(*args)[0] == 0  # the same sweep again: reused
+    assert all(r["skipped"] for r in read_summary(tmp_path / "sw" / "summary.csv"))
+    assert cli(*args, "--set", "loading.duration=0.003")[0] == 0  # a changed base scene
+    rows = read_summary(tmp_path / "sw" / "summary.csv")
+    assert not any(r["skipped"] for r in rows)
+    for r in rows:
+        assert stzfield.read_output(r["path"])["t"][-1] == pytest.approx(0.003)
+    # a case stopped by its wall-time limit: exit 4 with the failure listed, then resumed
+    (tmp_path / "long.toml").write_text(LONG)
+    long = ["sweep", "--quiet", "long.toml", "--vary", "initial.chi=0.18", "-o", "sl",
+            "--workers", "1"]
+    rc, err = cli(*long, "--case-wall-time", "1")
+    assert rc == 4 and "1 of 1 cases did not complete" in err and "interrupted" in err
+    (row,) = read_summary(tmp_path / "sl" / "summary.csv")
+    assert row["status"] == "interrupted"
+    assert cli(*long)[0] == 0
+    (row,) = read_summary(tmp_path / "sl" / "summary.csv")
+    alone = stzfield.read_output(stzfield.run(tmp_path / "long.toml", tmp_path / "alone.h5",
+                                              progress=False, overrides=["initial.chi=0.18"]))
+    np.testing.assert_array_equal(stzfield.read_output(row["path"])["mu"], alone["mu"])
+
+
+def test_two_sweeps_into_one_folder(tmp_path):
+    (tmp_path / "long.toml").write_text(LONG)
+    argv = [sys.executable, "-m", "stzfield", "sweep", "--quiet", str(tmp_path / "long.toml"),
+            "--vary", "initial.chi=0.18", "-o", str(tmp_path / "sw"), "--workers", "1"]
+    first = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while not (tmp_path / "sw" / ".summary.csv.lock").exists() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    second = subprocess.run(argv, capture_output=True, timeout=120)
+    assert second.returncode == 2 and b"being written by another" in second.stderr
+    assert first.wait(timeout=300) == 0

@@ -96,7 +96,8 @@ def initial_chi(scene: Scene) -> np.ndarray:
         chi = np.full(n, chi0)
     elif kind == "gaussian":
         w = scene["initial.width"]
-        bump = np.exp(-((z - zc) ** 2) / (2 * w ** 2))
+        with np.errstate(divide="ignore", over="ignore", under="ignore"):  # a width of 1e-300 m
+            bump = np.exp(-((z - zc) ** 2) / (2 * w ** 2))
         if A != 0 and bump.max() < 0.5:
             raise SceneError(f"scene key 'initial.width' = {w!r} m: the gaussian seed at "
                              f"initial.center = {zc!r} m falls between cell centres (the grid sees "

@@ -48,6 +48,10 @@ class Vibration:
             self._ends = tab[0, 1], tab[-1, 1]
 
     def _profile(self, scene, h):
+        with np.errstate(over="ignore", under="ignore"):  # L far below the cell size: f = 0
+            return self._profile_values(scene, h)
+
+    def _profile_values(self, scene, h):
         kind, L, z = scene["effects.vibration.profile"], scene["effects.vibration.length"], self.z
         if kind == "uniform":
             return np.ones_like(z)

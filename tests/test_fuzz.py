@@ -5,6 +5,7 @@ import math
 import tomllib
 
 import tomli_w
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -98,3 +99,68 @@ def test_cli_rejects_bad_values_without_writing(tmp_path_factory, key, value):
         pass
     assert main(["run", "--quiet", "-o", str(out), "--set", f"{key}={value}"]) == 2
     assert not out.exists()
+
+
+class _Reached(BaseException):
+    """Raised where computation would start: the arguments passed every check."""
+
+
+FRAGMENTS = st.sampled_from([
+    "run", "plot", "sweep", "info", "keys", "--resume", "-o", "out.h5", "x.h5", "text.h5",
+    "missing.h5", "s.toml", "bad.toml", "c.png", "--set", "grid.n=2", "grid.n=abc",
+    "loading.duration=0.001", "effects.vibration.rho=1e-3", "solver.rtol=1e-7", "--vary",
+    "grid.n=1,2", "initial.chi=0.18,0.2", "grid.n=3,3", "--workers", "0", "1", "--times",
+    "abc", "0.001", "--force", "--quiet", "--plot", "--compare", "--wall-limit", "-1", "0.5",
+    "--baseline", "--zip", "--scheduler", "tcp://nowhere", "--allow-large", "--case-wall-time",
+    "", "=", "--set=grid.n=4", "-x"])
+
+
+@pytest.fixture(scope="module")
+def complete_file(tmp_path_factory):
+    d = tmp_path_factory.mktemp("cf")
+    (d / "s.toml").write_text("[loading]\nduration = 0.002\n[grid]\nn = 2\n")
+    return stzfield.run(d / "s.toml", d / "x.h5", progress=False)
+
+
+@settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(argv=st.lists(FRAGMENTS, min_size=1, max_size=7))
+def test_cli_fuzz_one_line_no_traceback_nothing_changed(tmp_path_factory, complete_file,
+                                                         monkeypatch, capsys, argv):
+    """Random command lines of run, plot, sweep, info and --resume: either every check
+    passes (the stub where computation would start is reached) or one line, exit 2 (or
+    0 for keys/info/--help), no traceback, and no file created or changed."""
+    import os
+    import shutil
+
+    from stzfield import plots, runner, sweep
+
+    d = tmp_path_factory.mktemp("fz")
+    (d / "s.toml").write_text("[loading]\nduration = 0.002\n[grid]\nn = 2\n")
+    (d / "bad.toml").write_text("[loading\n")
+    (d / "text.h5").write_text("not hdf5")
+    shutil.copy(complete_file, d / "x.h5")
+
+    def reached(*a, **k):
+        raise _Reached
+
+    monkeypatch.setattr(runner, "_solve", reached)
+    monkeypatch.setattr(sweep, "_submit", reached)
+    monkeypatch.setattr(plots, "plot_run", reached)
+    monkeypatch.setattr(plots, "plot_compare", reached)
+    monkeypatch.chdir(d)
+    before = {p: (d / p).read_bytes() for p in os.listdir(d) if (d / p).is_file()}
+    capsys.readouterr()
+    try:
+        rc = main(argv)
+    except _Reached:
+        return
+    except SystemExit as e:  # --help, --version
+        assert e.code == 0
+        return
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    assert rc in (0, 2), (argv, rc, err)
+    if rc == 2:
+        assert err.strip().count("\n") == 0 and err.startswith("stzfield"), err
+        after = {p: (d / p).read_bytes() for p in os.listdir(d) if (d / p).is_file()}
+        assert after == before and not (d / "output").exists(), argv

@@ -301,6 +301,47 @@ def test_full_disk_leaves_a_readable_failed_file(tmp_path):
     assert d["t"].size >= 1 and np.all(np.isfinite(d["mu"]))
 
 
+EVERYTHING_ON = ["grid.n=8", "loading.duration=0.002", "effects.vibration.enabled=true",
+                 "effects.vibration.rho=1e-3", "effects.vibration.profile='bottom'",
+                 "effects.diffusion.enabled=true", "effects.diffusion.length=1e-4",
+                 "initial.profile='gaussian'", "initial.amplitude=0.01", "initial.width=2e-4"]
+
+
+def _range_ends():
+    import re
+
+    from stzfield.scene import KEYS
+
+    for k in KEYS:
+        if k.kind is not float or k.name in ("loading.duration", "output.dt"):
+            continue
+        m = re.search(r"from (\S+) to (\S+)", k.allowed) or re.search(r"> (\S+) and <= (\S+)", k.allowed)
+        lo, hi = float(m.group(1)), float(m.group(2))
+        if "> " in k.allowed:
+            lo = lo * (1 + 1e-9) if lo > 0 else 1e-300
+        yield k.name, lo
+        yield k.name, hi
+
+
+def test_every_number_at_the_ends_of_its_range(tmp_path):
+    """Each numeric key at both ends of its allowed range, every effect on: a clean
+    SceneError (a rule between keys) or a run to the end with finite μ and χ > 0 - no
+    overflow, no hang, no NaN (the ranges exist to guarantee this)."""
+    ran = 0
+    for key, value in _range_ends():
+        try:
+            path = stzfield.run(None, tmp_path / "e.h5", progress=False, overwrite=True,
+                                wall_limit=60, overrides=[*EVERYTHING_ON, f"{key}={value!r}"])
+        except stzfield.SceneError as err:
+            assert key.split(".")[-1] in str(err) or "initial" in str(err) or "would write" in str(err)
+            continue
+        d = stzfield.read_output(path)
+        assert d["attrs"]["status"] == "complete", (key, value)
+        assert np.all(np.isfinite(d["mu"])) and np.all(d["chi"] > 0) and np.all(np.isfinite(d["chi"]))
+        ran += 1
+    assert ran > 50
+
+
 def test_solver_failure_is_one_line_and_resumable(cli, tmp_path, monkeypatch):
     from stzfield import solvers
 

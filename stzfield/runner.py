@@ -169,6 +169,12 @@ def _resume_source(resume, overrides):
     except tomllib.TOMLDecodeError:
         raise OutputError(f"'{path}' is damaged (its stored scene is not TOML)") from None
     scene = make_scene(stored, pairs, name=info["scene_name"] or path.stem, strict=False)
+    before = json.loads(info["attrs"].get("tables", "{}") or "{}")
+    for key, now in json.loads(table_record(scene)).items():
+        if before.get(key, {}).get("sha256") != now["sha256"]:
+            raise OutputError(f"'{path}': the table of {key} ({now['path']}) changed since the "
+                              "run started; restore it (its text is stored in the file's "
+                              "'tables' attribute) or run the scene again")
     return path, scene, info["checkpoint"]
 
 

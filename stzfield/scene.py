@@ -457,9 +457,13 @@ def load_scene(path: str | Path | None = None, overrides=()) -> Scene:
 
 
 def schema_table() -> str:
-    """Markdown table of every scene key."""
-    rows = ["| key | default | unit | meaning |", "|---|---|---|---|"]
-    rows += [f"| `{k.name}` | `{k.default!r}` | {k.unit} | {k.help} |" for k in KEYS]
+    """Markdown table of every scene key: default, unit, what is allowed, meaning (and
+    when the key is used)."""
+    rows = ["| key | default | unit | allowed | meaning |", "|---|---|---|---|---|"]
+    for k in KEYS:
+        used = f" Used when {k.used_when[1]}." if k.used_when else ""
+        rows.append(f"| `{k.name}` | `{k.default!r}` | {k.unit} | {k.allowed} | {k.help}.{used} |"
+                    .replace("..", ".").replace(").", ")."))
     return "\n".join(rows)
 
 

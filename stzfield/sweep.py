@@ -13,10 +13,12 @@ already on disk is reused only if it is complete and holds the same case (the sa
 scene, tables and stzfield version); an interrupted or killed one of the same case is
 resumed from its checkpoint; anything else is recomputed.
 
-Cases run on a Dask cluster: a local one (2 worker processes by default) or an existing
-one given by its scheduler address. Each case is its own ``stzfield run`` process (in its
-own session, so a Ctrl-C reaches the sweep, which then stops every case cleanly; the
-case process also stops when its worker dies), with an optional wall-time limit. A
+Cases run on a Dask cluster: a local one (2 workers by default) or an existing one given
+by its scheduler address. Each case is its own ``stzfield run`` process, in its own
+session: a Ctrl-C or SIGTERM reaches the sweep, which asks every running case to stop
+(SIGTERM: the case stores its checkpoint and marks its file interrupted) and waits for
+them; a case process also stops when its worker dies. A per-case wall-time limit stops a
+case the same way. A
 failed case does not stop the others; ``SweepError`` lists them after the summary is
 written.
 """
@@ -240,7 +242,9 @@ def _client(scheduler, n_workers):
         except (OSError, TimeoutError, ValueError) as err:
             raise SceneError(f"--scheduler {scheduler!r}: cannot reach a Dask scheduler there "
                              f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
-    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=True,
+    # Each case is its own process; the local workers only start and watch them, so they
+    # are threads of this process: a Ctrl-C reaches the sweep alone, which stops the cases.
+    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=False,
                            dashboard_address=None)
     return Client(cluster), cluster
 
@@ -394,18 +398,24 @@ def _add_metrics(rows, baseline):
     from .diagnostics import event_summary, slip_events
     from .output import read_output
 
+    data = {}
+    for row in rows:
+        if row["status"] == "complete":
+            try:
+                data[row["case"]] = read_output(row["path"])
+            except OutputError as err:
+                row.update(status="failed", error=f"OutputError: {err}")
     base_events = None
     if baseline:
         for row in rows:
-            if row["status"] == "complete" and all(_same(row.get(k), v) for k, v in baseline.items()):
-                base_events = slip_events(read_output(row["path"]))
+            if row["case"] in data and all(_same(row.get(k), v) for k, v in baseline.items()):
+                base_events = slip_events(data[row["case"]])
                 break
     for row in rows:
-        if row["status"] != "complete":
+        if row["case"] not in data or row["status"] != "complete":
             row.update({m: math.nan for m in METRICS})
             continue
-        ev = slip_events(read_output(row["path"]), baseline=base_events)
-        row.update(event_summary(ev))
+        row.update(event_summary(slip_events(data.pop(row["case"]), baseline=base_events)))
 
 
 def _write_summary(out, rows, keys):

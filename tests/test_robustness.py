@@ -231,6 +231,19 @@ def test_resume_refuses_what_it_cannot_continue(cli, files, tmp_path):
     assert rc == 2 and "give no scene, -o or --force" in err
 
 
+def test_resume_refuses_a_changed_table(cli, tmp_path):
+    (tmp_path / "t.txt").write_text("0 0.17\n0.001 0.19\n")
+    (tmp_path / "s.toml").write_text(LONG.replace("profile = 'gaussian'\namplitude = 0.002\n"
+                                                  "center = 0.005\nwidth = 5e-4\n",
+                                                  "profile = 'table'\ntable = 't.txt'\n")
+                                     .replace("h = 0.01", "h = 0.001"))
+    rc, _ = cli("run", "--quiet", "s.toml", "-o", "t.h5", "--wall-limit", "0.3")
+    assert rc == 124
+    (tmp_path / "t.txt").write_text("0 0.17\n0.001 0.25\n")
+    rc, err = cli("run", "--resume", "t.h5")
+    assert rc == 2 and "changed since the run started" in err
+
+
 def test_plot_argument_errors(cli, files):
     before = tree(files)
     for argv, words in [(["--times", "abc"], "--times"), (["--times", "-1"], ">= 0"),
@@ -466,3 +479,42 @@ def test_two_sweeps_into_one_folder(tmp_path):
     second = subprocess.run(argv, capture_output=True, timeout=120)
     assert second.returncode == 2 and b"being written by another" in second.stderr
     assert first.wait(timeout=300) == 0
+
+
+def test_ctrl_c_on_a_sweep_stops_every_case_truthfully_and_the_rerun_resumes(tmp_path):
+    """A Ctrl-C reaches the sweep's whole process group (as from a terminal): exit 130, no
+    traceback, every case file interrupted, the summary written; the same sweep again
+    resumes the cases, and each equals its scene run alone, bitwise."""
+    import signal
+
+    from stzfield.sweep import read_summary
+
+    (tmp_path / "long.toml").write_text(LONG)
+    argv = [sys.executable, "-m", "stzfield", "sweep", "--quiet", str(tmp_path / "long.toml"),
+            "--vary", "initial.chi=0.18,0.19", "-o", str(tmp_path / "sw"), "--workers", "2"]
+    proc = subprocess.Popen(argv, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 90
+    cases = tmp_path / "sw" / "cases"
+    while time.monotonic() < deadline:
+        try:
+            if sum(stzfield.file_info(f)["n_samples"] > 20 for f in cases.glob("*.h5")) == 2:
+                break
+        except stzfield.OutputError:
+            pass
+        time.sleep(0.05)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=180)
+    err = err.decode()
+    assert proc.returncode == 130 and "Traceback" not in err and err.count("\n") == 1, err
+    rows = read_summary(tmp_path / "sw" / "summary.csv")
+    assert [r["status"] for r in rows] == ["interrupted", "interrupted"]
+    assert not list(cases.glob(".*.lock"))
+    assert subprocess.run(argv, capture_output=True, timeout=300).returncode == 0
+    for r in read_summary(tmp_path / "sw" / "summary.csv"):
+        assert r["status"] == "complete" and not r["skipped"]
+        alone = stzfield.run(tmp_path / "long.toml", tmp_path / f"{r['case']}.h5", progress=False,
+                             overrides=[f"initial.chi={r['initial.chi']}"])
+        a, b = stzfield.read_output(alone), stzfield.read_output(r["path"])
+        for k in ("t", "mu", "chi", "gamma_pl"):
+            np.testing.assert_array_equal(a[k], b[k])

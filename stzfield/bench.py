@@ -34,10 +34,12 @@ import numpy as np
 from .diagnostics import localization, stress_events
 from .runner import build_model, initial_vector
 from .scene import load_scene
-from .solvers import SolverError, make_integrator
+from . import integrators
+from .errors import SolverError
+from .integrators.base import integrate
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
-METHODS = ("rodas4", "bdf", "radau", "lsoda", "cvode", "cvode-sparse", "pde-rk")
+METHODS = tuple(m for m in integrators.names() if m != "cvode-dense")  # dense: O(N³)
 RTOLS = tuple(10.0**-k for k in range(3, 11))
 REF_RTOL = 1e-11
 
@@ -60,82 +62,32 @@ def bench_scenes():
 
 
 def _integrate(scene, method, rtol, grid=None, budget=60.0, snapshots=None):
-    """Integrate the scene with one method. Returns (wall, stats, y_final, μ on grid);
-    with ``snapshots`` (times) the full states there are appended to that list."""
+    """Integrate the scene with one registered method. Returns (wall, stats, y_final, μ on
+    grid); with ``snapshots`` (times) the full states there are appended to that list."""
     model = build_model(scene)
     y0 = initial_vector(scene, model)
     T = scene["loading.duration"]
-    atol = rtol * 1e-3
     n = model.n
-    if method == "lsoda":
-        from scipy.integrate import solve_ivp
-
-        atol_vec = model.atol_vector(atol)
-        t0 = time.perf_counter()
-        sol = solve_ivp(lambda t, y: model.rhs(y).copy(), (0, T), y0, method="LSODA",
-                        rtol=rtol, atol=atol_vec, t_eval=grid)
-        wall = time.perf_counter() - t0
-        if not sol.success:
-            raise SolverError(sol.message)
-        stats = {"steps": len(sol.t), "nfev": sol.nfev, "njev": sol.njev, "nlu": sol.nlu,
-                 "nsolve": 0}
-        return wall, stats, sol.y[:, -1], (sol.y[n] if grid is not None else None)
-    if method == "pde-rk":
-        return _integrate_pde_rk(scene, model, y0, T, rtol, grid, budget)
-    integ = make_integrator(method, model, 0.0, y0, T, rtol, atol)
-    out = []
-    k = 0
+    integ = integrators.make(method, model, 0.0, y0, T, rtol, rtol * 1e-3)
+    out, snaps = [], []
     snap_t = list(snapshots or [])
-    snaps = []
-    t0 = time.perf_counter()
-    while integ.t < T:
-        integ.step()
+    k = 0
+
+    def collect(integ):
+        nonlocal k
         while snap_t and snap_t[0] <= integ.t:
             snaps.append(integ.interpolate(snap_t.pop(0)))
         if grid is not None:
             while k < len(grid) and grid[k] <= integ.t:
                 out.append(integ.interpolate(grid[k])[n] if grid[k] < integ.t else integ.y[n])
                 k += 1
-        if time.perf_counter() - t0 > budget:
-            raise TimeoutError(f"exceeded the {budget:.0f} s budget at t = {integ.t:.3g} s")
+
+    t0 = time.perf_counter()
+    integrate(integ, collect, wall_limit=budget)
     wall = time.perf_counter() - t0
     if snapshots is not None:
         snapshots[:] = snaps
     return wall, dict(integ.stats), integ.y, (np.array(out) if grid is not None else None)
-
-
-def _integrate_pde_rk(scene, model, y0, T, rtol, grid, budget):
-    """py-pde's adaptive explicit Runge-Kutta (5(4)) on the same PDE (numba backend)."""
-    import pde
-    from pde.trackers.interrupts import FixedInterrupts
-
-    from .pde import GougePDE
-
-    eq = GougePDE(model)
-    state = eq.make_state(y0[: model.n], y0[model.n])
-    mu = []
-    t0 = time.perf_counter()
-
-    def watch(s, t):
-        if grid is not None:
-            mu.append(s[1].data[0])
-        if time.perf_counter() - t0 > budget:
-            raise StopIteration
-
-    # py-pde's trackers truncate the step at every interrupt: output on the fine grid
-    # limits the step size of the accuracy pass, so the timing pass checks only T/100
-    interrupts = FixedInterrupts(list(grid)) if grid is not None else 1e-2 * T
-    tracker = pde.trackers.CallbackTracker(watch, interrupts=interrupts)
-    solver = pde.solvers.RungeKuttaSolver(eq, backend="numba", adaptive=True, tolerance=rtol)
-    controller = pde.Controller(solver, t_range=T, tracker=[tracker])
-    final = controller.run(state, dt=1e-12)
-    wall = time.perf_counter() - t0
-    if controller.info.get("successful") is False or wall > budget:
-        raise TimeoutError(f"exceeded the {budget:.0f} s budget")
-    steps = solver.info.get("steps", 0)
-    y = np.r_[final[0].data, final[1].data[0], np.nan]
-    stats = {"steps": steps, "nfev": 6 * steps, "njev": 0, "nlu": 0, "nsolve": 0}
-    return wall, stats, y, (np.array(mu[: len(grid)]) if grid is not None else None)
 
 
 def event_metrics(t, mu):
@@ -202,9 +154,9 @@ def kernel_costs(scene, states, repeat=None):
         y = np.ascontiguousarray(y)
         c_rhs = clock(lambda: model.rhs(y, f))
         c_jac = clock(lambda: model.jacobian(y, f))
-        dl, dd, du, b, c, dmu = model.jacobian(y, f)
-        c_lu = clock(lambda: lin.factor(y, dl, dd, du, b, c, dmu, 1e-7, model.h / model.G_p))
-        c_sol = clock(lambda: lin.solve(f, c, out))
+        J, dmu = model.jacobian(y, f)
+        c_lu = clock(lambda: lin.factor(y, J, dmu, 1e-7, model.h / model.G_p))
+        c_sol = clock(lambda: lin.solve(f, J[4], out))
         costs.append((c_rhs, c_jac, c_lu, c_sol))
     c_rhs, c_jac, c_lu, c_sol = np.mean(costs, axis=0)
     return {"rhs": c_rhs, "jac": c_jac, "factor": c_lu, "solve": c_sol, "n": n,
@@ -274,7 +226,7 @@ def space_convergence(ns=(32, 64, 128, 256, 512, 1024, 2048), rtol=1e-9, log=pri
             interrupts=FixedInterrupts(list(grid)))
         t0 = time.perf_counter()
         path = run(scene, Path(os.environ.get("TMPDIR", "/tmp")) / f"stz_space_{n}.h5",
-                   progress=False, trackers=[tracker])
+                   progress=False, trackers=[tracker], overwrite=True)
         wall = time.perf_counter() - t0
         times = sorted(snap)
         mu = np.array([snap[t][1] for t in times])

@@ -1,13 +1,13 @@
 """Constitutive laws of the STZ model (Lieou, Elbanna & Carlson 2016, JGR 121, 1483).
 
-Every law is a scalar numba kernel of one cell's (μ, χ, ρ) that also returns its
-partial derivatives with respect to μ and χ; the solver builds its analytic Jacobian
-from them. Parameters travel as one float64 array indexed by the ``I_*`` constants
+The material laws of one cell: the plastic strain rate γ̇pl(μ, χ, ρ) (eq. 1 with the
+root m of A10-A12) and 1/χ̂(q) (C1, C2), each a scalar numba kernel that also returns its
+partial derivatives; the terms of the χ equation built on them are in ``terms``.
+Parameters travel as one float64 array indexed by the ``I_*`` constants
 (``pack_params``) so that the kernels are top-level functions that numba caches on
-disk. ``numpy_rates`` is an independent, vectorised numpy/scipy implementation of the
-same equations, written directly from the paper, used as the reference path.
+disk. ``numpy_inv_chi_hat`` is an independent scipy implementation (the reference).
 
-Hard cases handled on purpose (MODEL.md §3):
+Hard cases handled on purpose:
 
 - χ ≤ 0 or e^{-1/χ} underflowing: the STZ density Λ/2 = e^{-1/χ} is taken as 0, the
   continuous limit χ → 0⁺; μ0 e^{-1/χ} = μ1 e^{-1/χ} + μ2 is used instead of μ0 so
@@ -232,70 +232,6 @@ def plastic_rate(mu, chi, rho, P):
     return gpl, C * E * dd_mu, C * (dE * d + E * dd_chi), E, dE
 
 
-@nb.njit(cache=True)
-def chi_rate(mu, chi, rho, inv_chi_tilde, P, friction, vibration):
-    """Local χ̇ [1/s] of eq. (5) with γ̇pl, and derivatives.
-
-    χ̇ = μ γ̇pl (1 - χ/χ̂(q))/ε1 - (2ε0/(τε1)) μ0 e^{-1/χ} ξ χ/χ̂(q)
-        + (A0 ρ/(τε1)) [1 - e^{-q²/ρ} χ/χ̃(ρ)],
-    q = τ|γ̇pl|, ξ = ξ0 tanh[(τ_f γ̇pl)²] (6). The first product is the paper's
-    (2ε0μ0e^{-1/χ}/(τε1)) Γ (1 - χ/χ̂) with Γ of (A9). The vibration term uses χ̃(ρ)
-    as derived in (B5) (eq. 5 as printed shows χ̂(ρ)). ``friction`` and ``vibration``
-    switch the ξ and ρ terms; a switched-off term is not evaluated.
-
-    Returns (S, ∂S/∂μ, ∂S/∂χ, γ̇pl, ∂γ̇pl/∂μ, ∂γ̇pl/∂χ).
-    """
-    gpl, dg_mu, dg_chi, E, dE = plastic_rate(mu, chi, rho, P)
-    tau, eps1 = P[I_TAU], P[I_EPS1]
-    q = tau * abs(gpl)
-    sgn = 1.0 if gpl >= 0.0 else -1.0
-    dq_mu, dq_chi = tau * sgn * dg_mu, tau * sgn * dg_chi
-    ich, dich_dlnq = inv_chi_hat(q, P)
-    # γ̇ ∂(1/χ̂)/∂x = d(1/χ̂)/d ln q · ∂γ̇/∂x: finite also where q → 0
-    g_dich_mu, g_dich_chi = dich_dlnq * dg_mu, dich_dlnq * dg_chi
-    one_m = 1.0 - chi * ich
-    S = mu * gpl * one_m / eps1
-    dS_mu = (gpl * one_m + mu * dg_mu * one_m - mu * chi * g_dich_mu) / eps1
-    dS_chi = (mu * dg_chi * one_m - mu * gpl * ich - mu * chi * g_dich_chi) / eps1
-    if friction:
-        tf = P[I_TAUF]
-        x = tf * gpl
-        th = math.tanh(x * x)
-        xi = P[I_XI0] * th
-        dxi = P[I_XI0] * (1.0 - th * th) * 2.0 * x * tf
-        dxi_mu, dxi_chi = dxi * dg_mu, dxi * dg_chi
-        # ξ/γ̇, finite as γ̇ → 0 (tanh(x²) ≈ x²)
-        xi_g = P[I_XI0] * tf * x if abs(x) < 1e-4 else xi / gpl
-        c = 2.0 * P[I_EPS0] / (tau * eps1)
-        m0e = P[I_MU1] * E + P[I_MU2]
-        F = c * m0e * xi * chi * ich
-        S -= F
-        dS_mu -= c * m0e * chi * (dxi_mu * ich + xi_g * g_dich_mu)
-        dS_chi -= c * (
-            P[I_MU1] * dE * xi * chi * ich
-            + m0e * dxi_chi * chi * ich
-            + m0e * xi * ich
-            + m0e * chi * xi_g * g_dich_chi
-        )
-    if vibration and rho > 0.0:
-        cv = P[I_A0] / (tau * eps1)
-        R = math.exp(-q * q / rho)
-        # ρ ∂R/∂q = -2 q R: written without dividing by ρ, finite as ρ → 0⁺
-        rho_dR_mu, rho_dR_chi = -2.0 * q * R * dq_mu, -2.0 * q * R * dq_chi
-        S += cv * rho * (1.0 - R * chi * inv_chi_tilde)
-        dS_mu -= cv * inv_chi_tilde * chi * rho_dR_mu
-        dS_chi -= cv * inv_chi_tilde * (chi * rho_dR_chi + rho * R)
-    return S, dS_mu, dS_chi, gpl, dg_mu, dg_chi
-
-
-@nb.njit(cache=True)
-def plastic_rate_array(mu, chi, rho, P, out):
-    """γ̇pl(z) [1/s] for a whole profile χ(z), ρ(z) at one μ."""
-    for i in range(chi.size):
-        out[i] = plastic_rate(mu, chi[i], rho[i], P)[0]
-    return out
-
-
 # ---------------------------------------------------------------------------------
 # Independent numpy/scipy reference (used by the PDE's numpy path and the tests)
 # ---------------------------------------------------------------------------------
@@ -326,41 +262,6 @@ def numpy_inv_chi_hat(q, P):
             ch = brentq(lambda c: log_q(c) - np.log(qi), lo, hi, xtol=1e-300, rtol=1e-15, maxiter=500)
             out[i] = 1 / ch
     return out
-
-
-def numpy_rates(mu, chi, rho, inv_chi_tilde, P, friction=True, vibration=True):
-    """(χ̇, γ̇pl) of eqs. (1), (2), (5), (6), (A11), (A12) evaluated with plain numpy.
-
-    Written independently of the numba kernels, in the paper's own form: μ0 from (2),
-    m from (A12) at ρ = 0 and from (A11) otherwise. Valid for moderate χ (no overflow
-    protection) and is the reference against which the compiled path is tested.
-    """
-    with np.errstate(under="ignore"):
-        return _numpy_rates(mu, chi, rho, inv_chi_tilde, P, friction, vibration)
-
-
-def _numpy_rates(mu, chi, rho, inv_chi_tilde, P, friction, vibration):
-    mu, chi, rho = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (mu, chi, rho)))
-    tau = P[I_TAU]
-    mu0 = P[I_MU1] + P[I_MU2] * np.exp(1 / chi)
-    T = np.tanh(P[I_EPS0] * mu / (P[I_EPSZ] * chi))
-    a = mu / mu0
-    b = 1 + a * T + rho / (2 * P[I_R0])
-    m_vib = 2 * T / (b + np.sqrt(np.maximum(b**2 - 4 * a * T, 0)))
-    m_plain = np.where(a * T < 1, T, mu0 / np.where(mu == 0, 1, mu))
-    m = np.where(rho > 0, m_vib, m_plain)
-    gpl = 4 * P[I_EPS0] * P[I_R0] / tau * np.exp(-1 / chi) * (T - m)
-    q = tau * np.abs(gpl)
-    ich = numpy_inv_chi_hat(q.ravel(), P).reshape(q.shape)
-    Gamma = 2 * mu / mu0 * P[I_R0] * (T - m)
-    xi = P[I_XI0] * np.tanh((P[I_TAUF] * gpl) ** 2) if friction else 0.0
-    pref = 2 * P[I_EPS0] * mu0 * np.exp(-1 / chi) / (tau * P[I_EPS1])
-    S = pref * (Gamma * (1 - chi * ich) - xi * chi * ich)
-    if vibration:
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            r = np.where(rho > 0, np.exp(-(q**2) / np.where(rho > 0, rho, 1)), 0.0)
-        S = S + P[I_A0] * rho / (tau * P[I_EPS1]) * (1 - r * chi * inv_chi_tilde)
-    return S, gpl
 
 
 _cache.end()

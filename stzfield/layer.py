@@ -1,73 +1,121 @@
 """The layer discretised across its thickness: right side and analytic Jacobian.
 
-State vector y = [χ_0 … χ_{N-1}, μ, s] (N cell averages of χ on a uniform grid of
+State vector y = [χ_0 … χ_{N-1}, μ, s] (``layout``: N cell averages of χ on cells of
 width Δz = h/N, the stress ratio μ shared by the layer, the slip s [m]):
 
-    χ̇_i = S(μ, χ_i, ρ_i) + (F_{i+1/2} - F_{i-1/2}) / Δz,
+    χ̇_i = S(μ, χ_i, ρ_i(t)) + (F_{i+1/2} - F_{i-1/2}) / Δz,
     F_{i+1/2} = D_{i+1/2} (χ_{i+1} - χ_i) / Δz,  D_{i+1/2} = (D_i + D_{i+1})/2,
     D_i = D0 + ℓ² |γ̇pl_i|,  F_{-1/2} = F_{N-1/2} = 0 (no flux at the walls),
-    μ̇ = (G/p) (v/h - ⟨γ̇pl⟩),   ṡ = h ⟨γ̇pl⟩       (MODEL.md §2, eq. 3)
+    μ̇ = (G/p) (v/h - ⟨γ̇pl⟩),   ṡ = h ⟨γ̇pl⟩       (paper eq. 3 with the layer average)
 
-S is eq. (5) (``laws.chi_rate``). The finite-volume form conserves Σχ_i exactly under
-diffusion alone. The Jacobian is a tridiagonal χ block bordered by the μ column and
-the μ and s rows; ``linalg`` solves it in O(N).
+S is the sum of the enabled terms of eq. (5) (``terms.local_rate``). The finite-volume
+form conserves Σχ_i exactly under diffusion alone. The Jacobian is a tridiagonal χ block
+bordered by the μ column and the μ and s rows; ``linalg`` solves it in O(N).
+
+Everything a kernel needs travels in four arrays: ``P`` the material parameters
+(``laws.pack_params``), ``C`` the layer's scalars (indices ``C_*``: G/p, v, h, D0, ℓ²,
+effect flags, and the forcing of the current time segment), ``prof`` the vibration
+profile ρ_w f(z_i), and ``X`` the χ̃(ρ) table. Within a segment the forcing is
+g(t) = g0 + g1 (t - t_ref), so ρ_i(t) = prof_i g(t): the kernels take the time t and the
+integrators see a non-autonomous right side only where g1 ≠ 0 (ramps).
 """
 
 from __future__ import annotations
 
+import math
+
 import numba as nb
 import numpy as np
 
-from .laws import chi_rate, plastic_rate_array
-
 from . import _cache
+from .laws import plastic_rate
+from .terms import DIFFUSION, VIBRATION, local_rate  # noqa: F401  (DIFFUSION: pde)
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
+C_GP, C_V, C_H, C_D0, C_ELL2, C_FLAGS, C_TREF, C_G0, C_G1, C_ICHIT, C_TABLE = range(11)
+C_SIZE = 11
+
 
 @nb.njit(cache=True)
-def layer_rhs(y, rho, ichit, P, friction, vibration, D0, ell2, G_p, v, h, f, gpl):
-    """f = dy/dt for y = [χ, μ, s]; also fills gpl with γ̇pl(z) [1/s]."""
+def inv_chi_tilde(rho, C, X):
+    """1/χ̃(ρ): the constant C[C_ICHIT], or the monotone cubic (PCHIP) table in ln ρ held
+    in X = [m, x_0 … x_m, c_0k, c_1k, c_2k, c_3k for k < m] (constant beyond its ends)."""
+    if C[C_TABLE] == 0.0 or rho <= 0.0:
+        return C[C_ICHIT]
+    m = int(X[0])
+    x = math.log(rho)
+    if x <= X[1]:
+        x, k = X[1], 0
+    elif x >= X[m + 1]:
+        x, k = X[m + 1], m - 1
+    else:
+        lo, hi = 0, m
+        while hi - lo > 1:
+            mid = (lo + hi) // 2
+            if X[1 + mid] <= x:
+                lo = mid
+            else:
+                hi = mid
+        k = lo
+    d = x - X[1 + k]
+    base = m + 2 + 4 * k
+    chi = ((X[base] * d + X[base + 1]) * d + X[base + 2]) * d + X[base + 3]
+    return 1.0 / chi
+
+
+@nb.njit(cache=True)
+def layer_rhs(t, y, P, C, prof, X, f, gpl):
+    """f = dy/dt at time t for y = [χ, μ, s]; also fills gpl with γ̇pl(z) [1/s]."""
     n = y.size - 2
     mu = y[n]
+    h = C[C_H]
     inv_dz2 = (n / h) ** 2
-    diffusion = D0 > 0.0 or ell2 > 0.0
+    effects = int(C[C_FLAGS])
+    g = C[C_G0] + C[C_G1] * (t - C[C_TREF])
     total = 0.0
+    vib = effects & VIBRATION
     for i in range(n):
-        r = chi_rate(mu, y[i], rho[i], ichit[i], P, friction, vibration)
+        rho = prof[i] * g
+        r = local_rate(mu, y[i], rho, inv_chi_tilde(rho, C, X) if vib else 0.0, P, effects)
         f[i] = r[0]
         gpl[i] = r[3]
         total += r[3]
-    if diffusion:
+    if effects & DIFFUSION:
+        D0, ell2 = C[C_D0], C[C_ELL2]
         for i in range(n - 1):
             Dh = D0 + 0.5 * ell2 * (abs(gpl[i]) + abs(gpl[i + 1]))
             flux = Dh * (y[i + 1] - y[i]) * inv_dz2
             f[i] += flux
             f[i + 1] -= flux
     mean = total / n
-    f[n] = G_p * (v / h - mean)
+    f[n] = C[C_GP] * (C[C_V] / h - mean)
     f[n + 1] = h * mean
     return f
 
 
 @nb.njit(cache=True)
-def layer_jacobian(y, rho, ichit, P, friction, vibration, D0, ell2, G_p, v, h,
-                   f, gpl, dl, dd, du, bcol, crow):
-    """Right side f and the Jacobian of the χ, μ rows (see module docstring).
+def layer_jacobian(t, y, P, C, prof, X, f, gpl, J):
+    """Right side f and the Jacobian of the χ, μ rows at time t (module docstring).
 
-    dl, dd, du: sub-, main and super-diagonal of ∂χ̇/∂χ; bcol = ∂χ̇/∂μ;
-    crow = ∂μ̇/∂χ. Returns ∂μ̇/∂μ. The slip row is -(h p/G) times the μ row.
+    J rows: 0 dl, 1 dd, 2 du (sub-, main and super-diagonal of ∂χ̇/∂χ), 3 bcol = ∂χ̇/∂μ,
+    4 crow = ∂μ̇/∂χ. Returns ∂μ̇/∂μ. The slip row is -(h p/G) times the μ row.
     """
     n = y.size - 2
     mu = y[n]
+    h, G_p = C[C_H], C[C_GP]
     inv_dz2 = (n / h) ** 2
-    diffusion = D0 > 0.0 or ell2 > 0.0
+    effects = int(C[C_FLAGS])
+    diffusion = effects & DIFFUSION
+    g_t = C[C_G0] + C[C_G1] * (t - C[C_TREF])
+    dl, dd, du, bcol, crow = J[0], J[1], J[2], J[3], J[4]
     total = 0.0
     dmu_sum = 0.0
+    vib = effects & VIBRATION
     for i in range(n):
-        S, dS_mu, dS_chi, g, dg_mu, dg_chi = chi_rate(
-            mu, y[i], rho[i], ichit[i], P, friction, vibration
-        )
+        rho = prof[i] * g_t
+        S, dS_mu, dS_chi, g, dg_mu, dg_chi = local_rate(
+            mu, y[i], rho, inv_chi_tilde(rho, C, X) if vib else 0.0, P, effects)
         f[i] = S
         gpl[i] = g
         dd[i] = dS_chi
@@ -75,12 +123,12 @@ def layer_jacobian(y, rho, ichit, P, friction, vibration, D0, ell2, G_p, v, h,
         crow[i] = -G_p * dg_chi / n
         total += g
         dmu_sum += dg_mu
-        # park ∂|γ̇|/∂χ and ∂|γ̇|/∂μ for the diffusion terms
-        if diffusion:
+        if diffusion:  # park ∂|γ̇|/∂χ and ∂|γ̇|/∂μ for the diffusion terms
             sg = 1.0 if g >= 0.0 else -1.0
             du[i] = sg * dg_chi
             dl[i] = sg * dg_mu
     if diffusion:
+        D0, ell2 = C[C_D0], C[C_ELL2]
         # dl[i], du[i] hold ∂|γ̇_i|/∂μ, ∂|γ̇_i|/∂χ_i until interface i overwrites them
         for i in range(n - 1):
             Dh = D0 + 0.5 * ell2 * (abs(gpl[i]) + abs(gpl[i + 1]))
@@ -97,14 +145,23 @@ def layer_jacobian(y, rho, ichit, P, friction, vibration, D0, ell2, G_p, v, h,
             du[i] = dF_dchi_j
             dl[i] = -dF_dchi_i
     else:
-        dl[:] = 0.0
-        du[:] = 0.0
+        for i in range(n):
+            dl[i] = 0.0
+            du[i] = 0.0
     dl[n - 1] = 0.0
     du[n - 1] = 0.0
     mean = total / n
-    f[n] = G_p * (v / h - mean)
+    f[n] = G_p * (C[C_V] / h - mean)
     f[n + 1] = h * mean
     return -G_p * dmu_sum / n
+
+
+@nb.njit(cache=True)
+def plastic_rate_array(mu, chi, rho, P, out):
+    """γ̇pl(z) [1/s] for a whole profile χ(z), ρ(z) at one μ."""
+    for i in range(chi.size):
+        out[i] = plastic_rate(mu, chi[i], rho[i], P)[0]
+    return out
 
 
 def jacobian_pattern(n):
@@ -116,73 +173,93 @@ def jacobian_pattern(n):
     return rows, cols
 
 
-def jacobian_values(dl, dd, du, bcol, crow, dmu, h_over_Gp):
+def jacobian_values(J, dmu, h_over_Gp):
     """Nonzeros of the Jacobian from the pieces of ``layer_jacobian`` (slip row = -(h p/G)
     times the μ row)."""
+    dl, dd, du, bcol, crow = J
     return np.r_[dd, du[:-1], dl[:-1], bcol, crow, dmu, -h_over_Gp * crow, -h_over_Gp * dmu]
 
 
-def layer_jacobian_dense(y, *args):
-    """Dense (N+2)×(N+2) Jacobian assembled from ``layer_jacobian`` (tests)."""
-    n = y.size - 2
-    f = np.empty_like(y)
-    gpl = np.empty(n)
-    dl, dd, du, bcol, crow = (np.zeros(n) for _ in range(5))
-    dmu = layer_jacobian(y, *args, f, gpl, dl, dd, du, bcol, crow)
-    h, G_p = args[-1], args[-3]
-    J = np.zeros((n + 2, n + 2))
-    J[jacobian_pattern(n)] = jacobian_values(dl, dd, du, bcol, crow, dmu, h / G_p)
-    return J
+def pchip_table(rho, chi_tilde) -> np.ndarray:
+    """The X array of ``inv_chi_tilde`` for a [ρ, χ̃] table (PCHIP in ln ρ)."""
+    from scipy.interpolate import PchipInterpolator
+
+    x = np.log(np.asarray(rho, dtype=float))
+    c = PchipInterpolator(x, np.asarray(chi_tilde, dtype=float)).c  # (4, m), highest power first
+    m = x.size - 1
+    return np.r_[float(m), x, c.T.ravel()]
 
 
 class LayerModel:
-    """The discretised layer bound to one scene's parameters.
+    """The discretised layer bound to one scene's parameters (built by ``runner.build_model``).
 
     Args:
         P: packed material parameters (``laws.pack_params``)
         n: number of cells; h: thickness [m]; v: loading rate [m/s]; G_p: G/p [-]
-        rho: vibration intensity per cell [-]; inv_chi_tilde: 1/χ̃(ρ) per cell [-]
-        friction, vibration: effect switches; D0 [m²/s], ell [m]: diffusivity D0 + ℓ²|γ̇pl|
-        forcing: optional t ↦ (ρ(z, t), 1/χ̃(ρ)) for time-dependent vibration (``set_time``)
+        effects: ``terms`` flags; D0 [m²/s], ell [m]: diffusivity D0 + ℓ²|γ̇pl|
+        profile: ρ_w f(z_i) per cell [-]; chi_tilde: constant χ̃, or a [[ρ, χ̃], ...] table
     """
 
-    def __init__(self, P, n, h, v, G_p, rho, inv_chi_tilde, friction, vibration, D0=0.0, ell=0.0,
-                 forcing=None):
+    def __init__(self, P, n, h, v, G_p, effects, D0=0.0, ell=0.0, profile=None,
+                 chi_tilde=0.25):
         self.P = np.asarray(P, dtype=np.float64)
         self.n, self.h, self.v, self.G_p = int(n), float(h), float(v), float(G_p)
-        self.rho = np.array(np.broadcast_to(rho, (n,)), dtype=np.float64)
-        self.ichit = np.array(np.broadcast_to(inv_chi_tilde, (n,)), dtype=np.float64)
-        self.friction, self.vibration = bool(friction), bool(vibration)
+        self.effects = int(effects)
         self.D0, self.ell2 = float(D0), float(ell) ** 2
-        self.forcing = forcing
+        self.C = np.zeros(C_SIZE)
+        self.C[[C_GP, C_V, C_H, C_D0, C_ELL2, C_FLAGS]] = (
+            self.G_p, self.v, self.h, float(D0), float(ell) ** 2, float(self.effects))
+        self.prof = np.zeros(n) if profile is None else np.array(profile, dtype=np.float64)
+        if isinstance(chi_tilde, (int, float)):
+            self.C[C_ICHIT] = 1.0 / chi_tilde
+            self.X = np.zeros(1)
+            self.inv_chi_tilde_numpy = lambda rho: np.full(np.shape(rho), 1.0 / chi_tilde)
+        else:
+            tab = np.asarray(chi_tilde, dtype=float)
+            self.C[C_TABLE] = 1.0
+            self.X = pchip_table(tab[:, 0], tab[:, 1])
+            self.inv_chi_tilde_numpy = None  # set by runner.build_model (Vibration's twin)
+        self.set_segment(0.0, 1.0, 0.0)
         self.gpl = np.empty(n)
-        self.jac_pieces = tuple(np.zeros(n) for _ in range(5))  # dl, dd, du, bcol, crow
+        self.J = np.zeros((5, n))
 
-    def set_time(self, t):
-        """Update ρ(z) and 1/χ̃ in place to time t (no-op without time-dependent forcing)."""
-        if self.forcing is not None:
-            rho, ichit = self.forcing(t)
-            np.copyto(self.rho, rho)
-            np.copyto(self.ichit, ichit)
+    def set_segment(self, t_ref, g0, g1):
+        """The forcing of a time segment: g(t) = g0 + g1 (t - t_ref), ρ_i(t) = prof_i g(t)."""
+        self.C[[C_TREF, C_G0, C_G1]] = t_ref, g0, g1
+
+    @property
+    def time_dependent(self) -> bool:
+        """Whether the right side depends on t in the current segment (a ramp)."""
+        return self.C[C_G1] != 0.0 and np.any(self.prof != 0.0)
 
     @property
     def args(self):
-        return (self.rho, self.ichit, self.P, self.friction, self.vibration,
-                self.D0, self.ell2, self.G_p, self.v, self.h)
+        """(P, C, prof, X): what every kernel takes after (t, y)."""
+        return self.P, self.C, self.prof, self.X
 
-    def rhs(self, y, out=None):
-        """dy/dt for y = [χ_0..χ_{N-1}, μ, s]."""
+    def rho(self, t):
+        """ρ(z_i, t) [-] in the current segment."""
+        return self.prof * (self.C[C_G0] + self.C[C_G1] * (t - self.C[C_TREF]))
+
+    def rhs(self, y, out=None, t=0.0):
+        """dy/dt at time t for y = [χ_0..χ_{N-1}, μ, s]."""
         out = np.empty_like(y) if out is None else out
-        return layer_rhs(y, *self.args, out, self.gpl)
+        return layer_rhs(t, y, *self.args, out, self.gpl)
 
-    def jacobian(self, y, f):
-        """Fill f = dy/dt and the Jacobian pieces; returns (dl, dd, du, bcol, crow, ∂μ̇/∂μ)."""
-        dmu = layer_jacobian(y, *self.args, f, self.gpl, *self.jac_pieces)
-        return (*self.jac_pieces, dmu)
+    def jacobian(self, y, f, t=0.0):
+        """Fill f = dy/dt and the Jacobian rows ``J``; returns (J, ∂μ̇/∂μ)."""
+        return self.J, layer_jacobian(t, y, *self.args, f, self.gpl, self.J)
 
-    def jacobian_values(self, y, f):
+    def jacobian_values(self, y, f, t=0.0):
         """Nonzeros of the Jacobian at y (order of ``jacobian_pattern``); fills f = dy/dt."""
-        return jacobian_values(*self.jacobian(y, f), self.h / self.G_p)
+        return jacobian_values(*self.jacobian(y, f, t), self.h / self.G_p)
+
+    def jacobian_dense(self, y, t=0.0):
+        """Dense (N+2)×(N+2) Jacobian (tests)."""
+        n = self.n
+        Jd = np.zeros((n + 2, n + 2))
+        Jd[jacobian_pattern(n)] = self.jacobian_values(y, np.empty_like(y), t)
+        return Jd
 
     def atol_vector(self, atol):
         """Absolute tolerance per component: atol on χ and μ, atol·h [m] on the slip."""
@@ -190,9 +267,10 @@ class LayerModel:
         vec[self.n + 1] = atol * self.h
         return vec
 
-    def plastic_rate(self, y):
-        """γ̇pl(z) [1/s] of state y (a new array)."""
-        return plastic_rate_array(y[self.n], y[: self.n], self.rho, self.P, np.empty(self.n))
+    def plastic_rate(self, y, rho=None, t=0.0):
+        """γ̇pl(z) [1/s] of state y at ρ(z) (default: the current segment's at time t)."""
+        rho = self.rho(t) if rho is None else rho
+        return plastic_rate_array(y[self.n], y[: self.n], rho, self.P, np.empty(self.n))
 
 
 _cache.end()

@@ -14,7 +14,7 @@ from numba-compiled code and a per-stage Python call would dominate small system
 
 Uniform states: when χ and the right side are exactly uniform, the exact solution is
 uniform too, but a sequential elimination returns cell-to-cell round-off that the
-localisation instability amplifies into a spurious band (MODEL.md §3). Such systems
+localisation instability amplifies into a spurious band. Such systems
 are solved on the invariant uniform subspace instead, so a uniform N-cell run stays
 bitwise uniform and equals the homogeneous model.
 """
@@ -88,32 +88,35 @@ def _is_uniform(x, n):
 
 
 class BorderedSystem:
-    """Factorise once per step, then solve each stage in O(N)."""
+    """Factorise once per step, then solve each stage in O(N).
+
+    ``LU`` rows: 0-3 the pivoted tridiagonal factors (dl, d, du, du2), 4 w = T⁻¹b;
+    ``ipiv`` the pivots; ``scal`` [α, b̄, Σc, h/Gp, uniform Schur, uniform flag, full Schur,
+    γΔt, j].
+    """
 
     def __init__(self, n: int):
         self.n = n
-        self.fdl, self.fd, self.fdu, self.du2 = (np.empty(n) for _ in range(4))
+        self.LU = np.empty((5, n))
         self.ipiv = np.empty(n, dtype=np.int64)
-        self.w = np.empty(n)
-        # [alpha, b̄, Σc, h/Gp, uniform Schur, uniform flag, full Schur, γΔt, j]
         self.scal = np.zeros(9)
 
-    def factor(self, y, dl, dd, du, bcol, crow, dmu, gdt, h_over_Gp):
-        """Factorise M for the Jacobian pieces from ``layer.layer_jacobian``.
+    def factor(self, y, J, dmu, gdt, h_over_Gp):
+        """Factorise M for the Jacobian rows J and ∂μ̇/∂μ from ``layer.layer_jacobian``.
 
         Returns the index of a zero pivot (or -1) so the caller can reject the step.
         """
-        return _factor(y, dl, dd, du, bcol, crow, dmu, gdt, h_over_Gp,
-                       self.fdl, self.fd, self.fdu, self.du2, self.ipiv, self.w, self.scal)
+        return _factor(y, J, dmu, gdt, h_over_Gp, self.LU, self.ipiv, self.scal)
 
     def solve(self, rhs, crow, out):
         """out = M⁻¹ rhs."""
-        return _solve(rhs, crow, self.fdl, self.fd, self.fdu, self.du2, self.ipiv,
-                      self.w, self.scal, out)
+        return _solve(rhs, crow, self.LU, self.ipiv, self.scal, out)
 
 
 @nb.njit(cache=True)
-def _factor(y, dl, dd, du, bcol, crow, dmu, gdt, h_over_Gp, fdl, fd, fdu, du2, ipiv, w, scal):
+def _factor(y, J, dmu, gdt, h_over_Gp, LU, ipiv, scal):
+    dl, dd, du, bcol, crow = J[0], J[1], J[2], J[3], J[4]
+    fdl, fd, fdu, du2, w = LU[0], LU[1], LU[2], LU[3], LU[4]
     n = fd.size
     inv_gdt = 1.0 / gdt
     for i in range(n):
@@ -149,7 +152,8 @@ def _factor(y, dl, dd, du, bcol, crow, dmu, gdt, h_over_Gp, fdl, fd, fdu, du2, i
 
 
 @nb.njit(cache=True)
-def _solve(rhs, crow, fdl, fd, fdu, du2, ipiv, w, scal, out):
+def _solve(rhs, crow, LU, ipiv, scal, out):
+    fdl, fd, fdu, du2, w = LU[0], LU[1], LU[2], LU[3], LU[4]
     n = fd.size
     h_over_Gp, gdt, dmu = scal[3], scal[7], scal[8]
     if scal[5] == 1.0 and _is_uniform(rhs, n):

@@ -39,7 +39,7 @@ def figure1(out: Path, scenarios=SCENARIOS) -> Path:
     for rho in FIG1_RHO:
         pts = [(vi, c) for vi in v for c, _ in steady_states(
             vi, scene["loading.h"], model.P, rho=rho,
-            inv_chi_tilde=1 / scene["effects.vibration.chi_tilde"])]
+            inv_chi_tilde=1 / scene["effects.vibration.chi_tilde"], effects=model.effects)]
         if pts:
             pv, pc = np.array(pts).T
             ax.semilogx(pv, pc, ".", ms=3, label=f"ρ = {rho:g}")

@@ -14,15 +14,16 @@ import numpy as np
 import pde
 from pde.solvers.base import SolverBase
 
-from .laws import numpy_rates
-from .layer import LayerModel, layer_rhs
+from .layer import DIFFUSION, LayerModel, layer_rhs
+from .terms import numpy_local_rate
 
 
 class GougePDE(pde.PDEBase):
-    """∂χ/∂t = S(μ, χ, ρ) + ∂z(D ∂zχ),  dμ/dt = (G/p)(v/h - ⟨γ̇pl⟩)  (MODEL.md §2).
+    """∂χ/∂t = S(μ, χ, ρ) + ∂z(D ∂zχ),  dμ/dt = (G/p)(v/h - ⟨γ̇pl⟩) (``layer``).
 
     ``evolution_rate`` is a plain numpy evaluation of the paper's equations
-    (``laws.numpy_rates``, the reference); the numba backend compiles ``layer.layer_rhs``.
+    (``terms.numpy_local_rate``, the reference); the numba backend compiles
+    ``layer.layer_rhs``.
     """
 
     check_implementation = False
@@ -41,8 +42,9 @@ class GougePDE(pde.PDEBase):
     def evolution_rate(self, state, t=0):
         m = self.model
         chi, mu = state[0].data, state[1].data[0]
-        S, gpl = numpy_rates(mu, chi, m.rho, m.ichit, m.P, m.friction, m.vibration)
-        if m.D0 > 0 or m.ell2 > 0:
+        rho = m.rho(t)
+        S, gpl = numpy_local_rate(mu, chi, rho, m.inv_chi_tilde_numpy(rho), m.P, m.effects)
+        if m.effects & DIFFUSION:
             D = m.D0 + m.ell2 * np.abs(gpl)
             flux = 0.5 * (D[1:] + D[:-1]) * np.diff(chi) / (m.h / m.n) ** 2
             S = S + np.r_[flux, 0.0] - np.r_[0.0, flux]
@@ -65,7 +67,7 @@ class GougePDE(pde.PDEBase):
             y[n + 1] = 0.0
             f = np.empty(n + 2)
             gpl = np.empty(n)
-            layer_rhs(y, *args, f, gpl)
+            layer_rhs(t, y, *args, f, gpl)
             out = np.empty_like(data)
             out[0] = f[:n]
             out[1] = f[n]

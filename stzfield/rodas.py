@@ -1,10 +1,12 @@
-"""One compiled RODAS4 step of the layer system (the hot loop of ``solvers.Rodas4``).
+"""One compiled RODAS4 step of the layer system (the hot loop of ``integrators.rodas4``).
 
 RODAS4 (Hairer & Wanner, Solving ODEs II, §IV.7; coefficients of rodas.f): with
-M = I/(γΔt) - J, stages M k_i = f(y + Σ a_ij k_j) + Σ (c_ij/Δt) k_j, y_new = y + Σ... =
-the sixth stage state plus k_6 (stiffly accurate), error estimate k_6, continuous
-extension y(θ) = (1-θ) y + θ (y_new + (1-θ)(d_1 + θ d_2)). Written as one numba
-function so that a step costs its arithmetic and no Python overhead.
+M = I/(γΔt) - J, stages M k_i = f(t + c_i Δt, y + Σ a_ij k_j) + Σ (c_ij/Δt) k_j
++ γ_i Δt ∂f/∂t, y_new = the sixth stage state plus k_6 (stiffly accurate), error
+estimate k_6, continuous extension y(θ) = (1-θ) y + θ (y_new + (1-θ)(d_1 + θ d_2)).
+Written as one numba function so that a step costs its arithmetic and no Python
+overhead; no library offers a Rosenbrock method that takes a structured (bordered
+tridiagonal) linear solve.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .layer import layer_jacobian, layer_rhs
+from .layer import C_G1, C_GP, C_H, layer_jacobian, layer_rhs
 from .linalg import _factor, _solve
 
 from . import _cache
@@ -30,7 +32,7 @@ A = np.array([
     [1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950, 0.0],
     [1.221224509226641, 6.019134481288629, 12.53708332932087, -0.6878860361058950, 1.0],
 ])
-C = np.array([
+C_ = np.array([
     [0.0, 0.0, 0.0, 0.0, 0.0],
     [-5.6688, 0.0, 0.0, 0.0, 0.0],
     [-2.430093356833875, -0.2063599157091915, 0.0, 0.0, 0.0],
@@ -51,52 +53,68 @@ SINGULAR, INVALID = -1.0, -2.0
 
 
 @nb.njit(cache=True)
-def attempt(y, dt, rho, ichit, P, friction, vibration, D0, ell2, G_p, v, h, rtol, atol,
-            fdl, fd, fdu, du2, ipiv, w, scal, dl, dd, du, bcol, crow, gpl, k, kd, f0, u,
-            y_new):
-    """One RODAS4 step of size dt from y. Fills y_new and kd (dense coefficients).
-
-    Returns the error norm (RMS over χ(z), μ and slip, each weighted equally), or
-    SINGULAR if the step matrix is singular, or INVALID if y_new is not finite or has χ ≤ 0.
-    """
+def error_norm(err, y, y_new, rtol, atol, h):
+    """RMS over χ(z), μ and slip with equal weight for the field and each scalar; the
+    weights are atol + rtol max(|y|, |y_new|) (atol·h [m] on the slip)."""
     m = y.size
     n = m - 2
-    dmu = layer_jacobian(y, rho, ichit, P, friction, vibration, D0, ell2, G_p, v, h,
-                         f0, gpl, dl, dd, du, bcol, crow)
-    if _factor(y, dl, dd, du, bcol, crow, dmu, GAMMA * dt, h / G_p,
-               fdl, fd, fdu, du2, ipiv, w, scal) >= 0:
-        return SINGULAR
-    _solve(f0, crow, fdl, fd, fdu, du2, ipiv, w, scal, k[0])
-    for i in range(1, 6):
-        for j in range(m):
-            acc = y[j]
-            for s in range(i):
-                acc += A[i, s] * k[s, j]
-            u[j] = acc
-        layer_rhs(u, rho, ichit, P, friction, vibration, D0, ell2, G_p, v, h, f0, gpl)
-        for j in range(m):
-            acc = f0[j]
-            for s in range(i):
-                acc += C[i, s] / dt * k[s, j]
-            f0[j] = acc
-        _solve(f0, crow, fdl, fd, fdu, du2, ipiv, w, scal, k[i])
-    e_chi = 0.0
-    valid = True
+    e_chi = e_mu = e_s = 0.0
     for j in range(m):
-        y_new[j] = u[j] + k[5, j]
-        yn = y_new[j]
-        if not math.isfinite(yn) or (j < n and yn <= 0.0):
-            valid = False
-        sc = atol + rtol * max(abs(y[j]), abs(yn))
-        if j == n + 1:
-            sc = atol * h + rtol * max(abs(y[j]), abs(yn))
-        e = k[5, j] / sc
+        sc = (atol * h if j == n + 1 else atol) + rtol * max(abs(y[j]), abs(y_new[j]))
+        e = err[j] / sc
         if j < n:
             e_chi += e * e
         elif j == n:
             e_mu = e * e
         else:
             e_s = e * e
+    return math.sqrt((e_chi / n + e_mu + e_s) / 3.0)
+
+
+@nb.njit(cache=True)
+def attempt(t, y, dt, P, C, prof, X, rtol, atol, J, LU, ipiv, scal, gpl, k, kd, f0, u, ft,
+            y_new):
+    """One RODAS4 step of size dt from (t, y). Fills y_new and kd (dense coefficients).
+
+    Stages are evaluated at t + c_i dt; where the forcing varies within the segment
+    (C[C_G1] ≠ 0, a ramp) the γ_i dt ∂f/∂t terms are added, ∂f/∂t by a forward
+    difference in t. Returns the error norm (``error_norm`` of k_6), or SINGULAR if the
+    step matrix is singular, or INVALID if y_new is not finite or has χ ≤ 0.
+    """
+    m = y.size
+    n = m - 2
+    h = C[C_H]
+    dmu = layer_jacobian(t, y, P, C, prof, X, f0, gpl, J)
+    td = C[C_G1] != 0.0
+    if td:
+        dtf = 1e-7 * max(dt, 1e-12)
+        layer_rhs(t + dtf, y, P, C, prof, X, ft, gpl)
+        for j in range(m):
+            ft[j] = (ft[j] - f0[j]) / dtf
+            f0[j] += dt * D[0] * ft[j]
+    if _factor(y, J, dmu, GAMMA * dt, h / C[C_GP], LU, ipiv, scal) >= 0:
+        return SINGULAR
+    _solve(f0, J[4], LU, ipiv, scal, k[0])
+    for i in range(1, 6):
+        for j in range(m):
+            acc = y[j]
+            for s in range(i):
+                acc += A[i, s] * k[s, j]
+            u[j] = acc
+        layer_rhs(t + CT[i] * dt, u, P, C, prof, X, f0, gpl)
+        for j in range(m):
+            acc = f0[j]
+            for s in range(i):
+                acc += C_[i, s] / dt * k[s, j]
+            if td and D[i] != 0.0:
+                acc += dt * D[i] * ft[j]
+            f0[j] = acc
+        _solve(f0, J[4], LU, ipiv, scal, k[i])
+    valid = True
+    for j in range(m):
+        y_new[j] = u[j] + k[5, j]
+        if not math.isfinite(y_new[j]) or (j < n and y_new[j] <= 0.0):
+            valid = False
     if not valid:
         return INVALID
     for r in range(2):
@@ -105,7 +123,7 @@ def attempt(y, dt, rho, ichit, P, friction, vibration, D0, ell2, G_p, v, h, rtol
             for s in range(5):
                 acc += H[r, s] * k[s, j]
             kd[r, j] = acc
-    return math.sqrt((e_chi / n + e_mu + e_s) / 3.0)
+    return error_norm(k[5], y, y_new, rtol, atol, h)
 
 
 _cache.end()

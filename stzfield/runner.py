@@ -32,11 +32,12 @@ from .laws import pack_params
 from .layer import LayerModel
 from .output import (FORMAT, LARGE_BYTES, Checkpoint, OutputWriter, estimate_size, file_info)
 from .lock import WriterLock
+from .terms import flags
 from .pde import GougePDE, STZSolver
 from .profiles import initial_chi
 from .sampling import Sampler
 from .scene import Scene, as_pairs, load_scene, make_scene, variant_name
-from .solvers import Segmented
+from .integrators.segmented import Segmented
 from .vibration import Vibration
 
 RESUMABLE = ("solver.method", "solver.rtol", "solver.atol", "output.dt", "output.dmu",
@@ -46,27 +47,25 @@ RESUMABLE_STATUS = ("interrupted", "failed", "killed")
 
 
 def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
-    """The discretised layer of a scene at t = 0; effects it does not enable are not
-    evaluated. With a schedule, ``model.set_time(t)`` moves ρ(z, t) to time t."""
+    """The discretised layer of a scene, its forcing set for t = 0; effects it does not
+    enable are not evaluated (``terms.flags``)."""
     p = scene["loading.p"]
-    vib = scene["effects.vibration.enabled"]
-    diff = scene["effects.diffusion.enabled"]
     v = vibration or Vibration(scene)
-    rho0 = v.rho(0.0)
-    return LayerModel(
+    model = LayerModel(
         pack_params(scene.section("material"), p),
         n=scene["grid.n"],
         h=scene["loading.h"],
         v=scene["loading.v"],
         G_p=scene["material.G"] / p,
-        rho=rho0,
-        inv_chi_tilde=v.inv_chi_tilde(rho0),
-        friction=scene["effects.friction_noise.enabled"],
-        vibration=vib,
-        D0=scene["effects.diffusion.D0"] if diff else 0.0,
-        ell=scene["effects.diffusion.length"] if diff else 0.0,
-        forcing=v.forcing if vib and scene["effects.vibration.schedule"] != "always" else None,
+        effects=flags(scene),
+        D0=scene["effects.diffusion.D0"],
+        ell=scene["effects.diffusion.length"],
+        profile=v.rho_w * v.profile,
+        chi_tilde=v.chi_tilde,
     )
+    model.set_segment(*v.segment(0.0))
+    model.inv_chi_tilde_numpy = v.inv_chi_tilde
+    return model
 
 
 def initial_vector(scene: Scene, model: LayerModel) -> np.ndarray:
@@ -264,8 +263,7 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
     t0, y_start = (ck.t, ck.y) if ck else (0.0, y0)
 
     def start_segment(t):
-        model.set_time(t)
-        return vib.time_dependent(t)
+        model.set_segment(*vib.segment(t))
 
     integ = Segmented(scene["solver.method"], model, t0, y_start, T, scene["solver.rtol"],
                       scene["solver.atol"], breaks=vib.breaks(t0, T), start=start_segment,

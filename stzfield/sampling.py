@@ -11,9 +11,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
-
-from .laws import plastic_rate_array
 
 
 class Sampler:
@@ -31,9 +28,8 @@ class Sampler:
         return (self.k, self.last_t, self.last_mu, self.last_lr)
 
     def plastic_rate(self, t, y):
-        """γ̇pl(z) [1/s] of state y at time t."""
-        n = self.model.n
-        return plastic_rate_array(y[n], y[:n], self.vib.rho(t), self.model.P, np.empty(n))
+        """γ̇pl(z) [1/s] of state y at time t (ρ right-continuous at a switch, as g(t))."""
+        return self.model.plastic_rate(y, rho=self.vib.rho(t))
 
     def store(self, t, y):
         if t <= self.last_t:
@@ -53,7 +49,7 @@ class Sampler:
             if tk > t0:
                 times.append(tk)
             self.k += 1
-        c0, c1, c2, c3 = integ.interpolate_mu_coefficients()
+        c0, c1, c2, c3 = integ.mu_cubic()
         for th in _critical_points(c1, 2.0 * c2, 3.0 * c3):
             times.append(t0 + th * (t1 - t0))
         for t in sorted(times):

@@ -42,7 +42,7 @@ PRESETS = {  # chosen from `stzfield bench` (README, "What accuracy costs")
     "standard": {"solver.rtol": 1e-6, "solver.atol": 1e-9, "grid.n": 256},
     "reference": {"solver.rtol": 1e-9, "solver.atol": 1e-12, "grid.n": 1024},
 }
-METHODS = ("rodas4", "bdf", "radau", "cvode", "cvode-sparse", "cvode-dense")
+from .integrators import METHODS  # noqa: E402  (the one registry of time integrators)
 PROFILES = ("uniform", "gaussian", "noise", "step", "table")
 VIB_PROFILES = ("uniform", "bottom", "top", "both", "table")
 SCHEDULES = ("always", "windows", "ramp", "steps")
@@ -198,8 +198,9 @@ KEYS: tuple[Key, ...] = (
        used_when=DIFFUSING),
     _r("effects.diffusion.D0", 0.0, "m^2/s", "constant part D0 of the diffusivity", 0.0, 1.0,
        used_when=DIFFUSING),
-    Key("solver.method", "rodas4", "-", "time integrator (cvode = CVODE with GMRES and the "
-        "structured preconditioner; cvode-sparse, cvode-dense: analytic Jacobian)", str,
+    Key("solver.method", "rodas4", "-", "time integrator (stzfield.integrators: cvode = CVODE "
+        "with GMRES and the structured preconditioner; cvode-sparse, cvode-dense: analytic "
+        "Jacobian; lsoda: finite differences; pde-rk: py-pde's explicit Runge-Kutta)", str,
         lambda x: x in METHODS, "one of " + ", ".join(repr(m) for m in METHODS)),
     Key("solver.preset", "", "-",
         "accuracy preset: draft, standard or reference; sets solver.rtol and solver.atol "

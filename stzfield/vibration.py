@@ -1,4 +1,5 @@
-"""Vibration intensity ρ(z, t) = ρ_w f(z) g(t) and χ̃(ρ) (MODEL.md §2, paper eq. 5).
+"""Vibration intensity ρ(z, t) = ρ_w f(z) g(t) and χ̃(ρ) (paper eq. 5; the depth
+profile and the schedule are stzfield's extension).
 
 Profiles f(z) (cell centres): uniform 1; bottom e^{-z/L} (vibration enters at z = 0); top
 e^{-(h-z)/L}; both e^{-z/L} + e^{-(h-z)/L} (the two walls' intensities add); table:
@@ -7,8 +8,9 @@ linear interpolation of a file z [m], f. Schedules g(t): always 1; windows 1 ins
 beyond the ends); steps g_i from t_i to t_{i+1} (0 before the first point).
 
 ``breaks`` are the times where g(t) switches or has a kink: the solver stops there and
-restarts, so it never steps across a switch. Between breaks g is constant, except on
-ramps, where the right side depends on t and the integrator adds ∂f/∂t terms.
+restarts, so it never steps across a switch. Between breaks g is linear in t
+(``segment``): constant, except on ramps, where the right side depends on t and the
+integrator adds ∂f/∂t terms.
 
 χ̃(ρ): a constant, or monotone cubic (PCHIP) interpolation of a [ρ, χ̃] table in log ρ,
 constant beyond the table's ends. The paper gives χ̃(ρ) only as a curve (its Fig. 2):
@@ -42,7 +44,7 @@ class Vibration:
         if table:
             from scipy.interpolate import PchipInterpolator
 
-            tab = np.array(table)
+            tab = self.table = np.array(table)
             self._log_rho = np.log(tab[:, 0])
             self._chi_tilde = PchipInterpolator(self._log_rho, tab[:, 1], extrapolate=False)
             self._ends = tab[0, 1], tab[-1, 1]
@@ -86,22 +88,24 @@ class Vibration:
             times = self.points[:, 0].tolist()
         return sorted({t for t in times if t0 < t < t1})
 
-    def time_dependent(self, t: float) -> bool:
-        """Whether g varies continuously on the segment that starts at t (a ramp)."""
-        if self.schedule != "ramp" or self.rho_w == 0:
-            return False
-        tp, gp = self.points[:, 0], self.points[:, 1]
-        i = np.searchsorted(tp, t, side="right") - 1
-        return 0 <= i < len(tp) - 1 and gp[i] != gp[i + 1]
+    def segment(self, t: float) -> tuple[float, float, float]:
+        """(t_ref, g0, g1) with g(s) = g0 + g1 (s - t_ref) on the segment that starts at
+        t (g1 ≠ 0 only inside a ramp)."""
+        if self.schedule == "ramp" and self.rho_w != 0:
+            tp, gp = self.points[:, 0], self.points[:, 1]
+            i = np.searchsorted(tp, t, side="right") - 1
+            if 0 <= i < len(tp) - 1 and gp[i] != gp[i + 1]:
+                return float(tp[i]), float(gp[i]), float((gp[i + 1] - gp[i]) / (tp[i + 1] - tp[i]))
+        return t, self.g(t), 0.0
+
+    @property
+    def chi_tilde(self):
+        """χ̃ for ``layer.LayerModel``: the constant, or the [[ρ, χ̃], ...] table."""
+        return self.table if self._chi_tilde is not None else self.chi_tilde_const
 
     def rho(self, t: float) -> np.ndarray:
         """ρ(z, t) at the cell centres [-]."""
         return self.rho_w * self.profile * self.g(t)
-
-    def forcing(self, t: float):
-        """(ρ(z, t), 1/χ̃) for ``LayerModel.set_time``."""
-        rho = self.rho(t)
-        return rho, self.inv_chi_tilde(rho)
 
     def inv_chi_tilde(self, rho: np.ndarray) -> np.ndarray:
         """1/χ̃(ρ) per cell (where ρ = 0 the vibration term vanishes whatever χ̃ is)."""

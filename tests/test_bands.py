@@ -7,12 +7,12 @@ import pytest
 
 import stzfield
 from stzfield.diagnostics import localization
-from stzfield.layer import layer_jacobian_dense
-from stzfield.laws import chi_rate
+from stzfield.terms import FRICTION_NOISE, local_rate
 from stzfield.profiles import initial_chi
 from stzfield.runner import build_model
 from stzfield.scene import SceneError
-from stzfield.solvers import Rodas4, integrate
+from stzfield.integrators.base import integrate
+from stzfield.integrators.rodas4 import Rodas4
 from stzfield.steady import steady_states
 
 N, H = 32, 1e-3
@@ -34,7 +34,7 @@ def mode(n):
 
 def predicted_rate(m, chi, mu, n):
     """∂S/∂χ at fixed μ minus D times the discrete no-flux Laplacian eigenvalue."""
-    S, _, dS_dchi, g, *_ = chi_rate(mu, chi, 0.0, 4.0, m.P, True, False)
+    S, _, dS_dchi, g, *_ = local_rate(mu, chi, 0.0, 4.0, m.P, FRICTION_NOISE)
     D = m.ell2 * abs(g)
     return dS_dchi - D * 4 / (H / N) ** 2 * np.sin(n * np.pi / (2 * N)) ** 2
 
@@ -49,7 +49,7 @@ CASES = [(0.01, 0.0), (0.01, 5e-3), (0.1, 7.8e-3)]
 def test_jacobian_eigenmodes_match_linearisation(v, ell, n):
     m, y, chi, mu = steady_model(v, ell)
     lam = predicted_rate(m, chi, mu, n)
-    J = layer_jacobian_dense(y, *m.args)
+    J = m.jacobian_dense(y)
     e = np.r_[mode(n), 0.0, 0.0]
     np.testing.assert_allclose(J @ e, lam * e, atol=1e-8 * abs(lam) + 1e-6)
     eps = 1e-7

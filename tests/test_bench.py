@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import stzfield
-from stzfield.bench import METHODS, _integrate, event_metrics, kernel_costs, cost_floor
+from stzfield import integrators
+from stzfield.bench import _integrate, event_metrics, kernel_costs, cost_floor
 from stzfield.scene import PRESETS
 
 WINDOW = ["loading.duration=0.005", "effects.vibration.rho=5e-4"]  # first event at 3.2 ms
@@ -23,7 +24,7 @@ def reference(scene):
     return _integrate(scene, "rodas4", 1e-11)[2]
 
 
-@pytest.mark.parametrize("method", METHODS)
+@pytest.mark.parametrize("method", integrators.names())
 def test_every_method_reaches_the_reference(scene, reference, method):
     rtol = 1e-7
     wall, stats, y, _ = _integrate(scene, method, rtol, budget=120)

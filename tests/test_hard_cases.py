@@ -8,7 +8,7 @@ import stzfield
 from stzfield.laws import I_TAU
 from stzfield.output import read_output
 from stzfield.runner import build_model
-from stzfield.solvers import SolverError
+from stzfield.errors import SolverError
 
 
 def check(tmp_path, sections, name="hard", slip_tol=1e-5):
@@ -76,9 +76,9 @@ def test_excursion_beyond_q0_inside_a_band(tmp_path):
 
 def test_failure_is_reported_with_time_and_place(tmp_path, monkeypatch):
     """A collapsing step size stops the run with a message naming t, the cell and z."""
-    from stzfield import solvers
+    from stzfield.integrators import rodas4
 
-    monkeypatch.setattr(solvers.Rodas4, "_attempt_compiled", lambda self, h: None)
+    monkeypatch.setattr(rodas4.Rodas4, "_attempt", lambda self, h: None)
     with pytest.raises(SolverError, match=r"t = .* s.*cell \d+ \(z = .* m\).*resume"):
         stzfield.run(stzfield.make_scene({"grid": {"n": 4}}), tmp_path / "f.h5", progress=False)
     d = read_output(tmp_path / "f.h5")

@@ -8,6 +8,16 @@ import pytest
 import reference
 
 from stzfield import laws as L
+from stzfield.terms import FRICTION_NOISE, VIBRATION, local_rate, numpy_local_rate
+
+
+def flags(friction, vibration):
+    return (FRICTION_NOISE if friction else 0) | (VIBRATION if vibration else 0)
+
+
+def chi_rate(mu, chi, rho, inv_chi_tilde, P, friction, vibration):
+    """The local χ rate with the friction-noise and vibration terms switched as given."""
+    return local_rate(mu, chi, rho, inv_chi_tilde, P, flags(friction, vibration))
 
 P = L.pack_params({k: v for k, v in reference.TABLE1.items() if k != "G"}, 40e6)
 TAU = float(P[L.I_TAU])
@@ -130,12 +140,12 @@ def test_small_large_and_nonpositive_chi_stay_finite(chi):
     """e^{1/χ} never overflows; χ ≤ 0 is the continuous limit χ → 0⁺."""
     for mu in (-1.0, 0.0, 0.5, 2.0):
         for rho in (0.0, 1e-3):
-            r = L.chi_rate(mu, chi, rho, 4.0, P, True, True)
+            r = chi_rate(mu, chi, rho, 4.0, P, True, True)
             assert np.all(np.isfinite(r)), (mu, chi, rho, r)
     if chi <= 1e-2:
         assert L.plastic_rate(1.0, chi, 0.0, P)[0] == pytest.approx(0.0, abs=1e-30)
         # vibration alone pushes χ up from 0 (χ stays positive)
-        assert L.chi_rate(0.5, max(chi, 0.0), 1e-3, 4.0, P, True, True)[0] > 0
+        assert chi_rate(0.5, max(chi, 0.0), 1e-3, 4.0, P, True, True)[0] > 0
 
 
 def test_q_beyond_q0_is_finite():
@@ -143,7 +153,7 @@ def test_q_beyond_q0_is_finite():
     mu, chi = 5.0, 2.0
     g = L.plastic_rate(mu, chi, 0.0, P)[0]
     assert TAU * g > 2.0
-    S, dS_mu, dS_chi, *_ = L.chi_rate(mu, chi, 0.0, 4.0, P, True, False)
+    S, dS_mu, dS_chi, *_ = chi_rate(mu, chi, 0.0, 4.0, P, True, False)
     assert S == pytest.approx(mu * g / 0.3)  # χ/χ̂ = 0: pure shear heating
     assert np.isfinite(dS_mu) and np.isfinite(dS_chi)
 
@@ -153,14 +163,14 @@ def test_q_beyond_q0_is_finite():
 def test_chi_rate_matches_numpy_reference_and_fd_derivatives(friction, vibration, rho):
     rng = np.random.default_rng(3)
     mu, chi = rng.uniform(-1.5, 1.5, 40), rng.uniform(0.12, 0.9, 40)
-    S_np, g_np = L.numpy_rates(mu, chi, rho, 4.0, P, friction, vibration)
+    S_np, g_np = numpy_local_rate(mu, chi, rho, 4.0, P, flags(friction, vibration))
     for i in range(mu.size):
-        r = L.chi_rate(mu[i], chi[i], rho, 4.0, P, friction, vibration)
+        r = chi_rate(mu[i], chi[i], rho, 4.0, P, friction, vibration)
         assert r[0] == pytest.approx(S_np[i], rel=1e-7, abs=1e-9 * abs(mu[i] * r[3]) + 1e-300)
         assert r[3] == pytest.approx(g_np[i], rel=1e-7, abs=1e-300)
         for k, (dm, dc) in enumerate([(1e-7, 0), (0, 1e-7)]):
-            plus = L.chi_rate(mu[i] + dm, chi[i] + dc, rho, 4.0, P, friction, vibration)
-            minus = L.chi_rate(mu[i] - dm, chi[i] - dc, rho, 4.0, P, friction, vibration)
+            plus = chi_rate(mu[i] + dm, chi[i] + dc, rho, 4.0, P, friction, vibration)
+            minus = chi_rate(mu[i] - dm, chi[i] - dc, rho, 4.0, P, friction, vibration)
             fd_S = (plus[0] - minus[0]) / 2e-7
             fd_g = (plus[3] - minus[3]) / 2e-7
             scale_S = abs(r[0]) * 1e-4 + abs(r[1 + k]) * 1e-4 + 1e-6
@@ -171,9 +181,9 @@ def test_chi_rate_matches_numpy_reference_and_fd_derivatives(friction, vibration
 def test_rho_to_zero_vibration_terms_vanish_continuously():
     """e^{-q²/ρ} is 0/0-like as ρ → 0⁺, but ρ multiplies it: the term → 0."""
     for mu, chi in ((0.01, 0.18), (0.6, 0.2), (1.5, 0.3)):
-        base = L.chi_rate(mu, chi, 0.0, 4.0, P, True, True)[0]
+        base = chi_rate(mu, chi, 0.0, 4.0, P, True, True)[0]
         for rho in (1e-8, 1e-12, 1e-200, 5e-324):
-            r = L.chi_rate(mu, chi, rho, 4.0, P, True, True)
+            r = chi_rate(mu, chi, rho, 4.0, P, True, True)
             assert np.all(np.isfinite(r))
             # shear term moves by O(√ρ) through m (A11), vibration term by A0ρ/(τε1)
             shear_scale = abs(mu) * 6 / TAU * math.exp(-1 / chi) / 0.3
@@ -185,5 +195,5 @@ def test_rho_to_zero_vibration_terms_vanish_continuously():
 def test_subnormal_rho_and_vanishing_rates_are_finite(rho):
     """Deep in an attenuated layer ρ is subnormal and γ̇pl, q tiny: everything finite."""
     for mu in (0.001, 0.01, 0.3):
-        r = L.chi_rate(mu, 0.18, rho, 4.0, P, True, True)
+        r = chi_rate(mu, 0.18, rho, 4.0, P, True, True)
         assert np.all(np.isfinite(r)), (mu, rho, r)

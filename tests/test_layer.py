@@ -5,7 +5,6 @@ import pytest
 
 import stzfield
 from pde.backends import get_backend
-from stzfield.layer import layer_jacobian_dense
 from stzfield.linalg import BorderedSystem
 from stzfield.pde import GougePDE
 from stzfield.runner import build_model
@@ -52,7 +51,7 @@ def test_compiled_path_matches_numpy_evolution_rate(which):
 def test_analytic_jacobian_matches_finite_differences(which):
     m = model_for(**EFFECTS[which])
     y = state(m.n, 1)
-    J = layer_jacobian_dense(y, *m.args)
+    J = m.jacobian_dense(y)
     Jfd = np.empty_like(J)
     for j in range(y.size):
         dy = 1e-7 * max(abs(y[j]), 1e-3)
@@ -83,12 +82,13 @@ def test_diffusion_conserves_total_chi_and_decays_cosine_mode():
 def test_bordered_solve_matches_dense(n):
     m = model_for(n, vibration={"enabled": True, "rho": 1e-3}, diffusion={"enabled": True})
     y = state(n, 2)
-    J = layer_jacobian_dense(y, *m.args)
+    J = m.jacobian_dense(y)
     f = np.empty_like(y)
-    dl, dd, du, b, c, dmu = m.jacobian(y, f)
+    Jp, dmu = m.jacobian(y, f)
+    c = Jp[4]
     lin = BorderedSystem(n)
     for gdt in (1e-9, 1e-6, 1e-3):
-        assert lin.factor(y, dl, dd, du, b, c, dmu, gdt, m.h / m.G_p) == -1
+        assert lin.factor(y, Jp, dmu, gdt, m.h / m.G_p) == -1
         M = np.eye(n + 2) / gdt - J
         r = np.random.default_rng(n).normal(size=n + 2)
         x = lin.solve(r, c, np.empty(n + 2))
@@ -99,10 +99,11 @@ def test_uniform_state_solve_is_exactly_uniform():
     m = model_for(16, diffusion={"enabled": True})
     y = np.r_[np.full(16, 0.21), 1.0, 0.0]
     f = np.empty_like(y)
-    dl, dd, du, b, c, dmu = m.jacobian(y, f)
+    Jp, dmu = m.jacobian(y, f)
+    c = Jp[4]
     lin = BorderedSystem(16)
-    lin.factor(y, dl, dd, du, b, c, dmu, 1e-7, m.h / m.G_p)
+    lin.factor(y, Jp, dmu, 1e-7, m.h / m.G_p)
     x = lin.solve(f, c, np.empty_like(y))
     assert np.ptp(x[:16]) == 0.0
-    J = layer_jacobian_dense(y, *m.args)
+    J = m.jacobian_dense(y)
     np.testing.assert_allclose((np.eye(18) / 1e-7 - J) @ x, f, rtol=1e-9, atol=1e-9 * np.abs(f).max())

@@ -356,20 +356,21 @@ def test_every_number_at_the_ends_of_its_range(tmp_path):
 
 
 def test_solver_failure_is_one_line_and_resumable(cli, tmp_path, monkeypatch):
-    from stzfield import solvers
+    from stzfield import errors
+    from stzfield.integrators import rodas4
 
-    orig, calls = solvers.Rodas4.step, {"n": 0}
+    orig, calls = rodas4.Rodas4.step, {"n": 0}
 
     def failing(self):
         calls["n"] += 1
         if calls["n"] > 30:
-            raise solvers.SolverError("injected")
+            raise errors.SolverError("injected")
         orig(self)
 
-    monkeypatch.setattr(solvers.Rodas4, "step", failing)
+    monkeypatch.setattr(rodas4.Rodas4, "step", failing)
     rc, err = cli("run", "--quiet", "-o", "f.h5")
     assert rc == 3 and "injected" in err and "--resume f.h5" in err
-    monkeypatch.setattr(solvers.Rodas4, "step", orig)
+    monkeypatch.setattr(rodas4.Rodas4, "step", orig)
     assert stzfield.read_output(tmp_path / "f.h5")["attrs"]["status"] == "failed"
     rc, _ = cli("run", "--quiet", "--resume", "f.h5", "--set", "solver.rtol=1e-7")
     assert rc == 0 and stzfield.read_output(tmp_path / "f.h5")["attrs"]["status"] == "complete"
@@ -381,7 +382,7 @@ def test_a_nan_right_side_is_a_solver_error_not_a_loop(tmp_path, monkeypatch):
     from stzfield.layer import LayerModel
 
     orig = LayerModel.rhs
-    monkeypatch.setattr(LayerModel, "rhs", lambda self, y, out=None: orig(self, y, out) * np.nan)
+    monkeypatch.setattr(LayerModel, "rhs", lambda self, y, out=None, t=0.0: orig(self, y, out, t) * np.nan)
     with pytest.raises(stzfield.SolverError, match="not finite at t = 0"):
         stzfield.run(None, tmp_path / "n.h5", progress=False)
     assert tree(tmp_path) == {}

@@ -8,7 +8,7 @@ import reference
 import stzfield
 from stzfield.cli import main
 from stzfield.output import read_output
-from stzfield.solvers import SolverError
+from stzfield.errors import SolverError
 
 
 def run(tmp_path, name="r", **sections):
@@ -100,7 +100,7 @@ def test_hard_scenes_finish_finite_positive_and_consistent(tmp_path, case):
 
 
 def test_failure_keeps_file_readable(tmp_path, monkeypatch):
-    from stzfield import solvers
+    from stzfield.integrators import rodas4 as solvers
 
     calls = {"n": 0}
     orig = solvers.Rodas4.step

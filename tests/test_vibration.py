@@ -153,9 +153,9 @@ def test_schedules():
     assert w.breaks(0.003, 0.01) == [0.005, 0.009]
     s = sched(schedule="steps", points=[[0.001, 0.5], [0.003, 2.0]])
     assert [s.g(t) for t in (0.0, 0.001, 0.002, 0.003, 1.0)] == [0, 0.5, 0.5, 2.0, 2.0]
-    assert not s.time_dependent(0.0015)
+    assert s.segment(0.0015)[2] == 0.0  # g constant on the segment: no time dependence
     r = sched(schedule="ramp", points=[[0.0, 0.0], [0.002, 1.0], [0.004, 1.0]])
-    assert r.g(0.001) == pytest.approx(0.5) and r.time_dependent(0.0) and not r.time_dependent(0.003)
+    assert r.g(0.001) == pytest.approx(0.5) and r.segment(0.0)[2] != 0.0 and r.segment(0.003)[2] == 0.0
     with pytest.raises(SceneError, match="windows"):
         sched(schedule="windows")
     with pytest.raises(SceneError, match="points"):

@@ -1,0 +1,97 @@
+"""SUNDIALS CVODE (BDF, through scikit-sundae) stepped one internal step at a time.
+
+Set OMP_NUM_THREADS=1 (``stzfield`` does it for its own processes where unset): the
+OpenMP runtime bundled with scikit-sundae spins on a busy machine otherwise.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import SolverError
+from ..layer import jacobian_pattern
+from ..linalg import BorderedSystem
+from .base import Integrator, where
+
+
+class CvodeIntegrator(Integrator):
+    """SUNDIALS CVODE (BDF, through scikit-sundae) stepped one internal step at a time.
+
+    ``linsolver='gmres'`` (default) uses GMRES preconditioned by the exact O(N) bordered
+    solve of I - γJ (``linalg.BorderedSystem`` with the analytic Jacobian), so each
+    Krylov solve converges in about one iteration; ``'sparse'`` gives CVODE the analytic
+    Jacobian in CSC form for SuperLU_MT; ``'dense'`` the dense analytic Jacobian.
+    """
+
+    def __init__(self, model, t0, y0, t_bound, rtol=1e-6, atol=1e-9, first_step=None,
+                 linsolver="gmres"):
+        import sksundae as sun
+
+        super().__init__(model, t0, y0, t_bound, rtol, atol)
+        n = model.n
+        m = n + 2
+        atol_vec = model.atol_vector(atol)
+        f_buf = np.empty(m)
+        lin = BorderedSystem(n)
+        stats = self.stats
+
+        def rhsfn(t, y, yp):
+            model.rhs(np.asarray(y), f_buf, t)
+            yp[:] = f_buf
+            stats["nfev"] += 1
+
+        opts = dict(method="BDF", rtol=rtol, atol=atol_vec, max_num_steps=10**9,
+                    first_step=first_step or 0.0, max_step=0.0)
+        if linsolver == "gmres":
+            def setup(t, y, yp, jok, jnew, gamma):
+                y = np.asarray(y).copy()
+                J, dmu = model.jacobian(y, f_buf, t)
+                lin.factor(y, J, dmu, gamma, model.h / model.G_p)
+                self._crow = J[4]
+                jnew[0] = 1
+                stats["njev"] += 1
+                stats["nlu"] += 1
+
+            def solve(t, y, yp, rvec, zvec, gamma, delta, lr):
+                out = lin.solve(np.asarray(rvec).copy(), self._crow, np.empty(m))
+                zvec[:] = out / gamma  # P = I - γJ = γ (I/γ - J)
+                stats["nsolve"] += 1
+
+            opts.update(linsolver="gmres", krylov_dim=5,
+                        precond=sun.cvode.CVODEPrecond(setup, solve, side="left"))
+        else:
+            rows, cols = jacobian_pattern(n)
+            order = np.lexsort((rows, cols))  # CSC: by column, then row
+            sparsity = np.zeros((m, m))
+            sparsity[rows, cols] = 1
+
+            def jacfn(t, y, yp, JJ):
+                vals = model.jacobian_values(np.asarray(y).copy(), f_buf, t)
+                stats["njev"] += 1
+                if linsolver == "sparse":
+                    JJ[:] = vals[order]
+                else:
+                    JJ[:, :] = 0.0
+                    JJ[rows, cols] = vals
+
+            opts.update(linsolver=linsolver, jacfn=jacfn,
+                        **({"sparsity": sparsity} if linsolver == "sparse" else {}))
+        self._s = sun.cvode.CVODE(rhsfn, **opts)
+        self._s.init_step(t0, self.y.copy())
+
+    def step(self):
+        res = self._s.step(self.t_bound, method="onestep", tstop=self.t_bound)
+        if not res.success:
+            raise SolverError(f"CVODE failed at t = {self.t:.9g} s: {res.message}; last state at "
+                              f"{where(self.model, self.y)}")
+        self.t_old, self.y_old = self.t, self.y
+        self.t, self.y = float(np.ravel(res.t)[-1]), np.array(res.y).reshape(-1, self.y.size)[-1]
+        self.check(self.y, self.t)
+        self.stats["steps"] += 1
+        self.last_step = self.t - self.t_old
+
+    def interpolate(self, t):
+        """Linear interpolation on the last step (CVODE's own interpolant is not exposed
+        step by step without moving the solver)."""
+        th = (t - self.t_old) / (self.t - self.t_old) if self.t > self.t_old else 1.0
+        return (1 - th) * self.y_old + th * self.y

@@ -1,0 +1,111 @@
+"""RODAS4, the default integrator: compiled steps (``stzfield.rodas``), analytic Jacobian,
+O(N) bordered solves (``stzfield.linalg``), the shared step-size controller.
+
+The L-stable, stiffly accurate Rosenbrock method of Hairer & Wanner (Solving ODEs II,
+§IV.7; coefficients of their rodas.f), order 4 with an embedded order-3 error estimate and
+a continuous extension. Each step uses one analytic Jacobian and one O(N) factorisation,
+about six right-side evaluations and six O(N) solves; no Newton iteration can fail to
+converge. A one-step method: (t, y, next step size) is its whole state (exact resume).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import rodas
+from ..errors import SolverError
+from ..linalg import BorderedSystem
+from .base import Integrator, StepSizeController, where
+
+
+class Rodas4(Integrator):
+    exact_resume = True
+
+    def __init__(self, model, t0, y0, t_bound, rtol=1e-6, atol=1e-9, first_step=None,
+                 max_step=np.inf, min_step=1e-18):
+        super().__init__(model, t0, y0, t_bound, rtol, atol)
+        self.max_step, self.min_step = float(max_step), float(min_step)
+        n = model.n
+        self.lin = BorderedSystem(n)
+        self.k = np.zeros((6, n + 2))
+        self.kd = np.zeros((2, n + 2))
+        self.f0, self.fu, self.ft = (np.empty(n + 2) for _ in range(3))
+        self.control = StepSizeController(order=4)
+        self.h = first_step if first_step else self._initial_step()
+
+    def _initial_step(self):
+        f = self.model.rhs(self.y, t=self.t)
+        self.stats["nfev"] += 1
+        if not np.all(np.isfinite(f)):
+            i = int(np.argmax(~np.isfinite(f)))
+            what = f"cell {i}" if i < self.model.n else ("μ" if i == self.model.n else "slip")
+            raise SolverError(f"the right side is not finite at t = {self.t:.9g} s ({what}: "
+                              f"{f[i]!r}); state at {where(self.model, self.y)}")
+        d0 = rodas.error_norm(self.y, self.y, self.y, self.rtol, self.atol, self.model.h)
+        d1 = rodas.error_norm(f, self.y, self.y, self.rtol, self.atol, self.model.h)
+        h = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
+        return min(h, self.t_bound - self.t, self.max_step) if self.t_bound > self.t else h
+
+    def _attempt(self, h):
+        """One compiled step of size h: (y_new, error norm) or None if it failed."""
+        m, lin = self.model, self.lin
+        y_new = np.empty_like(self.y)
+        e = rodas.attempt(self.t, self.y, h, *m.args, self.rtol, self.atol, m.J, lin.LU,
+                          lin.ipiv, lin.scal, m.gpl, self.k, self.kd, self.f0, self.fu,
+                          self.ft, y_new)
+        st = self.stats
+        st["njev"] += 1
+        st["nlu"] += 1
+        st["nfev"] += 7 if m.time_dependent else 6
+        st["nsolve"] += 6
+        return None if e < 0 else (y_new, e)
+
+    def step(self):
+        h = min(self.h, self.max_step)
+        rejected = False
+        control = self.control
+        while True:
+            if self.t + h >= self.t_bound or self.t_bound - (self.t + h) < 1e-3 * h:
+                h = self.t_bound - self.t
+            if not h >= self.min_step * max(1.0, abs(self.t)):  # also catches NaN
+                raise SolverError(
+                    f"step size collapsed to {h:.3g} s at t = {self.t:.9g} s; last state at "
+                    f"{where(self.model, self.y)}. Try a smaller solver.rtol or another "
+                    "solver.method.")
+            res = self._attempt(h)
+            if res is None or not np.isfinite(res[1]):  # a failed or non-finite attempt
+                self.stats["rejected"] += 1
+                h = control.after_failure(h)
+                rejected = True
+                continue
+            y_new, e = res
+            if e <= 1.0:
+                break
+            self.stats["rejected"] += 1
+            h = control.after_rejection(h, e)
+            rejected = True
+        self.t_old, self.y_old = self.t, self.y
+        self.t, self.y = self.t + h, y_new
+        self.h = control.after_accept(h, e, rejected)
+        self.stats["steps"] += 1
+        self.last_step = h
+
+    @property
+    def next_step(self) -> float:
+        return self.h
+
+    def interpolate(self, t):
+        """State at t within the last step (continuous extension of RODAS4)."""
+        dt = self.t - self.t_old
+        if dt == 0.0:
+            return self.y.copy()
+        th = (t - self.t_old) / dt
+        th1 = 1.0 - th
+        return th1 * self.y_old + th * (self.y + th1 * (self.kd[0] + th * self.kd[1]))
+
+    def mu_cubic(self):
+        """μ(θ) = c0 + c1 θ + c2 θ² + c3 θ³ of the continuous extension on the last step."""
+        n = self.model.n
+        m0, m1 = self.y_old[n], self.y[n]
+        a, b = self.kd[0][n], self.kd[1][n]
+        return m0, (m1 - m0) + a, b - a, -b

@@ -1,0 +1,177 @@
+"""The terms of the local χ equation (paper eq. 5), one small piece each, and their switch.
+
+    χ̇ = stz(μ, χ) + friction_noise(μ, χ) + vibration(μ, χ, ρ)   [+ ∂z(D ∂zχ), ``layer``]
+
+Each term is a compiled kernel returning its rate and its partial derivatives with respect
+to μ and χ, with a plain-numpy twin beside it (written from the paper, the reference the
+compiled path is tested against). The terms share the cell's plastic strain rate and 1/χ̂
+(``laws``), computed once per cell as a ``Cell`` tuple. Which terms run is one integer of
+flags, built from the scene's ``effects.<name>.enabled`` keys (``flags``): a term whose flag
+is off is not evaluated. To add a term: its two functions here, a flag and a branch in
+``local_rate``/``numpy_local_rate``, and its section of keys in ``scene``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba as nb
+import numpy as np
+
+from . import _cache
+from .laws import (I_A0, I_EPS0, I_EPS1, I_EPSZ, I_MU1, I_MU2, I_R0, I_TAU, I_TAUF, I_XI0,
+                   inv_chi_hat, numpy_inv_chi_hat, plastic_rate)
+
+_cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
+
+FRICTION_NOISE, VIBRATION, DIFFUSION = 1, 2, 4
+EFFECTS = {"friction_noise": FRICTION_NOISE, "vibration": VIBRATION, "diffusion": DIFFUSION}
+
+
+def flags(scene) -> int:
+    """The effect flags of a scene: one bit per ``effects.<name>.enabled`` that is true."""
+    return sum(bit for name, bit in EFFECTS.items() if scene[f"effects.{name}.enabled"])
+
+
+# ---------------------------------------------------------------------------------
+# compiled terms
+# ---------------------------------------------------------------------------------
+
+
+@nb.njit(cache=True)
+def cell(mu, chi, rho, P):
+    """What every term of one cell needs: (μ, χ, γ̇pl, ∂γ̇pl/∂μ, ∂γ̇pl/∂χ, E = e^{-1/χ},
+    dE/dχ, q = τ|γ̇pl|, ∂q/∂μ, ∂q/∂χ, 1/χ̂(q), γ̇pl-weighted ∂(1/χ̂)/∂μ and ∂/∂χ).
+
+    γ̇ ∂(1/χ̂)/∂x is formed as d(1/χ̂)/d ln q · ∂γ̇/∂x, finite also where q → 0.
+    """
+    gpl, dg_mu, dg_chi, E, dE = plastic_rate(mu, chi, rho, P)
+    tau = P[I_TAU]
+    q = tau * abs(gpl)
+    sgn = 1.0 if gpl >= 0.0 else -1.0
+    ich, dich_dlnq = inv_chi_hat(q, P)
+    return (mu, chi, gpl, dg_mu, dg_chi, E, dE, q, tau * sgn * dg_mu, tau * sgn * dg_chi,
+            ich, dich_dlnq * dg_mu, dich_dlnq * dg_chi)
+
+
+@nb.njit(cache=True)
+def stz(c, P):
+    """Shear work into configurational disorder: μ γ̇pl (1 - χ/χ̂(q))/ε1, eq. (5) (the
+    paper's (2ε0μ0e^{-1/χ}/(τε1)) Γ (1 - χ/χ̂) with Γ of (A9)). Returns (S, ∂S/∂μ, ∂S/∂χ)."""
+    mu, chi, gpl, dg_mu, dg_chi = c[0], c[1], c[2], c[3], c[4]
+    ich, g_dich_mu, g_dich_chi = c[10], c[11], c[12]
+    eps1 = P[I_EPS1]
+    one_m = 1.0 - chi * ich
+    S = mu * gpl * one_m / eps1
+    dS_mu = (gpl * one_m + mu * dg_mu * one_m - mu * chi * g_dich_mu) / eps1
+    dS_chi = (mu * dg_chi * one_m - mu * gpl * ich - mu * chi * g_dich_chi) / eps1
+    return S, dS_mu, dS_chi
+
+
+@nb.njit(cache=True)
+def friction_noise(c, P):
+    """-(2ε0/(τε1)) μ0 e^{-1/χ} ξ χ/χ̂(q), ξ = ξ0 tanh[(τ_f γ̇pl)²] (eqs. 5, 6), with
+    μ0 e^{-1/χ} = μ1 e^{-1/χ} + μ2 (no overflow of e^{1/χ})."""
+    chi, gpl, dg_mu, dg_chi, E, dE = c[1], c[2], c[3], c[4], c[5], c[6]
+    ich, g_dich_mu, g_dich_chi = c[10], c[11], c[12]
+    tf = P[I_TAUF]
+    x = tf * gpl
+    th = math.tanh(x * x)
+    xi = P[I_XI0] * th
+    dxi = P[I_XI0] * (1.0 - th * th) * 2.0 * x * tf
+    dxi_mu, dxi_chi = dxi * dg_mu, dxi * dg_chi
+    xi_g = P[I_XI0] * tf * x if abs(x) < 1e-4 else xi / gpl  # ξ/γ̇, finite as γ̇ → 0
+    k = 2.0 * P[I_EPS0] / (P[I_TAU] * P[I_EPS1])
+    m0e = P[I_MU1] * E + P[I_MU2]
+    S = -k * m0e * xi * chi * ich
+    dS_mu = -k * m0e * chi * (dxi_mu * ich + xi_g * g_dich_mu)
+    dS_chi = -k * (P[I_MU1] * dE * xi * chi * ich + m0e * dxi_chi * chi * ich
+                   + m0e * xi * ich + m0e * chi * xi_g * g_dich_chi)
+    return S, dS_mu, dS_chi
+
+
+@nb.njit(cache=True)
+def vibration(c, rho, inv_chi_tilde, P):
+    """(A0 ρ/(τε1)) [1 - e^{-q²/ρ} χ/χ̃(ρ)], eq. (5) with χ̃(ρ) as derived in (B5) (eq. 5
+    as printed shows χ̂(ρ)); zero for ρ = 0, written without dividing by ρ."""
+    if rho <= 0.0:
+        return 0.0, 0.0, 0.0
+    chi, q, dq_mu, dq_chi = c[1], c[7], c[8], c[9]
+    cv = P[I_A0] / (P[I_TAU] * P[I_EPS1])
+    R = math.exp(-q * q / rho)
+    rho_dR_mu, rho_dR_chi = -2.0 * q * R * dq_mu, -2.0 * q * R * dq_chi  # ρ ∂R/∂x
+    S = cv * rho * (1.0 - R * chi * inv_chi_tilde)
+    return S, -cv * inv_chi_tilde * chi * rho_dR_mu, -cv * inv_chi_tilde * (chi * rho_dR_chi + rho * R)
+
+
+@nb.njit(cache=True)
+def local_rate(mu, chi, rho, inv_chi_tilde, P, effects):
+    """Local χ̇ [1/s] of eq. (5), the sum of the enabled terms, with γ̇pl [1/s]:
+    (S, ∂S/∂μ, ∂S/∂χ, γ̇pl, ∂γ̇pl/∂μ, ∂γ̇pl/∂χ)."""
+    c = cell(mu, chi, rho, P)
+    S, dS_mu, dS_chi = stz(c, P)
+    if effects & FRICTION_NOISE:
+        s, s_mu, s_chi = friction_noise(c, P)
+        S, dS_mu, dS_chi = S + s, dS_mu + s_mu, dS_chi + s_chi
+    if effects & VIBRATION:
+        s, s_mu, s_chi = vibration(c, rho, inv_chi_tilde, P)
+        S, dS_mu, dS_chi = S + s, dS_mu + s_mu, dS_chi + s_chi
+    return S, dS_mu, dS_chi, c[2], c[3], c[4]
+
+
+# ---------------------------------------------------------------------------------
+# numpy twins: the same equations in the paper's own form, the reference path
+# ---------------------------------------------------------------------------------
+
+
+def numpy_cell(mu, chi, rho, P):
+    """(μ, χ, ρ, μ0, T, m, γ̇pl, q, 1/χ̂) with μ0 from (2), m from (A12) at ρ = 0 and
+    from (A11) otherwise. No overflow protection: for moderate χ."""
+    mu, chi, rho = np.broadcast_arrays(*(np.asarray(x, dtype=float) for x in (mu, chi, rho)))
+    tau = P[I_TAU]
+    mu0 = P[I_MU1] + P[I_MU2] * np.exp(1 / chi)
+    T = np.tanh(P[I_EPS0] * mu / (P[I_EPSZ] * chi))
+    a = mu / mu0
+    b = 1 + a * T + rho / (2 * P[I_R0])
+    m_vib = 2 * T / (b + np.sqrt(np.maximum(b**2 - 4 * a * T, 0)))
+    m_plain = np.where(a * T < 1, T, mu0 / np.where(mu == 0, 1, mu))
+    m = np.where(rho > 0, m_vib, m_plain)
+    gpl = 4 * P[I_EPS0] * P[I_R0] / tau * np.exp(-1 / chi) * (T - m)
+    q = tau * np.abs(gpl)
+    ich = numpy_inv_chi_hat(q.ravel(), P).reshape(q.shape)
+    return dict(mu=mu, chi=chi, rho=rho, mu0=mu0, T=T, m=m, gpl=gpl, q=q, ich=ich)
+
+
+def numpy_stz(c, P):
+    Gamma = 2 * c["mu"] / c["mu0"] * P[I_R0] * (c["T"] - c["m"])  # (A9)
+    pref = 2 * P[I_EPS0] * c["mu0"] * np.exp(-1 / c["chi"]) / (P[I_TAU] * P[I_EPS1])
+    return pref * Gamma * (1 - c["chi"] * c["ich"])
+
+
+def numpy_friction_noise(c, P):
+    xi = P[I_XI0] * np.tanh((P[I_TAUF] * c["gpl"]) ** 2)  # (6)
+    pref = 2 * P[I_EPS0] * c["mu0"] * np.exp(-1 / c["chi"]) / (P[I_TAU] * P[I_EPS1])
+    return -pref * xi * c["chi"] * c["ich"]
+
+
+def numpy_vibration(c, inv_chi_tilde, P):
+    rho = c["rho"]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        r = np.where(rho > 0, np.exp(-(c["q"] ** 2) / np.where(rho > 0, rho, 1)), 0.0)
+    return P[I_A0] * rho / (P[I_TAU] * P[I_EPS1]) * (1 - r * c["chi"] * inv_chi_tilde)
+
+
+def numpy_local_rate(mu, chi, rho, inv_chi_tilde, P, effects):
+    """(χ̇, γ̇pl) of eqs. (1), (2), (5), (6), (A11), (A12) with plain numpy: the twin of
+    ``local_rate``."""
+    with np.errstate(under="ignore"):
+        c = numpy_cell(mu, chi, rho, P)
+        S = numpy_stz(c, P)
+        if effects & FRICTION_NOISE:
+            S = S + numpy_friction_noise(c, P)
+        if effects & VIBRATION:
+            S = S + numpy_vibration(c, inv_chi_tilde, P)
+        return S, c["gpl"]
+
+
+_cache.end()

@@ -67,7 +67,7 @@ def _integrate(scene, method, rtol, grid=None, budget=60.0, snapshots=None):
     model = build_model(scene)
     y0 = initial_vector(scene, model)
     T = scene["loading.duration"]
-    n = model.n
+    lay = model.layout
     integ = integrators.make(method, model, 0.0, y0, T, rtol, rtol * 1e-3)
     out, snaps = [], []
     snap_t = list(snapshots or [])
@@ -79,7 +79,7 @@ def _integrate(scene, method, rtol, grid=None, budget=60.0, snapshots=None):
             snaps.append(integ.interpolate(snap_t.pop(0)))
         if grid is not None:
             while k < len(grid) and grid[k] <= integ.t:
-                out.append(integ.interpolate(grid[k])[n] if grid[k] < integ.t else integ.y[n])
+                out.append(lay.mu(integ.interpolate(grid[k]) if grid[k] < integ.t else integ.y))
                 k += 1
 
     t0 = time.perf_counter()

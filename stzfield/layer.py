@@ -1,7 +1,7 @@
 """The layer discretised across its thickness: right side and analytic Jacobian.
 
-State vector y = [χ_0 … χ_{N-1}, μ, s] (``layout``: N cell averages of χ on cells of
-width Δz = h/N, the stress ratio μ shared by the layer, the slip s [m]):
+State vector y = [χ_0 … χ_{N-1}, μ, s] (``layout``: N cell averages of χ on the cells of
+width Δz = h/N of a py-pde grid, the stress ratio μ shared by the layer, the slip s [m]):
 
     χ̇_i = S(μ, χ_i, ρ_i(t)) + (F_{i+1/2} - F_{i-1/2}) / Δz,
     F_{i+1/2} = D_{i+1/2} (χ_{i+1} - χ_i) / Δz,  D_{i+1/2} = (D_i + D_{i+1})/2,
@@ -29,6 +29,7 @@ import numpy as np
 
 from . import _cache
 from .laws import plastic_rate
+from .layout import Layout
 from .terms import DIFFUSION, VIBRATION, local_rate  # noqa: F401  (DIFFUSION: pde)
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
@@ -203,7 +204,8 @@ class LayerModel:
     def __init__(self, P, n, h, v, G_p, effects, D0=0.0, ell=0.0, profile=None,
                  chi_tilde=0.25):
         self.P = np.asarray(P, dtype=np.float64)
-        self.n, self.h, self.v, self.G_p = int(n), float(h), float(v), float(G_p)
+        self.layout = Layout(n, h)
+        self.n, self.h, self.v, self.G_p = self.layout.n, self.layout.h, float(v), float(G_p)
         self.effects = int(effects)
         self.D0, self.ell2 = float(D0), float(ell) ** 2
         self.C = np.zeros(C_SIZE)
@@ -270,7 +272,8 @@ class LayerModel:
     def plastic_rate(self, y, rho=None, t=0.0):
         """γ̇pl(z) [1/s] of state y at ρ(z) (default: the current segment's at time t)."""
         rho = self.rho(t) if rho is None else rho
-        return plastic_rate_array(y[self.n], y[: self.n], rho, self.P, np.empty(self.n))
+        lay = self.layout
+        return plastic_rate_array(lay.mu(y), lay.chi(y), rho, self.P, np.empty(self.n))
 
 
 _cache.end()

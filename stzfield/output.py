@@ -134,9 +134,10 @@ class OutputWriter:
     samples of the file OLD (usually the same path) and continues it.
     """
 
-    def __init__(self, path, scene, model, z, rho_profile, attrs=None, resume=None,
+    def __init__(self, path, scene, model, rho_profile, attrs=None, resume=None,
                  flush_seconds=1.0, max_buffer_bytes=32e6):
         self.path = Path(path)
+        self.layout = model.layout
         self.n = n = model.n
         self.h = model.h
         self.flush_seconds = flush_seconds
@@ -160,7 +161,7 @@ class OutputWriter:
             for name in FIELDS:
                 f.create_dataset(name, (0, n), maxshape=(None, n), dtype="f8",
                                  chunks=(max(1, min(1024, 65536 // n)), n))
-            f["z"] = z
+            f["z"] = model.layout.z
             f["rho_profile"] = rho_profile
             for name, unit in UNITS.items():
                 f[name].attrs["units"] = unit
@@ -215,12 +216,13 @@ class OutputWriter:
     def _write_samples(self):
         if not self.buf:
             return
-        n, k = self.n, len(self.buf)
+        k = len(self.buf)
         t = np.array([b[0] for b in self.buf])
         Y = np.array([b[1] for b in self.buf])
         G = np.array([b[2] for b in self.buf])
-        cols = {"mu": Y[:, n], "slip_rate": self.h * G.mean(axis=1), "slip": Y[:, n + 1],
-                "rho_factor": np.array([b[3] for b in self.buf]), "chi": Y[:, :n],
+        lay = self.layout
+        cols = {"mu": lay.mu(Y), "slip_rate": self.h * G.mean(axis=1), "slip": lay.slip(Y),
+                "rho_factor": np.array([b[3] for b in self.buf]), "chi": lay.chi(Y),
                 "gamma_pl": G, **diagnostics.localization_series(G, self.h), "t": t}
         try:
             for name, data in cols.items():  # "t" last

@@ -31,7 +31,7 @@ class GougePDE(pde.PDEBase):
     def __init__(self, model: LayerModel):
         super().__init__()
         self.model = model
-        self.grid = pde.CartesianGrid([[0.0, model.h]], model.n, periodic=False)
+        self.grid = model.layout.grid
 
     def make_state(self, chi, mu) -> pde.FieldCollection:
         """Initial state [χ(z), μ] as a field collection."""
@@ -77,7 +77,7 @@ class GougePDE(pde.PDEBase):
 
 
 class STZSolver(SolverBase):
-    """Drives one of stzfield's integrators (``solvers``) under py-pde's controller.
+    """Drives one of stzfield's integrators (``integrators``) under py-pde's controller.
 
     The integrator steps freely across tracker interrupts (its step size and history
     survive them); the py-pde state at an interrupt is the integrator's continuous
@@ -93,18 +93,17 @@ class STZSolver(SolverBase):
         self.on_step = on_step
 
     def make_stepper(self, state, dt=None):
-        integ, n = self.integrator, self.pde.model.n
+        from .integrators.base import integrate
+
+        integ, lay = self.integrator, self.pde.model.layout
         self.info.update(dt_adaptive=True, steps=0, stochastic=False, dt=None,
                          method=getattr(integ, "name", type(integ).__name__))
 
         def stepper(state, t_start, t_end):
-            while integ.t < t_end:
-                integ.step()
-                if self.on_step is not None:
-                    self.on_step(integ)
+            integrate(integ, self.on_step, until=t_end)
             y = integ.interpolate(t_end) if integ.t > t_end else integ.y
-            state[0].data[:] = y[:n]
-            state[1].data[:] = y[n]
+            state[0].data[:] = lay.chi(y)
+            state[1].data[:] = lay.mu(y)
             self.info["steps"] = integ.stats["steps"]
             return t_end
 

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .layout import Layout
 from .scene import Scene, SceneError
 
 
@@ -88,8 +89,8 @@ def interpolate_table(path, key, z, quantity, nonneg=False, h=None):
 
 def initial_chi(scene: Scene) -> np.ndarray:
     """χ(z, 0) at the cell centres of the scene's grid; raises SceneError if not > 0."""
-    n, h = scene["grid.n"], scene["loading.h"]
-    z = (np.arange(n) + 0.5) * h / n
+    lay = Layout.of(scene)
+    n, h, z = lay.n, lay.h, lay.z
     chi0, A, zc = scene["initial.chi"], scene["initial.amplitude"], scene["initial.center"]
     kind = scene["initial.profile"]
     if kind == "uniform":

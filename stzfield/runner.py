@@ -70,7 +70,7 @@ def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
 
 def initial_vector(scene: Scene, model: LayerModel) -> np.ndarray:
     """y0 = [χ(z, 0), μ(0), slip 0]."""
-    return np.r_[initial_chi(scene), scene["initial.mu"], 0.0]
+    return model.layout.pack(initial_chi(scene), scene["initial.mu"])
 
 
 def output_path(scene: Scene, out=None) -> Path:
@@ -268,8 +268,7 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
     integ = Segmented(scene["solver.method"], model, t0, y_start, T, scene["solver.rtol"],
                       scene["solver.atol"], breaks=vib.breaks(t0, T), start=start_segment,
                       first_step=ck.h_next if ck else None)
-    z = (np.arange(model.n) + 0.5) * model.h / model.n
-    writer = OutputWriter(path, scene, model, z, vib.rho_w * vib.profile,
+    writer = OutputWriter(path, scene, model, vib.rho_w * vib.profile,
                           attrs={"tables": tables}, resume=path if ck else None)
     dt = scene["output.dt"] or T / 1000
     sampler = Sampler(writer, model, vib, dt, scene["output.dmu"], scene["output.dlog_rate"],
@@ -319,7 +318,8 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
         solver = STZSolver(eq, integrator=integ, on_step=on_step)
         tracker = list(trackers) + (["progress"] if progress else [])
         controller = pde.Controller(solver, t_range=(t0, T), tracker=tracker or None)
-        controller.run(eq.make_state(y_start[: model.n], y_start[model.n]))
+        lay = model.layout
+        controller.run(eq.make_state(lay.chi(y_start), lay.mu(y_start)))
         if integ.t < T:  # py-pde's controller swallowed a KeyboardInterrupt
             raise KeyboardInterrupt
     except _Stopped:

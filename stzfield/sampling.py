@@ -38,10 +38,9 @@ class Sampler:
         self.w.append(t, y, gpl, self.vib.g(t))
         self.last_t = t
         self.last_lr = _log10_rate(self.model.h * gpl.mean())
-        self.last_mu = y[self.model.n]
+        self.last_mu = self.model.layout.mu(y)
 
     def __call__(self, integ):
-        n = self.model.n
         t0, t1 = integ.t_old, integ.t
         times = []
         while self.k * self.dt <= t1 * (1 + 1e-12):
@@ -60,7 +59,7 @@ class Sampler:
         if self.last_t >= t1:
             return
         rate = self.model.h * self.plastic_rate(t1, y).mean()
-        if abs(y[n] - self.last_mu) >= self.dmu or abs(_log10_rate(rate) - self.last_lr) >= self.dlog:
+        if abs(self.model.layout.mu(y) - self.last_mu) >= self.dmu or abs(_log10_rate(rate) - self.last_lr) >= self.dlog:
             self.store(t1, y)
 
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .layout import Layout
 from .profiles import interpolate_table
 from .scene import Scene
 
@@ -31,8 +32,8 @@ class Vibration:
 
     def __init__(self, scene: Scene):
         self.enabled = scene["effects.vibration.enabled"]
-        n, h = scene["grid.n"], scene["loading.h"]
-        self.z = (np.arange(n) + 0.5) * h / n
+        h = scene["loading.h"]
+        self.z = Layout.of(scene).z
         self.rho_w = scene["effects.vibration.rho"] if self.enabled else 0.0
         self.profile = self._profile(scene, h)
         self.schedule = scene["effects.vibration.schedule"]

@@ -25,12 +25,11 @@ def new_stats() -> dict:
 
 def where(model, y) -> str:
     """The worst cell of a state, for error messages."""
-    n = model.n
-    chi = y[:n]
+    lay = model.layout
+    chi = lay.chi(y)
     bad = ~np.isfinite(chi) | (chi <= 0)
     i = int(np.argmax(bad)) if bad.any() else int(np.argmin(chi))
-    z = (i + 0.5) * model.h / n
-    return f"cell {i} (z = {z:.4g} m), χ = {chi[i]:.4g}, μ = {y[n]:.4g}"
+    return f"cell {i} (z = {lay.z[i]:.4g} m), χ = {chi[i]:.4g}, μ = {lay.mu(y):.4g}"
 
 
 class Integrator(ABC):
@@ -74,14 +73,14 @@ class Integrator(ABC):
     def mu_cubic(self) -> tuple:
         """μ(θ) = c0 + c1 θ + c2 θ² + c3 θ³ on the last step: the cubic through the
         interpolant at θ = 0, 1/3, 2/3, 1 (integrators with an exact one override it)."""
-        n = self.model.n
+        mu_of = self.model.layout.mu
         th = np.array([0.0, 1 / 3, 2 / 3, 1.0])
-        mu = [self.interpolate(self.t_old + x * (self.t - self.t_old))[n] for x in th]
+        mu = [mu_of(self.interpolate(self.t_old + x * (self.t - self.t_old))) for x in th]
         return tuple(np.polynomial.polynomial.polyfit(th, mu, 3))
 
     def check(self, y, when):
         """SolverError unless y is finite with χ > 0."""
-        if not np.all(np.isfinite(y)) or np.any(y[: self.model.n] <= 0):
+        if not np.all(np.isfinite(y)) or np.any(self.model.layout.chi(y) <= 0):
             raise SolverError(f"{self.name} produced χ ≤ 0 or a non-finite state at "
                               f"t = {when:.9g} s: {where(self.model, y)}")
 

@@ -8,8 +8,6 @@ carries over between calls); the state between is interpolated linearly. py-pde 
 
 from __future__ import annotations
 
-import numpy as np
-
 from .base import Integrator
 
 
@@ -24,20 +22,20 @@ class PdeRungeKutta(Integrator):
 
         super().__init__(model, t0, y0, t_bound, rtol, atol)
         self.eq = GougePDE(model)
-        self.state = self.eq.make_state(self.y[: model.n], self.y[model.n])
+        lay = model.layout
+        self.state = self.eq.make_state(lay.chi(self.y), lay.mu(self.y))
         self.solver = pde.solvers.RungeKuttaSolver(self.eq, backend="numba", adaptive=True,
                                                    tolerance=rtol)
         self.stepper = self.solver.make_stepper(self.state, dt=first_step or 1e-12)
-        self.mu0, self.s0, self.t0 = self.y[model.n], self.y[model.n + 1], self.t
+        self.mu0, self.s0, self.t0 = lay.mu(self.y), lay.slip(self.y), self.t
 
     def step(self):
-        n = self.model.n
         dt = min((self.t_bound - self.t0) / MACRO, self.t_bound - self.t)
         steps = self.solver.info.get("steps", 0)
         t = min(self.stepper(self.state, self.t, self.t + dt), self.t_bound)  # py-pde may overshoot by dt_min
-        y = np.r_[self.state[0].data, self.state[1].data[0], 0.0]
-        y[n + 1] = (self.s0 + self.model.v * (t - self.t0)
-                    - self.model.h / self.model.G_p * (y[n] - self.mu0))
+        mu = self.state[1].data[0]
+        y = self.model.layout.pack(self.state[0].data, mu, self.s0 + self.model.v * (t - self.t0)
+                                   - self.model.h / self.model.G_p * (mu - self.mu0))
         self.check(y, t)
         self.t_old, self.y_old, self.t, self.y = self.t, self.y, t, y
         new = self.solver.info.get("steps", 0) - steps

@@ -105,7 +105,7 @@ class Rodas4(Integrator):
 
     def mu_cubic(self):
         """μ(θ) = c0 + c1 θ + c2 θ² + c3 θ³ of the continuous extension on the last step."""
-        n = self.model.n
-        m0, m1 = self.y_old[n], self.y[n]
-        a, b = self.kd[0][n], self.kd[1][n]
+        mu = self.model.layout.mu
+        m0, m1 = mu(self.y_old), mu(self.y)
+        a, b = mu(self.kd[0]), mu(self.kd[1])
         return m0, (m1 - m0) + a, b - a, -b

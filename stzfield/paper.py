@@ -37,9 +37,7 @@ def figure1(out: Path, scenarios=SCENARIOS) -> Path:
     fig, ax = plt.subplots(figsize=(6, 4))
     rows = []
     for rho in FIG1_RHO:
-        pts = [(vi, c) for vi in v for c, _ in steady_states(
-            vi, scene["loading.h"], model.P, rho=rho,
-            inv_chi_tilde=1 / scene["effects.vibration.chi_tilde"], effects=model.effects)]
+        pts = [(vi, c) for vi in v for c, _ in steady_states(model, vi, rho=rho)]
         if pts:
             pv, pc = np.array(pts).T
             ax.semilogx(pv, pc, ".", ms=3, label=f"ρ = {rho:g}")

@@ -33,6 +33,7 @@ from .layer import LayerModel
 from .output import (FORMAT, LARGE_BYTES, Checkpoint, OutputWriter, estimate_size, file_info)
 from .lock import WriterLock
 from .terms import flags
+from .terms import params as term_params
 from .pde import GougePDE, STZSolver
 from .profiles import initial_chi
 from .sampling import Sampler
@@ -52,7 +53,7 @@ def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
     p = scene["loading.p"]
     v = vibration or Vibration(scene)
     model = LayerModel(
-        pack_params(scene.section("material"), p),
+        np.r_[pack_params(scene.section("material"), p), term_params(scene)],
         n=scene["grid.n"],
         h=scene["loading.h"],
         v=scene["loading.v"],

@@ -14,7 +14,8 @@ import numpy as np
 from scipy.optimize import brentq
 
 from .laws import plastic_rate
-from .terms import FRICTION_NOISE, VIBRATION, local_rate
+from .layer import inv_chi_tilde
+from .terms import local_rate
 
 
 def stress_for_rate(gdot, chi, rho, P, mu_max=1e3):
@@ -25,16 +26,17 @@ def stress_for_rate(gdot, chi, rho, P, mu_max=1e3):
                   xtol=1e-15, rtol=1e-14, maxiter=500)
 
 
-def steady_states(v, h, P, rho=0.0, inv_chi_tilde=4.0, effects=FRICTION_NOISE | VIBRATION,
-                  chi_range=(0.02, 20.0), samples=400):
-    """All steady (χ_ss, μ_ss) at loading rate v [m/s] for layer thickness h [m], with the
-    local terms ``effects`` (``terms`` flags, e.g. ``LayerModel.effects``) of eq. (5)."""
-    gdot = v / h
+def steady_states(model, v, rho=0.0, chi_range=(0.02, 20.0), samples=400):
+    """All steady (χ_ss, μ_ss) of a homogeneous layer of ``model`` (a
+    ``layer.LayerModel``: its parameters, thickness, enabled terms and χ̃) at loading
+    rate v [m/s] and uniform vibration intensity ρ [-]."""
+    P, gdot = model.P, v / model.h
+    ich = inv_chi_tilde(rho, model.C, model.X)
 
     def residual(chi):
         mu = stress_for_rate(gdot, chi, rho, P)
-        return math.nan if math.isnan(mu) else local_rate(mu, chi, rho, inv_chi_tilde, P,
-                                                           effects)[0]
+        return math.nan if math.isnan(mu) else local_rate(mu, chi, rho, ich, P,
+                                                           model.effects)[0]
 
     chis = np.geomspace(*chi_range, samples)
     res = np.array([residual(c) for c in chis])

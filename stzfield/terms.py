@@ -7,8 +7,11 @@ to μ and χ, with a plain-numpy twin beside it (written from the paper, the ref
 compiled path is tested against). The terms share the cell's plastic strain rate and 1/χ̂
 (``laws``), computed once per cell as a ``Cell`` tuple. Which terms run is one integer of
 flags, built from the scene's ``effects.<name>.enabled`` keys (``flags``): a term whose flag
-is off is not evaluated. To add a term: its two functions here, a flag and a branch in
-``local_rate``/``numpy_local_rate``, and its section of keys in ``scene``.
+is off is not evaluated. To add a term (docs/extending.md has a worked example): its two
+functions here, a flag in ``EFFECTS`` and a branch in ``local_rate`` and
+``numpy_local_rate``, its parameters in ``TERM_KEYS``, and its section of keys in
+``scene``. The layer, the integrators, the py-pde PDE and the steady states take the
+whole bundle (``layer.LayerModel``), so no other file changes.
 """
 
 from __future__ import annotations
@@ -19,18 +22,27 @@ import numba as nb
 import numpy as np
 
 from . import _cache
-from .laws import (I_A0, I_EPS0, I_EPS1, I_EPSZ, I_MU1, I_MU2, I_R0, I_TAU, I_TAUF, I_XI0,
-                   inv_chi_hat, numpy_inv_chi_hat, plastic_rate)
+from .laws import (I_A0, I_EPS0, I_EPS1, I_EPSZ, I_MU1, I_MU2, I_R0, I_TAB, I_TAU, I_TAUF,
+                   I_XI0, TAB_N, inv_chi_hat, numpy_inv_chi_hat, plastic_rate)
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
 FRICTION_NOISE, VIBRATION, DIFFUSION = 1, 2, 4
 EFFECTS = {"friction_noise": FRICTION_NOISE, "vibration": VIBRATION, "diffusion": DIFFUSION}
+# Parameters of terms that are not material parameters: scene keys packed after the
+# material parameters in P (``params``), the kernel reading P[I_TERMS + k] for key k.
+TERM_KEYS: tuple[str, ...] = ()
+I_TERMS = I_TAB + 2 * TAB_N
 
 
 def flags(scene) -> int:
     """The effect flags of a scene: one bit per ``effects.<name>.enabled`` that is true."""
     return sum(bit for name, bit in EFFECTS.items() if scene[f"effects.{name}.enabled"])
+
+
+def params(scene) -> np.ndarray:
+    """The values of ``TERM_KEYS`` in the scene, appended to P by ``runner.build_model``."""
+    return np.array([float(scene[k]) for k in TERM_KEYS], dtype=np.float64)
 
 
 # ---------------------------------------------------------------------------------

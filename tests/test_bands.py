@@ -23,7 +23,7 @@ def steady_model(v, ell):
     scene = stzfield.make_scene({"grid": {"n": N}, "loading": {"v": v},
                                  "effects": {"diffusion": {"enabled": True, "length": ell}}})
     m = build_model(scene)
-    (chi, mu), = steady_states(v, H, m.P)
+    (chi, mu), = steady_states(m, v)
     return m, np.r_[np.full(N, chi), mu, 0.0], chi, mu
 
 

@@ -104,12 +104,14 @@ def test_steady_states_solve_the_independent_equations(v, rho):
     """Each χ^ss of steady.steady_states makes the reference's μ̇ and χ̇ vanish."""
     import reference
 
-    from stzfield.laws import pack_params
     from stzfield.steady import steady_states
 
     p, h = 10e6, 1e-3
-    P = pack_params({k: val for k, val in reference.TABLE1.items() if k != "G"}, p)
-    states = steady_states(v, h, P, rho=rho, inv_chi_tilde=1 / 0.25)
+    material = {f"material.{k}": val for k, val in reference.TABLE1.items()}
+    model = stzfield.build_model(stzfield.make_scene(None, [
+        *material.items(), ("loading.p", p), ("loading.h", h),
+        ("effects.vibration.enabled", True), ("effects.vibration.chi_tilde", 0.25)]))
+    states = steady_states(model, v, rho=rho)
     assert states
     for chi, mu in states:
         dmu, dchi, gpl = reference.rates(mu, chi, v, p, h, rho=rho, chi_tilde=0.25)

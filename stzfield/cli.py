@@ -209,6 +209,9 @@ def _main(argv) -> int:
         from .bench import METHODS, RTOLS, rewrite_report, run_bench
 
         if args.report_only:
+            if not os.path.isfile(os.path.join(args.out, "results.json")):
+                raise UsageError(f"--report-only: no {os.path.join(args.out, 'results.json')} "
+                                 "(run stzfield bench first)")
             print(rewrite_report(args.out, ["stzfield", "bench"]))
             return 0
         methods = tuple(args.methods.split(",")) if args.methods else METHODS
@@ -231,13 +234,16 @@ def _main(argv) -> int:
             print(p)
         return 0
     if args.cmd == "plot":
-        from .output import read_output
         from .plots import plot_compare, plot_run
 
+        from .plots import read_plottable
+
         for f in args.files:  # every file is checked before any plot is written
-            read_output(f)
+            read_plottable(f)
         if args.compare and not args.compare.lower().endswith(".png"):
             raise UsageError(f"--compare {args.compare!r}: the name must end in .png")
+        if args.compare and not os.path.isdir(os.path.dirname(os.path.abspath(args.compare))):
+            raise UsageError(f"--compare {args.compare!r}: its folder does not exist")
         for f in args.files:
             for p in plot_run(f, log_time=args.log_time, profile_times=args.times):
                 print(p)
@@ -247,8 +253,8 @@ def _main(argv) -> int:
     from .runner import run
 
     _exit_with_parent()
-    if args.resume:
-        if args.scene or args.out or args.force:
+    if args.resume is not None:
+        if args.scene or args.out is not None or args.force:
             raise UsageError("--resume FILE continues FILE with its stored scene: give no scene, "
                              "-o or --force with it")
         path = run(resume=args.resume, overrides=args.set, progress=not args.quiet,

@@ -6,7 +6,7 @@
 | ``OutputError`` | 2 | an output file that cannot be written, read, resumed or replaced |
 | ``SolverError`` | 3 | the integrator could not continue (the message says when and where) |
 | ``SweepError`` | 4 | a sweep finished but some of its cases did not complete |
-| ``RunInterrupted`` | 130 / 143 | SIGINT / SIGTERM (or a wall-time limit, 124) stopped a run |
+| ``RunInterrupted`` | 130 / 143 / 124 | SIGINT / SIGTERM / a wall-time limit or tracker stopped a run |
 
 Every message is one line that names what was wrong, the value and what is allowed.
 """

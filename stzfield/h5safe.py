@@ -13,11 +13,14 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import os
+import stat
 from pathlib import Path
 
 import h5py
 
 from .errors import OutputError
+from .lock import real_path
 
 SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
@@ -39,14 +42,21 @@ def _libhdf5():
 
 def check_hdf5(path) -> Path:
     """``path`` as a Path if it is an existing, non-empty HDF5 file; OutputError otherwise."""
-    path = Path(path)
-    if path.is_dir():
+    path = checked_path(path)
+    try:
+        st = os.stat(path)
+    except FileNotFoundError:
+        raise OutputError(f"'{path}': no such file") from None
+    except OSError as err:
+        raise OutputError(f"cannot read '{path}': {err.strerror}") from None
+    if stat.S_ISDIR(st.st_mode):
         raise OutputError(f"'{path}' is a directory, not an output file")
+    if not stat.S_ISREG(st.st_mode):
+        raise OutputError(f"'{path}' is not a regular file (a pipe or a device), so not an "
+                          "output file")
     try:
         with open(path, "rb") as fh:
             head = fh.read(8)
-    except FileNotFoundError:
-        raise OutputError(f"'{path}': no such file") from None
     except OSError as err:
         raise OutputError(f"cannot read '{path}': {err.strerror}") from None
     if not head:
@@ -54,6 +64,19 @@ def check_hdf5(path) -> Path:
     if head != SIGNATURE:
         raise OutputError(f"'{path}' is not an HDF5 file, so not a stzfield output file")
     return path
+
+
+def checked_path(path) -> Path:
+    """``path`` as a Path, with symlinks resolved (``lock.real_path``); OutputError for an
+    empty name, a NUL character or a name the system cannot take."""
+    text = str(path)
+    if not text:
+        raise OutputError("an empty file name")
+    if "\x00" in text:
+        raise OutputError(f"file name {text!r}: contains a NUL character")
+    if any(len(part.encode()) > 255 for part in Path(text).parts) or len(text.encode()) > 4000:
+        raise OutputError(f"file name '{text[:60]}...': too long for the file system")
+    return real_path(text)
 
 
 def open_read(path) -> tuple[h5py.File, bool]:

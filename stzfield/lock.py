@@ -18,9 +18,21 @@ from pathlib import Path
 from .errors import OutputError
 
 
+_HELD: set[str] = set()  # lock files this process holds
+
+
 def lock_path(target: Path) -> Path:
-    target = Path(target)
+    """The lock file of ``target``: beside the file a symlink points to, so that every
+    name of one file shares one lock (hard links are not followed)."""
+    target = real_path(target)
     return target.with_name(f".{target.name}.lock")
+
+
+def real_path(path) -> Path:
+    """``path`` as spelled if no symlink is on its way, else the path it points to (also
+    for a file that does not exist yet)."""
+    real = Path(os.path.realpath(path))
+    return Path(path) if real == Path(os.path.abspath(path)) else real
 
 
 class WriterLock:
@@ -51,12 +63,14 @@ class WriterLock:
                 os.ftruncate(fd, 0)
                 os.pwrite(fd, str(os.getpid()).encode(), 0)
                 self.fd = fd
+                _HELD.add(str(self.path))
                 return self
             os.close(fd)  # locked a file its last holder had just removed: try again
         raise OutputError(f"could not lock '{self.target}'")
 
     def release(self):
         if self.fd is not None:
+            _HELD.discard(str(self.path))
             try:
                 os.unlink(self.path)
             except OSError:
@@ -83,9 +97,13 @@ def _flock_retrying(fd, tries=20) -> bool:
 
 
 def is_locked(target) -> bool:
-    """Whether a live process holds the writer lock of ``target``."""
+    """Whether another live process holds the writer lock of ``target`` (a lock this
+    process holds does not count: whoever wrote the file before it is gone)."""
+    path = lock_path(Path(target))
+    if str(path) in _HELD:
+        return False
     try:
-        fd = os.open(lock_path(Path(target)), os.O_RDONLY)
+        fd = os.open(path, os.O_RDONLY)
     except OSError:
         return False
     try:

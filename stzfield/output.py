@@ -195,6 +195,7 @@ class OutputWriter:
                 for a in range(0, k, block):
                     ds[a: a + block] = src[name][a: min(k, a + block)]
             self.count = k
+            ck.status = "running"  # killed before its first flush, the resumed run is 'killed'
             self.f["checkpoint"][ck_slot(self.seq)] = ck.row(self.seq)
         finally:
             src.close()
@@ -377,6 +378,63 @@ def _check_ours(path, attrs):
         raise OutputError(f"'{path}' is an HDF5 file but not a stzfield output file")
 
 
+def stored_scene(path, text):
+    """The scene stored in an output file, validated; OutputError if it is not one."""
+    import tomllib
+
+    from .errors import SceneError
+    from .scene import make_scene
+
+    try:
+        return make_scene(tomllib.loads(text), strict=False)
+    except (tomllib.TOMLDecodeError, TypeError, SceneError, RecursionError) as err:
+        raise OutputError(f"'{path}' is damaged: its stored scene is not valid "
+                          f"({str(err)[:120]})") from None
+
+
+def _check_layout(path, f, attrs):
+    """The datasets a stzfield file has, with consistent shapes; OutputError otherwise."""
+    if not isinstance(attrs["scene"], str):
+        raise OutputError(f"'{path}' is damaged: its scene attribute is not text")
+    for name in (*SERIES, *FIELDS, "z", "rho_profile"):
+        if name in ("rho_factor", *diagnostics.NAMES) and name not in f:
+            continue  # files of stzfield 0.1 lack some series
+        if not isinstance(f.get(name), h5py.Dataset):
+            raise OutputError(f"'{path}' is damaged: dataset '{name}' is missing")
+    nz = f["z"].shape
+    if len(nz) != 1 or f["rho_profile"].shape != nz:
+        raise OutputError(f"'{path}' is damaged: 'z' is not one value per cell")
+    for name in SERIES:
+        if name in f and (f[name].ndim != 1 or f[name].maxshape != (None,)):
+            raise OutputError(f"'{path}' is damaged: '{name}' is not a time series")
+    for name in FIELDS:
+        if f[name].ndim != 2 or f[name].shape[1] != nz[0]:
+            raise OutputError(f"'{path}' is damaged: '{name}' is not (time, cell)")
+    scene = stored_scene(path, attrs["scene"])
+    if scene["grid.n"] != nz[0]:
+        raise OutputError(f"'{path}' is damaged: its scene has grid.n = {scene['grid.n']}, its "
+                          f"data {nz[0]} cells")
+
+
+def _check_extent(path, f):
+    """OutputError if a chunk of data lies beyond the end of the file (a truncated file
+    that only a SWMR reader opens would otherwise read as zeros)."""
+    size = os.path.getsize(path)
+    for name, ds in f.items():
+        if not isinstance(ds, h5py.Dataset):
+            continue
+        if ds.chunks is None:
+            off = ds.id.get_offset()
+            end = (off or 0) + ds.id.get_storage_size()
+            bad = off is not None and end > size
+        else:
+            bad = any(c.byte_offset + c.size > size for c in
+                      (ds.id.get_chunk_info(i) for i in range(ds.id.get_num_chunks())))
+        if bad:
+            raise OutputError(f"'{path}' is damaged: its data '{name}' runs past the end of the "
+                              "file (truncated?)")
+
+
 def _state(path, f, attrs) -> tuple[str, Checkpoint | None]:
     """(effective status, best checkpoint) of an open output file."""
     found = Checkpoint.from_rows(f["checkpoint"][()]) if "checkpoint" in f else None
@@ -397,14 +455,20 @@ def _state(path, f, attrs) -> tuple[str, Checkpoint | None]:
 def file_info(path) -> dict:
     """Status and progress of an output file without reading its arrays: status,
     t_reached [s], n_samples, error, scene (TOML), scene_name, format, checkpoint."""
+    path = check_hdf5(path)
     f, swmr = open_read(path)
     try:
         attrs = _attrs(f)
         _check_ours(path, attrs)
+        _check_layout(path, f, attrs)
         status, ck = _state(path, f, attrs)
+        if swmr and status != "running":
+            _check_extent(path, f)
         n = f["t"].shape[0] if status == "complete" or ck is None else min(ck.n_samples, f["t"].shape[0])
         return {"status": status, "t_reached": ck.t if ck else float(attrs.get("t_reached", math.nan)),
-                "n_samples": n, "error": attrs.get("error", ""), "scene": attrs["scene"],
+                "n_samples": n, "scene": attrs["scene"],
+                "error": str(attrs.get("error", "")) or (KILLED.format(t=ck.t, path=path)
+                                                        if status == "killed" and ck else ""),
                 "scene_name": attrs.get("scene_name", ""), "format": int(attrs.get("stzfield_format", 1)),
                 "checkpoint": ck, "attrs": attrs, "needs_repair": swmr and status != "running"}
     except (OSError, RuntimeError, KeyError, ValueError, TypeError) as err:
@@ -424,7 +488,7 @@ def repair(path) -> bool:
     on a write error) as a plain HDF5 file with its effective status and error and the
     samples its checkpoint vouches for; False if it needs no repair, its writer is alive,
     or it cannot be rewritten (a full disk, a read-only folder)."""
-    path = Path(path)
+    path = check_hdf5(path)
     info = file_info(path)
     if not info["needs_repair"]:
         return False
@@ -473,12 +537,13 @@ def read_output(path, repair_killed: bool = True) -> dict:
     f, _ = open_read(path)
     try:
         n = info["n_samples"]
-        out = {k: (f[k][:n] if f[k].ndim and f[k].maxshape[0] is None else f[k][()])
-               for k in f.keys() if k != "checkpoint"}
+        out = {k: (ds[:n] if ds.ndim and ds.maxshape[0] is None else ds[()])
+               for k, ds in f.items() if k != "checkpoint" and isinstance(ds, h5py.Dataset)}
     except (OSError, RuntimeError, KeyError, ValueError, TypeError) as err:
         raise OutputError(f"'{path}' is damaged ({_reason(err)})") from None
     finally:
         f.close()
+    _check_values(path, out)
     attrs = dict(info["attrs"])
     attrs["status"] = info["status"]
     attrs.setdefault("t_reached", info["t_reached"])
@@ -486,6 +551,18 @@ def read_output(path, repair_killed: bool = True) -> dict:
         attrs["error"] = KILLED.format(t=info["t_reached"], path=path)
     out["attrs"] = attrs
     return out
+
+
+def _check_values(path, d):
+    """OutputError unless the samples are what a run writes: t increasing, finite μ and
+    slip, finite χ > 0 (random damage to raw data is otherwise not detected)."""
+    t, chi = d["t"], d["chi"]
+    with np.errstate(invalid="ignore"):
+        ok = (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0) and np.all(np.isfinite(d["mu"]))
+              and np.all(np.isfinite(d["slip"])) and np.all(np.isfinite(chi)) and np.all(chi > 0))
+    if not ok:
+        raise OutputError(f"'{path}' is damaged: its samples are not valid (times not "
+                          "increasing, or a non-finite value, or χ <= 0)")
 
 
 def estimate_size(scene) -> tuple[int, float]:
@@ -501,22 +578,27 @@ def estimate_size(scene) -> tuple[int, float]:
     return int(min(rows, 1e18)), rows * 8.0 * (2 * n + len(SERIES))
 
 
-def describe(path) -> str:
-    """One line about an output file: status, progress, samples, solver statistics."""
-    import tomllib
-
-    info = file_info(path)
-    a = info["attrs"]
+def _number(x):
     try:
-        T = tomllib.loads(info["scene"])["loading"]["duration"]
-    except (tomllib.TOMLDecodeError, KeyError):
-        T = math.nan
+        return float(x)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def describe(path) -> str:
+    """One line about an output file (repaired first if killed): status, progress,
+    samples, solver statistics."""
+    info = file_info(path)
+    if info["needs_repair"] and repair(path):
+        info = file_info(path)
+    a = info["attrs"]
+    T = stored_scene(path, info["scene"])["loading.duration"]
     ck = info["checkpoint"]
-    stats = ck.stats if ck else {k: a.get(f"solver_{k}", 0) for k in STATS}
+    stats = ck.stats if ck else {k: _number(a.get(f"solver_{k}", 0)) for k in STATS}
     line = (f"{path}: {info['status']}, t = {info['t_reached']:.6g} of {T:.6g} s, "
             f"{info['n_samples']} samples, scene {info['scene_name']!r}, "
-            f"{a.get('solver_method', '?')}, {int(stats.get('steps', 0))} steps "
-            f"({int(stats.get('rejected', 0))} rejected), {stats.get('wall_time', 0):.3g} s, "
+            f"{a.get('solver_method', '?')}, {stats.get('steps', 0):.0f} steps "
+            f"({stats.get('rejected', 0):.0f} rejected), {_number(stats.get('wall_time', 0)):.3g} s, "
             f"stzfield {a.get('version', '?')}")
     if info["status"] != "complete" and (info["error"] or info["status"] == "killed"):
         line += f"; {info['error'] or KILLED.format(t=info['t_reached'], path=path)}"

@@ -11,7 +11,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .output import read_output  # noqa: E402
+from .errors import OutputError  # noqa: E402
+from .output import read_output, stored_scene  # noqa: E402
 
 
 def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
@@ -24,7 +25,7 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     peak slip rate and three others). ``log_time`` draws time on a log axis.
     """
     path = Path(path)
-    d = read_output(path)
+    d = read_plottable(path)
     title = f"{d['attrs'].get('scene_name', path.stem)} ({d['attrs']['status']})"
     p, v = _scene_value(d, "p"), _scene_value(d, "v")
     keep = d["t"] > 0 if log_time else np.ones(d["t"].size, bool)
@@ -129,9 +130,17 @@ def _shade_vibration(ax, d, keep):
 
 
 def _scene_value(d, key):
-    import tomllib
+    return d["scene"][f"loading.{key}"]
 
-    return tomllib.loads(d["attrs"]["scene"])["loading"][key]
+
+def read_plottable(path):
+    """read_output plus the stored scene; OutputError for a file with fewer than two
+    samples (nothing to draw yet)."""
+    d = read_output(path)
+    if d["t"].size < 2:
+        raise OutputError(f"'{path}' holds {d['t'].size} sample(s): nothing to plot yet")
+    d["scene"] = stored_scene(path, d["attrs"]["scene"])
+    return d
 
 
 def _save(fig, path, what):
@@ -146,7 +155,7 @@ def plot_compare(paths, out) -> Path:
     """Stress, slip rate and slip of several runs overlaid in one PNG (paper Fig. 4 style)."""
     fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
     for path in paths:
-        d = read_output(path)
+        d = read_plottable(path)
         t_ms = d["t"] * 1e3
         label = d["attrs"].get("scene_name", Path(path).stem)
         axes[0].plot(t_ms, d["mu"] * _scene_value(d, "p") / 1e6, lw=1, label=label)

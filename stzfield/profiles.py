@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from .layout import Layout
-from .scene import Scene, SceneError
+from .scene import SCHEMA, Scene, SceneError
 
 
 MAX_MODES = 10_000_000
@@ -40,7 +40,9 @@ def _noise(n, h, amplitude, corr, seed):
 
     k = np.arange(1, kmax + 1)
     rng = np.random.default_rng(seed)
-    a = rng.standard_normal(kmax) * np.exp(-((k * np.pi * corr / h) ** 2) / 4)
+    # the Gaussian spectrum relative to its first mode (the RMS scaling below removes any
+    # common factor), so that λ >> h does not underflow every weight to 0
+    a = rng.standard_normal(kmax) * np.exp(-((k * k - 1.0) * (np.pi * corr / h) ** 2) / 4)
     # cos(πk(2i+1)/(2n)) has period 4n in k; fold each mode onto index 0..n-1 with its sign
     r = k % (4 * n)
     idx = np.select([r < n, r < 2 * n, r < 3 * n], [r, 2 * n - r, r - 2 * n], 4 * n - r)
@@ -60,9 +62,16 @@ def interpolate_table(path, key, z, quantity, nonneg=False, h=None):
     scene key ``key``; SceneError if it is unreadable, too short, not finite, z not
     strictly increasing, (``nonneg``) a negative value, or (with the thickness ``h``) z
     outside [0, h] or not covering the cell centres (no silent clamping)."""
+    import warnings
+
     path = Path(path)
+    if path.exists() and not path.is_file():
+        raise SceneError(f"scene key '{key}' = {str(path)!r}: not a regular file (a pipe or a "
+                         "device)")
     try:
-        data = np.loadtxt(path, ndmin=2)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # an empty file: reported below, not warned
+            data = np.loadtxt(path, ndmin=2)
     except (OSError, ValueError) as err:
         raise SceneError(f"scene key '{key}' = {str(path)!r}: cannot read a two-column table "
                          f"of z [m], {quantity} ({err})") from None
@@ -110,6 +119,11 @@ def initial_chi(scene: Scene) -> np.ndarray:
         chi = chi0 + _noise(n, h, A, scene["initial.correlation_length"], scene["initial.seed"])
     else:
         chi = interpolate_table(scene["initial.table"], "initial.table", z, "χ", h=h)
+        key = SCHEMA["initial.chi"]
+        if not np.all(np.vectorize(key.check)(chi)):
+            raise SceneError(f"scene key 'initial.table' = {scene['initial.table']!r}: χ must be "
+                             f"{key.allowed} (as initial.chi); it runs from {chi.min():.4g} to "
+                             f"{chi.max():.4g}")
     if not np.all(chi > 0):
         i = int(np.argmin(chi))
         raise SceneError(f"initial profile '{kind}' gives χ = {chi[i]:.4g} <= 0 at z = {z[i]:.4g} m;"

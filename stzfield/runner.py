@@ -30,7 +30,10 @@ import pde
 from .errors import OutputError, RunInterrupted, SceneError, SolverError, signal_name
 from .laws import pack_params
 from .layer import LayerModel
-from .output import (FORMAT, LARGE_BYTES, Checkpoint, OutputWriter, estimate_size, file_info)
+from .h5safe import checked_path
+from .integrators.base import integrate
+from .output import (FORMAT, LARGE_BYTES, Checkpoint, OutputWriter, estimate_size, file_info,
+                     stored_scene)
 from .lock import WriterLock
 from .terms import flags
 from .terms import params as term_params
@@ -77,8 +80,9 @@ def initial_vector(scene: Scene, model: LayerModel) -> np.ndarray:
 def output_path(scene: Scene, out=None) -> Path:
     """``out``, else output.path, else output/<scene name>[__<overrides>].h5 (so variants
     of one scene made with different --set values do not share a file)."""
-    path = Path(out) if out else Path(scene["output.path"]) if scene["output.path"] \
-        else Path("output") / f"{variant_name(scene.name, scene.overrides)}.h5"
+    path = out if out is not None else scene["output.path"] or \
+        Path("output") / f"{variant_name(scene.name, scene.overrides)}.h5"
+    path = checked_path(path)
     if path.suffix.lower() not in (".h5", ".hdf5"):
         raise OutputError(f"output file '{path}': the name must end in .h5 or .hdf5")
     return path
@@ -124,12 +128,28 @@ def _bytes(x):
         x /= 1000
 
 
+def prepare(scene: Scene, allow_large=False, notice=False):
+    """(vibration, model, y0, table record) of a scene, after every check that needs
+    more than the schema (tables, the initial profile on the grid, the output size)."""
+    vib = Vibration(scene)
+    model = build_model(scene, vib)
+    y0 = initial_vector(scene, model)
+    tables = table_record(scene)
+    check_size(scene, allow_large, notice=notice)
+    return vib, model, y0, tables
+
+
 def _check_target(path: Path, scene: Scene, overwrite: bool):
     """May a new run write ``path``? OutputError if not (before and under the lock)."""
-    if path.is_dir():
-        raise OutputError(f"output file '{path}' is a directory")
-    if not path.exists():
-        return
+    try:
+        if path.is_dir():
+            raise OutputError(f"output file '{path}' is a directory")
+        if not path.exists():
+            return
+    except OSError as err:
+        if isinstance(err, OutputError):
+            raise
+        raise OutputError(f"output file '{path}': {err.strerror}") from None
     even = " even with --force (overwrite=True)" if overwrite else ""
     try:
         info = file_info(path)
@@ -147,7 +167,7 @@ def _check_target(path: Path, scene: Scene, overwrite: bool):
 
 def _resume_source(resume, overrides):
     """(path, scene, checkpoint) of a file to resume, after every check."""
-    path = Path(resume)
+    path = checked_path(resume)
     info = file_info(path)
     if info["format"] < FORMAT:
         raise OutputError(f"'{path}' was written by stzfield {info['attrs'].get('version', '?')} "
@@ -164,11 +184,10 @@ def _resume_source(resume, overrides):
         if key not in RESUMABLE:
             raise SceneError(f"--set {key}: a resumed run keeps its physics and grid; only "
                              + ", ".join(RESUMABLE) + " may change")
-    try:
-        stored = tomllib.loads(info["scene"])
-    except tomllib.TOMLDecodeError:
-        raise OutputError(f"'{path}' is damaged (its stored scene is not TOML)") from None
-    scene = make_scene(stored, pairs, name=info["scene_name"] or path.stem, strict=False)
+    stored = stored_scene(path, info["scene"])
+    scene = make_scene(tomllib.loads(info["scene"]), pairs, name=info["scene_name"] or path.stem,
+                       strict=False)
+    del stored
     before = json.loads(info["attrs"].get("tables", "{}") or "{}")
     for key, now in json.loads(table_record(scene)).items():
         if before.get(key, {}).get("sha256") != now["sha256"]:
@@ -185,6 +204,7 @@ class _Stop:
 
     def __init__(self, wall_limit=None):
         self.signum = None
+        self.reason = None
         self.deadline = time.monotonic() + wall_limit if wall_limit else math.inf
         self.old = {}
 
@@ -240,11 +260,7 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         elif overrides:
             scene = scene.derive(overrides)
         path = output_path(scene, out)
-    vib = Vibration(scene)  # validates profile tables before any file is written
-    model = build_model(scene, vib)
-    y0 = initial_vector(scene, model)  # validates the initial profile
-    tables = table_record(scene)
-    check_size(scene, allow_large, notice=progress)
+    vib, model, y0, tables = prepare(scene, allow_large, notice=progress)
     if resume is None:
         _check_target(path, scene, overwrite)
     try:
@@ -321,11 +337,16 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
         controller = pde.Controller(solver, t_range=(t0, T), tracker=tracker or None)
         lay = model.layout
         controller.run(eq.make_state(lay.chi(y_start), lay.mu(y_start)))
-        if integ.t < T:  # py-pde's controller swallowed a KeyboardInterrupt
+        reason = controller.info.get("stop_reason")
+        if reason == "User interrupted simulation":  # py-pde swallowed a KeyboardInterrupt
             raise KeyboardInterrupt
+        if reason != "Reached final time":
+            stop.reason = f"a py-pde tracker ({reason})"
+            raise _Stopped
+        integrate(integ, on_step)  # py-pde stops within its time tolerance of the end
     except _Stopped:
         final = checkpoint("interrupted")
-        msg = (f"interrupted by {signal_name(stop.signum)} at t = {final.t:.9g} s of {T:g} s; "
+        msg = (f"interrupted by {stop.reason or signal_name(stop.signum)} at t = {final.t:.9g} s of {T:g} s; "
                f"every sample up to there is stored; {hint}")
         finish(final, msg)
         raise RunInterrupted(msg, stop.signum) from None

@@ -46,15 +46,18 @@ from .integrators import METHODS  # noqa: E402  (the one registry of time integr
 PROFILES = ("uniform", "gaussian", "noise", "step", "table")
 VIB_PROFILES = ("uniform", "bottom", "top", "both", "table")
 SCHEDULES = ("always", "windows", "ramp", "steps")
+PATH_KEYS = ("output.path", "initial.table", "effects.vibration.profile_table")
 
 
 def _pairs(x, increasing=False, windows=False, nonneg_second=False, positive=False):
-    """A list of finite [a, b] pairs with the given ordering and sign constraints."""
+    """A list of finite [a, b] pairs of numbers with the given ordering and sign
+    constraints."""
+    if not all(isinstance(p, list) and len(p) == 2 and all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in p) for p in x):
+        return False
     try:
         rows = [(float(a), float(b)) for a, b in x]
-    except (TypeError, ValueError):
-        return False
-    if any(isinstance(v, bool) for pair in x for v in pair):
+    except (OverflowError, ValueError):
         return False
     if not all(math.isfinite(a) and math.isfinite(b) for a, b in rows):
         return False
@@ -124,7 +127,7 @@ KEYS: tuple[Key, ...] = (
     _r("loading.v", 0.1, "m/s", "imposed loading rate v = h γ̇ (negative unloads)", -100.0, 100.0),
     _r("loading.p", 40e6, "Pa", "confining pressure p", 1e3, 1e10),
     _r("loading.h", 1e-3, "m", "gouge layer thickness h", 1e-6, 1.0),
-    _r("loading.duration", 0.02, "s", "simulated time", 0.0, 1e6, lo_open=True),
+    _r("loading.duration", 0.02, "s", "simulated time", 1e-9, 1e6),
     _r("initial.mu", 0.001, "-", "initial stress ratio μ(0) = s/p", -10.0, 10.0),
     _r("initial.chi", 0.18, "-", "initial compactivity χ(0): the base level of the profile",
        0.005, 10.0, used_when=NOT_TABLE),
@@ -136,10 +139,10 @@ KEYS: tuple[Key, ...] = (
        used_when=_when("initial.profile", ("gaussian", "noise", "step"))),
     _r("initial.center", 5e-4, "m", "gaussian: centre; step: position of the step (within "
        "[0, loading.h])", 0.0, 1.0, used_when=GAUSS_STEP),
-    _r("initial.width", 5e-5, "m", "gaussian: standard deviation", 0.0, 1.0, lo_open=True,
+    _r("initial.width", 5e-5, "m", "gaussian: standard deviation", 1e-9, 1.0,
        used_when=_when("initial.profile", "gaussian")),
-    _r("initial.correlation_length", 5e-5, "m", "noise: correlation length", 0.0, 1.0,
-       lo_open=True, used_when=_when("initial.profile", "noise")),
+    _r("initial.correlation_length", 5e-5, "m", "noise: correlation length", 1e-9, 1.0,
+       used_when=_when("initial.profile", "noise")),
     Key("initial.seed", 0, "-", "noise: random seed (same seed, same field on any grid)", int,
         lambda x: 0 <= x < 2**63, "an integer from 0 to 2**63 - 1",
         _when("initial.profile", "noise")),
@@ -221,6 +224,14 @@ SCHEMA = {k.name: k for k in KEYS}
 SECTIONS = sorted({k.name.rsplit(".", 1)[0] for k in KEYS})
 
 
+def _absolute(key, value):
+    """A path given on the command line, made absolute (relative to the current folder),
+    so it means the same in a case file of a sweep; other values pass."""
+    if key in PATH_KEYS and isinstance(value, str) and value and "\x00" not in value:
+        return str(Path(value).absolute())
+    return value
+
+
 def _check(key: Key, value):
     given = value
 
@@ -252,16 +263,25 @@ def _check(key: Key, value):
         fail()
     if key.check is not None and not key.check(value):
         fail()
+    if key.name in PATH_KEYS and ("\x00" in value or len(value.encode()) > 4000):
+        raise SceneError(f"scene key '{key.name}': a path without NUL characters, at most 4000 "
+                         "bytes long")
     return value
 
 
 def _flatten(d, prefix=""):
-    for k, v in d.items():
-        name = f"{prefix}{k}"
-        if isinstance(v, dict):
-            yield from _flatten(v, name + ".")
+    """(dotted name, value) of every leaf of nested dicts, in order (no recursion: a scene
+    file may nest sections thousands deep)."""
+    stack = [(prefix, iter(d.items()))]
+    while stack:
+        pre, items = stack[-1]
+        for k, v in items:
+            if isinstance(v, dict):
+                stack.append((f"{pre}{k}.", iter(v.items())))
+                break
+            yield f"{pre}{k}", v
         else:
-            yield name, v
+            stack.pop()
 
 
 def parse_set(assignment: str) -> tuple[str, Any]:
@@ -334,6 +354,7 @@ def _unknown(key, value):
     near = [k for k in SCHEMA if k.startswith(section + ".")]
     allowed = ", ".join(near) if near else "sections " + ", ".join(SECTIONS)
     shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+    key = key if len(key) <= 60 else key[:57] + "..."
     return SceneError(f"unknown scene key '{key}' (value {shown}); allowed: {allowed}")
 
 
@@ -381,7 +402,11 @@ def make_scene(data: dict | None = None, overrides=(), name="scene", strict: boo
     if data is not None and not isinstance(data, dict):
         raise SceneError(f"a scene is a table of sections, not {type(data).__name__}")
     values = {k.name: k.default for k in KEYS}
-    given = list(_flatten(data or {})) + as_pairs(overrides)
+    try:
+        given = list(_flatten(data or {}))
+    except RecursionError:
+        raise SceneError("a scene's sections are nested too deeply") from None
+    given += [(k, _absolute(k, v)) for k, v in as_pairs(overrides)]
     for key, value in given:
         if key not in SCHEMA:
             raise _unknown(key, value)
@@ -416,9 +441,6 @@ def variant_name(base: str, overrides=()) -> str:
     return name
 
 
-PATH_KEYS = ("output.path", "initial.table", "effects.vibration.profile_table")
-
-
 def load_scene(path: str | Path | None = None, overrides=()) -> Scene:
     """Read a scene TOML file (None: the embedded default scene) and validate it.
 
@@ -433,6 +455,8 @@ def load_scene(path: str | Path | None = None, overrides=()) -> Scene:
         path = Path(path)
         if path.is_dir():
             raise SceneError(f"scene file '{path}' is a directory")
+        if path.exists() and not path.is_file():
+            raise SceneError(f"scene file '{path}' is not a regular file (a pipe or a device)")
         try:
             text = path.read_text(encoding="utf-8")
         except OSError as err:

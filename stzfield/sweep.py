@@ -99,7 +99,7 @@ def _case_scene_text(case: Scene) -> str:
 def plan_cases(scene: Scene, vary: dict, out: Path, zip_values=False) -> list[dict]:
     """Validated cases: name, overrides, scene, path. SceneError before any computation
     for an invalid value, two identical cases or colliding names."""
-    from .runner import check_size
+    from .runner import prepare
 
     rows, seen, names = [], {}, set()
     for overrides in expand_cases(vary, zip_values):
@@ -107,7 +107,7 @@ def plan_cases(scene: Scene, vary: dict, out: Path, zip_values=False) -> list[di
         label = ", ".join(f"{k} = {v!r}" for k, v in overrides)
         try:
             case = scene.derive(overrides, name=name)
-            check_size(case, notice=False)
+            prepare(case)  # tables, the initial profile on the grid, the size
         except SceneError as err:
             raise SceneError(f"sweep case {label}: {err}") from None
         key = tuple(sorted((k, repr(v)) for k, v in case.items() if k != "output.path"))
@@ -280,14 +280,21 @@ def sweep(scene: Scene, vary: dict, out_dir: str | Path | None = None, *, zip_va
     rows = plan_cases(scene, vary, out, zip_values)
     keys = list(vary)
     baseline = _baseline(baseline, rows, keys)
+    # an existing scheduler must be reachable before any file is made; a local cluster
+    # is started only if a case needs to run
+    remote = _client(scheduler, n_workers)[0] if scheduler else None
     try:
-        (out / "cases").mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise OutputError(f"cannot create the sweep folder '{out}': {err.strerror}") from None
-    with WriterLock(out / "summary.csv"):
-        interrupted = _run_all(rows, scheduler, n_workers, progress, case_wall_time)
-        _add_metrics(rows, baseline)
-        _write_summary(out, rows, keys)
+        try:
+            (out / "cases").mkdir(parents=True, exist_ok=True)
+        except OSError as err:
+            raise OutputError(f"cannot create the sweep folder '{out}': {err.strerror}") from None
+        with WriterLock(out / "summary.csv"):
+            interrupted = _run_all(rows, remote, n_workers, progress, case_wall_time)
+            _add_metrics(rows, baseline)
+            _write_summary(out, rows, keys)
+    finally:
+        if remote is not None:
+            remote.close()
     summary = out / "summary.csv"
     if interrupted:
         raise RunInterrupted(f"sweep interrupted by {signal.Signals(interrupted).name}; every "
@@ -301,7 +308,7 @@ def sweep(scene: Scene, vary: dict, out_dir: str | Path | None = None, *, zip_va
     return summary
 
 
-def _run_all(rows, scheduler, n_workers, progress, case_wall_time) -> int | None:
+def _run_all(rows, remote, n_workers, progress, case_wall_time) -> int | None:
     """Run the cases that need it; fills status, error, skipped, wall_time per row.
     Returns the signal number if the sweep was interrupted."""
     from .output import file_info
@@ -325,7 +332,13 @@ def _run_all(rows, scheduler, n_workers, progress, case_wall_time) -> int | None
         jobs.append((row, argv))
     signum = None
     if jobs:
-        signum = _submit(jobs, scheduler, n_workers, progress, case_wall_time)
+        client, cluster = (remote, None) if remote is not None else _client(None, n_workers)
+        try:
+            signum = _submit(jobs, client, progress, case_wall_time)
+        finally:
+            if cluster is not None:
+                client.close()
+                cluster.close()
     for row in rows:
         if row["action"] == "reuse" or row.get("status") == "failed":
             row.setdefault("status", "complete")
@@ -335,7 +348,10 @@ def _run_all(rows, scheduler, n_workers, progress, case_wall_time) -> int | None
             info = file_info(row["path"]) if row["path"].exists() else None
         except OutputError as err:
             info, row["error"] = None, str(err)
-        if info is None:
+        if info is None and signum is not None:
+            row["status"] = "interrupted"
+            row["error"] = "the sweep was interrupted before this case started"
+        elif info is None:
             row["status"] = "failed"
             row["error"] = row.get("error") or "no output file was written"
         else:
@@ -347,7 +363,7 @@ def _run_all(rows, scheduler, n_workers, progress, case_wall_time) -> int | None
     return signum
 
 
-def _submit(jobs, scheduler, n_workers, progress, case_wall_time) -> int | None:
+def _submit(jobs, client, progress, case_wall_time) -> int | None:
     """Run the jobs on Dask; on SIGINT/SIGTERM ask every case to stop and wait for them."""
     import threading
 
@@ -361,10 +377,9 @@ def _submit(jobs, scheduler, n_workers, progress, case_wall_time) -> int | None:
             got["sig"] = sig
             raise KeyboardInterrupt
         old = signal.signal(signal.SIGTERM, on_term)
-    client = cluster = stop = None
+    stop = None
     futures: dict = {}
     try:
-        client, cluster = _client(scheduler, n_workers)
         stop_name = f"stzfield-stop-{uuid.uuid4().hex}"
         stop = Event(stop_name, client=client)
         futures = {client.submit(run_case, argv, str(row["path"]), stop_name, case_wall_time,
@@ -388,10 +403,6 @@ def _submit(jobs, scheduler, n_workers, progress, case_wall_time) -> int | None:
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)
-        if client is not None:
-            client.close()
-        if cluster is not None:
-            cluster.close()
 
 
 def _add_metrics(rows, baseline):

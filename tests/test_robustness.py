@@ -92,7 +92,9 @@ BAD_SETS = [
     (["output.dt=1e-12"], "would write about"),
     (["grid.n=1000000"], "would write about"),
     (["initial.profile='noise'", "initial.amplitude=0.01", "initial.correlation_length=1e-11"],
-     "modes"),
+     "initial.correlation_length"),
+    (["initial.profile='noise'", "initial.amplitude=0.01", "initial.correlation_length=1e-9",
+      "loading.h=1"], "modes"),
     (["initial.profile='gaussian'", "initial.amplitude=0.01", "initial.center=0.002"],
      "must lie in the layer"),
     (["initial.profile='gaussian'", "initial.amplitude=0.01", "initial.width=1e-9"],
@@ -433,9 +435,11 @@ def test_bench_and_paper_arguments(cli, tmp_path):
 
 def test_unreachable_scheduler(cli, tmp_path):
     (tmp_path / "s.toml").write_text(SMALL)
+    before = tree(tmp_path)
     rc, err = cli("sweep", "s.toml", "--vary", "grid.n=1,2", "--scheduler", "tcp://127.0.0.1:9",
                   "-o", "sw")
     assert rc == 2 and "cannot reach a Dask scheduler" in err
+    assert tree(tmp_path) == before and not (tmp_path / "sw").exists()
 
 
 def test_stale_cases_are_recomputed_and_interrupted_ones_resumed(cli, tmp_path):
@@ -519,3 +523,190 @@ def test_ctrl_c_on_a_sweep_stops_every_case_truthfully_and_the_rerun_resumes(tmp
         a, b = stzfield.read_output(alone), stzfield.read_output(r["path"])
         for k in ("t", "mu", "chi", "gamma_pl"):
             np.testing.assert_array_equal(a[k], b[k])
+
+
+# ---------------------------------------------------------------------------------
+# found by an independent red team (each class it broke, replayed)
+# ---------------------------------------------------------------------------------
+
+def run_cli(*argv, timeout=60):
+    """The CLI as a separate process: (exit status, stderr)."""
+    proc = subprocess.run([sys.executable, "-m", "stzfield", *map(str, argv)],
+                          capture_output=True, timeout=timeout)
+    return proc.returncode, proc.stderr.decode()
+
+
+def killed_run(tmp_path, name="k.h5", samples=100):
+    (tmp_path / "long.toml").write_text(LONG)
+    out = tmp_path / name
+    proc = start_run(tmp_path / "long.toml", out)
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if stzfield.file_info(out)["n_samples"] > samples:
+                break
+        except stzfield.OutputError:
+            pass
+        time.sleep(0.02)
+    proc.kill()
+    proc.wait()
+    return out
+
+
+def test_a_killed_file_resumes_and_is_replaced_without_a_prior_read(cli, tmp_path):
+    out = killed_run(tmp_path)
+    rc, err = cli("run", "--quiet", "--resume", out)  # no read_output first
+    assert rc == 0, err
+    assert stzfield.read_output(out)["attrs"]["status"] == "complete"
+    out2 = killed_run(tmp_path, "k2.h5")
+    rc, err = cli("info", out2)  # info repairs
+    assert rc == 0 and "killed" in capsys_text(err, out2)
+    with h5py.File(out2, "r") as f:
+        assert f.attrs["status"] == "killed"
+    rc, err = cli("run", "--quiet", "long.toml", "-o", out2, "--force")
+    assert rc == 0, err
+
+
+def capsys_text(err, path):
+    return stzfield.output.describe(path)
+
+
+def test_a_truncated_killed_file_is_damaged_not_zeros(cli, tmp_path):
+    out = killed_run(tmp_path, samples=300)
+    size = out.stat().st_size
+    with open(out, "r+b") as fh:
+        fh.truncate(size * 6 // 10)
+    before = tree(tmp_path)
+    for argv in (["info", out], ["plot", out], ["run", "--resume", out]):
+        rc, err = cli(*argv)
+        assert rc == 2 and "damaged" in err, (argv, err)
+    assert tree(tmp_path) == before
+
+
+def test_pipes_and_devices_are_refused_at_once(tmp_path):
+    fifo = tmp_path / "fifo.h5"
+    os.mkfifo(fifo)
+    os.mkfifo(tmp_path / "fifo.toml")
+    (tmp_path / "s.toml").write_text(SMALL)
+    cases = [["info", fifo], ["plot", fifo], ["run", "--resume", fifo], ["run", tmp_path / "s.toml", "-o", fifo],
+             ["run", tmp_path / "fifo.toml"], ["run", "/dev/zero"],
+             ["run", "--set", "initial.profile='table'", "--set", f"initial.table='{tmp_path / 'fifo.toml'}'",
+              "-o", tmp_path / "t.h5"]]
+    for argv in cases:
+        rc, err = run_cli(*argv, timeout=30)
+        assert rc == 2 and "Traceback" not in err and err.count("\n") == 1, (argv, err)
+        assert "regular file" in err or "not an output file" in err, (argv, err)
+
+
+def test_the_shortest_duration_runs_and_shorter_ones_are_refused(cli, tmp_path):
+    rc, err = cli("run", "--quiet", "-o", "d.h5", "--set", "loading.duration=1e-9")
+    assert rc == 0, err
+    assert stzfield.read_output(tmp_path / "d.h5")["attrs"]["status"] == "complete"
+    for value in ("1e-12", "5e-324"):
+        rc, err = cli("run", "--quiet", "-o", "e.h5", "--set", f"loading.duration={value}")
+        assert rc == 2 and "loading.duration" in err
+
+
+def test_sweeps_keep_relative_tables_and_check_profiles_before_compute(cli, tmp_path):
+    from stzfield.sweep import read_summary
+
+    (tmp_path / "ok.txt").write_text("0 0.18\n0.001 0.19\n")
+    (tmp_path / "s.toml").write_text(SMALL)
+    rc, err = cli("sweep", "--quiet", "s.toml", "--set", "initial.profile='table'", "--set",
+                  "initial.table='ok.txt'", "--vary", "grid.n=2,3", "-o", "sp", "--workers", "1")
+    assert rc == 0, err
+    assert [r["status"] for r in read_summary(tmp_path / "sp" / "summary.csv")] == ["complete"] * 2
+    before = tree(tmp_path)
+    rc, err = cli("sweep", "s.toml", "--set", "initial.profile='gaussian'", "--set",
+                  "initial.amplitude=0.01", "--vary", "initial.width=5e-4,1e-9", "-o", "sg")
+    assert rc == 2 and "between cell centres" in err and "initial.width = 1e-09" in err
+    assert tree(tmp_path) == before
+
+
+def test_symlinks_share_the_file_and_its_lock(cli, tmp_path):
+    (tmp_path / "long.toml").write_text(LONG)
+    proc = start_run(tmp_path / "long.toml", tmp_path / "a.h5")
+    assert wait_running(tmp_path / "a.h5", proc)
+    (tmp_path / "b.h5").symlink_to(tmp_path / "a.h5")
+    assert stzfield.file_info(tmp_path / "b.h5")["status"] == "running"
+    rc, err = cli("run", "--resume", "b.h5")
+    assert rc == 2 and "being written" in err
+    assert proc.wait(timeout=120) == 0
+    assert (tmp_path / "b.h5").is_symlink()
+    out = killed_run(tmp_path, "real.h5")
+    (tmp_path / "link.h5").symlink_to(out)
+    rc, err = cli("run", "--quiet", "--resume", "link.h5")
+    assert rc == 0, err
+    assert (tmp_path / "link.h5").is_symlink()
+    assert stzfield.read_output(out)["attrs"]["status"] == "complete"
+
+
+@pytest.mark.parametrize("argv,words", [
+    (["run", "-o", ""], "empty file name"),
+    (["run", "--resume", ""], "empty file name"),
+    (["run", "--set", 'output.path="a\\u0000.h5"'], "NUL"),
+    (["run", "-o", "x" * 300 + ".h5"], "too long"),
+    (["run", "--set", "effects.vibration.enabled=true", "--set", "effects.vibration.rho=1e-3",
+      "--set", "effects.vibration.schedule='windows'", "--set", 'effects.vibration.windows=["01"]'],
+     "effects.vibration.windows"),
+    (["run", "--set", "effects.vibration.enabled=true", "--set", "effects.vibration.rho=1e-3",
+      "--set", "effects.vibration.schedule='windows'",
+      "--set", 'effects.vibration.windows=[["0", "1e-3"]]'], "effects.vibration.windows"),
+    (["bench", "--report-only", "-o", "."], "results.json"),
+])
+def test_more_one_line_errors(cli, tmp_path, argv, words):
+    rc, err = cli(*argv)
+    assert rc == 2 and words in err, err
+    assert tree(tmp_path) == {}
+
+
+def test_deeply_nested_and_odd_tables(cli, tmp_path):
+    (tmp_path / "deep.toml").write_text("[" + ".".join(["a"] * 2000) + "]\nx = 1\n")
+    (tmp_path / "empty.txt").write_text("")
+    (tmp_path / "huge.txt").write_text("0 1e308\n0.001 1e308\n")
+    before = tree(tmp_path)
+    rc, err = cli("run", "deep.toml")
+    assert rc == 2 and "scene" in err
+    for table, words in [("empty.txt", "needs >= 2 rows"), ("huge.txt", "from 0.005 to 10")]:
+        rc, err = cli("run", "--set", "initial.profile='table'", "--set", f"initial.table='{table}'")
+        assert rc == 2 and words in err, err
+    assert tree(tmp_path) == before
+    rc, err = cli("run", "--quiet", "-o", "n.h5", "--set", "initial.profile='noise'", "--set",
+                  "initial.amplitude=0.01", "--set", "initial.correlation_length=1.0",
+                  "--set", "loading.duration=1e-4")
+    assert rc == 0, err
+
+
+def test_edited_output_files_are_damaged_not_crashes(cli, files):
+    edits = {
+        "scene_not_toml": lambda f: f.attrs.__setitem__("scene", "loading = 1"),
+        "scene_bad_value": lambda f: f.attrs.__setitem__("scene", '[loading]\nduration = "abc"\n'),
+        "scene_number": lambda f: f.attrs.__setitem__("scene", 3),
+        "t_group": lambda f: (f.__delitem__("t"), f.create_group("t")),
+        "no_mu": lambda f: f.__delitem__("mu"),
+        "t_2d": lambda f: (f.__delitem__("t"), f.create_dataset("t", data=np.zeros((3, 3)))),
+        "extra_group": lambda f: f.create_group("extra"),
+    }
+    for name, edit in edits.items():
+        path = files / f"{name}.h5"
+        path.write_bytes((files / "complete.h5").read_bytes())
+        with h5py.File(path, "r+") as f:
+            edit(f)
+        for argv in (["info", path], ["plot", path], ["run", "--resume", path]):
+            rc, err = cli(*argv)
+            if name == "extra_group" and argv[0] != "run":
+                assert rc == 0, (name, argv, err)
+            else:
+                assert rc == 2, (name, argv, err)
+
+
+def test_plot_refuses_what_it_cannot_draw_before_writing(cli, tmp_path, files):
+    (tmp_path / "s.toml").write_text(LONG)
+    rc, _ = cli("run", "--quiet", "s.toml", "-o", "one.h5", "--wall-limit", "1e-9")
+    assert rc == 124
+    before = tree(tmp_path)
+    rc, err = cli("plot", "--log-time", "one.h5")
+    assert rc == 2 and "nothing to plot" in err
+    rc, err = cli("plot", files / "complete.h5", "--compare", tmp_path / "nowhere" / "x.png")
+    assert rc == 2 and "folder does not exist" in err
+    assert tree(tmp_path) == before

@@ -28,7 +28,7 @@ def explore_case(n, chi0, v, ell, out_dir):
                     "width": 5e-4},
         "grid": {"n": n}, "effects": {"diffusion": {"enabled": True, "length": ell}},
         "solver": {"rtol": 1e-6}}, name=f"band_{chi0}_{v}_{ell}")
-    d = stzfield.read_output(stzfield.run(scene, out_dir / f"{scene.name}.h5", progress=False))
+    d = stzfield.read_output(stzfield.run(scene, out_dir / f"{scene.name}.h5", progress=False, overwrite=True))
     j = int(np.argmax(d["slip_rate"]))
     return dict(chi0=chi0, v=v, ell=ell, li_peak=d["localization_index"][j],
                 width_peak=d["band_width"][j], li_end=d["localization_index"][-1],

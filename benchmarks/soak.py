@@ -42,7 +42,7 @@ def main():
     mem, t0 = [], time.perf_counter()
     for k in range(args.runs):
         scene = stzfield.make_scene(SCENES[k % len(SCENES)], name=f"soak{k}")
-        stzfield.run(scene, tmp / "soak.h5", progress=False)
+        stzfield.run(scene, tmp / "soak.h5", progress=False, overwrite=True)
         mem.append(rss_mb())
         if k % 10 == 0:
             print(f"run {k:4d}  RSS {mem[-1]:7.1f} MB  {time.perf_counter() - t0:6.1f} s")

@@ -13,14 +13,17 @@ import hashlib
 import os
 from pathlib import Path
 
-KERNEL_MODULES = ("laws.py", "layer.py", "linalg.py", "rodas.py")
+def kernel_modules() -> list[Path]:
+    """Every module of the package that compiles cached kernels (it calls ``begin()``)."""
+    here = Path(__file__).parent
+    return sorted(p for p in here.rglob("*.py") if "_cache.begin()" in p.read_text(encoding="utf-8")
+                  and p.name != "_cache.py")
 
 
 def kernel_cache_dir() -> Path:
-    here = Path(__file__).parent
     digest = hashlib.sha256()
-    for name in KERNEL_MODULES:
-        digest.update((here / name).read_bytes())
+    for path in kernel_modules():
+        digest.update(path.read_bytes())
     base = Path(os.environ.get("STZFIELD_CACHE_DIR", Path.home() / ".cache" / "stzfield"))
     return base / f"numba-{digest.hexdigest()[:16]}"
 

@@ -16,6 +16,8 @@ All four are NaN when the layer does not flow at all (r ≡ 0, a jammed layer at
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 NAMES = ("band_center", "band_width", "localization_index", "peak_to_mean")
@@ -164,3 +166,21 @@ def event_summary(ev) -> dict:
                                         else ev["creep_distance"])) if len(ev["creep_distance"]) else np.nan,
         "steady_sliding": ev["steady_sliding"],
     }
+
+
+def first_event(t, mu):
+    """The first large slip event of μ sampled on a uniform grid t: its time (the sampled
+    peak refined by the parabola through it and its neighbours), peak μ and stress drop
+    (``t_event`` [s], ``mu_peak``, ``stress_drop``); NaN without an event."""
+    peaks, mins = stress_events(t, mu)
+    if peaks.size == 0:
+        return dict(t_event=math.nan, mu_peak=math.nan, stress_drop=math.nan)
+    drops = mu[peaks] - mu[mins]
+    j = int(np.flatnonzero(drops >= 0.5 * drops.max())[0])
+    i = peaks[j]
+    a, b, c = mu[i - 1], mu[i], mu[i + 1]
+    den = a - 2 * b + c
+    shift = 0.5 * (a - c) / den if den != 0 else 0.0
+    dt = t[1] - t[0]
+    return dict(t_event=t[i] + shift * dt, mu_peak=b - 0.25 * (a - c) * shift,
+                stress_drop=mu[i] - mu[mins[j]])

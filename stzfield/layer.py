@@ -174,11 +174,11 @@ def jacobian_pattern(n):
     return rows, cols
 
 
-def jacobian_values(J, dmu, h_over_Gp):
+def jacobian_values(J, j_mu, h_over_Gp):
     """Nonzeros of the Jacobian from the pieces of ``layer_jacobian`` (slip row = -(h p/G)
     times the μ row)."""
     dl, dd, du, bcol, crow = J
-    return np.r_[dd, du[:-1], dl[:-1], bcol, crow, dmu, -h_over_Gp * crow, -h_over_Gp * dmu]
+    return np.r_[dd, du[:-1], dl[:-1], bcol, crow, j_mu, -h_over_Gp * crow, -h_over_Gp * j_mu]
 
 
 def pchip_table(rho, chi_tilde) -> np.ndarray:
@@ -221,23 +221,17 @@ class LayerModel:
             self.C[C_TABLE] = 1.0
             self.X = pchip_table(tab[:, 0], tab[:, 1])
             self.inv_chi_tilde_numpy = None  # set by runner.build_model (Vibration's twin)
-        self.set_segment(0.0, 1.0, 0.0)
         self.gpl = np.empty(n)
         self.J = np.zeros((5, n))
+        self.args = (self.P, self.C, self.prof, self.X)  # what every kernel takes after (t, y)
+        self.vibrated = bool(np.any(self.prof != 0.0))
+        self.set_segment(0.0, 1.0, 0.0)
 
     def set_segment(self, t_ref, g0, g1):
-        """The forcing of a time segment: g(t) = g0 + g1 (t - t_ref), ρ_i(t) = prof_i g(t)."""
+        """The forcing of a time segment: g(t) = g0 + g1 (t - t_ref), ρ_i(t) = prof_i g(t).
+        ``time_dependent``: whether the right side then depends on t (a ramp)."""
         self.C[[C_TREF, C_G0, C_G1]] = t_ref, g0, g1
-
-    @property
-    def time_dependent(self) -> bool:
-        """Whether the right side depends on t in the current segment (a ramp)."""
-        return self.C[C_G1] != 0.0 and np.any(self.prof != 0.0)
-
-    @property
-    def args(self):
-        """(P, C, prof, X): what every kernel takes after (t, y)."""
-        return self.P, self.C, self.prof, self.X
+        self.time_dependent = g1 != 0.0 and self.vibrated
 
     def rho(self, t):
         """ρ(z_i, t) [-] in the current segment."""

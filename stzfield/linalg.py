@@ -28,6 +28,11 @@ from . import _cache
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
+# slots of ``scal``: α and b̄ of the uniform solve, Σc, h/Gp, the uniform Schur complement,
+# the uniform flag, the full Schur complement σ - c·w, γΔt, j = ∂μ̇/∂μ
+(S_ALPHA, S_BBAR, S_CSUM, S_H_GP, S_SCHUR_UNIFORM, S_UNIFORM, S_SCHUR, S_GDT,
+ S_JMU) = range(9)
+
 
 @nb.njit(cache=True)
 def gttrf(dl, d, du, du2, ipiv):
@@ -91,8 +96,7 @@ class BorderedSystem:
     """Factorise once per step, then solve each stage in O(N).
 
     ``LU`` rows: 0-3 the pivoted tridiagonal factors (dl, d, du, du2), 4 w = T⁻¹b;
-    ``ipiv`` the pivots; ``scal`` [α, b̄, Σc, h/Gp, uniform Schur, uniform flag, full Schur,
-    γΔt, j].
+    ``ipiv`` the pivots; ``scal`` the scalars (slots ``S_*``).
     """
 
     def __init__(self, n: int):
@@ -101,12 +105,12 @@ class BorderedSystem:
         self.ipiv = np.empty(n, dtype=np.int64)
         self.scal = np.zeros(9)
 
-    def factor(self, y, J, dmu, gdt, h_over_Gp):
+    def factor(self, y, J, j_mu, gdt, h_over_Gp):
         """Factorise M for the Jacobian rows J and ∂μ̇/∂μ from ``layer.layer_jacobian``.
 
         Returns the index of a zero pivot (or -1) so the caller can reject the step.
         """
-        return _factor(y, J, dmu, gdt, h_over_Gp, self.LU, self.ipiv, self.scal)
+        return _factor(y, J, j_mu, gdt, h_over_Gp, self.LU, self.ipiv, self.scal)
 
     def solve(self, rhs, crow, out):
         """out = M⁻¹ rhs."""
@@ -114,7 +118,7 @@ class BorderedSystem:
 
 
 @nb.njit(cache=True)
-def _factor(y, J, dmu, gdt, h_over_Gp, LU, ipiv, scal):
+def _factor(y, J, j_mu, gdt, h_over_Gp, LU, ipiv, scal):
     dl, dd, du, bcol, crow = J[0], J[1], J[2], J[3], J[4]
     fdl, fd, fdu, du2, w = LU[0], LU[1], LU[2], LU[3], LU[4]
     n = fd.size
@@ -123,19 +127,19 @@ def _factor(y, J, dmu, gdt, h_over_Gp, LU, ipiv, scal):
         fd[i] = inv_gdt - dd[i]
         fdl[i] = -dl[i]
         fdu[i] = -du[i]
-    sigma = inv_gdt - dmu
+    sigma = inv_gdt - j_mu
     csum = 0.0
     for i in range(n):
         csum += crow[i]
     alpha = fd[0] + (fdu[0] if n > 1 else 0.0)
-    scal[0] = alpha
-    scal[1] = bcol[0]
-    scal[2] = csum
-    scal[3] = h_over_Gp
-    scal[4] = sigma - csum * bcol[0] / alpha if alpha != 0.0 else 0.0
-    scal[5] = 1.0 if (_is_uniform(y, n) and alpha != 0.0 and scal[4] != 0.0) else 0.0
-    scal[7] = gdt
-    scal[8] = dmu
+    scal[S_ALPHA] = alpha
+    scal[S_BBAR] = bcol[0]
+    scal[S_CSUM] = csum
+    scal[S_H_GP] = h_over_Gp
+    scal[S_SCHUR_UNIFORM] = sigma - csum * bcol[0] / alpha if alpha != 0.0 else 0.0
+    scal[S_UNIFORM] = 1.0 if (_is_uniform(y, n) and alpha != 0.0 and scal[S_SCHUR_UNIFORM] != 0.0) else 0.0
+    scal[S_GDT] = gdt
+    scal[S_JMU] = j_mu
     bad = gttrf(fdl, fd, fdu, du2, ipiv)
     if bad >= 0:
         return bad
@@ -145,8 +149,8 @@ def _factor(y, J, dmu, gdt, h_over_Gp, LU, ipiv, scal):
     cw = 0.0
     for i in range(n):
         cw += crow[i] * w[i]
-    scal[6] = sigma - cw
-    if scal[6] == 0.0:
+    scal[S_SCHUR] = sigma - cw
+    if scal[S_SCHUR] == 0.0:
         return n
     return -1
 
@@ -155,11 +159,11 @@ def _factor(y, J, dmu, gdt, h_over_Gp, LU, ipiv, scal):
 def _solve(rhs, crow, LU, ipiv, scal, out):
     fdl, fd, fdu, du2, w = LU[0], LU[1], LU[2], LU[3], LU[4]
     n = fd.size
-    h_over_Gp, gdt, dmu = scal[3], scal[7], scal[8]
-    if scal[5] == 1.0 and _is_uniform(rhs, n):
-        alpha, bbar, csum = scal[0], scal[1], scal[2]
+    h_over_Gp, gdt, j_mu = scal[S_H_GP], scal[S_GDT], scal[S_JMU]
+    if scal[S_UNIFORM] == 1.0 and _is_uniform(rhs, n):
+        alpha, bbar, csum = scal[S_ALPHA], scal[S_BBAR], scal[S_CSUM]
         r = rhs[0]
-        ymu = (rhs[n] + csum * r / alpha) / scal[4]
+        ymu = (rhs[n] + csum * r / alpha) / scal[S_SCHUR_UNIFORM]
         x = (r + bbar * ymu) / alpha
         for i in range(n):
             out[i] = x
@@ -171,13 +175,13 @@ def _solve(rhs, crow, LU, ipiv, scal, out):
         cu = 0.0
         for i in range(n):
             cu += crow[i] * out[i]
-        ymu = (rhs[n] + cu) / scal[6]
+        ymu = (rhs[n] + cu) / scal[S_SCHUR]
         cx = 0.0
         for i in range(n):
             out[i] += w[i] * ymu
             cx += crow[i] * out[i]
     out[n] = ymu
-    out[n + 1] = gdt * (rhs[n + 1] - h_over_Gp * (cx + dmu * ymu))
+    out[n + 1] = gdt * (rhs[n + 1] - h_over_Gp * (cx + j_mu * ymu))
     return out
 
 

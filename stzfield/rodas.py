@@ -84,7 +84,7 @@ def attempt(t, y, dt, P, C, prof, X, rtol, atol, J, LU, ipiv, scal, gpl, k, kd, 
     m = y.size
     n = m - 2
     h = C[C_H]
-    dmu = layer_jacobian(t, y, P, C, prof, X, f0, gpl, J)
+    j_mu = layer_jacobian(t, y, P, C, prof, X, f0, gpl, J)
     td = C[C_G1] != 0.0
     if td:
         dtf = 1e-7 * max(dt, 1e-12)
@@ -92,7 +92,7 @@ def attempt(t, y, dt, P, C, prof, X, rtol, atol, J, LU, ipiv, scal, gpl, k, kd, 
         for j in range(m):
             ft[j] = (ft[j] - f0[j]) / dtf
             f0[j] += dt * D[0] * ft[j]
-    if _factor(y, J, dmu, GAMMA * dt, h / C[C_GP], LU, ipiv, scal) >= 0:
+    if _factor(y, J, j_mu, GAMMA * dt, h / C[C_GP], LU, ipiv, scal) >= 0:
         return SINGULAR
     _solve(f0, J[4], LU, ipiv, scal, k[0])
     for i in range(1, 6):

@@ -54,7 +54,7 @@ def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
     """The discretised layer of a scene, its forcing set for t = 0; effects it does not
     enable are not evaluated (``terms.flags``)."""
     p = scene["loading.p"]
-    v = vibration or Vibration(scene)
+    vib = vibration or Vibration(scene)
     model = LayerModel(
         np.r_[pack_params(scene.section("material"), p), term_params(scene)],
         n=scene["grid.n"],
@@ -64,11 +64,11 @@ def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
         effects=flags(scene),
         D0=scene["effects.diffusion.D0"],
         ell=scene["effects.diffusion.length"],
-        profile=v.rho_w * v.profile,
-        chi_tilde=v.chi_tilde,
+        profile=vib.rho_w * vib.profile,
+        chi_tilde=vib.chi_tilde,
     )
-    model.set_segment(*v.segment(0.0))
-    model.inv_chi_tilde_numpy = v.inv_chi_tilde
+    model.set_segment(*vib.segment(0.0))
+    model.inv_chi_tilde_numpy = vib.inv_chi_tilde
     return model
 
 
@@ -86,10 +86,6 @@ def output_path(scene: Scene, out=None) -> Path:
     if path.suffix.lower() not in (".h5", ".hdf5"):
         raise OutputError(f"output file '{path}': the name must end in .h5 or .hdf5")
     return path
-
-
-def default_output_path(scene: Scene) -> Path:
-    return output_path(scene)
 
 
 def table_record(scene: Scene) -> str:

@@ -17,9 +17,9 @@ class Sampler:
     """Feeds an ``OutputWriter``; ``state`` (and ``state=`` on construction) is what a
     checkpoint must carry for a resumed run to store exactly the same samples."""
 
-    def __init__(self, writer, model, vibration, dt, dmu, dlog_rate, state=None):
+    def __init__(self, writer, model, vibration, dt, mu_step, log_rate_step, state=None):
         self.w, self.model, self.vib = writer, model, vibration
-        self.dt, self.dmu, self.dlog = dt, dmu, dlog_rate
+        self.dt, self.mu_step, self.log_rate_step = dt, mu_step, log_rate_step
         k, last_t, last_mu, last_lr = state or (1, -math.inf, math.nan, math.nan)
         self.k, self.last_t, self.last_mu, self.last_lr = int(k), last_t, last_mu, last_lr
 
@@ -59,7 +59,8 @@ class Sampler:
         if self.last_t >= t1:
             return
         rate = self.model.h * self.plastic_rate(t1, y).mean()
-        if abs(self.model.layout.mu(y) - self.last_mu) >= self.dmu or abs(_log10_rate(rate) - self.last_lr) >= self.dlog:
+        if (abs(self.model.layout.mu(y) - self.last_mu) >= self.mu_step
+                or abs(_log10_rate(rate) - self.last_lr) >= self.log_rate_step):
             self.store(t1, y)
 
 

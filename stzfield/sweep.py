@@ -84,10 +84,6 @@ def expand_cases(vary: dict, zip_values: bool = False) -> list[list[tuple[str, o
     return [list(zip(keys, combo)) for combo in combos]
 
 
-def case_name(base: str, overrides) -> str:
-    return variant_name(base, overrides)
-
-
 def _case_scene_text(case: Scene) -> str:
     """The keys a case sets, as TOML (the case file's scene; output.path is the sweep's)."""
     given = {k: v for k, v in case.given if k != "output.path"}
@@ -103,7 +99,7 @@ def plan_cases(scene: Scene, vary: dict, out: Path, zip_values=False) -> list[di
 
     rows, seen, names = [], {}, set()
     for overrides in expand_cases(vary, zip_values):
-        name = case_name(scene.name, overrides)
+        name = variant_name(scene.name, overrides)
         label = ", ".join(f"{k} = {v!r}" for k, v in overrides)
         try:
             case = scene.derive(overrides, name=name)

@@ -50,7 +50,7 @@ def params(scene) -> np.ndarray:
 # ---------------------------------------------------------------------------------
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def cell(mu, chi, rho, P):
     """What every term of one cell needs: (μ, χ, γ̇pl, ∂γ̇pl/∂μ, ∂γ̇pl/∂χ, E = e^{-1/χ},
     dE/dχ, q = τ|γ̇pl|, ∂q/∂μ, ∂q/∂χ, 1/χ̂(q), γ̇pl-weighted ∂(1/χ̂)/∂μ and ∂/∂χ).
@@ -66,7 +66,7 @@ def cell(mu, chi, rho, P):
             ich, dich_dlnq * dg_mu, dich_dlnq * dg_chi)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def stz(c, P):
     """Shear work into configurational disorder: μ γ̇pl (1 - χ/χ̂(q))/ε1, eq. (5) (the
     paper's (2ε0μ0e^{-1/χ}/(τε1)) Γ (1 - χ/χ̂) with Γ of (A9)). Returns (S, ∂S/∂μ, ∂S/∂χ)."""
@@ -80,7 +80,7 @@ def stz(c, P):
     return S, dS_mu, dS_chi
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def friction_noise(c, P):
     """-(2ε0/(τε1)) μ0 e^{-1/χ} ξ χ/χ̂(q), ξ = ξ0 tanh[(τ_f γ̇pl)²] (eqs. 5, 6), with
     μ0 e^{-1/χ} = μ1 e^{-1/χ} + μ2 (no overflow of e^{1/χ})."""
@@ -102,7 +102,7 @@ def friction_noise(c, P):
     return S, dS_mu, dS_chi
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def vibration(c, rho, inv_chi_tilde, P):
     """(A0 ρ/(τε1)) [1 - e^{-q²/ρ} χ/χ̃(ρ)], eq. (5) with χ̃(ρ) as derived in (B5) (eq. 5
     as printed shows χ̂(ρ)); zero for ρ = 0, written without dividing by ρ."""

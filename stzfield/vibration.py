@@ -48,7 +48,6 @@ class Vibration:
             tab = self.table = np.array(table)
             self._log_rho = np.log(tab[:, 0])
             self._chi_tilde = PchipInterpolator(self._log_rho, tab[:, 1], extrapolate=False)
-            self._ends = tab[0, 1], tab[-1, 1]
 
     def _profile(self, scene, h):
         with np.errstate(over="ignore", under="ignore"):  # L far below the cell size: f = 0

@@ -8,7 +8,8 @@ import pytest
 
 import stzfield
 from stzfield import integrators
-from stzfield.bench import _integrate, event_metrics, kernel_costs, cost_floor
+from stzfield.bench import cost_floor, kernel_costs, run_method
+from stzfield.diagnostics import first_event
 from stzfield.scene import PRESETS
 
 WINDOW = ["loading.duration=0.005", "effects.vibration.rho=5e-4"]  # first event at 3.2 ms
@@ -21,13 +22,13 @@ def scene():
 
 @pytest.fixture(scope="module")
 def reference(scene):
-    return _integrate(scene, "rodas4", 1e-11)[2]
+    return run_method(scene, "rodas4", 1e-11)[2]
 
 
 @pytest.mark.parametrize("method", integrators.names())
 def test_every_method_reaches_the_reference(scene, reference, method):
     rtol = 1e-7
-    wall, stats, y, _ = _integrate(scene, method, rtol, budget=120)
+    wall, stats, y, _ = run_method(scene, method, rtol, budget=120)
     n = scene["grid.n"]
     assert stats["nfev"] > 0 and wall > 0
     # global error after a slip event: within a few hundred times the local tolerance
@@ -42,7 +43,7 @@ def test_event_metrics_of_a_sampled_parabola():
     drop_end = 0.46
     mu = np.where(t <= 0.45, par, np.interp(t, [0.45, drop_end, 1.0],
                                             [1 - 50 * 0.0497**2, 0.5, 0.8]))
-    m = event_metrics(t, mu)
+    m = first_event(t, mu)
     assert m["t_event"] == pytest.approx(0.4003, abs=1e-12)
     assert m["mu_peak"] == pytest.approx(1.0, abs=1e-12)
     assert m["stress_drop"] == pytest.approx(par[400] - 0.5, abs=1e-12)
@@ -68,3 +69,13 @@ def test_presets_set_tolerances_unless_given():
     assert s["grid.n"] == PRESETS["reference"]["grid.n"]
     with pytest.raises(stzfield.SceneError, match="solver.preset"):
         stzfield.make_scene({"solver": {"preset": "fast"}})
+
+
+def test_space_convergence_on_coarse_grids():
+    """The grid study runs end to end (through run()) and reports errors against the finest."""
+    from stzfield.bench import space_convergence
+
+    rows = space_convergence(ns=(16, 32, 64), rtol=1e-7, log=lambda *a: None)
+    assert [r["n"] for r in rows] == [16, 32, 64]
+    assert rows[0]["err_mu"] > rows[1]["err_mu"] > 0 and rows[-1]["err_mu"] == 0
+    assert all(r["wall"] > 0 for r in rows) and all(r["width"] > 0 for r in rows[1:])

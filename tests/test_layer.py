@@ -84,11 +84,11 @@ def test_bordered_solve_matches_dense(n):
     y = state(n, 2)
     J = m.jacobian_dense(y)
     f = np.empty_like(y)
-    Jp, dmu = m.jacobian(y, f)
+    Jp, j_mu = m.jacobian(y, f)
     c = Jp[4]
     lin = BorderedSystem(n)
     for gdt in (1e-9, 1e-6, 1e-3):
-        assert lin.factor(y, Jp, dmu, gdt, m.h / m.G_p) == -1
+        assert lin.factor(y, Jp, j_mu, gdt, m.h / m.G_p) == -1
         M = np.eye(n + 2) / gdt - J
         r = np.random.default_rng(n).normal(size=n + 2)
         x = lin.solve(r, c, np.empty(n + 2))
@@ -99,11 +99,23 @@ def test_uniform_state_solve_is_exactly_uniform():
     m = model_for(16, diffusion={"enabled": True})
     y = np.r_[np.full(16, 0.21), 1.0, 0.0]
     f = np.empty_like(y)
-    Jp, dmu = m.jacobian(y, f)
+    Jp, j_mu = m.jacobian(y, f)
     c = Jp[4]
     lin = BorderedSystem(16)
-    lin.factor(y, Jp, dmu, 1e-7, m.h / m.G_p)
+    lin.factor(y, Jp, j_mu, 1e-7, m.h / m.G_p)
     x = lin.solve(f, c, np.empty_like(y))
     assert np.ptp(x[:16]) == 0.0
     J = m.jacobian_dense(y)
     np.testing.assert_allclose((np.eye(18) / 1e-7 - J) @ x, f, rtol=1e-9, atol=1e-9 * np.abs(f).max())
+
+
+def test_every_cached_kernel_module_is_in_the_cache_key():
+    """numba does not notice a change in a module a cached kernel calls: every module with
+    cached kernels must be hashed into the cache directory (stzfield._cache)."""
+    from pathlib import Path
+
+    from stzfield._cache import kernel_modules
+
+    package = Path(stzfield.__file__).parent
+    with_kernels = {p for p in package.rglob("*.py") if "@nb.njit(cache=True" in p.read_text()}
+    assert with_kernels <= set(kernel_modules())

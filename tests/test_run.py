@@ -168,3 +168,21 @@ def test_any_exception_marks_the_file_failed(tmp_path, monkeypatch):
         stzfield.run(stzfield.make_scene(), tmp_path / "m.h5", progress=False)
     d = read_output(tmp_path / "m.h5")
     assert d["attrs"]["status"] == "failed" and "MemoryError" in d["attrs"]["error"]
+
+
+def test_a_py_pde_storage_tracker_records_the_run(tmp_path):
+    """py-pde's trackers see the run: a MemoryStorage tracker stores χ(z) and μ at its
+    times, equal to the output file's samples there, and py-pde plots it."""
+    import pde
+
+    storage = pde.MemoryStorage()
+    scene = stzfield.make_scene({"grid": {"n": 4}, "loading": {"duration": 0.004}})
+    d = read_output(stzfield.run(scene, tmp_path / "s.h5", progress=False,
+                                 trackers=[storage.tracker(interrupts=1e-3)]))
+    assert np.allclose(storage.times, [0, 1e-3, 2e-3, 3e-3, 4e-3])
+    for t, state in storage.items():
+        i = int(np.argmin(np.abs(d["t"] - t)))
+        assert d["t"][i] == pytest.approx(t, abs=1e-15)
+        np.testing.assert_allclose(state[0].data, d["chi"][i], rtol=1e-12)
+        assert state[1].data[0] == pytest.approx(d["mu"][i], rel=1e-12)
+    pde.plot_kymograph(storage, field_index=0, action="none")

@@ -45,8 +45,8 @@ class CvodeIntegrator(Integrator):
         if linsolver == "gmres":
             def setup(t, y, yp, jok, jnew, gamma):
                 y = np.asarray(y).copy()
-                J, dmu = model.jacobian(y, f_buf, t)
-                lin.factor(y, J, dmu, gamma, model.h / model.G_p)
+                J, j_mu = model.jacobian(y, f_buf, t)
+                lin.factor(y, J, j_mu, gamma, model.h / model.G_p)
                 self._crow = J[4]
                 jnew[0] = 1
                 stats["njev"] += 1

@@ -10,6 +10,8 @@ converge. A one-step method: (t, y, next step size) is its whole state (exact re
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .. import rodas
@@ -73,7 +75,7 @@ class Rodas4(Integrator):
                     f"{where(self.model, self.y)}. Try a smaller solver.rtol or another "
                     "solver.method.")
             res = self._attempt(h)
-            if res is None or not np.isfinite(res[1]):  # a failed or non-finite attempt
+            if res is None or not math.isfinite(res[1]):  # a failed or non-finite attempt
                 self.stats["rejected"] += 1
                 h = control.after_failure(h)
                 rejected = True

@@ -1,0 +1,167 @@
+"""The report of ``stzfield bench``: markdown tables and work-precision plots from the
+measurements (``measure``), or from an earlier run's results.json."""
+
+from __future__ import annotations
+
+import json
+import os
+import math
+import platform
+from pathlib import Path
+
+import numpy as np
+
+ERR_KEYS = ("final_chi", "final_mu", "series_mu", "t_event", "mu_peak", "stress_drop")
+
+
+def _machine():
+    try:
+        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo")
+                   if line.startswith("model name"))
+    except (OSError, StopIteration):
+        cpu = platform.processor()
+    return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, " \
+           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}"
+
+
+def equal_error_walls(rows, key, target):
+    """Per method, the least wall time among its runs with error <= target (or None)."""
+    best = {}
+    for r in rows:
+        if r["status"] == "ok" and r[key] <= target:
+            m = r["method"]
+            best[m] = min(best.get(m, math.inf), r["wall"])
+    return best
+
+
+def speedup_lines(res, keys=("series_mu", "final_mu", "t_event"), targets=(1e-3, 1e-5, 1e-7)):
+    """Markdown rows: wall time of each method at equal error, relative to rodas4."""
+    methods = list(dict.fromkeys(r["method"] for r in res["rows"]))
+    lines = ["| error measure ≤ target | " + " | ".join(methods) + " |",
+             "|---|" + "---|" * len(methods)]
+    for key in keys:
+        for target in targets:
+            best = equal_error_walls(res["rows"], key, target)
+            ref = best.get("rodas4")
+            cells = []
+            for m in methods:
+                if m not in best:
+                    cells.append("—")
+                elif ref:
+                    cells.append(f"{best[m]:.3g} s (×{best[m] / ref:.1f})")
+                else:
+                    cells.append(f"{best[m]:.3g} s")
+            lines.append(f"| {key} ≤ {target:.0e} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def write_report(out, ti, space, startup, argv):
+    out = Path(out)
+    lines = ["# stzfield bench", "", f"Machine: {_machine()}.", "",
+             f"Regenerate: `{' '.join(argv)}`", "",
+             "Wall times are integration only (after compilation, no output). `pde-rk` is "
+             "py-pde's explicit adaptive Runge–Kutta. Its accuracy pass stops at every "
+             "output time, because py-pde's trackers truncate its steps there, so its errors "
+             "reflect the output grid more than its tolerance.", ""]
+    for name, res in ti.items():
+        c = res["costs"]
+        lines += [f"## {name} (N = {c['n']})", "",
+                  "Kernel costs per call [µs], mean over 10 states of the reference run: right side "
+                  "{:.2f}, Jacobian {:.2f}, factorisation {:.2f}, solve {:.2f} (per grid point: "
+                  "{:.3f}, {:.3f}, {:.3f}, {:.3f}).".format(
+                      *(1e6 * c[k] for k in ("rhs", "jac", "factor", "solve")),
+                      *(1e6 * c[k] / (c["n"] + 2) for k in ("rhs", "jac", "factor", "solve"))),
+                  "", "Reference disagreement (radau vs rodas4 at rtol 1e-11, the floor): "
+                  + ", ".join(f"{k} {res['floor'][k]:.1e}" for k in ERR_KEYS), "",
+                  "Least wall time at equal error (a method's fastest run whose error is at or "
+                  "below the target; ×: relative to rodas4; —: no run reached it):", "",
+                  *speedup_lines(res), "",
+                  "| method | rtol | wall [s] | steps | nfev | njev | " + " | ".join(ERR_KEYS)
+                  + " | wall / cost floor |", "|" + "---|" * (7 + len(ERR_KEYS))]
+        for r in res["rows"]:
+            if r["status"] == "ok":
+                lines.append(f"| {r['method']} | {r['rtol']:.0e} | {r['wall']:.4f} | {r['steps']} | "
+                             f"{r['nfev']} | {r['njev']} | "
+                             + " | ".join(f"{r[k]:.1e}" for k in ERR_KEYS)
+                             + f" | {r['floor_ratio']:.1f} |")
+            else:
+                lines.append(f"| {r['method']} | {r['rtol']:.0e} | failed: {r['reason']} |"
+                             + " |" * (4 + len(ERR_KEYS)))
+        lines.append("")
+    if space:
+        lines += ["## Space (seeded shear band, errors against the finest N)", "",
+                  "| N | wall [s] | max \\|Δμ\\| | band width at 4.43 ms [m] | \\|Δ width\\| [m] "
+                  "| order μ | order width |", "|---|---|---|---|---|---|---|"]
+        for r in space:
+            lines.append(f"| {r['n']} | {r['wall']:.2f} | {r['err_mu']:.2e} | {r['width']:.5e} | "
+                         f"{r['err_width']:.2e} | {r.get('order_mu', math.nan):.2f} | "
+                         f"{r.get('order_width', math.nan):.2f} |")
+        lines.append("")
+    if startup:
+        lines += ["## Start-up (process start to first step, default scene)", "",
+                  f"cold numba cache: {startup['cold']['startup_in_process']:.2f} s, warm cache: "
+                  f"{startup['warm']['startup_in_process']:.2f} s (whole process: "
+                  f"{startup['cold']['total']:.2f} s and {startup['warm']['total']:.2f} s)", ""]
+    (out / "README.md").write_text("\n".join(lines))
+    json.dump({"time_integration": ti, "space": space, "startup": startup},
+              open(out / "results.json", "w"), indent=1, default=float)
+
+
+def plot_report(out, ti, space):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out = Path(out)
+    for name, res in ti.items():
+        fig, axes = plt.subplots(2, 3, figsize=(13, 7))
+        for ax, key in zip(axes.ravel(), ERR_KEYS):
+            for method in dict.fromkeys(r["method"] for r in res["rows"]):
+                ok = [r for r in res["rows"] if r["method"] == method and r["status"] == "ok"
+                      and r[key] > 0]
+                if ok:
+                    ax.loglog([r["wall"] for r in ok], [r[key] for r in ok], "o-", ms=3,
+                              label=method)
+            if res["floor"][key] > 0:
+                ax.axhline(res["floor"][key], color="k", ls=":", lw=1)
+            ax.set(title=key, xlabel="wall time [s]", ylabel="error")
+        axes[0, 0].legend(fontsize=7)
+        fig.suptitle(f"work-precision: {name} (dotted: reference disagreement)")
+        fig.tight_layout()
+        fig.savefig(out / f"wp_{name}.png", dpi=100)
+        plt.close(fig)
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for method in dict.fromkeys(r["method"] for r in res["rows"]):
+            ok = [r for r in res["rows"] if r["method"] == method and r["status"] == "ok"
+                  and r["series_mu"] > 0]
+            if ok:
+                ax.loglog([r["nfev"] for r in ok], [r["series_mu"] for r in ok], "o-", ms=3,
+                          label=method)
+        ax.set(xlabel="right-side evaluations", ylabel="max |Δμ(t)|", title=name)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        fig.savefig(out / f"wp_nfev_{name}.png", dpi=100)
+        plt.close(fig)
+    if space:
+        fig, ax = plt.subplots(1, 2, figsize=(10, 4))
+        ns = np.array([r["n"] for r in space[:-1]])
+        ax[0].loglog(ns, [r["err_mu"] for r in space[:-1]], "o-", label="max |Δμ|")
+        ax[0].loglog(ns, [r["err_width"] / space[-1]["width"] for r in space[:-1]], "s-",
+                     label="|Δ width| / width")
+        ax[0].loglog(ns, 1e-1 * (ns / ns[0]) ** -2.0, "k:", label="slope -2")
+        ax[0].set(xlabel="N", ylabel="error against N = %d" % space[-1]["n"])
+        ax[0].legend(fontsize=8)
+        ax[1].loglog([r["n"] for r in space], [r["wall"] for r in space], "o-")
+        ax[1].set(xlabel="N", ylabel="wall time [s]")
+        fig.tight_layout()
+        fig.savefig(out / "space.png", dpi=100)
+        plt.close(fig)
+
+
+def rewrite_report(out="output/bench", argv=("stzfield", "bench")):
+    """Rewrite README.md and the plots from an earlier run's results.json."""
+    res = json.load(open(Path(out) / "results.json"))
+    write_report(out, res["time_integration"], res["space"], res["startup"], argv)
+    plot_report(out, res["time_integration"], res["space"])
+    return Path(out) / "README.md"

@@ -88,8 +88,11 @@ def _parser() -> _Parser:
     pl.add_argument("--times", type=_times, metavar="T1,T2,...",
                     help="times [s] of the χ(z), γ̇pl(z) profiles")
     inf = sub.add_parser("info", parents=[common], help="one line per output file: status, "
-                         "progress, samples, solver statistics")
+                         "progress, samples, solver statistics, estimated error")
     inf.add_argument("files", nargs="+")
+    es = sub.add_parser("estimate", parents=[common], help="estimate the time and space "
+                        "error of complete runs from companion runs, stored in each file")
+    es.add_argument("files", nargs="+")
     sw = sub.add_parser("sweep", parents=[common], epilog=EPILOG,
                         help="run a scene for every combination of varied keys")
     sw.add_argument("scene", help="base scene TOML file")
@@ -188,6 +191,17 @@ def _main(argv) -> int:
 
         for f in args.files:
             print(describe(f))
+        return 0
+    if args.cmd == "estimate":
+        from .accuracy import estimate, summary
+        from .output import file_info
+
+        for f in args.files:
+            if file_info(f)["status"] != "complete":
+                raise UsageError(f"'{f}': error estimates need a complete run")
+        for f in args.files:
+            print(f)
+            print(summary(estimate(f)))
         return 0
     if args.cmd == "sweep":
         from .scene import load_scene, parse_set

@@ -6,6 +6,7 @@
 | ``OutputError`` | 2 | an output file that cannot be written, read, resumed or replaced |
 | ``SolverError`` | 3 | the integrator could not continue (the message says when and where) |
 | ``SweepError`` | 4 | a sweep finished but some of its cases did not complete |
+| ``AccuracyError`` | 5 | a run is complete but its estimated error is above accuracy.target |
 | ``RunInterrupted`` | 130 / 143 / 124 | SIGINT / SIGTERM / a wall-time limit or tracker stopped a run |
 
 Every message is one line that names what was wrong, the value and what is allowed.
@@ -44,6 +45,13 @@ class SweepError(StzfieldError, RuntimeError):
     """Some cases of a sweep failed (the summary is still written)."""
 
     exit_code = 4
+
+
+class AccuracyError(StzfieldError, RuntimeError):
+    """A run is complete but its estimated error is above accuracy.target (the file holds
+    the run and its estimate)."""
+
+    exit_code = 5
 
 
 class RunInterrupted(KeyboardInterrupt):

@@ -148,9 +148,12 @@ class OutputWriter:
         self.t_reached = 0.0
         _silence_h5py()
         self.errors_seen = len(H5PY_ERRORS)
-        # A killed SWMR file cannot be reopened for writing: a resumed run writes a new
-        # file and moves it over the old one once it holds the copied samples.
-        target = self.path.with_name(self.path.name + ".resume") if resume else self.path
+        # The file is built under a hidden name and moved into place once it holds its
+        # first checkpoint (a resumed run: the copied samples), so a kill while it is
+        # being made leaves no half-made file at the path (and a killed SWMR file cannot
+        # be reopened for writing anyway).
+        target = self.path.with_name(f".{self.path.name}.new")
+        self._pending = target
         try:
             self.f = f = h5py.File(target, "w", libver="latest")
         except OSError as err:
@@ -180,7 +183,12 @@ class OutputWriter:
             f.close()
             raise OutputError(f"cannot write '{target}': {_reason(err)}") from None
         if resume is not None:
-            os.replace(target, self.path)
+            self._publish()
+
+    def _publish(self):
+        """Move the new file into place and open it to SWMR readers."""
+        os.replace(self._pending, self.path)
+        self._pending = None
         self.f.swmr_mode = True
 
     def _copy(self, old: Path, block=4096):
@@ -270,6 +278,9 @@ class OutputWriter:
             _failed()
             raise OutputError(f"cannot write '{self.path}': {_reason(err)}") from None
         self.t_reached = checkpoint.t
+        if self._pending is not None:
+            self.f.flush()
+            self._publish()
 
     def finish(self, checkpoint: Checkpoint, stats: dict, error: str = ""):
         """Final flush, close, then the status, error and solver statistics as attributes.
@@ -602,4 +613,13 @@ def describe(path) -> str:
             f"stzfield {a.get('version', '?')}")
     if info["status"] != "complete" and (info["error"] or info["status"] == "killed"):
         line += f"; {info['error'] or KILLED.format(t=info['t_reached'], path=path)}"
+    if a.get("error_estimate"):
+        from .accuracy import worst
+
+        try:
+            w = worst(json.loads(a["error_estimate"]))
+        except (ValueError, KeyError, TypeError):
+            w = None
+        if w:
+            line += f"; estimated error of event measures <= {w['relative']:.2g} (relative, {w['quantity']})"
     return line

@@ -231,7 +231,7 @@ class _Stopped(Exception):
 def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         progress: bool = True, trackers=(), resume: str | Path | None = None,
         overrides=(), overwrite: bool = False, allow_large: bool = False,
-        wall_limit: float | None = None) -> Path:
+        wall_limit: float | None = None, accuracy: bool = True) -> Path:
     """Solve a scene and write its HDF5 file; returns the file's path.
 
     ``scene`` is a ``Scene``, a TOML path, or None for the embedded default scene;
@@ -240,7 +240,8 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
     and only if it is a stzfield output file. ``trackers`` are extra py-pde trackers
     (they see the state [χ, μ] at their times). Runs estimated to write more than 2 GB
     need ``allow_large=True``. ``wall_limit`` [s] stops the run (resumably) after that
-    much wall time.
+    much wall time. A scene with accuracy.estimate or accuracy.target gets its error
+    estimate (``accuracy.after_run``) once complete; ``accuracy=False`` skips that.
 
     ``resume=FILE`` continues an interrupted, failed or killed run from its checkpoint,
     with the scene stored in FILE; only solver tolerances and method and the sampling
@@ -268,7 +269,16 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
             _check_target(path, scene, overwrite)
         else:
             path, scene, checkpoint = _resume_source(resume, overrides)
-        return _solve(scene, path, model, vib, y0, checkpoint, tables, progress, trackers, stop)
+        _solve(scene, path, model, vib, y0, checkpoint, tables, progress, trackers, stop)
+    if accuracy and (scene["accuracy.estimate"] or scene["accuracy.target"] > 0):
+        from . import accuracy as acc
+
+        if progress:
+            print("stzfield: estimating errors from companion runs ...", file=sys.stderr)
+        result = acc.after_run(path, scene)
+        if progress:
+            print(acc.summary(result), file=sys.stderr)
+    return path
 
 
 def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
@@ -368,4 +378,3 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
         finish(final, f"{type(err).__name__}: {err}")
         raise
     finish(checkpoint("complete"))
-    return path

@@ -2,9 +2,10 @@
 
 Samples are a regular grid in time (``output.dt``), every step where μ moved by
 ``output.dmu`` or log10 of the slip rate by ``output.dlog_rate`` since the last sample,
-each extremum of μ inside a step (stress peaks and minima, located on the
-integrator's continuous extension), every switching time of the forcing, and the final
-state. γ̇pl of a sample is evaluated at ρ(z, t) of the sample's own time.
+each extremum of μ inside a step (stress peaks and minima) and each minimum of μ̇ while
+μ falls (the peaks of the slip rate: μ̇ = (G/p)(v/h - ⟨γ̇pl⟩), so the largest
+⟨γ̇pl⟩ is the smallest μ̇), both located on the integrator's continuous extension, every
+switching time of the forcing, and the final state. γ̇pl of a sample is evaluated at ρ(z, t) of the sample's own time.
 """
 
 from __future__ import annotations
@@ -31,6 +32,30 @@ class Sampler:
         """γ̇pl(z) [1/s] of state y at time t (ρ right-continuous at a switch, as g(t))."""
         return self.model.plastic_rate(y, rho=self.vib.rho(t))
 
+    def _rate_peak(self, integ, t0, t1, guess):
+        """The time of the largest slip rate near ``guess`` in (t0, t1): golden-section
+        steps on h⟨γ̇pl⟩ of the interpolated state (the inflection of the μ cubic is only
+        its first approximation on a sharp peak)."""
+        def rate(t):
+            return self.model.h * self.plastic_rate(t, integ.interpolate(t)).mean()
+
+        w = 0.25 * (t1 - t0)
+        a, b = max(t0, guess - w), min(t1, guess + w)
+        g = 0.5 * (math.sqrt(5.0) - 1.0)
+        c, d = b - g * (b - a), a + g * (b - a)
+        fc, fd = rate(c), rate(d)
+        for _ in range(12):
+            if fc > fd:
+                b, d, fd = d, c, fc
+                c = b - g * (b - a)
+                fc = rate(c)
+            else:
+                a, c, fc = c, d, fd
+                d = a + g * (b - a)
+                fd = rate(d)
+        best = 0.5 * (a + b)
+        return best if rate(best) >= rate(guess) else guess
+
     def store(self, t, y):
         if t <= self.last_t:
             return
@@ -51,6 +76,10 @@ class Sampler:
         c0, c1, c2, c3 = integ.mu_cubic()
         for th in _critical_points(c1, 2.0 * c2, 3.0 * c3):
             times.append(t0 + th * (t1 - t0))
+        if c3 > 0.0:  # μ'' = 2 c2 + 6 c3 θ rises through 0: a minimum of μ'
+            th = -c2 / (3.0 * c3)
+            if 0.0 < th < 1.0 and c1 + 2.0 * c2 * th + 3.0 * c3 * th * th < 0.0:
+                times.append(self._rate_peak(integ, t0, t1, t0 + th * (t1 - t0)))
         for t in sorted(times):
             self.store(t, integ.interpolate(t) if t < t1 else integ.y)
         y = integ.y

@@ -219,6 +219,15 @@ KEYS: tuple[Key, ...] = (
        1e-9, 10.0),
     _r("output.dlog_rate", 0.1, "-",
        "also sample when log10 of the slip rate changed by this much", 1e-6, 100.0),
+    Key("accuracy.estimate", False, "-", "estimate the time and space error of every event "
+        "measure, μ(t) and the final χ(z) from companion runs (stzfield.accuracy; costs "
+        "about 2 (N = 1) to 6 times the run)", bool, None, "true or false"),
+    _r("accuracy.target", 0.0, "-", "0, or the largest relative error allowed for the event "
+       "measures (times, peak μ, stress drop, peak slip rate, duration, band width): the run "
+       "tightens solver.rtol and refines grid.n until the estimate meets it", 0.0, 0.1),
+    Key("accuracy.max_refinements", 4, "-", "refinements allowed to meet accuracy.target",
+        int, lambda x: 0 <= x <= 10, "an integer from 0 to 10",
+        (lambda v: v["accuracy.target"] > 0, "accuracy.target > 0")),
 )
 SCHEMA = {k.name: k for k in KEYS}
 SECTIONS = sorted({k.name.rsplit(".", 1)[0] for k in KEYS})

@@ -418,15 +418,26 @@ def _add_metrics(rows, baseline):
             if row["case"] in data and all(_same(row.get(k), v) for k, v in baseline.items()):
                 base_events = slip_events(data[row["case"]])
                 break
+    from .accuracy import metric_errors, read_estimate
+
     for row in rows:
         if row["case"] not in data or row["status"] != "complete":
             row.update({m: math.nan for m in METRICS})
             continue
-        row.update(event_summary(slip_events(data.pop(row["case"]), baseline=base_events)))
+        d = data.pop(row["case"])
+        ev = slip_events(d, baseline=base_events)
+        row.update(event_summary(ev))
+        est = read_estimate(d)
+        if est is not None:
+            row.update(metric_errors(est, ev))
 
 
 def _write_summary(out, rows, keys):
-    cols = ["case", *keys, "status", "error", "skipped", "wall_time", *METRICS, "path"]
+    errors = [f"{m}_error" for m in METRICS if any(f"{m}_error" in r for r in rows)]
+    for row in rows:
+        for c in errors:
+            row.setdefault(c, math.nan)
+    cols = ["case", *keys, "status", "error", "skipped", "wall_time", *METRICS, *errors, "path"]
     with open(out / "summary.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=cols, extrasaction="ignore")
         w.writeheader()

@@ -1,0 +1,81 @@
+"""Per-run error estimates (stzfield.accuracy): validated against fine references on three
+kinds of scene, the target loop, the sweep's error columns, located slip-rate peaks."""
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import stzfield
+from stzfield import accuracy
+from stzfield.sweep import read_summary, sweep
+
+SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+KINDS = {  # scene, overrides, reference refinement of N
+    "homogeneous": ("paper_fig4_unvibrated.toml", ["loading.duration=0.012"], 1),
+    "band": ("shear_band_seeded.toml", ["grid.n=64"], 4),
+    "depth_vibration": ("vibration_bottom_L0.2mm.toml", ["grid.n=32", "loading.duration=0.008"], 4),
+}
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_estimates_bracket_the_true_error(tmp_path, kind):
+    """For every event measure, the estimate from companion runs against the error against a
+    reference on 4N cells at rtol 1e-10: at least 90 % are upper bounds, none falls below
+    0.45 of the true error (a difference that happens to cancel between the runs: seen on a
+    band's event duration), and the median overestimates by less than 4."""
+    name, sets, refine = KINDS[kind]
+    scene = stzfield.load_scene(SCENARIOS / name, sets)
+    path = stzfield.run(scene, tmp_path / "main.h5", progress=False)
+    result = accuracy.estimate(path)
+    assert accuracy.read_estimate(stzfield.read_output(path))["rows"] == result["rows"]
+    ref = stzfield.read_output(stzfield.run(scene, tmp_path / "ref.h5", progress=False, overrides=[
+        f"grid.n={scene['grid.n'] * refine}", "solver.rtol=1e-10", "solver.atol=1e-13"]))
+    true = accuracy._differences(stzfield.read_output(path), ref)
+    ratios = [r["estimate"] / true[r["quantity"]] for r in result["rows"]
+              if r["quantity"].startswith("event ") and r["quantity"] in true
+              and true[r["quantity"]] > 1e-12 * max(abs(r["value"]), 1e-30)]
+    assert len(ratios) >= 15
+    ratios = np.array(ratios)
+    assert np.mean(ratios >= 1) >= 0.9 and ratios.min() >= 0.45, np.sort(ratios)[:5]
+    assert np.median(ratios) < 4
+
+
+def test_target_tightens_until_met_and_says_when_it_cannot(tmp_path, capsys):
+    from stzfield.cli import main
+
+    out = tmp_path / "t.h5"
+    assert main(["run", "--quiet", "-o", str(out), "--set", "accuracy.target=1e-4"]) == 0
+    d = stzfield.read_output(out)
+    w = accuracy.worst(accuracy.read_estimate(d))
+    assert w["relative"] <= 1e-4
+    assert stzfield.load_scene(None)["solver.rtol"] > stzfield.output.stored_scene(
+        out, d["attrs"]["scene"])["solver.rtol"]  # it tightened the tolerance
+    capsys.readouterr()
+    out2 = tmp_path / "u.h5"
+    assert main(["run", "--quiet", "-o", str(out2), "--set", "accuracy.target=1e-9",
+                 "--set", "accuracy.max_refinements=0"]) == 5
+    err = capsys.readouterr().err
+    assert "above accuracy.target" in err and err.count("\n") == 1
+    assert stzfield.read_output(out2)["attrs"]["status"] == "complete"  # the run is kept
+
+
+def test_sweep_summaries_get_error_columns(tmp_path):
+    scene = stzfield.make_scene({"loading": {"duration": 0.006}, "grid": {"n": 2},
+                                 "accuracy": {"estimate": True}}, name="e")
+    rows = read_summary(sweep(scene, {"initial.chi": [0.18, 0.2]}, tmp_path, n_workers=1,
+                              progress=False))
+    for r in rows:
+        assert r["status"] == "complete"
+        assert 0 < r["first_event_time_error"] < 1e-3 * r["first_event_time"]
+        assert np.isfinite(r["peak_slip_rate_error"])
+
+
+def test_the_slip_rate_peak_is_located_between_steps(tmp_path):
+    """The stored peak slip rate of an event equals the peak of a run sampled far more
+    densely: the sampler finds it on the continuous extension."""
+    scene = stzfield.load_scene(SCENARIOS / "paper_fig4_unvibrated.toml", ["loading.duration=0.006"])
+    d = stzfield.read_output(stzfield.run(scene, tmp_path / "a.h5", progress=False))
+    dense = stzfield.read_output(stzfield.run(scene, tmp_path / "b.h5", progress=False,
+                                              overrides=["output.dlog_rate=0.001", "output.dmu=1e-4"]))
+    assert d["slip_rate"].max() == pytest.approx(dense["slip_rate"].max(), rel=1e-6)

@@ -125,6 +125,9 @@ def _parser() -> _Parser:
     bn.add_argument("--no-space", action="store_true", help="skip the grid convergence study")
     bn.add_argument("--report-only", action="store_true",
                     help="rewrite the report and plots from OUT/results.json")
+    bn.add_argument("--scenes", action="store_true",
+                    help="instead: every shipped scene at its own settings over its whole run, "
+                    "with its estimated error (OUT/scenes.md)")
     sub.add_parser("keys", parents=[common],
                    help="print every scene key with default, unit and meaning")
     return ap
@@ -222,6 +225,17 @@ def _main(argv) -> int:
     if args.cmd == "bench":
         from .bench import METHODS, RTOLS, rewrite_report, run_bench
 
+        if args.scenes:
+            from pathlib import Path
+
+            from .bench import scene_accuracy, scene_accuracy_report
+
+            out = Path(args.out)
+            out.mkdir(parents=True, exist_ok=True)
+            (out / "scenes.md").write_text(scene_accuracy_report(scene_accuracy(),
+                                                                 ["stzfield", *argv]))
+            print(out / "scenes.md")
+            return 0
         if args.report_only:
             if not os.path.isfile(os.path.join(args.out, "results.json")):
                 raise UsageError(f"--report-only: no {os.path.join(args.out, 'results.json')} "

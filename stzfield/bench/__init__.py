@@ -23,8 +23,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from .measure import (METHODS, RTOLS, bench_scenes, cost_floor, kernel_costs,  # noqa: F401
-                      run_method, space_convergence, startup_time, time_integration)
-from .report import plot_report, rewrite_report, write_report  # noqa: F401  (cli)
+                      run_method, scene_accuracy, space_convergence, startup_time,
+                      time_integration)
+from .report import (plot_report, rewrite_report, scene_accuracy_report,  # noqa: F401  (cli)
+                     write_report)
 
 
 def run_bench(out="output/bench", methods=METHODS, rtols=RTOLS, scenes=None, space_ns=None,

@@ -231,3 +231,37 @@ def startup_time():
                               capture_output=True, text=True, check=True)
         res.append({"total": time.perf_counter() - t0, "startup_in_process": float(proc.stdout)})
     return {"cold": res[0], "warm": res[1]}
+
+
+def scene_accuracy(paths=None, log=print):
+    """Every shipped scene (or ``paths``) at its own settings, over its whole duration,
+    with its error estimate (``accuracy.estimate``): per kind of measure the largest
+    estimated relative error over its events (absolute for μ(t)), and the wall times."""
+    import tempfile
+
+    from .. import accuracy
+    from ..runner import run
+
+    rows = []
+    paths = sorted(SCENARIOS.glob("*.toml")) if paths is None else paths
+    with tempfile.TemporaryDirectory(prefix="stzfield-scenes-") as folder:
+        for p in paths:
+            scene = load_scene(p)
+            t0 = time.perf_counter()
+            out = run(scene, Path(folder) / f"{p.stem}.h5", progress=False, accuracy=False)
+            wall = time.perf_counter() - t0
+            res = accuracy.estimate(out)
+            worst = {}
+            for r in res["rows"]:
+                q = r["quantity"]
+                kind = q.split(" ", 2)[2] if q.startswith("event ") else q
+                if kind in ("end_time", "band_center"):
+                    continue
+                v = r["relative"] if r["relative"] is not None else r["estimate"]
+                worst[kind] = max(worst.get(kind, 0.0), v if math.isfinite(v) else math.inf)
+            rows.append({"scene": p.stem, "n": scene["grid.n"], "rtol": scene["solver.rtol"],
+                         "duration": scene["loading.duration"], "wall": wall,
+                         "estimate_wall": res["wall_time"], "worst": worst})
+            log(f"{p.stem:30s} N={scene['grid.n']:5d} " + " ".join(
+                f"{k}={v:.1e}" for k, v in worst.items()))
+    return rows

@@ -165,3 +165,21 @@ def rewrite_report(out="output/bench", argv=("stzfield", "bench")):
     write_report(out, res["time_integration"], res["space"], res["startup"], argv)
     plot_report(out, res["time_integration"], res["space"])
     return Path(out) / "README.md"
+
+
+def scene_accuracy_report(rows, argv) -> str:
+    """Markdown of ``measure.scene_accuracy``."""
+    kinds = ["time", "peak_mu", "stress_drop", "peak_slip_rate", "duration", "band_width",
+             "mu(t) max", "final chi max rel"]
+    lines = ["# Shipped scenes: estimated error over their whole run", "",
+             f"Regenerate: `{' '.join(argv)}` ({_machine()}). Each scene at its own "
+             "settings; errors estimated from companion runs at rtol/10 and on 2N cells "
+             "(`stzfield.accuracy`). Per kind of event measure, the largest relative error over "
+             "the scene's events; μ(t): max |Δμ| (absolute); final χ: max relative error.", "",
+             "| scene | N | rtol | run [s] | estimate [s] | " + " | ".join(kinds) + " |",
+             "|" + "---|" * (5 + len(kinds))]
+    for r in rows:
+        lines.append(f"| {r['scene']} | {r['n']} | {r['rtol']:.0e} | {r['wall']:.2f} | "
+                     f"{r['estimate_wall']:.2f} | " + " | ".join(
+                         f"{r['worst'][k]:.1e}" if k in r["worst"] else "—" for k in kinds) + " |")
+    return "\n".join(lines) + "\n"

@@ -90,6 +90,13 @@ def _parser() -> _Parser:
     inf = sub.add_parser("info", parents=[common], help="one line per output file: status, "
                          "progress, samples, solver statistics, estimated error")
     inf.add_argument("files", nargs="+")
+    sc = sub.add_parser("scene", parents=[common], help="the scene stored in an output file, "
+                        "as TOML that reproduces the run")
+    sc.add_argument("file")
+    sc.add_argument("-o", "--out", help="write it to this .toml file (default: print it)")
+    sc.add_argument("--force", action="store_true", help="replace an existing --out file")
+    sub.add_parser("scenes", parents=[common], help="list the scenes shipped with stzfield "
+                   "(run one by its name: stzfield run NAME)")
     es = sub.add_parser("estimate", parents=[common], help="estimate the time and space "
                         "error of complete runs from companion runs, stored in each file")
     es.add_argument("files", nargs="+")
@@ -194,6 +201,33 @@ def _main(argv) -> int:
 
         for f in args.files:
             print(describe(f))
+        return 0
+    if args.cmd == "scene":
+        from .output import file_info, stored_scene
+
+        info = file_info(args.file)
+        stored_scene(args.file, info["scene"])  # it is a valid scene
+        text = (f"# the scene of {args.file} (stzfield {info['attrs'].get('version', '?')}, "
+                f"status {info['status']}); run it with: stzfield run THIS.toml\n{info['scene']}")
+        if args.out is None:
+            print(text, end="")
+            return 0
+        if not args.out.endswith(".toml"):
+            raise UsageError(f"--out {args.out!r}: the name must end in .toml")
+        if os.path.exists(args.out) and not args.force:
+            raise UsageError(f"--out {args.out!r} exists; pass --force to replace it")
+        with open(args.out, "w") as fh:
+            fh.write(text)
+        print(args.out)
+        return 0
+    if args.cmd == "scenes":
+        from .scene import load_scene, shipped_scenes
+
+        for path in sorted(shipped_scenes().glob("*.toml")):
+            first = next((ln.lstrip("# ").strip() for ln in path.read_text().splitlines()
+                          if ln.startswith("#")), "")
+            s = load_scene(path)
+            print(f"{path.stem:30s} N = {s['grid.n']:4d}, {s['loading.duration'] * 1e3:g} ms: {first}")
         return 0
     if args.cmd == "estimate":
         from .accuracy import estimate, summary

@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 
 from .plots import plot_compare, plt
-from .scene import load_scene
+from .scene import load_scene, shipped_scenes
 from .sweep import read_summary, sweep
 
-SCENARIOS = Path(__file__).resolve().parents[1] / "scenarios"
+SCENARIOS = shipped_scenes()
 FIG1_RHO = (0.0, 1e-4, 5e-4, 1e-3, 2e-3)
 FIG4_RHO = (0.0, 2.5e-4, 5e-4, 1e-3, 1.5e-3)
 FIG5_RHO = (0.0, 1e-4, 2.5e-4, 5e-4, 7.5e-4, 1e-3, 1.25e-3, 1.5e-3, 2e-3)

@@ -223,6 +223,37 @@ class _Stop:
         return self.signum is not None or time.monotonic() > self.deadline
 
 
+class _Progress:
+    """A bar in simulated time: t / duration [ms], elapsed and remaining wall time, and the
+    layer's current slip rate; redrawn at most 5 times a second (tqdm on stderr)."""
+
+    def __init__(self, enabled, t0, T, name):
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=T * 1e3, initial=t0 * 1e3, desc=name, unit="ms",
+                            file=sys.stderr, dynamic_ncols=True, mininterval=0.2,
+                            bar_format="{desc}: {percentage:3.0f}%|{bar}| t = {n:.4g}/"
+                                       "{total:.4g} ms [{elapsed}<{remaining}]{postfix}")
+        self.last = 0.0
+
+    def update(self, t, rate):
+        if self.bar is None or time.monotonic() - self.last < 0.2:
+            return
+        self.last = time.monotonic()
+        self.bar.n = t * 1e3
+        self.bar.set_postfix_str(f"slip rate {rate:.3g} m/s", refresh=True)
+
+    def close(self, t=None, rate=None):
+        if self.bar is not None:
+            if t is not None:
+                self.bar.n = t * 1e3
+            if rate is not None:
+                self.bar.set_postfix_str(f"slip rate {rate:.3g} m/s", refresh=False)
+            self.bar.close()
+
+
 class _Stopped(Exception):
     """Raised between steps once a stop was requested (py-pde's controller passes
     exceptions on; it would swallow a KeyboardInterrupt)."""
@@ -311,10 +342,13 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
 
     state = {"in_sampler": False, "last": ck}
 
+    bar = _Progress(progress, t0, T, scene.name)
+
     def on_step(integ):
         state["in_sampler"] = True
         sampler(integ)
         state["in_sampler"] = False
+        bar.update(integ.t, sampler.last_rate)
         if writer.flush_due():
             ck = checkpoint()
             writer.flush(ck)
@@ -323,6 +357,7 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
             raise _Stopped
 
     def finish(final: Checkpoint, error=""):
+        bar.close(final.t, sampler.last_rate)
         st = dict(final.stats, t_reached=final.t, method=scene["solver.method"])
         try:
             writer.finish(final, st, error)
@@ -339,8 +374,7 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
             state["last"] = first
         eq = GougePDE(model)
         solver = STZSolver(eq, integrator=integ, on_step=on_step)
-        tracker = list(trackers) + (["progress"] if progress else [])
-        controller = pde.Controller(solver, t_range=(t0, T), tracker=tracker or None)
+        controller = pde.Controller(solver, t_range=(t0, T), tracker=list(trackers) or None)
         lay = model.layout
         controller.run(eq.make_state(lay.chi(y_start), lay.mu(y_start)))
         reason = controller.info.get("stop_reason")
@@ -369,6 +403,7 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
         finish(final, msg)
         raise SolverError(msg) from None
     except OutputError as err:
+        bar.close()
         writer.abandon(replace(state["last"] or checkpoint(), status="failed", stats=stats()),
                        str(err))
         raise

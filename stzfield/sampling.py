@@ -23,6 +23,7 @@ class Sampler:
         self.dt, self.mu_step, self.log_rate_step = dt, mu_step, log_rate_step
         k, last_t, last_mu, last_lr = state or (1, -math.inf, math.nan, math.nan)
         self.k, self.last_t, self.last_mu, self.last_lr = int(k), last_t, last_mu, last_lr
+        self.last_rate = 10.0**last_lr if math.isfinite(last_lr) else 0.0  # slip rate [m/s]
 
     @property
     def state(self) -> tuple:
@@ -62,7 +63,8 @@ class Sampler:
         gpl = self.plastic_rate(t, y)
         self.w.append(t, y, gpl, self.vib.g(t))
         self.last_t = t
-        self.last_lr = _log10_rate(self.model.h * gpl.mean())
+        self.last_rate = self.model.h * gpl.mean()
+        self.last_lr = _log10_rate(self.last_rate)
         self.last_mu = self.model.layout.mu(y)
 
     def __call__(self, integ):

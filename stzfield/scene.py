@@ -323,8 +323,8 @@ def as_pairs(overrides) -> list[tuple[str, Any]]:
 class Scene(dict):
     """Flat mapping of every dotted key to its validated value, plus the scene's name.
 
-    ``given`` holds the (key, value) pairs that were set explicitly (scene file first,
-    then overrides), ``overrides`` the overrides alone: ``derive`` builds a variant.
+    ``given`` holds the (key, value) pairs set in the scene file, ``overrides`` those set
+    on top of it (``--set``): ``derive`` builds a variant.
     """
 
     name: str = "scene"
@@ -337,25 +337,30 @@ class Scene(dict):
         return {k[len(p):]: v for k, v in self.items() if k.startswith(p)}
 
     def to_dict(self, only_given: bool = False) -> dict:
-        out: dict = {}
-        items = dict(self.given).items() if only_given else self.items()
-        for name, value in items:
-            *path, leaf = name.split(".")
-            d = out
-            for part in path:
-                d = d.setdefault(part, {})
-            d[leaf] = value
-        return out
+        """The nested dict of every key, or (``only_given``) of the keys set in the file
+        and overrides that the scene uses."""
+        return _nest({k: v for k, v in (*self.given, *self.overrides) if used(self, k)}.items()
+                     if only_given else self.items())
 
     def to_toml(self, only_given: bool = False) -> str:
         return tomli_w.dumps(self.to_dict(only_given))
 
     def derive(self, overrides, name: str | None = None) -> "Scene":
         """This scene with more overrides (validated as if given on the command line)."""
-        pairs = as_pairs(overrides)
-        scene = make_scene(None, [*self.given, *pairs], name or self.name)
-        scene.overrides = (*self.overrides, *pairs)
-        return scene
+        return make_scene(_nest(self.given), [*self.overrides, *as_pairs(overrides)],
+                          name or self.name)
+
+
+def _nest(items) -> dict:
+    """The nested dict of (dotted key, value) items."""
+    out: dict = {}
+    for name, value in items:
+        *path, leaf = name.split(".")
+        d = out
+        for part in path:
+            d = d.setdefault(part, {})
+        d[leaf] = value
+    return out
 
 
 def _unknown(key, value):
@@ -367,15 +372,26 @@ def _unknown(key, value):
     return SceneError(f"unknown scene key '{key}' (value {shown}); allowed: {allowed}")
 
 
-def _cross_checks(v: dict, explicit: set):
-    """Rules between keys: a key set to a value other than its default is used (a full
-    scene, every key at its default where unused, still loads), positions lie in the
-    layer, the schedule starts before the end, ..."""
+def _unused(v: dict, explicit: set):
+    """A key set to a value other than its default must be used (a full scene, every key
+    at its default where unused, still loads)."""
     for key in explicit:
         rule = SCHEMA[key].used_when
         if rule is not None and not rule[0](v) and v[key] != SCHEMA[key].default:
             raise SceneError(f"scene key '{key}' = {v[key]!r} is set but not used: it needs "
                              f"{rule[1]} (remove the key or change that setting)")
+
+
+def used(v: dict, key: str) -> bool:
+    """Whether the scene values ``v`` use ``key``."""
+    rule = SCHEMA[key].used_when
+    return rule is None or rule[0](v) or v[key] == SCHEMA[key].default
+
+
+def _cross_checks(v: dict, explicit: set):
+    """Rules between keys: every key in ``explicit`` is used (``_unused``), positions lie
+    in the layer, the schedule starts before the end, ..."""
+    _unused(v, explicit)
     h = v["loading.h"]
     if v["material.chi_hatA"] <= v["material.chi_hat0"]:
         raise SceneError(f"scene key 'material.chi_hatA' = {v['material.chi_hatA']!r}: must be "
@@ -412,24 +428,33 @@ def make_scene(data: dict | None = None, overrides=(), name="scene", strict: boo
         raise SceneError(f"a scene is a table of sections, not {type(data).__name__}")
     values = {k.name: k.default for k in KEYS}
     try:
-        given = list(_flatten(data or {}))
+        in_file = list(_flatten(data or {}))
     except RecursionError:
         raise SceneError("a scene's sections are nested too deeply") from None
-    given += [(k, _absolute(k, v)) for k, v in as_pairs(overrides)]
-    for key, value in given:
+    over = [(k, _absolute(k, v)) for k, v in as_pairs(overrides)]
+    for key, value in in_file:
         if key not in SCHEMA:
             raise _unknown(key, value)
         values[key] = _check(SCHEMA[key], value)
+    if strict:  # a file's keys must be used by the file itself ...
+        _unused(values, {k for k, _ in in_file})
+    for key, value in over:
+        if key not in SCHEMA:
+            raise _unknown(key, value)
+        values[key] = _check(SCHEMA[key], value)
+    given = in_file + over
     explicit = {k for k, _ in given}
-    _cross_checks(values, explicit if strict else set())
+    # ... and an override by the final scene (an override that switches a file's profile
+    # or effect off leaves that file's keys unused on purpose)
+    _cross_checks(values, {k for k, _ in over} if strict else set())
     preset = PRESETS.get(values["solver.preset"], {})
     for key, value in preset.items():
         if key not in explicit and (key != "grid.n" or values["effects.diffusion.enabled"]):
             values[key] = value
     scene = Scene(values)
     scene.name = name
-    scene.given = tuple((k, values[k]) for k in dict(given))
-    scene.overrides = tuple(as_pairs(overrides))
+    scene.given = tuple((k, values[k]) for k in dict(in_file))
+    scene.overrides = tuple((k, values[k]) for k in dict(over))
     return scene
 
 
@@ -450,13 +475,25 @@ def variant_name(base: str, overrides=()) -> str:
     return name
 
 
+def shipped_scenes() -> Path:
+    """The folder of the scenes that come with the package (``scenarios/`` of the
+    repository, installed as package data)."""
+    from importlib.resources import files
+
+    return Path(str(files("stzfield.scenarios")))
+
+
 def load_scene(path: str | Path | None = None, overrides=()) -> Scene:
     """Read a scene TOML file (None: the embedded default scene) and validate it.
 
-    ``overrides`` are 'section.key=value' strings or (key, value) pairs. Paths in the
-    file (output.path and tables) are relative to the file's folder; paths in overrides
-    are relative to the current folder.
+    ``path`` may also be the name of a shipped scene (``stzfield scenes`` lists them), e.g.
+    ``"shear_band_seeded"``, if no such file exists. ``overrides`` are 'section.key=value'
+    strings or (key, value) pairs. Paths in the file (output.path and tables) are
+    relative to the file's folder; paths in overrides are relative to the current folder.
     """
+    if path is not None and not Path(path).exists() and Path(path).suffix == "" \
+            and Path(path).name == str(path) and (shipped_scenes() / f"{path}.toml").is_file():
+        path = shipped_scenes() / f"{path}.toml"
     if path is None:
         text = (Path(__file__).parent / "default_scene.toml").read_text()
         name = "default"

@@ -86,9 +86,8 @@ def expand_cases(vary: dict, zip_values: bool = False) -> list[list[tuple[str, o
 
 def _case_scene_text(case: Scene) -> str:
     """The keys a case sets, as TOML (the case file's scene; output.path is the sweep's)."""
-    given = {k: v for k, v in case.given if k != "output.path"}
     probe = Scene(case)
-    probe.given = tuple(given.items())
+    probe.given = tuple((k, v) for k, v in (*case.given, *case.overrides) if k != "output.path")
     return probe.to_toml(only_given=True)
 
 

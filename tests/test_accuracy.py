@@ -45,16 +45,18 @@ def test_target_tightens_until_met_and_says_when_it_cannot(tmp_path, capsys):
     from stzfield.cli import main
 
     out = tmp_path / "t.h5"
-    assert main(["run", "--quiet", "-o", str(out), "--set", "accuracy.target=1e-4"]) == 0
+    homogeneous = str(SCENARIOS / "paper_fig4_unvibrated.toml")
+    assert main(["run", "--quiet", homogeneous, "-o", str(out), "--set", "loading.duration=0.01",
+                 "--set", "solver.rtol=1e-6", "--set", "solver.atol=1e-9",
+                 "--set", "accuracy.target=1e-4"]) == 0
     d = stzfield.read_output(out)
     w = accuracy.worst(accuracy.read_estimate(d))
     assert w["relative"] <= 1e-4
-    assert stzfield.load_scene(None)["solver.rtol"] > stzfield.output.stored_scene(
-        out, d["attrs"]["scene"])["solver.rtol"]  # it tightened the tolerance
+    assert stzfield.output.stored_scene(out, d["attrs"]["scene"])["solver.rtol"] < 1e-6  # tightened
     capsys.readouterr()
     out2 = tmp_path / "u.h5"
-    assert main(["run", "--quiet", "-o", str(out2), "--set", "accuracy.target=1e-9",
-                 "--set", "accuracy.max_refinements=0"]) == 5
+    assert main(["run", "--quiet", homogeneous, "-o", str(out2), "--set", "accuracy.target=1e-9",
+                 "--set", "loading.duration=0.01", "--set", "accuracy.max_refinements=0"]) == 5
     err = capsys.readouterr().err
     assert "above accuracy.target" in err and err.count("\n") == 1
     assert stzfield.read_output(out2)["attrs"]["status"] == "complete"  # the run is kept

@@ -97,7 +97,7 @@ BAD_SETS = [
       "loading.h=1"], "modes"),
     (["initial.profile='gaussian'", "initial.amplitude=0.01", "initial.center=0.002"],
      "must lie in the layer"),
-    (["initial.profile='gaussian'", "initial.amplitude=0.01", "initial.width=1e-9"],
+    (["initial.profile='gaussian'", "initial.amplitude=0.01", "initial.width=1e-9", "grid.n=8"],
      "between cell centres"),
     (["effects.vibration.enabled=true", "effects.vibration.rho=1e-3",
       "effects.vibration.schedule='windows'", "effects.vibration.windows=[[0.5, 0.6]]"],
@@ -111,7 +111,8 @@ BAD_SETS = [
 
 @pytest.mark.parametrize("sets,words", BAD_SETS, ids=[s[0][0][:30] for s in BAD_SETS])
 def test_bad_scene_values(cli, tmp_path, sets, words):
-    argv = ["run", "--quiet"] + [x for s in sets for x in ("--set", s)]
+    """On a homogeneous 1 mm scene without diffusion (a shipped scene, run by its name)."""
+    argv = ["run", "--quiet", "paper_fig4_unvibrated"] + [x for s in sets for x in ("--set", s)]
     rc, err = cli(*argv)
     assert rc == 2 and words in err
     assert tree(tmp_path) == {}
@@ -345,8 +346,9 @@ def test_every_number_at_the_ends_of_its_range(tmp_path):
     ran = 0
     for key, value in _range_ends():
         try:
-            path = stzfield.run(None, tmp_path / "e.h5", progress=False, overwrite=True,
-                                wall_limit=60, overrides=[*EVERYTHING_ON, f"{key}={value!r}"])
+            path = stzfield.run(stzfield.make_scene(), tmp_path / "e.h5", progress=False,
+                                overwrite=True, wall_limit=60,
+                                overrides=[*EVERYTHING_ON, f"{key}={value!r}"])
         except stzfield.SceneError as err:
             assert key.split(".")[-1] in str(err) or "initial" in str(err) or "would write" in str(err)
             continue
@@ -668,7 +670,8 @@ def test_deeply_nested_and_odd_tables(cli, tmp_path):
     rc, err = cli("run", "deep.toml")
     assert rc == 2 and "scene" in err
     for table, words in [("empty.txt", "needs >= 2 rows"), ("huge.txt", "from 0.005 to 10")]:
-        rc, err = cli("run", "--set", "initial.profile='table'", "--set", f"initial.table='{table}'")
+        rc, err = cli("run", "paper_fig4_unvibrated", "--set", "initial.profile='table'",
+                      "--set", f"initial.table='{table}'")
         assert rc == 2 and words in err, err
     assert tree(tmp_path) == before
     rc, err = cli("run", "--quiet", "-o", "n.h5", "--set", "initial.profile='noise'", "--set",

@@ -122,7 +122,7 @@ def test_failure_keeps_file_readable(tmp_path, monkeypatch):
 def test_cli_run_and_plot(tmp_path, capsys):
     out = tmp_path / "c.h5"
     assert main(["run", "--quiet", "-o", str(out), "--set", "loading.duration=0.006",
-                 "--set", "grid.n=4", "--plot"]) == 0
+                 "--set", "grid.n=16", "--plot"]) == 0
     printed = capsys.readouterr().out.split()
     assert str(out) in printed
     for what in ("stress", "slip_rate", "chi"):

@@ -17,9 +17,9 @@ from ..diagnostics import first_event, localization
 from ..errors import SolverError
 from ..integrators.base import integrate
 from ..runner import build_model, initial_vector
-from ..scene import load_scene
+from ..scene import load_scene, shipped_scenes
 
-SCENARIOS = Path(__file__).resolve().parents[2] / "scenarios"
+SCENARIOS = shipped_scenes()
 METHODS = tuple(m for m in integrators.names() if m != "cvode-dense")  # dense: O(N³)
 RTOLS = tuple(10.0**-k for k in range(3, 11))
 REF_RTOL = 1e-11

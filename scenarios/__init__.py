@@ -1,0 +1,1 @@
+"""The shipped scenes (package data, installed as stzfield/scenarios; see README.md here)."""

@@ -122,11 +122,16 @@ def _parser() -> _Parser:
     pp.add_argument("-o", "--out", default="output/paper")
     pp.add_argument("--scheduler", help="address of an existing Dask scheduler")
     pp.add_argument("--workers", type=_workers, default=2)
+    pp.add_argument("--quick", action="store_true",
+                    help="fewer intensities and rates (a smoke test of the whole chain)")
     bn = sub.add_parser("bench", parents=[common],
                         help="work-precision, space convergence and cost floor")
     bn.add_argument("-o", "--out", default="output/bench")
     bn.add_argument("--quick", action="store_true",
                     help="rtol 1e-4, 1e-6, 1e-8 and N up to 256 only (a few minutes)")
+    bn.add_argument("--smoke", action="store_true",
+                    help="one scene, rodas4, rtol 1e-4 and 1e-6, no grid study or start-up "
+                    "(seconds: that the bench runs)")
     bn.add_argument("--methods", help="comma-separated subset of the bench methods")
     bn.add_argument("--budget", type=_seconds, default=60.0, help="wall-time budget per run [s]")
     bn.add_argument("--no-space", action="store_true", help="skip the grid convergence study")
@@ -281,6 +286,13 @@ def _main(argv) -> int:
         if unknown:
             raise UsageError(f"--methods {args.methods!r}: unknown {', '.join(unknown)}; "
                              f"choose from {', '.join(METHODS)}")
+        if args.smoke:
+            from .bench import bench_scenes
+
+            print(run_bench(args.out, ("rodas4",), (1e-4, 1e-6), scenes=bench_scenes()[:1],
+                            space_ns=None, budget=args.budget, startup=False,
+                            argv=["stzfield", *argv]))
+            return 0
         rtols = (1e-4, 1e-6, 1e-8) if args.quick else RTOLS
         ns = None if args.no_space else ((32, 64, 128, 256) if args.quick
                                          else (32, 64, 128, 256, 512, 1024, 2048))
@@ -292,7 +304,7 @@ def _main(argv) -> int:
         from .sweep import _check_resources
 
         _check_resources(args.workers, args.scheduler, None)
-        for p in reproduce(args.out, args.scheduler, args.workers):
+        for p in reproduce(args.out, args.scheduler, args.workers, quick=args.quick):
             print(p)
         return 0
     if args.cmd == "plot":

@@ -57,6 +57,31 @@ FORMAT = 2
 UNITS = {"t": "s", "mu": "1", "slip_rate": "m/s", "slip": "m", "z": "m", "chi": "1",
          "gamma_pl": "1/s", "rho_profile": "1", "rho_factor": "1", **diagnostics.UNITS}
 SERIES = ("t", "mu", "slip_rate", "slip", "rho_factor", *diagnostics.NAMES)
+LONG_NAMES = {
+    "t": "time", "z": "position across the layer (cell centre)", "mu": "stress ratio s/p",
+    "slip_rate": "slip rate h <gamma_pl>", "slip": "slip", "chi": "compactivity chi(z, t)",
+    "gamma_pl": "plastic strain rate gamma_pl(z, t)", "rho_profile": "vibration intensity "
+    "rho_w f(z)", "rho_factor": "vibration schedule g(t)", "band_center": "band centre",
+    "band_width": "band width (FWHM of |gamma_pl|)", "localization_index": "localization "
+    "index (smallest fraction of the layer with 90 % of the plastic rate)",
+    "peak_to_mean": "max |gamma_pl| / mean |gamma_pl|", "checkpoint": "integrator checkpoint"}
+
+
+def _dimensions(f):
+    """t and z (and the checkpoint's slot and entry) as HDF5 dimension scales attached to
+    every dataset: the netCDF-4 layout, so xarray and netCDF tools see coordinates."""
+    for name in ("t", "z", "slot", "entry"):
+        f[name].make_scale(name)
+    for name, ds in f.items():
+        if name in ("t", "z", "slot", "entry"):
+            continue
+        dims = {"checkpoint": ("slot", "entry")}.get(name) or (
+            ("t", "z") if ds.ndim == 2 else ("z",) if name == "rho_profile" else ("t",))
+        for axis, dim in enumerate(dims):
+            ds.dims[axis].attach_scale(f[dim])
+        ds.attrs.setdefault("long_name", LONG_NAMES.get(name, name))
+    for name in ("t", "z"):
+        f[name].attrs["long_name"] = LONG_NAMES[name]
 FIELDS = ("chi", "gamma_pl")
 STATS = ("steps", "rejected", "nfev", "njev", "nlu", "nsolve", "wall_time")
 SLOTS = ("seq", "crc", "n_samples", "t", "h_next", "sample_k", "sample_last_t",
@@ -171,6 +196,9 @@ class OutputWriter:
             ck = f.create_dataset("checkpoint", data=np.full((2, len(SLOTS) + n + 2), np.nan))
             ck.attrs["slots"] = ",".join(SLOTS)
             ck.attrs["units"] = "see stzfield.output.Checkpoint"
+            f["slot"] = np.arange(2)
+            f["entry"] = np.arange(len(SLOTS) + n + 2)
+            _dimensions(f)
             f.attrs.update({"stzfield_format": FORMAT, "scene": scene.to_toml(),
                             "scene_name": scene.name, "version": __version__,
                             "dependencies": _dependency_versions(), "status": "running",
@@ -517,7 +545,11 @@ def repair(path) -> bool:
                     dst.create_dataset(name, data=ds[:k], maxshape=ds.maxshape, chunks=ds.chunks)
                 else:
                     dst.create_dataset(name, data=ds[()])
-                dst[name].attrs.update(ds.attrs)
+                dst[name].attrs.update({a: v for a, v in ds.attrs.items()
+                                        if a not in ("DIMENSION_LIST", "REFERENCE_LIST",
+                                                     "CLASS", "NAME")})
+            if "slot" in dst:
+                _dimensions(dst)
             dst.attrs.update(src.attrs)
             ck = info["checkpoint"]
             t = ck.t if ck else 0.0
@@ -532,13 +564,15 @@ def repair(path) -> bool:
         lock.release()
 
 
-def read_output(path, repair_killed: bool = True) -> dict:
+def read_output(path, repair_killed: bool = True, as_xarray: bool = False):
     """All datasets and attributes of an output file as numpy arrays and strings.
 
     ``attrs['status']`` is the effective status (see the module docstring); the arrays
     hold the samples the checkpoint vouches for. A killed file is repaired first (unless
     ``repair_killed=False`` or it cannot be written). Raises OutputError, with one line
     naming the file and the problem, for missing, empty, foreign or damaged files.
+    ``as_xarray=True`` returns an ``xarray.Dataset`` with coordinates t [s] and z [m], units
+    and long names (also for a running file; needs the optional xarray package).
     """
     path = check_hdf5(path)
     info = file_info(path)
@@ -549,7 +583,8 @@ def read_output(path, repair_killed: bool = True) -> dict:
     try:
         n = info["n_samples"]
         out = {k: (ds[:n] if ds.ndim and ds.maxshape[0] is None else ds[()])
-               for k, ds in f.items() if k != "checkpoint" and isinstance(ds, h5py.Dataset)}
+               for k, ds in f.items() if k not in ("checkpoint", "slot", "entry")
+               and isinstance(ds, h5py.Dataset)}
     except (OSError, RuntimeError, KeyError, ValueError, TypeError) as err:
         raise OutputError(f"'{path}' is damaged ({_reason(err)})") from None
     finally:
@@ -561,7 +596,23 @@ def read_output(path, repair_killed: bool = True) -> dict:
     if info["status"] == "killed" and not attrs.get("error"):
         attrs["error"] = KILLED.format(t=info["t_reached"], path=path)
     out["attrs"] = attrs
-    return out
+    return to_xarray(out) if as_xarray else out
+
+
+def to_xarray(d):
+    """An ``xarray.Dataset`` of the dict of ``read_output``."""
+    import xarray as xr
+
+    data = {}
+    for name, values in d.items():
+        if name in ("attrs", "t", "z"):
+            continue
+        dims = ("t", "z") if np.ndim(values) == 2 else ("z",) if name == "rho_profile" else ("t",)
+        data[name] = (dims, values, {"units": UNITS.get(name, "1"),
+                                     "long_name": LONG_NAMES.get(name, name)})
+    coords = {c: (c, d[c], {"units": UNITS[c], "long_name": LONG_NAMES[c]}) for c in ("t", "z")}
+    return xr.Dataset(data, coords=coords, attrs={k: v if isinstance(v, (str, int, float))
+                                                  else str(v) for k, v in d["attrs"].items()})
 
 
 def _check_values(path, d):

@@ -26,17 +26,17 @@ FIG4_RHO = (0.0, 2.5e-4, 5e-4, 1e-3, 1.5e-3)
 FIG5_RHO = (0.0, 1e-4, 2.5e-4, 5e-4, 7.5e-4, 1e-3, 1.25e-3, 1.5e-3, 2e-3)
 
 
-def figure1(out: Path, scenarios=SCENARIOS) -> Path:
+def figure1(out: Path, scenarios=SCENARIOS, rhos=FIG1_RHO, n_rates=61) -> Path:
     """χ^ss(v) at p = 10 MPa (paper Fig. 1), all steady branches."""
     from .runner import build_model
     from .steady import steady_states
 
     scene = load_scene(scenarios / "paper_fig4_vibrated.toml", [("loading.p", 10e6)])
     model = build_model(scene)
-    v = np.geomspace(1e-6, 10, 61)
+    v = np.geomspace(1e-6, 10, n_rates)
     fig, ax = plt.subplots(figsize=(6, 4))
     rows = []
-    for rho in FIG1_RHO:
+    for rho in rhos:
         pts = [(vi, c) for vi in v for c, _ in steady_states(model, vi, rho=rho)]
         if pts:
             pv, pc = np.array(pts).T
@@ -63,15 +63,15 @@ def figure3(out: Path, scenarios=SCENARIOS, **kw) -> Path:
     return plot_compare([r["path"] for r in _cases(summary)], out / "fig3.png")
 
 
-def figure4(out: Path, scenarios=SCENARIOS, **kw) -> Path:
+def figure4(out: Path, scenarios=SCENARIOS, rhos=FIG4_RHO, **kw) -> Path:
     scene = load_scene(scenarios / "paper_fig4_vibrated.toml")
-    summary = sweep(scene, {"effects.vibration.rho": list(FIG4_RHO)}, out / "fig4_sweep", **kw)
+    summary = sweep(scene, {"effects.vibration.rho": list(rhos)}, out / "fig4_sweep", **kw)
     return plot_compare([r["path"] for r in _cases(summary)], out / "fig4.png")
 
 
-def figure5(out: Path, scenarios=SCENARIOS, **kw) -> tuple[Path, Path]:
+def figure5(out: Path, scenarios=SCENARIOS, rhos=FIG5_RHO, **kw) -> tuple[Path, Path]:
     scene = load_scene(scenarios / "paper_fig4_vibrated.toml")
-    summary = sweep(scene, {"effects.vibration.rho": list(FIG5_RHO)}, out / "fig5_sweep", **kw)
+    summary = sweep(scene, {"effects.vibration.rho": list(rhos)}, out / "fig5_sweep", **kw)
     rows = sorted(_cases(summary), key=lambda r: r["effects.vibration.rho"])
     rho = np.array([r["effects.vibration.rho"] for r in rows])
     get = lambda k: np.array([r[k] for r in rows], dtype=float)  # noqa: E731
@@ -105,9 +105,17 @@ def figure5(out: Path, scenarios=SCENARIOS, **kw) -> tuple[Path, Path]:
     return png, md
 
 
-def reproduce(out_dir="output/paper", scheduler=None, n_workers=2, progress=True) -> list[Path]:
-    """Write Figs. 1, 3, 4 and 5 (PNGs, sweep tables) into ``out_dir``."""
+QUICK = {"fig1": dict(rhos=(0.0, 1e-3), n_rates=13), "fig4": dict(rhos=(0.0, 1e-3)),
+         "fig5": dict(rhos=(0.0, 5e-4, 1e-3))}
+
+
+def reproduce(out_dir="output/paper", scheduler=None, n_workers=2, progress=True,
+              quick=False) -> list[Path]:
+    """Write Figs. 1, 3, 4 and 5 (PNGs, sweep tables) into ``out_dir``; ``quick``: with
+    fewer intensities and rates (``QUICK``, a smoke test of the whole chain)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     kw = dict(scheduler=scheduler, n_workers=n_workers, progress=progress)
-    return [figure1(out), figure3(out, **kw), figure4(out, **kw), *figure5(out, **kw)]
+    q = QUICK if quick else {"fig1": {}, "fig4": {}, "fig5": {}}
+    return [figure1(out, **q["fig1"]), figure3(out, **kw), figure4(out, **q["fig4"], **kw),
+            *figure5(out, **q["fig5"], **kw)]

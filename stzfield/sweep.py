@@ -456,8 +456,16 @@ def _write_summary(out, rows, keys):
                 f[c].attrs["units"] = METRIC_UNITS[c]
 
 
-def read_summary(path) -> list[dict]:
-    """Rows of a summary.csv with numbers converted."""
+def read_summary(path, as_pandas: bool = False):
+    """Rows of a summary.csv with numbers converted; ``as_pandas=True``: a
+    ``pandas.DataFrame`` whose ``attrs["units"]`` gives each column's unit."""
+    if as_pandas:
+        import pandas as pd
+
+        df = pd.read_csv(path)
+        df.attrs["units"] = {c: METRIC_UNITS.get(c.removesuffix("_error"), "1") for c in df.columns
+                             if c.removesuffix("_error") in METRICS}
+        return df
     def conv(v):
         for cast in (int, float):
             try:

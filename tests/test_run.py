@@ -186,3 +186,45 @@ def test_a_py_pde_storage_tracker_records_the_run(tmp_path):
         np.testing.assert_allclose(state[0].data, d["chi"][i], rtol=1e-12)
         assert state[1].data[0] == pytest.approx(d["mu"][i], rel=1e-12)
     pde.plot_kymograph(storage, field_index=0, action="none")
+
+
+def test_outputs_open_with_xarray_with_coordinates_and_units(tmp_path):
+    """A finished and a killed output open with plain xarray (netCDF-4 layout: t and z are
+    dimension scales) and read_output(as_xarray=True) gives the same."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import xarray as xr
+
+    scene = stzfield.make_scene({"grid": {"n": 4}, "loading": {"duration": 0.004}})
+    done = stzfield.run(scene, tmp_path / "done.h5", progress=False)
+    (tmp_path / "long.toml").write_text(
+        "[loading]\nv = 1.0\nh = 0.01\nduration = 0.03\n[initial]\nprofile = 'gaussian'\n"
+        "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 256\n"
+        "[effects.diffusion]\nenabled = true\n")
+    killed = tmp_path / "killed.h5"
+    proc = subprocess.Popen([sys.executable, "-m", "stzfield", "run", "--quiet",
+                             str(tmp_path / "long.toml"), "-o", str(killed)])
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            if stzfield.file_info(killed)["n_samples"] > 50:
+                break
+        except stzfield.OutputError:
+            pass
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert read_output(killed)["attrs"]["status"] == "killed"  # (repairs it)
+    for path, n in ((done, 4), (killed, 256)):
+        with xr.open_dataset(path, engine="h5netcdf") as ds:
+            assert set(ds.coords) >= {"t", "z"} and ds.z.size == n
+            assert ds.t.attrs["units"] == "s" and ds.z.attrs["units"] == "m"
+            assert ds.chi.dims == ("t", "z") and ds.mu.attrs["units"] == "1"
+            assert ds.slip_rate.attrs["units"] == "m/s" and "long_name" in ds.chi.attrs
+            direct = read_output(path, as_xarray=True)
+            np.testing.assert_array_equal(direct.chi.values, ds.chi.values)
+            assert direct.attrs["status"] == ds.attrs["status"]

@@ -43,7 +43,7 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     _shade_vibration(ax, d, keep)
     time_axis(ax)
     written.append(_save(fig, path, "stress"))
-    if np.any(d["rho_profile"] > 0):
+    if np.any(d["rho_profile"] > 0) and d["z"].size > 1:  # one cell: a single dot, no plot
         fig, ax = plt.subplots(figsize=(4, 4))
         rho = d["rho_profile"]
         ax.semilogx(np.maximum(rho, rho[rho > 0].min() * 1e-3), d["z"] * 1e3, "o-", ms=2, lw=1)
@@ -51,15 +51,17 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
                title="vibration intensity")
         written.append(_save(fig, path, "rho"))
 
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    fig, ax = plt.subplots(figsize=(9.5, 3.5))
     rate = np.abs(d["slip_rate"][keep])
-    ax.semilogy(t, np.maximum(rate, 1e-30), lw=1, label="h⟨γ̇pl⟩")
-    ax.axhline(abs(v), color="k", ls=":", lw=1, label="loading rate v")
     positive = rate[rate > 0]
-    ax.set_ylim(bottom=positive.min() / 2 if positive.size else 1e-12)
+    floor = positive.min() / 10 if positive.size else abs(v) * 1e-6
+    ax.semilogy(t, np.maximum(rate, floor), lw=1, label="h⟨γ̇pl⟩")
+    ax.axhline(abs(v), color="k", ls=":", lw=1, label="loading rate v")
+    _shade(ax, t, rate == 0, "jammed: slip rate exactly 0 (drawn at the floor)")
+    ax.set_ylim(bottom=floor / 2)
     ax.set(ylabel="slip rate [m/s]", title=title)
     time_axis(ax)
-    ax.legend(loc="lower right")
+    _legend(fig, ax)
     written.append(_save(fig, path, "slip_rate"))
 
     z_mm = d["z"] * 1e3
@@ -88,30 +90,54 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     time_axis(ax)
     written.append(_save(fig, path, "gamma_pl"))
 
-    fig, ax = plt.subplots(figsize=(7, 3.5))
+    fig, ax = plt.subplots(figsize=(9.5, 3.5))
     ax.plot(t, d["localization_index"][keep], lw=1, label="localization index")
     ax.plot(t, d["band_width"][keep] / (z_mm.size * (d["z"][1] - d["z"][0])), lw=1,
             label="band width / h")
+    _shade(ax, t, ~np.isfinite(d["localization_index"][keep]),
+           "jammed: no plastic flow (no band to measure)")
     ax.set(ylabel="fraction of the thickness", ylim=(0, 1.05), title=title)
     time_axis(ax)
-    ax.legend(loc="lower left")
+    _legend(fig, ax)
     written.append(_save(fig, path, "localization"))
 
     if profile_times is None:
         j = int(np.argmax(np.abs(d["slip_rate"])))
         profile_times = sorted({d["t"][j], *np.quantile(d["t"], [0.25, 0.75, 1.0])})
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5), sharey=True)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharey=True)
+    g_floor = 1e-8 * top
     for tp in profile_times:
         i = int(np.argmin(np.abs(d["t"] - tp)))
-        label = f"t = {d['t'][i] * 1e3:.4g} ms"
+        g = np.abs(d["gamma_pl"][i])
+        label = f"t = {d['t'][i] * 1e3:.4g} ms" + (" (jammed: γ̇pl = 0, at the floor)"
+                                                    if not np.any(g > 0) else "")
         axes[0].plot(d["chi"][i], z_mm, lw=1, label=label)
-        axes[1].semilogx(np.maximum(np.abs(d["gamma_pl"][i]), 1e-30), z_mm, lw=1)
+        axes[1].semilogx(np.maximum(g, g_floor), z_mm, lw=1)
     axes[0].set(xlabel="χ", ylabel="z [mm]", title=title)
-    axes[1].set(xlabel="|γ̇pl| [1/s]")
-    axes[1].set_xlim(left=max(1e-8 * top, 1e-30))
-    axes[0].legend(fontsize=8)
+    axes[1].set(xlabel="|γ̇pl| [1/s] (floor 1e-8 × max)")
+    axes[1].set_xlim(left=g_floor / 2)
+    _legend(fig, axes[1])
+    handles, labels = axes[0].get_legend_handles_labels()
+    axes[1].legend(handles, labels, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8,
+                   frameon=False)
     written.append(_save(fig, path, "profiles"))
     return written
+
+
+def _shade(ax, t, mask, label):
+    """Shade the time intervals where ``mask`` holds (one legend entry)."""
+    if not np.any(mask):
+        return
+    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(int), 0]))
+    for k, (a, b) in enumerate(zip(edges[0::2], edges[1::2] - 1)):
+        ax.axvspan(t[a], t[min(b + 1, t.size - 1)], color="tab:blue", alpha=0.12, lw=0,
+                   label=label if k == 0 else None)
+
+
+def _legend(fig, ax):
+    """The legend beside the axes, off the data."""
+    if ax.get_legend_handles_labels()[0]:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
 
 
 def _shade_vibration(ax, d, keep):
@@ -151,23 +177,50 @@ def _save(fig, path, what):
     return out
 
 
+def case_labels(scenes) -> list[str]:
+    """'key = value unit' labels from the keys in which the scenes differ (e.g.
+    'p = 50 MPa, ρ = 0.001'), or the scene names if they do not differ."""
+    from .scene import SCHEMA
+
+    keys = [k for k in SCHEMA if len({repr(s[k]) for s in scenes}) > 1 and k != "output.path"]
+    names = {"loading.p": ("p", 1e6, "MPa"), "effects.vibration.rho": ("ρ", 1, ""),
+             "loading.v": ("v", 1, "m/s"), "loading.duration": ("duration", 1e-3, "ms"),
+             "grid.n": ("N", 1, "")}
+    labels = []
+    for s in scenes:
+        parts = []
+        for k in keys:
+            name, scale, unit = names.get(k, (k.rsplit(".", 1)[-1], 1, SCHEMA[k].unit))
+            value = s[k] / scale if isinstance(s[k], (int, float)) and not isinstance(s[k], bool) \
+                else s[k]
+            unit = "" if unit in ("-", "") else f" {unit}"
+            parts.append(f"{name} = {value:g}{unit}" if isinstance(value, float) else
+                         f"{name} = {value}{unit}")
+        labels.append(", ".join(parts) or s.name)
+    return labels
+
+
 def plot_compare(paths, out) -> Path:
-    """Stress, slip rate and slip of several runs overlaid in one PNG (paper Fig. 4 style)."""
-    fig, axes = plt.subplots(3, 1, figsize=(7, 8), sharex=True)
-    for path in paths:
-        d = read_plottable(path)
+    """Stress, slip rate and slip of several runs overlaid in one PNG (paper Fig. 4 style),
+    each labelled by the scene keys in which the runs differ; the legend beside the axes."""
+    fig, axes = plt.subplots(3, 1, figsize=(8.5, 8), sharex=True)
+    data = [read_plottable(path) for path in paths]
+    for d, label in zip(data, case_labels([d["scene"] for d in data])):
         t_ms = d["t"] * 1e3
-        label = d["attrs"].get("scene_name", Path(path).stem)
         axes[0].plot(t_ms, d["mu"] * _scene_value(d, "p") / 1e6, lw=1, label=label)
         _shade_vibration(axes[0], d, np.ones(t_ms.size, bool))
-        axes[1].semilogy(t_ms, np.maximum(np.abs(d["slip_rate"]), 1e-30), lw=1)
+        floor = 1e-3 * abs(_scene_value(d, "v"))
+        axes[1].semilogy(t_ms, np.maximum(np.abs(d["slip_rate"]), floor), lw=1)
         axes[2].plot(t_ms, d["slip"] * 1e3, lw=1)
     axes[1].axhline(abs(_scene_value(d, "v")), color="k", ls=":", lw=1)
-    axes[1].set_ylim(1e-4, None)
+    axes[1].set_ylim(floor / 2, None)
+    if any(np.any(dd["slip_rate"] == 0) for dd in data):
+        axes[1].text(0.01, 0.03, "slip rate 0 (jammed) drawn at 1e-3 v", fontsize=7,
+                     transform=axes[1].transAxes, color="0.3")
     axes[0].set(ylabel="shear stress [MPa]")
     axes[1].set(ylabel="slip rate h⟨γ̇pl⟩ [m/s]")
     axes[2].set(ylabel="slip [mm]", xlabel="time [ms]")
-    axes[0].legend()
+    _legend(fig, axes[0])
     out = Path(out)
     fig.tight_layout()
     fig.savefig(out, dpi=110)

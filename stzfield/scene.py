@@ -37,7 +37,7 @@ class Key:
     used_when: tuple | None = None
 
 
-PRESETS = {  # chosen from `stzfield bench` (README, "What accuracy costs")
+PRESETS = {  # chosen from `stzfield bench` (docs/solvers.md, "What accuracy costs")
     "draft": {"solver.rtol": 1e-4, "solver.atol": 1e-7, "grid.n": 64},
     "standard": {"solver.rtol": 1e-6, "solver.atol": 1e-9, "grid.n": 256},
     "reference": {"solver.rtol": 1e-9, "solver.atol": 1e-12, "grid.n": 1024},

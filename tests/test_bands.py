@@ -219,7 +219,7 @@ def test_grid_convergence_on_coarse_levels(tmp_path):
 
 
 def test_seeded_band_is_the_same_whichever_solver(tmp_path):
-    """MODEL.md §3: a seeded scene gives the same band however it is solved."""
+    """docs/model.md (hard cases): a seeded scene gives the same band however it is solved."""
     out = {}
     for method in ("rodas4", "radau", "bdf"):
         scene = stzfield.make_scene({

@@ -1,4 +1,4 @@
-"""Hard cases (MODEL.md §3): each runs to the end with finite values, χ > 0 and the slip
+"""Hard cases (docs/model.md, "What makes it hard"): each runs to the end with finite values, χ > 0 and the slip
 identity, or stops early with a clear physical message. ``-m slow`` adds the long ones."""
 
 import numpy as np

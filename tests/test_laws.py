@@ -1,4 +1,4 @@
-"""Constitutive laws: every hard case of MODEL.md §3, against independent references."""
+"""Constitutive laws: every hard case of docs/model.md, against independent references."""
 
 import math
 
@@ -40,7 +40,7 @@ def gpl_mp(mu, chi, rho, dps=60):
 
 def test_tau_value():
     assert TAU == pytest.approx(3.5e-4 * math.sqrt(1600 / 40e6))
-    assert 2e-6 < TAU < 2.3e-6  # MODEL.md: ~2e-6 s at 40 MPa
+    assert 2e-6 < TAU < 2.3e-6  # τ = a √(ρ_g/p) ≈ 2.1e-6 s at 40 MPa
 
 
 @pytest.mark.parametrize("rho", [0.0, 1e-12, 1e-8, 1e-3, 1e-1])

@@ -257,9 +257,19 @@ def _main(argv) -> int:
                 raise SceneError(f"--vary {key}: given twice; list all its values in one --vary")
             vary[key] = values
         baseline = dict(parse_set(b) for b in args.baseline) or None
-        print(sweep(scene, vary, args.out, zip_values=args.zip, scheduler=args.scheduler,
-                    n_workers=args.workers, baseline=baseline, progress=not args.quiet,
-                    case_wall_time=args.case_wall_time))
+        from .errors import SweepError
+        from .sweep import format_summary
+
+        try:
+            summary = sweep(scene, vary, args.out, zip_values=args.zip, scheduler=args.scheduler,
+                            n_workers=args.workers, baseline=baseline, progress=not args.quiet,
+                            case_wall_time=args.case_wall_time)
+        except SweepError as err:
+            if err.summary is not None:
+                print(format_summary(err.summary, list(vary)))
+            raise
+        print(format_summary(summary, list(vary)))
+        print(summary)
         return 0
     if args.cmd == "bench":
         from .bench import METHODS, RTOLS, rewrite_report, run_bench

@@ -42,9 +42,13 @@ class SolverError(StzfieldError, RuntimeError):
 
 
 class SweepError(StzfieldError, RuntimeError):
-    """Some cases of a sweep failed (the summary is still written)."""
+    """Some cases of a sweep failed (the summary is still written: ``summary``)."""
 
     exit_code = 4
+
+    def __init__(self, message: str, summary=None):
+        super().__init__(message)
+        self.summary = summary
 
 
 class AccuracyError(StzfieldError, RuntimeError):

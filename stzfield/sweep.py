@@ -299,7 +299,7 @@ def sweep(scene: Scene, vary: dict, out_dir: str | Path | None = None, *, zip_va
     if failed and not allow_failures:
         raise SweepError(f"{len(failed)} of {len(rows)} cases did not complete (summary: "
                          f"{summary}): " + "; ".join(f"{r['case']}: {r['status']}: {r['error']}"
-                                                     for r in failed))
+                                                     for r in failed), summary)
     return summary
 
 
@@ -454,6 +454,24 @@ def _write_summary(out, rows, keys):
                 f[c] = np.array([str(v) for v in values], dtype=h5py.string_dtype())
             if c in METRIC_UNITS:
                 f[c].attrs["units"] = METRIC_UNITS[c]
+
+
+def format_summary(path, keys) -> str:
+    """The summary as a fixed-width table: the varied keys, status and the main metrics
+    (with their estimated errors where the cases have them)."""
+    rows = read_summary(path)
+    cols = [*keys, "status", "n_events", "first_event_time", "clock_advance", "peak_slip_rate",
+            "slip_duration"]
+    cols += [c for c in ("first_event_time_error", "peak_slip_rate_error") if rows and c in rows[0]]
+    units = {**METRIC_UNITS, "first_event_time_error": "s", "peak_slip_rate_error": "m/s"}
+
+    def cell(v):
+        return f"{v:.4g}" if isinstance(v, float) else str(v)
+
+    head = [f"{c} [{units[c]}]" if c in units else c for c in cols]
+    table = [head] + [[cell(r.get(c, "")) for c in cols] for r in rows]
+    widths = [max(len(row[i]) for row in table) for i in range(len(cols))]
+    return "\n".join("  ".join(v.rjust(w) for v, w in zip(row, widths)) for row in table)
 
 
 def read_summary(path, as_pandas: bool = False):

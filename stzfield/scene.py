@@ -491,7 +491,7 @@ def load_scene(path: str | Path | None = None, overrides=()) -> Scene:
     strings or (key, value) pairs. Paths in the file (output.path and tables) are
     relative to the file's folder; paths in overrides are relative to the current folder.
     """
-    if path is not None and not Path(path).exists() and Path(path).suffix == "" \
+    if path is not None and not Path(path).exists() and not str(path).endswith(".toml") \
             and Path(path).name == str(path) and (shipped_scenes() / f"{path}.toml").is_file():
         path = shipped_scenes() / f"{path}.toml"
     if path is None:

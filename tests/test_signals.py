@@ -85,8 +85,10 @@ def test_signal_leaves_a_truthful_file_that_resumes_exactly(tmp_path, ref, sig, 
         assert_prefix(read_output(out), r, complete=True)
         return
     assert rc == EXIT[sig] or (rc == -sig and not out.exists()), (rc, err)
-    if not out.exists():  # stopped before the run began: nothing written, nothing claimed
-        assert not any(tmp_path.iterdir())
+    if not out.exists():  # stopped before its first checkpoint: no file, nothing claimed
+        assert not [p for p in tmp_path.iterdir() if not p.name.startswith(".")]
+        rc2, err2 = interrupt(scene, out, signal.SIGTERM, 60)  # the path is free to use again
+        assert rc2 in (0, 143) and "Traceback" not in err2
         return
     if sig != signal.SIGKILL:
         assert f"--resume {out}" in err and err.count("\n") == 1

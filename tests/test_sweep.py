@@ -131,3 +131,13 @@ def test_sweep_on_an_existing_scheduler(tmp_path):
                                   scheduler=cluster.scheduler_address, progress=False))
         assert cluster.scheduler_info["workers"]  # still up: the sweep did not close it
     assert [r["status"] for r in rows] == ["complete", "complete"]
+
+
+def test_summaries_read_by_pandas_with_units(tmp_path):
+    scene = stzfield.make_scene({"loading": {"duration": 0.006}}, name="p")
+    df = read_summary(sweep(scene, {"initial.chi": [0.18, 0.2]}, tmp_path, n_workers=1,
+                            progress=False), as_pandas=True)
+    assert list(df["status"]) == ["complete", "complete"]
+    assert df.attrs["units"]["first_event_time"] == "s"
+    assert df.attrs["units"]["peak_slip_rate"] == "m/s"
+    assert df["first_event_time"].between(0, 0.006).all()

@@ -59,10 +59,11 @@ def write_report(out, ti, space, startup, argv):
     out = Path(out)
     lines = ["# stzfield bench", "", f"Machine: {_machine()}.", "",
              f"Regenerate: `{' '.join(argv)}`", "",
-             "Wall times are integration only (after compilation, no output). `pde-rk` is "
-             "py-pde's explicit adaptive Runge–Kutta. Its accuracy pass stops at every "
-             "output time, because py-pde's trackers truncate its steps there, so its errors "
-             "reflect the output grid more than its tolerance.", ""]
+             "Wall times are integration only (after compilation, no output), through the one "
+             "integration loop of `stzfield.integrators`. `pde-rk` is py-pde's explicit adaptive "
+             "Runge–Kutta, driven over fixed intervals of duration/20000 (see "
+             "`stzfield/integrators/pde_rk.py`); the space study runs whole `stzfield.run` calls "
+             "(with output).", ""]
     for name, res in ti.items():
         c = res["costs"]
         lines += [f"## {name} (N = {c['n']})", "",

@@ -87,8 +87,9 @@ def test_signal_leaves_a_truthful_file_that_resumes_exactly(tmp_path, ref, sig, 
     assert rc == EXIT[sig] or (rc == -sig and not out.exists()), (rc, err)
     if not out.exists():  # stopped before its first checkpoint: no file, nothing claimed
         assert not [p for p in tmp_path.iterdir() if not p.name.startswith(".")]
-        rc2, err2 = interrupt(scene, out, signal.SIGTERM, 60)  # the path is free to use again
-        assert rc2 in (0, 143) and "Traceback" not in err2
+        again = subprocess.run([sys.executable, "-m", "stzfield", "run", "--quiet", str(scene),
+                                "-o", str(out)], capture_output=True, timeout=120)
+        assert again.returncode == 0, again.stderr  # the path is free to use again
         return
     if sig != signal.SIGKILL:
         assert f"--resume {out}" in err and err.count("\n") == 1

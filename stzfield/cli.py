@@ -91,8 +91,8 @@ def _parser() -> _Parser:
                          "progress, samples, solver statistics, estimated error")
     inf.add_argument("files", nargs="+")
     sc = sub.add_parser("scene", parents=[common], help="the scene stored in an output file, "
-                        "as TOML that reproduces the run")
-    sc.add_argument("file")
+                        "as TOML that reproduces the run (or the TOML of a shipped scene)")
+    sc.add_argument("file", help="an output .h5 file, or the name of a shipped scene")
     sc.add_argument("-o", "--out", help="write it to this .toml file (default: print it)")
     sc.add_argument("--force", action="store_true", help="replace an existing --out file")
     sub.add_parser("scenes", parents=[common], help="list the scenes shipped with stzfield "
@@ -209,11 +209,18 @@ def _main(argv) -> int:
         return 0
     if args.cmd == "scene":
         from .output import file_info, stored_scene
+        from .scene import shipped_scenes
 
-        info = file_info(args.file)
-        stored_scene(args.file, info["scene"])  # it is a valid scene
-        text = (f"# the scene of {args.file} (stzfield {info['attrs'].get('version', '?')}, "
-                f"status {info['status']}); run it with: stzfield run THIS.toml\n{info['scene']}")
+        shipped = shipped_scenes() / f"{args.file}.toml"
+        if not os.path.exists(args.file) and os.path.basename(args.file) == args.file \
+                and shipped.is_file():
+            text = shipped.read_text(encoding="utf-8")
+        else:
+            info = file_info(args.file)
+            stored_scene(args.file, info["scene"])  # it is a valid scene
+            text = (f"# the scene of {args.file} (stzfield {info['attrs'].get('version', '?')}, "
+                    f"status {info['status']}); run it with: stzfield run THIS.toml\n"
+                    f"{info['scene']}")
         if args.out is None:
             print(text, end="")
             return 0

@@ -79,3 +79,24 @@ def test_space_convergence_on_coarse_grids():
     assert [r["n"] for r in rows] == [16, 32, 64]
     assert rows[0]["err_mu"] > rows[1]["err_mu"] > 0 and rows[-1]["err_mu"] == 0
     assert all(r["wall"] > 0 for r in rows) and all(r["width"] > 0 for r in rows[1:])
+
+
+def test_cvode_runs_one_openmp_thread_unless_told():
+    """The OpenMP runtime of scikit-sundae spins idle threads on a busy machine: stzfield
+    sets OMP_NUM_THREADS=1 where unset, before sksundae loads, and keeps a user's value."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import os, stzfield\n"
+            "from stzfield.bench import run_method\n"
+            "s = stzfield.load_scene('paper_fig4_vibrated', ['loading.duration=0.001'])\n"
+            "run_method(s, 'cvode', 1e-6)\n"
+            "print(os.environ['OMP_NUM_THREADS'])\n")
+    for given, expect in ((None, "1"), ("2", "2")):
+        env = {k: v for k, v in os.environ.items() if k != "OMP_NUM_THREADS"}
+        if given:
+            env["OMP_NUM_THREADS"] = given
+        out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
+                             text=True, timeout=300, check=True).stdout
+        assert out.split()[-1] == expect

@@ -131,6 +131,28 @@ def test_cli_run_and_plot(tmp_path, capsys):
     assert read_output(out)["attrs"]["status"] == "complete"
 
 
+def test_stzfield_scene_reproduces_the_run(tmp_path, capsys, monkeypatch):
+    """`stzfield scene OUT.h5 -o S.toml` then `stzfield run S.toml` gives the same numbers;
+    `stzfield scene NAME` prints a shipped scene."""
+    monkeypatch.chdir(tmp_path)
+    assert main(["run", "--quiet", "-o", "a.h5", "--set", "loading.duration=0.004",
+                 "--set", "grid.n=8", "--set", "initial.profile=gaussian",
+                 "--set", "initial.amplitude=0.01", "--set", "initial.width=0.002",
+                 "--set", "effects.diffusion.enabled=true"]) == 0
+    assert main(["scene", "a.h5", "-o", "s.toml"]) == 0
+    assert main(["scene", "a.h5", "-o", "s.toml"]) == 2  # no silent overwrite
+    assert main(["scene", "a.h5", "-o", "s.txt"]) == 2
+    assert main(["run", "--quiet", "s.toml", "-o", "b.h5"]) == 0
+    a, b = read_output(tmp_path / "a.h5"), read_output(tmp_path / "b.h5")
+    np.testing.assert_array_equal(a["mu"], b["mu"])
+    np.testing.assert_array_equal(a["chi"], b["chi"])
+    capsys.readouterr()
+    assert main(["scene", "shear_band_seeded"]) == 0
+    (tmp_path / "shipped.toml").write_text(capsys.readouterr().out)
+    assert (dict(stzfield.load_scene(tmp_path / "shipped.toml"))
+            == dict(stzfield.load_scene("shear_band_seeded")))
+
+
 def test_tracker_interrupts_do_not_change_results(tmp_path):
     """The integrator steps across py-pde tracker interrupts: same steps, same output."""
     import pde

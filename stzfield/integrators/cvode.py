@@ -1,10 +1,15 @@
 """SUNDIALS CVODE (BDF, through scikit-sundae) stepped one internal step at a time.
 
-Set OMP_NUM_THREADS=1 (``stzfield`` does it for its own processes where unset): the
-OpenMP runtime bundled with scikit-sundae spins on a busy machine otherwise.
+The OpenMP runtime bundled with scikit-sundae spins its idle threads: with another
+process busy on a 2-core machine a 6 ms band run (N = 256, cvode-sparse) took 3-4 s
+against 1.5-1.9 s with one thread.
+So OMP_NUM_THREADS is set to 1 where unset before scikit-sundae is first imported;
+set it yourself before importing sksundae to choose otherwise.
 """
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 
@@ -25,6 +30,7 @@ class CvodeIntegrator(Integrator):
 
     def __init__(self, model, t0, y0, t_bound, rtol=1e-6, atol=1e-9, first_step=None,
                  linsolver="gmres"):
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
         import sksundae as sun
 
         super().__init__(model, t0, y0, t_bound, rtol, atol)

@@ -64,10 +64,16 @@ def measures(d) -> dict[str, tuple[float, str]]:
     return out
 
 
-def _coarsen(chi, n):
-    """Cell averages of χ(z) on n cells (exact for a finite-volume field on N = m·n cells)."""
+def _coarsen(chi, n, dz=None):
+    """Cell averages of χ(z) on n cells (exact for a finite-volume field on N = m·n cells
+    of a nested grid; ``dz``: the widths of the N cells, None if uniform)."""
     m = chi.size // n
-    return chi[: m * n].reshape(n, m).mean(axis=1) if m > 1 else chi
+    if m <= 1:
+        return chi
+    if dz is None:
+        return chi[: m * n].reshape(n, m).mean(axis=1)
+    w = np.asarray(dz)[: m * n].reshape(n, m)
+    return (chi[: m * n].reshape(n, m) * w).sum(axis=1) / w.sum(axis=1)
 
 
 def _differences(a, b):
@@ -80,7 +86,7 @@ def _differences(a, b):
     out["mu(t) max"] = float(np.max(np.abs(np.interp(grid, a["t"], a["mu"])
                                             - np.interp(grid, b["t"], b["mu"]))))
     n = min(a["chi"].shape[1], b["chi"].shape[1])
-    ca, cb = _coarsen(a["chi"][-1], n), _coarsen(b["chi"][-1], n)
+    ca, cb = _coarsen(a["chi"][-1], n, a.get("dz")), _coarsen(b["chi"][-1], n, b.get("dz"))
     out["final chi max rel"] = float(np.max(np.abs(ca - cb) / np.abs(cb)))
     return out
 

@@ -1,6 +1,6 @@
 """Localization diagnostics of a plastic-rate profile γ̇pl(z) (computed during a run).
 
-For a profile on N cells of width Δz = h/N, with r = |γ̇pl|:
+For a profile on N cells of widths Δz_i (h/N on a uniform grid), with r = |γ̇pl|:
 
 - ``band_center`` [m]: the r-weighted mean position Σ z r / Σ r (robust to the twin
   maxima at the edges of a hot band; between the bands if there are two).
@@ -24,14 +24,17 @@ NAMES = ("band_center", "band_width", "localization_index", "peak_to_mean")
 UNITS = {"band_center": "m", "band_width": "m", "localization_index": "1", "peak_to_mean": "1"}
 
 
-def localization(gpl: np.ndarray, h: float) -> tuple[float, float, float, float]:
-    """(band_center, band_width, localization_index, peak_to_mean) of one profile."""
+def localization(gpl: np.ndarray, h: float, dz=None) -> tuple[float, float, float, float]:
+    """(band_center, band_width, localization_index, peak_to_mean) of one profile; ``dz``:
+    the cell widths [m] of a non-uniform grid (None: N cells of h/N)."""
     r = np.abs(np.asarray(gpl, dtype=float))
     n = r.size
-    dz = h / n
     peak = r.max()
     if not peak > 0:
         return (np.nan,) * 4
+    if dz is not None:
+        return _localization_cells(r, np.asarray(dz, dtype=float), h, peak)
+    dz = h / n
     i = int(np.argmax(r))
     center = float(((np.arange(n) + 0.5) * dz) @ r / r.sum())
     half = 0.5 * peak
@@ -57,7 +60,38 @@ def localization(gpl: np.ndarray, h: float) -> tuple[float, float, float, float]
     return center, width, index, peak / r.mean()
 
 
-def localization_series(gamma_pl: np.ndarray, h: float) -> dict[str, np.ndarray]:
+def _localization_cells(r, dz, h, peak):
+    """``localization`` on cells of widths dz: the same definitions with every sum
+    weighted by Δz_i and the half-maximum edges interpolated between cell centres."""
+    n = r.size
+    edges = np.r_[0.0, np.cumsum(dz)]
+    z = 0.5 * (edges[1:] + edges[:-1])
+    w = r * dz
+    i = int(np.argmax(r))
+    center = float(z @ w / w.sum())
+    half = 0.5 * peak
+
+    def edge(step):
+        j = i
+        while 0 <= j + step < n and r[j + step] > half:
+            j += step
+        if not 0 <= j + step < n:
+            return edges[j + 1] if step > 0 else edges[j]
+        frac = (r[j] - half) / (r[j] - r[j + step])
+        return z[j] + frac * (z[j + step] - z[j])
+
+    width = edge(+1) - edge(-1)
+    order = np.argsort(r)[::-1]
+    cum = np.cumsum(w[order])
+    k = int(np.searchsorted(cum, 0.9 * cum[-1])) + 1
+    prev = cum[k - 2] if k >= 2 else 0.0
+    last = order[k - 1]
+    frac = (0.9 * cum[-1] - prev) / w[last] if w[last] > 0 else 1.0
+    index = (dz[order[: k - 1]].sum() + frac * dz[last]) / h
+    return center, width, index, peak / (w.sum() / h)
+
+
+def localization_series(gamma_pl: np.ndarray, h: float, dz=None) -> dict[str, np.ndarray]:
     """The four diagnostics for every row (time sample) of gamma_pl [nt × nz]."""
     G = np.atleast_2d(gamma_pl)
     if G.shape[1] == 1:  # one cell: uniform by definition
@@ -65,7 +99,7 @@ def localization_series(gamma_pl: np.ndarray, h: float) -> dict[str, np.ndarray]
         one = np.where(flows, 1.0, np.nan)
         return {"band_center": 0.5 * h * one, "band_width": h * one,
                 "localization_index": 0.9 * one, "peak_to_mean": one}
-    rows = np.array([localization(g, h) for g in G]).reshape(-1, 4)
+    rows = np.array([localization(g, h, dz) for g in G]).reshape(-1, 4)
     return {name: rows[:, k] for k, name in enumerate(NAMES)}
 
 

@@ -1,21 +1,23 @@
 """The layer discretised across its thickness: right side and analytic Jacobian.
 
-State vector y = [χ_0 … χ_{N-1}, μ, s] (``layout``: N cell averages of χ on the cells of
-width Δz = h/N of a py-pde grid, the stress ratio μ shared by the layer, the slip s [m]):
+State vector y = [χ_0 … χ_{N-1}, μ, s] (``layout``: N cell averages of χ on cells of
+width Δz_i (h/N on a uniform grid), the stress ratio μ shared by the layer, the slip s [m]):
 
-    χ̇_i = S(μ, χ_i, ρ_i(t)) + (F_{i+1/2} - F_{i-1/2}) / Δz,
-    F_{i+1/2} = D_{i+1/2} (χ_{i+1} - χ_i) / Δz,  D_{i+1/2} = (D_i + D_{i+1})/2,
+    χ̇_i = S(μ, χ_i, ρ_i(t)) + (F_{i+1/2} - F_{i-1/2}) / Δz_i,
+    F_{i+1/2} = D_{i+1/2} (χ_{i+1} - χ_i) / (z_{i+1} - z_i),  D_{i+1/2} = (D_i + D_{i+1})/2,
     D_i = D0 + ℓ² |γ̇pl_i|,  F_{-1/2} = F_{N-1/2} = 0 (no flux at the walls),
-    μ̇ = (G/p) (v/h - ⟨γ̇pl⟩),   ṡ = h ⟨γ̇pl⟩       (paper eq. 3 with the layer average)
+    μ̇ = (G/p) (v/h - ⟨γ̇pl⟩),   ṡ = h ⟨γ̇pl⟩,  ⟨γ̇pl⟩ = Σ γ̇pl_i Δz_i / h   (paper eq. 3)
 
 S is the sum of the enabled terms of eq. (5) (``terms.local_rate``). The finite-volume
-form conserves Σχ_i exactly under diffusion alone. The Jacobian is a tridiagonal χ block
+form conserves Σ χ_i Δz_i exactly under diffusion alone. The kernels take the uniform
+factors (N/h)² and 1/N and multiply by the grid factors ``geo`` (``layout``), which are
+exactly 1 on a uniform grid, so uniform results do not depend on them. The Jacobian is a tridiagonal χ block
 bordered by the μ column and the μ and s rows; ``linalg`` solves it in O(N).
 
-Everything a kernel needs travels in four arrays: ``P`` the material parameters
+Everything a kernel needs travels in five arrays: ``P`` the material parameters
 (``laws.pack_params``), ``C`` the layer's scalars (indices ``C_*``: G/p, v, h, D0, ℓ²,
 effect flags, and the forcing of the current time segment), ``prof`` the vibration
-profile ρ_w f(z_i), and ``X`` the χ̃(ρ) table. Within a segment the forcing is
+profile ρ_w f(z_i), ``X`` the χ̃(ρ) table and ``geo`` the cell geometry. Within a segment the forcing is
 g(t) = g0 + g1 (t - t_ref), so ρ_i(t) = prof_i g(t): the kernels take the time t and the
 integrators see a non-autonomous right side only where g1 ≠ 0 (ramps).
 """
@@ -66,7 +68,7 @@ def inv_chi_tilde(rho, C, X):
 
 
 @nb.njit(cache=True)
-def layer_rhs(t, y, P, C, prof, X, f, gpl):
+def layer_rhs(t, y, P, C, prof, X, geo, f, gpl):
     """f = dy/dt at time t for y = [χ, μ, s]; also fills gpl with γ̇pl(z) [1/s]."""
     n = y.size - 2
     mu = y[n]
@@ -81,14 +83,14 @@ def layer_rhs(t, y, P, C, prof, X, f, gpl):
         r = local_rate(mu, y[i], rho, inv_chi_tilde(rho, C, X) if vib else 0.0, P, effects)
         f[i] = r[0]
         gpl[i] = r[3]
-        total += r[3]
+        total += r[3] * geo[0, i]
     if effects & DIFFUSION:
         D0, ell2 = C[C_D0], C[C_ELL2]
         for i in range(n - 1):
             Dh = D0 + 0.5 * ell2 * (abs(gpl[i]) + abs(gpl[i + 1]))
             flux = Dh * (y[i + 1] - y[i]) * inv_dz2
-            f[i] += flux
-            f[i + 1] -= flux
+            f[i] += flux * geo[1, i]
+            f[i + 1] -= flux * geo[2, i]
     mean = total / n
     f[n] = C[C_GP] * (C[C_V] / h - mean)
     f[n + 1] = h * mean
@@ -96,7 +98,7 @@ def layer_rhs(t, y, P, C, prof, X, f, gpl):
 
 
 @nb.njit(cache=True)
-def layer_jacobian(t, y, P, C, prof, X, f, gpl, J):
+def layer_jacobian(t, y, P, C, prof, X, geo, f, gpl, J):
     """Right side f and the Jacobian of the χ, μ rows at time t (module docstring).
 
     J rows: 0 dl, 1 dd, 2 du (sub-, main and super-diagonal of ∂χ̇/∂χ), 3 bcol = ∂χ̇/∂μ,
@@ -121,9 +123,9 @@ def layer_jacobian(t, y, P, C, prof, X, f, gpl, J):
         gpl[i] = g
         dd[i] = dS_chi
         bcol[i] = dS_mu
-        crow[i] = -G_p * dg_chi / n
-        total += g
-        dmu_sum += dg_mu
+        crow[i] = -G_p * dg_chi * geo[0, i] / n
+        total += g * geo[0, i]
+        dmu_sum += dg_mu * geo[0, i]
         if diffusion:  # park ∂|γ̇|/∂χ and ∂|γ̇|/∂μ for the diffusion terms
             sg = 1.0 if g >= 0.0 else -1.0
             du[i] = sg * dg_chi
@@ -137,14 +139,15 @@ def layer_jacobian(t, y, P, C, prof, X, f, gpl, J):
             dF_dchi_i = -Dh * inv_dz2 + 0.5 * ell2 * du[i] * grad
             dF_dchi_j = Dh * inv_dz2 + 0.5 * ell2 * du[i + 1] * grad
             dF_dmu = 0.5 * ell2 * (dl[i] + dl[i + 1]) * grad
-            f[i] += Dh * grad
-            f[i + 1] -= Dh * grad
-            dd[i] += dF_dchi_i
-            dd[i + 1] -= dF_dchi_j
-            bcol[i] += dF_dmu
-            bcol[i + 1] -= dF_dmu
-            du[i] = dF_dchi_j
-            dl[i] = -dF_dchi_i
+            a, b = geo[1, i], geo[2, i]
+            f[i] += Dh * grad * a
+            f[i + 1] -= Dh * grad * b
+            dd[i] += dF_dchi_i * a
+            dd[i + 1] -= dF_dchi_j * b
+            bcol[i] += dF_dmu * a
+            bcol[i + 1] -= dF_dmu * b
+            du[i] = dF_dchi_j * a
+            dl[i] = -dF_dchi_i * b
     else:
         for i in range(n):
             dl[i] = 0.0
@@ -199,12 +202,13 @@ class LayerModel:
         n: number of cells; h: thickness [m]; v: loading rate [m/s]; G_p: G/p [-]
         effects: ``terms`` flags; D0 [m²/s], ell [m]: diffusivity D0 + ℓ²|γ̇pl|
         profile: ρ_w f(z_i) per cell [-]; chi_tilde: constant χ̃, or a [[ρ, χ̃], ...] table
+        layout: the cells (``layout.Layout``; default N uniform cells on [0, h])
     """
 
     def __init__(self, P, n, h, v, G_p, effects, D0=0.0, ell=0.0, profile=None,
-                 chi_tilde=0.25):
+                 chi_tilde=0.25, layout=None):
         self.P = np.asarray(P, dtype=np.float64)
-        self.layout = Layout(n, h)
+        self.layout = layout or Layout(n, h)
         self.n, self.h, self.v, self.G_p = self.layout.n, self.layout.h, float(v), float(G_p)
         self.effects = int(effects)
         self.D0, self.ell2 = float(D0), float(ell) ** 2
@@ -223,7 +227,8 @@ class LayerModel:
             self.inv_chi_tilde_numpy = None  # set by runner.build_model (Vibration's twin)
         self.gpl = np.empty(n)
         self.J = np.zeros((5, n))
-        self.args = (self.P, self.C, self.prof, self.X)  # what every kernel takes after (t, y)
+        self.geo = self.layout.geo
+        self.args = (self.P, self.C, self.prof, self.X, self.geo)  # what every kernel takes after (t, y)
         self.vibrated = bool(np.any(self.prof != 0.0))
         self.set_segment(0.0, 1.0, 0.0)
 
@@ -268,6 +273,10 @@ class LayerModel:
         rho = self.rho(t) if rho is None else rho
         lay = self.layout
         return plastic_rate_array(lay.mu(y), lay.chi(y), rho, self.P, np.empty(self.n))
+
+    def mean(self, x):
+        """Layer average ⟨x⟩ [same unit] of cell values (``layout.Layout.mean``)."""
+        return self.layout.mean(x)
 
 
 _cache.end()

@@ -2,10 +2,24 @@
 
     y = [χ_0 … χ_{N-1}, μ, s]      χ_i [-] cell averages, μ [-] shared by the layer, s [m]
 
-The cells are those of a py-pde ``CartesianGrid`` on [0, h] (no-flux walls), so the cell
-centres z_i [m] and widths come from py-pde, and py-pde's fields, operators and plots
-see the same layer. The compiled kernels index y directly (``layer``, ``rodas``,
-``linalg``: μ at N, s at N + 1); Python code uses the views below.
+Cells: N finite volumes on [0, h] with no-flux walls, edges z_{i±1/2}, centres z_i [m],
+widths Δz_i [m]. ``grid.spacing = "uniform"`` gives Δz = h/N, the cells of a py-pde
+``CartesianGrid`` (py-pde's fields, operators and plots see the same layer).
+``"refined"`` maps a uniform ξ = k/N through a smooth stretching z(ξ): the cells inside
+the window [grid.refine_from, grid.refine_to] are ``grid.refine_factor`` times narrower
+than outside, and the size changes smoothly (over ``grid.refine_ramp``) in between,
+
+    dξ/dz ∝ M(z) = 1 + (r - 1) w(z),  w = ½[tanh((z - a)/δ) - tanh((z - b)/δ)],
+
+so the grid is smooth (the finite-volume scheme keeps its second order once the ramps
+span a few cells: neighbouring cells then differ by a few per cent) and nested: the edges
+of 2N cells contain those of N (grid convergence and ``accuracy`` compare cell averages
+exactly). py-pde has only uniform Cartesian grids, so on a refined layout the py-pde
+grid is the index space (cell i at ξ_i); trackers are refused there (``runner``).
+
+The compiled kernels index y directly (``layer``, ``rodas``, ``linalg``: μ at N, s at
+N + 1) and take the cell geometry in ``geo`` (rows: Δz_i N/h, and the two face factors
+of ``layer``), all exactly 1 on a uniform grid; Python code uses the views below.
 """
 
 from __future__ import annotations
@@ -13,19 +27,79 @@ from __future__ import annotations
 import numpy as np
 
 
+def _log_cosh(x):
+    ax = np.abs(x)
+    return ax + np.log1p(np.exp(-2.0 * ax)) - np.log(2.0)
+
+
+def refined_edges(n, h, a, b, factor, ramp=0.0) -> np.ndarray:
+    """The N + 1 cell edges [m] of the refined grid (module docstring); ramp 0: (b - a)/4."""
+    delta = ramp if ramp > 0 else (b - a) / 4.0
+
+    def W(z):  # ∫_0^z w dz'
+        return 0.5 * delta * (_log_cosh((z - a) / delta) - _log_cosh(-a / delta)
+                              - _log_cosh((z - b) / delta) + _log_cosh(-b / delta))
+
+    def xi(z):
+        return (z + (factor - 1.0) * W(z)) / (h + (factor - 1.0) * W(h))
+
+    target = np.arange(n + 1) / n
+    lo, hi = np.zeros(n + 1), np.full(n + 1, float(h))
+    for _ in range(200):  # bisection: deterministic to the last bit, ξ(z) is monotone
+        mid = 0.5 * (lo + hi)
+        below = xi(mid) < target
+        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
+        if np.all((hi - lo) <= 4 * np.finfo(float).eps * h):
+            break
+    edges = 0.5 * (lo + hi)
+    edges[0], edges[-1] = 0.0, h
+    return edges
+
+
 class Layout:
-    def __init__(self, n: int, h: float):
+    def __init__(self, n: int, h: float, edges=None):
         import pde
 
         self.n, self.h = int(n), float(h)
         self.grid = pde.CartesianGrid([[0.0, self.h]], self.n, periodic=False)
-        self.z = self.grid.axes_coords[0]  # cell centres [m]
-        self.dz = float(self.grid.discretization[0])  # cell width [m]
+        self.uniform = edges is None
+        if self.uniform:
+            self.z = self.grid.axes_coords[0]  # cell centres [m]
+            self.dz = np.full(self.n, float(self.grid.discretization[0]))  # cell widths [m]
+            self.edges = np.r_[self.z - 0.5 * self.dz, self.h]
+            self.geo = np.ones((3, self.n))
+        else:
+            self.edges = np.asarray(edges, dtype=float)
+            self.z = 0.5 * (self.edges[1:] + self.edges[:-1])
+            self.dz = np.diff(self.edges)
+            self.geo = self._geometry()
         self.size = self.n + 2
+
+    def _geometry(self) -> np.ndarray:
+        """geo[0] = Δz_i N/h (cell weight in ⟨·⟩); for face k between cells k, k+1 at
+        distance d_k = z_{k+1} - z_k: geo[1][k] = (h/N)²/(d_k Δz_k), geo[2][k] =
+        (h/N)²/(d_k Δz_{k+1}) (the uniform factor (N/h)² is kept out, as in ``layer``)."""
+        n, u = self.n, self.h / self.n
+        geo = np.ones((3, n))
+        geo[0] = self.dz / u
+        d = np.diff(self.z)
+        geo[1, : n - 1] = u * u / (d * self.dz[:-1])
+        geo[2, : n - 1] = u * u / (d * self.dz[1:])
+        return geo
 
     @classmethod
     def of(cls, scene) -> "Layout":
-        return cls(scene["grid.n"], scene["loading.h"])
+        n, h = scene["grid.n"], scene["loading.h"]
+        if scene["grid.spacing"] == "uniform":
+            return cls(n, h)
+        return cls(n, h, refined_edges(n, h, scene["grid.refine_from"], scene["grid.refine_to"],
+                                       scene["grid.refine_factor"], scene["grid.refine_ramp"]))
+
+    def mean(self, x):
+        """The layer average ⟨x⟩ = Σ x_i Δz_i / h of cell values (along the last axis)."""
+        if self.uniform:
+            return np.mean(x, axis=-1)
+        return (np.asarray(x) @ self.dz) / self.h
 
     def chi(self, y):
         """χ(z) [-] of a state (or of each row of a stack of states): a view."""

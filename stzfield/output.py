@@ -7,6 +7,7 @@ Layout (SI units; each dataset carries a ``units`` attribute):
     slip_rate  [m/s]      (nt,)      h ⟨γ̇pl⟩
     slip       [m]        (nt,)      ∫ slip_rate dt (integrated with the state)
     z          [m]        (nz,)      cell centres across the layer
+    dz         [m]        (nz,)      cell widths (h/N on a uniform grid; ``layout``)
     chi        [-]        (nt, nz)   compactivity χ(z, t)
     gamma_pl   [1/s]      (nt, nz)   plastic strain rate γ̇pl(z, t)
     rho_profile [-]       (nz,)      ρ_w f(z);  rho_factor [-] (nt,): g(t);
@@ -55,10 +56,10 @@ from .lock import WriterLock, is_locked
 
 FORMAT = 2
 UNITS = {"t": "s", "mu": "1", "slip_rate": "m/s", "slip": "m", "z": "m", "chi": "1",
-         "gamma_pl": "1/s", "rho_profile": "1", "rho_factor": "1", **diagnostics.UNITS}
+         "gamma_pl": "1/s", "rho_profile": "1", "dz": "m", "rho_factor": "1", **diagnostics.UNITS}
 SERIES = ("t", "mu", "slip_rate", "slip", "rho_factor", *diagnostics.NAMES)
 LONG_NAMES = {
-    "t": "time", "z": "position across the layer (cell centre)", "mu": "stress ratio s/p",
+    "t": "time", "z": "position across the layer (cell centre)", "dz": "cell width", "mu": "stress ratio s/p",
     "slip_rate": "slip rate h <gamma_pl>", "slip": "slip", "chi": "compactivity chi(z, t)",
     "gamma_pl": "plastic strain rate gamma_pl(z, t)", "rho_profile": "vibration intensity "
     "rho_w f(z)", "rho_factor": "vibration schedule g(t)", "band_center": "band centre",
@@ -76,13 +77,14 @@ def _dimensions(f):
         if name in ("t", "z", "slot", "entry"):
             continue
         dims = {"checkpoint": ("slot", "entry")}.get(name) or (
-            ("t", "z") if ds.ndim == 2 else ("z",) if name == "rho_profile" else ("t",))
+            ("t", "z") if ds.ndim == 2 else ("z",) if name in PROFILES else ("t",))
         for axis, dim in enumerate(dims):
             ds.dims[axis].attach_scale(f[dim])
         ds.attrs.setdefault("long_name", LONG_NAMES.get(name, name))
     for name in ("t", "z"):
         f[name].attrs["long_name"] = LONG_NAMES[name]
 FIELDS = ("chi", "gamma_pl")
+PROFILES = ("rho_profile", "dz")  # one value per cell, fixed in time
 STATS = ("steps", "rejected", "nfev", "njev", "nlu", "nsolve", "wall_time")
 SLOTS = ("seq", "crc", "n_samples", "t", "h_next", "sample_k", "sample_last_t",
          "sample_last_mu", "sample_last_lr", "status", *STATS)
@@ -190,6 +192,7 @@ class OutputWriter:
                 f.create_dataset(name, (0, n), maxshape=(None, n), dtype="f8",
                                  chunks=(max(1, min(1024, 65536 // n)), n))
             f["z"] = model.layout.z
+            f["dz"] = model.layout.dz
             f["rho_profile"] = rho_profile
             for name, unit in UNITS.items():
                 f[name].attrs["units"] = unit
@@ -258,9 +261,10 @@ class OutputWriter:
         Y = np.array([b[1] for b in self.buf])
         G = np.array([b[2] for b in self.buf])
         lay = self.layout
-        cols = {"mu": lay.mu(Y), "slip_rate": self.h * G.mean(axis=1), "slip": lay.slip(Y),
+        cols = {"mu": lay.mu(Y), "slip_rate": self.h * lay.mean(G), "slip": lay.slip(Y),
                 "rho_factor": np.array([b[3] for b in self.buf]), "chi": lay.chi(Y),
-                "gamma_pl": G, **diagnostics.localization_series(G, self.h), "t": t}
+                "gamma_pl": G, **diagnostics.localization_series(
+                    G, self.h, None if lay.uniform else lay.dz), "t": t}
         try:
             for name, data in cols.items():  # "t" last
                 ds = self.f[name]
@@ -441,7 +445,7 @@ def _check_layout(path, f, attrs):
         if not isinstance(f.get(name), h5py.Dataset):
             raise OutputError(f"'{path}' is damaged: dataset '{name}' is missing")
     nz = f["z"].shape
-    if len(nz) != 1 or f["rho_profile"].shape != nz:
+    if len(nz) != 1 or f["rho_profile"].shape != nz or ("dz" in f and f["dz"].shape != nz):
         raise OutputError(f"'{path}' is damaged: 'z' is not one value per cell")
     for name in SERIES:
         if name in f and (f[name].ndim != 1 or f[name].maxshape != (None,)):
@@ -607,7 +611,7 @@ def to_xarray(d):
     for name, values in d.items():
         if name in ("attrs", "t", "z"):
             continue
-        dims = ("t", "z") if np.ndim(values) == 2 else ("z",) if name == "rho_profile" else ("t",)
+        dims = ("t", "z") if np.ndim(values) == 2 else ("z",) if name in PROFILES else ("t",)
         data[name] = (dims, values, {"units": UNITS.get(name, "1"),
                                      "long_name": LONG_NAMES.get(name, name)})
     coords = {c: (c, d[c], {"units": UNITS[c], "long_name": LONG_NAMES[c]}) for c in ("t", "z")}

@@ -1,5 +1,6 @@
 """The gouge layer as a py-pde PDE: χ(z) and the uniform μ on one grid.
 
+On a refined layout the py-pde grid is the index space of the cells (``layout``).
 py-pde has no scalar ODE variable beside a field (py-pde issue #533), so μ is carried
 as a uniform ScalarField in the collection [χ, μ]; its rate is the same in every cell,
 so it stays uniform under any py-pde solver. stzfield's own integrators work on the
@@ -44,13 +45,14 @@ class GougePDE(pde.PDEBase):
         chi, mu = state[0].data, state[1].data[0]
         rho = m.rho(t)
         S, gpl = numpy_local_rate(mu, chi, rho, m.inv_chi_tilde_numpy(rho), m.P, m.effects)
+        lay = m.layout
         if m.effects & DIFFUSION:
             D = m.D0 + m.ell2 * np.abs(gpl)
-            flux = 0.5 * (D[1:] + D[:-1]) * np.diff(chi) / (m.h / m.n) ** 2
-            S = S + np.r_[flux, 0.0] - np.r_[0.0, flux]
+            flux = np.r_[0.0, 0.5 * (D[1:] + D[:-1]) * np.diff(chi) / np.diff(lay.z), 0.0]
+            S = S + np.diff(flux) / lay.dz
         rate = state.copy()
         rate[0].data[:] = S
-        rate[1].data[:] = m.G_p * (m.v / m.h - gpl.mean())
+        rate[1].data[:] = m.G_p * (m.v / m.h - lay.mean(gpl))
         return rate
 
     def make_evolution_rate(self, state, backend):

@@ -72,7 +72,7 @@ def error_norm(err, y, y_new, rtol, atol, h):
 
 
 @nb.njit(cache=True)
-def attempt(t, y, dt, P, C, prof, X, rtol, atol, J, LU, ipiv, scal, gpl, k, kd, f0, u, ft,
+def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, LU, ipiv, scal, gpl, k, kd, f0, u, ft,
             y_new):
     """One RODAS4 step of size dt from (t, y). Fills y_new and kd (dense coefficients).
 
@@ -84,11 +84,11 @@ def attempt(t, y, dt, P, C, prof, X, rtol, atol, J, LU, ipiv, scal, gpl, k, kd, 
     m = y.size
     n = m - 2
     h = C[C_H]
-    j_mu = layer_jacobian(t, y, P, C, prof, X, f0, gpl, J)
+    j_mu = layer_jacobian(t, y, P, C, prof, X, geo, f0, gpl, J)
     td = C[C_G1] != 0.0
     if td:
         dtf = 1e-7 * max(dt, 1e-12)
-        layer_rhs(t + dtf, y, P, C, prof, X, ft, gpl)
+        layer_rhs(t + dtf, y, P, C, prof, X, geo, ft, gpl)
         for j in range(m):
             ft[j] = (ft[j] - f0[j]) / dtf
             f0[j] += dt * D[0] * ft[j]
@@ -101,7 +101,7 @@ def attempt(t, y, dt, P, C, prof, X, rtol, atol, J, LU, ipiv, scal, gpl, k, kd, 
             for s in range(i):
                 acc += A[i, s] * k[s, j]
             u[j] = acc
-        layer_rhs(t + CT[i] * dt, u, P, C, prof, X, f0, gpl)
+        layer_rhs(t + CT[i] * dt, u, P, C, prof, X, geo, f0, gpl)
         for j in range(m):
             acc = f0[j]
             for s in range(i):

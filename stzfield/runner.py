@@ -30,6 +30,7 @@ import pde
 from .errors import OutputError, RunInterrupted, SceneError, SolverError, signal_name
 from .laws import pack_params
 from .layer import LayerModel
+from .layout import Layout
 from .h5safe import checked_path
 from .integrators.base import integrate
 from .output import (FORMAT, LARGE_BYTES, Checkpoint, OutputWriter, estimate_size, file_info,
@@ -66,6 +67,7 @@ def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
         ell=scene["effects.diffusion.length"],
         profile=vib.rho_w * vib.profile,
         chi_tilde=vib.chi_tilde,
+        layout=Layout.of(scene),
     )
     model.set_segment(*vib.segment(0.0))
     model.inv_chi_tilde_numpy = vib.inv_chi_tilde
@@ -289,6 +291,9 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
             scene = scene.derive(overrides)
         path = output_path(scene, out)
     vib, model, y0, tables = prepare(scene, allow_large, notice=progress)
+    if trackers and not model.layout.uniform:
+        raise SceneError("scene key 'grid.spacing' = 'refined': py-pde trackers see uniform grids "
+                         "only; run without trackers or with grid.spacing = 'uniform'")
     if resume is None:
         _check_target(path, scene, overwrite)
     try:

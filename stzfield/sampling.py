@@ -38,7 +38,7 @@ class Sampler:
         steps on h⟨γ̇pl⟩ of the interpolated state (the inflection of the μ cubic is only
         its first approximation on a sharp peak)."""
         def rate(t):
-            return self.model.h * self.plastic_rate(t, integ.interpolate(t)).mean()
+            return self.model.h * self.model.mean(self.plastic_rate(t, integ.interpolate(t)))
 
         w = 0.25 * (t1 - t0)
         a, b = max(t0, guess - w), min(t1, guess + w)
@@ -63,7 +63,7 @@ class Sampler:
         gpl = self.plastic_rate(t, y)
         self.w.append(t, y, gpl, self.vib.g(t))
         self.last_t = t
-        self.last_rate = self.model.h * gpl.mean()
+        self.last_rate = self.model.h * self.model.mean(gpl)
         self.last_lr = _log10_rate(self.last_rate)
         self.last_mu = self.model.layout.mu(y)
 
@@ -89,7 +89,7 @@ class Sampler:
             self.store(t1, y)  # the final state and each switching time are stored
         if self.last_t >= t1:
             return
-        rate = self.model.h * self.plastic_rate(t1, y).mean()
+        rate = self.model.h * self.model.mean(self.plastic_rate(t1, y))
         if (abs(self.model.layout.mu(y) - self.last_mu) >= self.mu_step
                 or abs(_log10_rate(rate) - self.last_lr) >= self.log_rate_step):
             self.store(t1, y)

@@ -91,6 +91,8 @@ def _when(key, values, text=None):
 
 VIBRATED = _when("effects.vibration.enabled", True)
 DIFFUSING = _when("effects.diffusion.enabled", True)
+REFINED = _when("grid.spacing", "refined")
+SPACINGS = ("uniform", "refined")
 
 
 MATERIAL = {  # Table 1 and Appendix C of Lieou, Elbanna & Carlson (2016); allowed: x1000 either way
@@ -151,6 +153,17 @@ KEYS: tuple[Key, ...] = (
         _when("initial.profile", "table")),
     Key("grid.n", 1, "-", "number of cells across the layer (1 = the paper's homogeneous model)",
         int, lambda x: 1 <= x <= 1_000_000, "an integer from 1 to 1000000"),
+    Key("grid.spacing", "uniform", "-", "uniform: N cells of h/N; refined: cells grid.refine_factor "
+        "times narrower inside [grid.refine_from, grid.refine_to], graded smoothly (stzfield.layout)",
+        str, lambda x: x in SPACINGS, "one of " + ", ".join(repr(x) for x in SPACINGS)),
+    _r("grid.refine_from", 0.0, "m", "refined: lower end of the refined window (>= 0)", 0.0, 1.0,
+       used_when=REFINED),
+    _r("grid.refine_to", 0.0, "m", "refined: upper end of the refined window (<= loading.h)",
+       0.0, 1.0, used_when=REFINED),
+    _r("grid.refine_factor", 8.0, "-", "refined: cell width outside / inside the window", 1.0,
+       1000.0, used_when=REFINED),
+    _r("grid.refine_ramp", 0.0, "m", "refined: width δ of the tanh grading at each end of the "
+       "window (resolve it: a few outer cells or more); 0: a quarter of the window", 0.0, 1.0, used_when=REFINED),
     *(_material(k, d, u, h) for k, (d, u, h) in MATERIAL.items()),
     Key("effects.friction_noise.enabled", True, "-",
         "frictional noise ξ = ξ0 tanh[(τ_f γ̇pl)²] in eq. (5)", bool, None, "true or false"),
@@ -399,6 +412,18 @@ def _cross_checks(v: dict, explicit: set):
     if v["initial.profile"] in ("gaussian", "step") and v["initial.center"] > h:
         raise SceneError(f"scene key 'initial.center' = {v['initial.center']!r} m: must lie in "
                          f"the layer, 0 <= z <= loading.h = {h!r} m")
+    if v["grid.spacing"] == "refined":
+        a, b = v["grid.refine_from"], v["grid.refine_to"]
+        if not a < b <= h:
+            raise SceneError(f"scene key 'grid.refine_to' = {b!r} m: the refined window must "
+                             f"satisfy grid.refine_from = {a!r} m < grid.refine_to <= "
+                             f"loading.h = {h!r} m")
+        if v["grid.n"] < 2:
+            raise SceneError("scene key 'grid.n' = 1: grid.spacing = 'refined' needs at least 2 "
+                             "cells")
+        if v["initial.profile"] == "noise":
+            raise SceneError("scene key 'initial.profile' = 'noise': the noise field is built on "
+                             "uniform cells; use grid.spacing = 'uniform'")
     T = v["loading.duration"]
     if v["output.dt"] > T:
         raise SceneError(f"scene key 'output.dt' = {v['output.dt']!r} s: must be <= "

@@ -10,8 +10,12 @@ from stzfield.pde import GougePDE
 from stzfield.runner import build_model
 
 
-def model_for(n=7, **effects):
-    scene = stzfield.make_scene({"grid": {"n": n}, "effects": effects})
+REFINED = {"spacing": "refined", "refine_from": 3e-4, "refine_to": 6e-4, "refine_factor": 5.0}
+GRIDS = {"uniform": {}, "refined": REFINED}
+
+
+def model_for(n=7, grid="uniform", **effects):
+    scene = stzfield.make_scene({"grid": {"n": n, **GRIDS[grid]}, "effects": effects})
     return build_model(scene)
 
 
@@ -30,10 +34,11 @@ def state(n, seed=0):
     return np.r_[0.2 + 0.08 * rng.random(n), 0.9, 0.0]
 
 
+@pytest.mark.parametrize("grid", GRIDS)
 @pytest.mark.parametrize("which", EFFECTS)
-def test_compiled_path_matches_numpy_evolution_rate(which):
+def test_compiled_path_matches_numpy_evolution_rate(which, grid):
     """py-pde's numba backend (layer_rhs) equals the numpy reference evolution_rate."""
-    m = model_for(**EFFECTS[which])
+    m = model_for(grid=grid, **EFFECTS[which])
     y = state(m.n)
     eq = GougePDE(m)
     st = eq.make_state(y[: m.n], y[m.n])
@@ -44,12 +49,13 @@ def test_compiled_path_matches_numpy_evolution_rate(which):
     np.testing.assert_allclose(got[1], ref[1].data, rtol=1e-9)
     f = m.rhs(y)
     np.testing.assert_allclose(f[: m.n], got[0], rtol=1e-14, atol=1e-14 * np.abs(got[0]).max())
-    assert f[m.n + 1] == pytest.approx(m.h * m.plastic_rate(y).mean(), rel=1e-14)
+    assert f[m.n + 1] == pytest.approx(m.h * (m.plastic_rate(y) @ m.layout.dz) / m.h, rel=1e-14)
 
 
+@pytest.mark.parametrize("grid", GRIDS)
 @pytest.mark.parametrize("which", EFFECTS)
-def test_analytic_jacobian_matches_finite_differences(which):
-    m = model_for(**EFFECTS[which])
+def test_analytic_jacobian_matches_finite_differences(which, grid):
+    m = model_for(grid=grid, **EFFECTS[which])
     y = state(m.n, 1)
     J = m.jacobian_dense(y)
     Jfd = np.empty_like(J)
@@ -78,9 +84,48 @@ def test_diffusion_conserves_total_chi_and_decays_cosine_mode():
     assert lam == pytest.approx(-D0 * (np.pi / h) ** 2, rel=1e-2)
 
 
+def test_refined_diffusion_conserves_total_chi_and_converges_at_second_order():
+    """On the graded grid Σ χ̇_i Δz_i = 0 to round-off and the discrete operator applied to
+    cos(πz/h) tends to its continuum value -D0 (π/h)² cos(πz/h) at second order."""
+    h, D0 = 1e-3, 1e-6
+    errors = []
+    for n in (64, 128, 256, 512):
+        m = model_for(n, "refined", friction_noise={"enabled": False},
+                      diffusion={"enabled": True, "length": 0.0, "D0": D0})
+        lay = m.layout
+        edges = lay.edges
+        # cell averages of 0.2 + ε cos(πz/h) and of its exact second derivative
+        avg = np.diff(np.sin(np.pi * edges / h)) * h / np.pi / lay.dz
+        y = np.r_[0.2 + 1e-3 * avg, 0.0, 0.0]
+        f = m.rhs(y)[:n]
+        assert abs(f @ lay.dz) < 1e-13 * np.abs(f).max() * h
+        errors.append(np.max(np.abs(f + D0 * (np.pi / h) ** 2 * 1e-3 * avg)))
+        ratio = lay.dz.max() / lay.dz.min()
+        assert ratio == pytest.approx(5.0, rel=0.05)
+    orders = np.log2(np.array(errors[:-1]) / errors[1:])
+    assert np.all(orders[1:] > 1.9), orders  # 64 → 128: the ramps are not yet resolved
+
+
+def test_refined_grids_are_nested_and_graded():
+    from stzfield.layout import refined_edges
+
+    e1 = refined_edges(200, 0.01, 0.004, 0.006, 16.0)
+    e2 = refined_edges(400, 0.01, 0.004, 0.006, 16.0)
+    np.testing.assert_array_equal(e2[::2], e1)
+    assert e1[0] == 0.0 and e1[-1] == 0.01 and np.all(np.diff(e1) > 0)
+    dz = np.diff(e2)
+    assert dz.max() / dz.min() == pytest.approx(16.0, rel=0.05)
+    assert np.max(dz[1:] / dz[:-1]) < 1.12  # smooth grading
+    z = 0.5 * (e2[1:] + e2[:-1])
+    assert dz[np.argmin(abs(z - 0.005))] == pytest.approx(dz.min(), rel=1e-3)
+
+
+@pytest.mark.parametrize("grid", GRIDS)
 @pytest.mark.parametrize("n", [1, 2, 9, 64])
-def test_bordered_solve_matches_dense(n):
-    m = model_for(n, vibration={"enabled": True, "rho": 1e-3}, diffusion={"enabled": True})
+def test_bordered_solve_matches_dense(n, grid):
+    if n == 1 and grid == "refined":
+        pytest.skip("a refined grid has at least 2 cells")
+    m = model_for(n, grid, vibration={"enabled": True, "rho": 1e-3}, diffusion={"enabled": True})
     y = state(n, 2)
     J = m.jacobian_dense(y)
     f = np.empty_like(y)
@@ -95,8 +140,9 @@ def test_bordered_solve_matches_dense(n):
         np.testing.assert_allclose(M @ x, r, rtol=1e-9, atol=1e-9 * np.abs(r).max())
 
 
-def test_uniform_state_solve_is_exactly_uniform():
-    m = model_for(16, diffusion={"enabled": True})
+@pytest.mark.parametrize("grid", GRIDS)
+def test_uniform_state_solve_is_exactly_uniform(grid):
+    m = model_for(16, grid, diffusion={"enabled": True})
     y = np.r_[np.full(16, 0.21), 1.0, 0.0]
     f = np.empty_like(y)
     Jp, j_mu = m.jacobian(y, f)

@@ -15,6 +15,7 @@ KINDS = {  # scene, overrides, reference refinement of N
     "homogeneous": ("paper_fig4_unvibrated.toml", ["loading.duration=0.012"], 1),
     "band": ("shear_band_seeded.toml", ["grid.n=64"], 4),
     "depth_vibration": ("vibration_bottom_L0.2mm.toml", ["grid.n=32", "loading.duration=0.008"], 4),
+    "band_refined_grid": ("shear_band_h1mm.toml", ["grid.n=32", "loading.duration=0.012"], 4),
 }
 
 

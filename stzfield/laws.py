@@ -207,6 +207,8 @@ def plastic_rate(mu, chi, rho, P):
     dP_mu = T * da_mu + a * dT_mu
     dP_chi = T * da_chi + a * dT_chi
     r = 0.5 * rho / P[I_R0]
+    if r == 0.0 and Pa < 1.0:  # jammed (A12): T - m = 0 and its derivatives vanish exactly
+        return 0.0, 0.0, 0.0, E, dE
     disc = (1.0 - Pa) ** 2 + 2.0 * r * (1.0 + Pa) + r * r
     s = math.sqrt(disc)
     w = 1.0 - Pa - r

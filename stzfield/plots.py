@@ -92,7 +92,8 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
 
     fig, ax = plt.subplots(figsize=(9.5, 3.5))
     ax.plot(t, d["localization_index"][keep], lw=1, label="localization index")
-    ax.plot(t, d["band_width"][keep] / (z_mm.size * (d["z"][1] - d["z"][0])), lw=1,
+    h = d["dz"].sum() if "dz" in d else z_mm.size * (d["z"][1] - d["z"][0])  # files before 0.3
+    ax.plot(t, d["band_width"][keep] / h, lw=1,
             label="band width / h")
     _shade(ax, t, ~np.isfinite(d["localization_index"][keep]),
            "jammed: no plastic flow (no band to measure)")

@@ -8,7 +8,8 @@ compiled path is tested against). The terms share the cell's plastic strain rate
 (``laws``), computed once per cell as a ``Cell`` tuple. Which terms run is one integer of
 flags, built from the scene's ``effects.<name>.enabled`` keys (``flags``): a term whose flag
 is off is not evaluated. To add a term (docs/extending.md has a worked example): its two
-functions here, a flag in ``EFFECTS`` and a branch in ``local_rate`` and
+functions here, a flag in ``EFFECTS`` (and in ``FLOW_ONLY`` if it vanishes in jammed cells)
+and a branch in ``local_rate`` and
 ``numpy_local_rate``, its parameters in ``TERM_KEYS``, and its section of keys in
 ``scene``. The layer, the integrators, the py-pde PDE and the steady states take the
 whole bundle (``layer.LayerModel``), so no other file changes.
@@ -29,6 +30,9 @@ _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
 FRICTION_NOISE, VIBRATION, DIFFUSION = 1, 2, 4
 EFFECTS = {"friction_noise": FRICTION_NOISE, "vibration": VIBRATION, "diffusion": DIFFUSION}
+# Terms that vanish, with their derivatives, in a jammed cell (γ̇pl = 0, ρ = 0); diffusion is
+# not local. A term missing here (the default for a new one) turns the jammed shortcut off.
+FLOW_ONLY = FRICTION_NOISE | VIBRATION | DIFFUSION
 # Parameters of terms that are not material parameters: scene keys packed after the
 # material parameters in P (``params``), the kernel reading P[I_TERMS + k] for key k.
 TERM_KEYS: tuple[str, ...] = ()
@@ -57,7 +61,13 @@ def cell(mu, chi, rho, P):
 
     γ̇ ∂(1/χ̂)/∂x is formed as d(1/χ̂)/d ln q · ∂γ̇/∂x, finite also where q → 0.
     """
-    gpl, dg_mu, dg_chi, E, dE = plastic_rate(mu, chi, rho, P)
+    return cell_of(mu, chi, plastic_rate(mu, chi, rho, P), P)
+
+
+@nb.njit(cache=True, inline="always")
+def cell_of(mu, chi, pr, P):
+    """``cell`` from the tuple of ``laws.plastic_rate``."""
+    gpl, dg_mu, dg_chi, E, dE = pr
     tau = P[I_TAU]
     q = tau * abs(gpl)
     sgn = 1.0 if gpl >= 0.0 else -1.0
@@ -119,8 +129,17 @@ def vibration(c, rho, inv_chi_tilde, P):
 @nb.njit(cache=True)
 def local_rate(mu, chi, rho, inv_chi_tilde, P, effects):
     """Local χ̇ [1/s] of eq. (5), the sum of the enabled terms, with γ̇pl [1/s]:
-    (S, ∂S/∂μ, ∂S/∂χ, γ̇pl, ∂γ̇pl/∂μ, ∂γ̇pl/∂χ)."""
-    c = cell(mu, chi, rho, P)
+    (S, ∂S/∂μ, ∂S/∂χ, γ̇pl, ∂γ̇pl/∂μ, ∂γ̇pl/∂χ).
+
+    A jammed cell (γ̇pl = 0 with zero derivatives, at ρ = 0) returns zeros at once when
+    every enabled term is in ``FLOW_ONLY``: each of those vanishes there exactly, so the
+    result is the same and the cell costs e^{-1/χ}, one tanh and a few products.
+    """
+    pr = plastic_rate(mu, chi, rho, P)
+    if (rho <= 0.0 and pr[0] == 0.0 and pr[1] == 0.0 and pr[2] == 0.0
+            and (effects & ~FLOW_ONLY) == 0):
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    c = cell_of(mu, chi, pr, P)
     S, dS_mu, dS_chi = stz(c, P)
     if effects & FRICTION_NOISE:
         s, s_mu, s_chi = friction_noise(c, P)

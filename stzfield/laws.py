@@ -195,20 +195,20 @@ def plastic_rate(mu, chi, rho, P):
     # 1/μ0 = E / (μ1 E + μ2): finite for every χ > 0
     m0e = mu1 * E + mu2
     imu0 = E / m0e
-    dimu0 = dE * mu2 / (m0e * m0e)
     a = mu * imu0
-    da_mu, da_chi = imu0, mu * dimu0
     k = P[I_EPS0] / P[I_EPSZ]
     T = math.tanh(k * mu / chi)
-    sech2 = 1.0 - T * T
-    dT_mu, dT_chi = sech2 * k / chi, -sech2 * k * mu / (chi * chi)
     # P_ = aT ≥ 0; disc = b² - 4aT expanded without cancellation
     Pa = a * T
-    dP_mu = T * da_mu + a * dT_mu
-    dP_chi = T * da_chi + a * dT_chi
     r = 0.5 * rho / P[I_R0]
     if r == 0.0 and Pa < 1.0:  # jammed (A12): T - m = 0 and its derivatives vanish exactly
         return 0.0, 0.0, 0.0, E, dE
+    dimu0 = dE * mu2 / (m0e * m0e)
+    da_mu, da_chi = imu0, mu * dimu0
+    sech2 = 1.0 - T * T
+    dT_mu, dT_chi = sech2 * k / chi, -sech2 * k * mu / (chi * chi)
+    dP_mu = T * da_mu + a * dT_mu
+    dP_chi = T * da_chi + a * dT_chi
     disc = (1.0 - Pa) ** 2 + 2.0 * r * (1.0 + Pa) + r * r
     s = math.sqrt(disc)
     w = 1.0 - Pa - r

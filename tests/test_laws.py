@@ -86,6 +86,27 @@ def test_jammed_below_yield_at_rho_zero():
     assert L.plastic_rate(1.5 * mu0, chi, 0.0, P)[0] > 0.0
 
 
+def test_jammed_shortcut_returns_what_the_full_evaluation_gives():
+    """local_rate returns zeros at once for a jammed cell when every enabled term is in
+    FLOW_ONLY; with an effect bit outside it (no term: the full path, every term evaluated)
+    the result is exactly the same, on jammed cells and just past yield."""
+    from stzfield.terms import FLOW_ONLY
+
+    outside = 1 << 20
+    assert not outside & FLOW_ONLY
+    rng = np.random.default_rng(5)
+    jammed = 0
+    for chi in rng.uniform(0.05, 2.0, 300):
+        mu0 = 0.3 + 3.7e-3 * math.exp(1 / chi)
+        for mu in (rng.uniform(-1.5, 1.5) * mu0, 0.0, 0.999999 * mu0, 1.000001 * mu0):
+            for effects in (0, FRICTION_NOISE, FRICTION_NOISE | VIBRATION):
+                short = local_rate(mu, chi, 0.0, 4.0, P, effects)
+                full = local_rate(mu, chi, 0.0, 4.0, P, effects | outside)
+                assert short == full, (mu, chi, effects)
+                jammed += short[3] == 0.0
+    assert jammed > 300  # the shortcut was exercised
+
+
 def test_kink_at_rho_zero_and_continuity_in_rho():
     """m has a kink at (μ/μ0)T = 1 for ρ = 0; γ̇pl is continuous there and as ρ → 0⁺."""
     chi = 0.2

@@ -58,14 +58,12 @@ def refined_edges(n, h, a, b, factor, ramp=0.0) -> np.ndarray:
 
 class Layout:
     def __init__(self, n: int, h: float, edges=None):
-        import pde
-
         self.n, self.h = int(n), float(h)
-        self.grid = pde.CartesianGrid([[0.0, self.h]], self.n, periodic=False)
         self.uniform = edges is None
         if self.uniform:
-            self.z = self.grid.axes_coords[0]  # cell centres [m]
-            self.dz = np.full(self.n, float(self.grid.discretization[0]))  # cell widths [m]
+            u = self.h / self.n  # py-pde's discretize_interval, to the bit (tested)
+            self.z = (np.arange(self.n) + 0.5) * u + 0.0  # cell centres [m]
+            self.dz = np.full(self.n, u)  # cell widths [m]
             self.edges = np.r_[self.z - 0.5 * self.dz, self.h]
             self.geo = np.ones((3, self.n))
         else:
@@ -74,6 +72,16 @@ class Layout:
             self.dz = np.diff(self.edges)
             self.geo = self._geometry()
         self.size = self.n + 2
+
+    @property
+    def grid(self):
+        """The py-pde ``CartesianGrid`` of the cells (their index space on a refined layout);
+        built on first use, so runs that do not need py-pde do not import it."""
+        if getattr(self, "_grid", None) is None:
+            import pde
+
+            self._grid = pde.CartesianGrid([[0.0, self.h]], self.n, periodic=False)
+        return self._grid
 
     def _geometry(self) -> np.ndarray:
         """geo[0] = Δz_i N/h (cell weight in ⟨·⟩); for face k between cells k, k+1 at

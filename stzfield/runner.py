@@ -25,7 +25,6 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-import pde
 
 from .errors import OutputError, RunInterrupted, SceneError, SolverError, signal_name
 from .laws import pack_params
@@ -38,7 +37,6 @@ from .output import (FORMAT, LARGE_BYTES, Checkpoint, OutputWriter, estimate_siz
 from .lock import WriterLock
 from .terms import flags
 from .terms import params as term_params
-from .pde import GougePDE, STZSolver
 from .profiles import initial_chi
 from .sampling import Sampler
 from .scene import Scene, as_pairs, load_scene, make_scene, variant_name
@@ -317,6 +315,27 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
     return path
 
 
+def _under_py_pde(model, integ, on_step, y_start, t0, T, trackers, stop):
+    """Drive the integrator under py-pde's controller, so py-pde trackers see the run (the
+    integrator steps as it would alone: results do not depend on tracker times). Without
+    trackers the run does not import py-pde (about 0.7 s of start-up)."""
+    import pde
+
+    from .pde import GougePDE, STZSolver
+
+    eq = GougePDE(model)
+    solver = STZSolver(eq, integrator=integ, on_step=on_step)
+    controller = pde.Controller(solver, t_range=(t0, T), tracker=list(trackers))
+    lay = model.layout
+    controller.run(eq.make_state(lay.chi(y_start), lay.mu(y_start)))
+    reason = controller.info.get("stop_reason")
+    if reason == "User interrupted simulation":  # py-pde swallowed a KeyboardInterrupt
+        raise KeyboardInterrupt
+    if reason != "Reached final time":
+        stop.reason = f"a py-pde tracker ({reason})"
+        raise _Stopped
+
+
 def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
     T = scene["loading.duration"]
     t0, y_start = (ck.t, ck.y) if ck else (0.0, y0)
@@ -377,18 +396,9 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
             first = checkpoint()
             writer.flush(first)
             state["last"] = first
-        eq = GougePDE(model)
-        solver = STZSolver(eq, integrator=integ, on_step=on_step)
-        controller = pde.Controller(solver, t_range=(t0, T), tracker=list(trackers) or None)
-        lay = model.layout
-        controller.run(eq.make_state(lay.chi(y_start), lay.mu(y_start)))
-        reason = controller.info.get("stop_reason")
-        if reason == "User interrupted simulation":  # py-pde swallowed a KeyboardInterrupt
-            raise KeyboardInterrupt
-        if reason != "Reached final time":
-            stop.reason = f"a py-pde tracker ({reason})"
-            raise _Stopped
-        integrate(integ, on_step)  # py-pde stops within its time tolerance of the end
+        if trackers:
+            _under_py_pde(model, integ, on_step, y_start, t0, T, trackers, stop)
+        integrate(integ, on_step)  # (py-pde stops within its time tolerance of the end)
     except _Stopped:
         final = checkpoint("interrupted")
         msg = (f"interrupted by {stop.reason or signal_name(stop.signum)} at t = {final.t:.9g} s of {T:g} s; "

@@ -165,3 +165,28 @@ def test_every_cached_kernel_module_is_in_the_cache_key():
     package = Path(stzfield.__file__).parent
     with_kernels = {p for p in package.rglob("*.py") if "@nb.njit(cache=True" in p.read_text()}
     assert with_kernels <= set(kernel_modules())
+
+
+@pytest.mark.parametrize("n", [1, 7, 256, 4096])
+@pytest.mark.parametrize("h", [1e-3, 0.0123, 1.0])
+def test_uniform_cells_are_py_pde_cells_to_the_bit(n, h):
+    import pde
+
+    from stzfield.layout import Layout
+
+    lay, grid = Layout(n, h), pde.CartesianGrid([[0.0, h]], n, periodic=False)
+    np.testing.assert_array_equal(lay.z, grid.axes_coords[0])
+    assert np.all(lay.dz == grid.discretization[0])
+    assert lay.grid.shape == grid.shape
+
+
+def test_a_run_without_trackers_does_not_import_py_pde(tmp_path):
+    import subprocess
+    import sys
+
+    code = ("import sys, stzfield; stzfield.run(stzfield.make_scene({'grid': {'n': 4}, "
+            "'loading': {'duration': 1e-3}}), sys.argv[1], progress=False); "
+            "print('pde' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "r.h5")],
+                         capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "False"

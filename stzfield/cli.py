@@ -140,6 +140,9 @@ def _parser() -> _Parser:
     bn.add_argument("--scenes", action="store_true",
                     help="instead: every shipped scene at its own settings over its whole run, "
                     "with its estimated error (OUT/scenes.md)")
+    bn.add_argument("--preset", choices=("draft", "standard", "reference"),
+                    help="with --scenes: every scene at this solver.preset's tolerance and, "
+                    "with diffusion, its grid.n (OUT/scenes_PRESET.md)")
     sub.add_parser("keys", parents=[common],
                    help="print every scene key with default, unit and meaning")
     return ap
@@ -288,9 +291,10 @@ def _main(argv) -> int:
 
             out = Path(args.out)
             out.mkdir(parents=True, exist_ok=True)
-            (out / "scenes.md").write_text(scene_accuracy_report(scene_accuracy(),
-                                                                 ["stzfield", *argv]))
-            print(out / "scenes.md")
+            name = f"scenes_{args.preset}.md" if args.preset else "scenes.md"
+            (out / name).write_text(scene_accuracy_report(scene_accuracy(preset=args.preset),
+                                                          ["stzfield", *argv], args.preset))
+            print(out / name)
             return 0
         if args.report_only:
             if not os.path.isfile(os.path.join(args.out, "results.json")):

@@ -8,8 +8,8 @@ Layout (SI units; each dataset carries a ``units`` attribute):
     slip       [m]        (nt,)      ∫ slip_rate dt (integrated with the state)
     z          [m]        (nz,)      cell centres across the layer
     dz         [m]        (nz,)      cell widths (h/N on a uniform grid; ``layout``)
-    chi        [-]        (nt, nz)   compactivity χ(z, t)
-    gamma_pl   [1/s]      (nt, nz)   plastic strain rate γ̇pl(z, t)
+    chi        [-]        (nt, nz)   compactivity χ(z, t)         (chi and gamma_pl: chunked,
+    gamma_pl   [1/s]      (nt, nz)   plastic strain rate γ̇pl(z, t)  shuffle + gzip 4)
     rho_profile [-]       (nz,)      ρ_w f(z);  rho_factor [-] (nt,): g(t);
                                      ρ(z, t) = rho_profile · rho_factor
     band_center [m], band_width [m], localization_index [-], peak_to_mean [-]   (nt,)
@@ -85,6 +85,9 @@ def _dimensions(f):
         f[name].attrs["long_name"] = LONG_NAMES[name]
 FIELDS = ("chi", "gamma_pl")
 PROFILES = ("rho_profile", "dz")  # one value per cell, fixed in time
+# χ(z, t) and γ̇pl(z, t) are stored with byte shuffling and gzip level 4, lossless and read by
+# any HDF5 reader (h5py, xarray, netCDF): 4-5 times smaller on band runs (docs/output.md)
+COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 STATS = ("steps", "rejected", "nfev", "njev", "nlu", "nsolve", "wall_time")
 SLOTS = ("seq", "crc", "n_samples", "t", "h_next", "sample_k", "sample_last_t",
          "sample_last_mu", "sample_last_lr", "status", *STATS)
@@ -190,7 +193,7 @@ class OutputWriter:
                 f.create_dataset(name, (0,), maxshape=(None,), chunks=(1024,), dtype="f8")
             for name in FIELDS:
                 f.create_dataset(name, (0, n), maxshape=(None, n), dtype="f8",
-                                 chunks=(max(1, min(1024, 65536 // n)), n))
+                                 chunks=(max(1, min(1024, 65536 // n)), n), **COMPRESSION)
             f["z"] = model.layout.z
             f["dz"] = model.layout.dz
             f["rho_profile"] = rho_profile

@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .._version import __version__
+
 ERR_KEYS = ("final_chi", "final_mu", "series_mu", "t_event", "mu_peak", "stress_drop")
 
 
@@ -168,13 +170,16 @@ def rewrite_report(out="output/bench", argv=("stzfield", "bench")):
     return Path(out) / "README.md"
 
 
-def scene_accuracy_report(rows, argv) -> str:
+def scene_accuracy_report(rows, argv, preset=None) -> str:
     """Markdown of ``measure.scene_accuracy``."""
     kinds = ["time", "peak_mu", "stress_drop", "peak_slip_rate", "duration", "band_width",
              "mu(t) max", "final chi max rel"]
-    lines = ["# Shipped scenes: estimated error over their whole run", "",
-             f"Regenerate: `{' '.join(argv)}` ({_machine()}). Each scene at its own "
-             "settings; errors estimated from companion runs at rtol/10 and on 2N cells "
+    settings = (f"at the `{preset}` preset (its rtol and atol; its grid.n where the scene "
+                "has diffusion)" if preset else "at its own settings")
+    lines = ["# Shipped scenes: estimated error over their whole run"
+             + (f", preset {preset}" if preset else ""), "",
+             f"Regenerate: `{' '.join(argv)}` ({_machine()}, stzfield {__version__}). Each "
+             f"scene {settings}; errors estimated from companion runs at rtol/10 and on 2N cells "
              "(`stzfield.accuracy`). Per kind of event measure, the largest relative error over "
              "the scene's events; μ(t): max |Δμ| (absolute); final χ: max relative error.", "",
              "| scene | N | rtol | run [s] | estimate [s] | " + " | ".join(kinds) + " |",

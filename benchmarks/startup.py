@@ -1,0 +1,63 @@
+"""Start-up cost of a whole run, as a user meets it: one process per run.
+
+    python benchmarks/startup.py [--repeat 5]
+
+Times (medians of --repeat processes, warm numba cache): ``import stzfield``; a whole
+``stzfield run`` of the homogeneous paper scene (N = 1, 20 ms, rtol 1e-7) including
+interpreter start, imports, kernel loading, integration and the output file; and, for
+scale, a plain scipy script that solves the same two ODEs with LSODA at the same
+tolerance and does nothing else (no file, no checks). Prints a table.
+"""
+
+import argparse
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+SCIPY = """
+import math
+from scipy.integrate import solve_ivp
+# the paper's Table 1 at p = 40 MPa, v = 0.1 m/s, h = 1 mm, rho = 0 (eqs. 1-6, A12, C1-C2)
+import sys; sys.path.insert(0, {tests!r})
+import reference
+f = lambda t, y: reference.rates(y[0], y[1], 0.1, 40e6, 1e-3, 0.0, 0.25)[:2]
+sol = solve_ivp(f, (0, 0.02), [0.001, 0.18], method="LSODA", rtol=1e-7, atol=1e-10)
+assert sol.success
+"""
+
+
+def clock(argv, repeat):
+    walls = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        subprocess.run(argv, check=True, capture_output=True)
+        walls.append(time.perf_counter() - t0)
+    return statistics.median(walls)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeat", type=int, default=5)
+    args = ap.parse_args()
+    tests = str(Path(__file__).resolve().parents[1] / "tests")
+    py = sys.executable
+    with tempfile.TemporaryDirectory() as tmp:
+        out = str(Path(tmp) / "h.h5")
+        run = [py, "-m", "stzfield", "run", "paper_fig4_unvibrated", "-o", out, "--force",
+               "--quiet"]
+        subprocess.run(run, check=True, capture_output=True)  # warm the kernel cache
+        rows = [("python -c pass", clock([py, "-c", "pass"], args.repeat)),
+                ("import stzfield", clock([py, "-c", "import stzfield"], args.repeat)),
+                ("stzfield run paper_fig4_unvibrated (whole process)", clock(run, args.repeat)),
+                ("plain scipy LSODA script, same equations", clock(
+                    [py, "-c", SCIPY.format(tests=tests)], args.repeat))]
+    print("| process | wall [s] |\n|---|---|")
+    for name, wall in rows:
+        print(f"| {name} | {wall:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -305,7 +305,7 @@ def test_full_disk_leaves_a_readable_failed_file(tmp_path):
     exit 2, the file readable up to its last flush and marked failed."""
     (tmp_path / "s.toml").write_text(LONG)
     code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
-            "resource.setrlimit(resource.RLIMIT_FSIZE, (5_000_000, 5_000_000)); "
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (600_000, 600_000)); "
             "from stzfield.cli import console; sys.argv = ['stzfield'] + sys.argv[1:]; console()")
     proc = subprocess.run([sys.executable, "-c", code, "run", "--quiet", str(tmp_path / "s.toml"),
                            "-o", str(tmp_path / "full.h5")], capture_output=True, timeout=300)

@@ -303,9 +303,11 @@ def test_a_second_writer_is_refused(cli, tmp_path):
 def test_full_disk_leaves_a_readable_failed_file(tmp_path):
     """A write error (here the file-size limit, as a full disk would) mid-run: one line,
     exit 2, the file readable up to its last flush and marked failed."""
-    (tmp_path / "s.toml").write_text(LONG)
+    # 0.12 s of loading write about 4.6 MB (compressed) in about 5 s, flushed every second:
+    # the limit falls after the first data flushes and well before the end
+    (tmp_path / "s.toml").write_text(LONG.replace("duration = 0.03", "duration = 0.12"))
     code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
-            "resource.setrlimit(resource.RLIMIT_FSIZE, (600_000, 600_000)); "
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (2_500_000, 2_500_000)); "
             "from stzfield.cli import console; sys.argv = ['stzfield'] + sys.argv[1:]; console()")
     proc = subprocess.run([sys.executable, "-c", code, "run", "--quiet", str(tmp_path / "s.toml"),
                            "-o", str(tmp_path / "full.h5")], capture_output=True, timeout=300)
@@ -313,7 +315,7 @@ def test_full_disk_leaves_a_readable_failed_file(tmp_path):
     assert proc.returncode == 2 and "Traceback" not in err and err.count("\n") == 1, err
     assert "cannot write" in err
     d = stzfield.read_output(tmp_path / "full.h5")
-    assert d["attrs"]["status"] == "failed" and 0 < d["attrs"]["t_reached"] < 0.03
+    assert d["attrs"]["status"] == "failed" and 0 < d["attrs"]["t_reached"] < 0.12
     assert d["t"].size >= 1 and np.all(np.isfinite(d["mu"]))
 
 

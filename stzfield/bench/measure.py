@@ -3,6 +3,7 @@ cost of one kernel call, grid convergence and start-up time (the report is ``rep
 
 from __future__ import annotations
 
+import json
 import math
 import os
 import subprocess
@@ -213,23 +214,32 @@ def space_convergence(ns=(32, 64, 128, 256, 512, 1024, 2048), rtol=1e-9, log=pri
 
 
 def startup_time():
-    """Seconds from process start until the integration starts, for a cold and a warm
-    numba cache (a fresh cache directory, then the same again)."""
+    """Start-up of a whole process running the default scene, for a cold and a warm numba
+    cache (a fresh cache directory, then the same again): ``import stzfield`` [s], time to
+    the first accepted step [s] (compilation or cache loading included), everything but
+    the integration [s], and the whole process [s]."""
     import tempfile
 
     cache = tempfile.mkdtemp(prefix="stzfield-cache-")
     env = dict(os.environ, STZFIELD_CACHE_DIR=cache)
-    code = ("import time; t0 = time.perf_counter(); import stzfield; "
-            "p = stzfield.run(None, '{out}', progress=False); "
-            "d = stzfield.read_output(p); "
-            "print(time.perf_counter() - t0 - d['attrs']['solver_wall_time'])")
+    code = ("import json, time; t0 = time.perf_counter(); import stzfield; "
+            "t_import = time.perf_counter() - t0; from stzfield import sampling; first = []; "
+            "orig = sampling.Sampler.__call__\n"
+            "def call(self, integ):\n"
+            "    first or first.append(time.perf_counter() - t0)\n"
+            "    return orig(self, integ)\n"
+            "sampling.Sampler.__call__ = call; p = stzfield.run(None, '{out}', progress=False); "
+            "d = stzfield.read_output(p); print(json.dumps([t_import, first[0], "
+            "time.perf_counter() - t0 - d['attrs']['solver_wall_time']]))")
     res = []
     for k in range(2):
         out = os.path.join(cache, f"s{k}.h5")
         t0 = time.perf_counter()
         proc = subprocess.run([sys.executable, "-c", code.format(out=out)], env=env,
                               capture_output=True, text=True, check=True)
-        res.append({"total": time.perf_counter() - t0, "startup_in_process": float(proc.stdout)})
+        t_import, first, rest = json.loads(proc.stdout)
+        res.append({"total": time.perf_counter() - t0, "import": t_import, "first_step": first,
+                    "startup_in_process": rest})
     return {"cold": res[0], "warm": res[1]}
 
 

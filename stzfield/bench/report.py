@@ -101,10 +101,15 @@ def write_report(out, ti, space, startup, argv):
                          f"{r.get('order_width', math.nan):.2f} |")
         lines.append("")
     if startup:
-        lines += ["## Start-up (process start to first step, default scene)", "",
-                  f"cold numba cache: {startup['cold']['startup_in_process']:.2f} s, warm cache: "
-                  f"{startup['warm']['startup_in_process']:.2f} s (whole process: "
-                  f"{startup['cold']['total']:.2f} s and {startup['warm']['total']:.2f} s)", ""]
+        lines += ["## Start-up (the default scene as a whole process)", "",
+                  "| numba cache | import stzfield [s] | first accepted step [s] | all but "
+                  "integration [s] | whole process [s] |", "|---|---|---|---|---|"]
+        for kind in ("cold", "warm"):
+            st = startup[kind]
+            lines.append(f"| {kind} | {st.get('import', math.nan):.2f} | "
+                         f"{st.get('first_step', math.nan):.2f} | {st['startup_in_process']:.2f} | "
+                         f"{st['total']:.2f} |")
+        lines.append("")
     (out / "README.md").write_text("\n".join(lines))
     json.dump({"time_integration": ti, "space": space, "startup": startup},
               open(out / "results.json", "w"), indent=1, default=float)

@@ -105,8 +105,8 @@ class Layout:
 
     def mean(self, x):
         """The layer average ⟨x⟩ = Σ x_i Δz_i / h of cell values (along the last axis)."""
-        if self.uniform:
-            return np.mean(x, axis=-1)
+        if self.uniform:  # np.mean's own sum and division, without its overhead
+            return np.add.reduce(x, axis=-1) / self.n
         return (np.asarray(x) @ self.dz) / self.h
 
     def chi(self, y):

@@ -57,10 +57,10 @@ class Sampler:
         best = 0.5 * (a + b)
         return best if rate(best) >= rate(guess) else guess
 
-    def store(self, t, y):
+    def store(self, t, y, gpl=None):
         if t <= self.last_t:
             return
-        gpl = self.plastic_rate(t, y)
+        gpl = self.plastic_rate(t, y) if gpl is None else gpl
         self.w.append(t, y, gpl, self.vib.g(t))
         self.last_t = t
         self.last_rate = self.model.h * self.model.mean(gpl)
@@ -89,10 +89,12 @@ class Sampler:
             self.store(t1, y)  # the final state and each switching time are stored
         if self.last_t >= t1:
             return
-        rate = self.model.h * self.model.mean(self.plastic_rate(t1, y))
-        if (abs(self.model.layout.mu(y) - self.last_mu) >= self.mu_step
-                or abs(_log10_rate(rate) - self.last_lr) >= self.log_rate_step):
+        if abs(self.model.layout.mu(y) - self.last_mu) >= self.mu_step:
             self.store(t1, y)
+            return
+        gpl = self.plastic_rate(t1, y)
+        if abs(_log10_rate(self.model.h * self.model.mean(gpl)) - self.last_lr) >= self.log_rate_step:
+            self.store(t1, y, gpl)
 
 
 def _log10_rate(rate):

@@ -133,11 +133,17 @@ def local_rate(mu, chi, rho, inv_chi_tilde, P, effects):
 
     A jammed cell (γ̇pl = 0 with zero derivatives, at ρ = 0) returns zeros at once when
     every enabled term is in ``FLOW_ONLY``: each of those vanishes there exactly, so the
-    result is the same and the cell costs e^{-1/χ}, one tanh and a few products.
+    result is the same. Below μ0 the test costs one exp (about 23 ns a cell, against 90-100
+    ns for the full evaluation: ``benchmarks/kernel_cells.py``).
     """
+    shortcut = rho <= 0.0 and (effects & ~FLOW_ONLY) == 0
+    # |μ| below μ0 = μ1 + μ2 e^{1/χ} (with a margin far above round-off) gives
+    # (μ/μ0) tanh(...) < 1 in floating point too: jammed without the tanh and the divisions
+    if shortcut and (chi <= 0.0 or math.exp(-1.0 / chi) * (abs(mu) - P[I_MU1])
+                     < P[I_MU2] * (1.0 - 1e-12)):
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     pr = plastic_rate(mu, chi, rho, P)
-    if (rho <= 0.0 and pr[0] == 0.0 and pr[1] == 0.0 and pr[2] == 0.0
-            and (effects & ~FLOW_ONLY) == 0):
+    if shortcut and pr[0] == 0.0 and pr[1] == 0.0 and pr[2] == 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     c = cell_of(mu, chi, pr, P)
     S, dS_mu, dS_chi = stz(c, P)

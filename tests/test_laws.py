@@ -98,7 +98,8 @@ def test_jammed_shortcut_returns_what_the_full_evaluation_gives():
     jammed = 0
     for chi in rng.uniform(0.05, 2.0, 300):
         mu0 = 0.3 + 3.7e-3 * math.exp(1 / chi)
-        for mu in (rng.uniform(-1.5, 1.5) * mu0, 0.0, 0.999999 * mu0, 1.000001 * mu0):
+        for mu in (rng.uniform(-1.5, 1.5) * mu0, 0.0, 0.999999 * mu0, 1.000001 * mu0,
+                   -mu0, np.nextafter(mu0, 0.0), mu0, np.nextafter(mu0, 2 * mu0)):
             for effects in (0, FRICTION_NOISE, FRICTION_NOISE | VIBRATION):
                 short = local_rate(mu, chi, 0.0, 4.0, P, effects)
                 full = local_rate(mu, chi, 0.0, 4.0, P, effects | outside)

@@ -36,8 +36,21 @@ from .terms import DIFFUSION, VIBRATION, local_rate  # noqa: F401  (DIFFUSION: p
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
-C_GP, C_V, C_H, C_D0, C_ELL2, C_FLAGS, C_TREF, C_G0, C_G1, C_ICHIT, C_TABLE = range(11)
-C_SIZE = 11
+(C_GP, C_V, C_H, C_D0, C_ELL2, C_FLAGS, C_TREF, C_G0, C_G1, C_ICHIT, C_TABLE, C_VREF, C_V1,
+ C_VA, C_VW) = range(15)
+C_SIZE = 15
+
+
+@nb.njit(cache=True, inline="always")
+def load_point_velocity(t, C):
+    """v(t) [m/s] = v0 + v1 (t - t_ref) + A sin(ω t) in the current segment (``loading``);
+    exactly C[C_V] for constant loading."""
+    v = C[C_V]
+    if C[C_V1] != 0.0:
+        v += C[C_V1] * (t - C[C_VREF])
+    if C[C_VA] != 0.0:
+        v += C[C_VA] * math.sin(C[C_VW] * t)
+    return v
 
 
 @nb.njit(cache=True)
@@ -92,7 +105,7 @@ def layer_rhs(t, y, P, C, prof, X, geo, f, gpl):
             f[i] += flux * geo[1, i]
             f[i + 1] -= flux * geo[2, i]
     mean = total / n
-    f[n] = C[C_GP] * (C[C_V] / h - mean)
+    f[n] = C[C_GP] * (load_point_velocity(t, C) / h - mean)
     f[n + 1] = h * mean
     return f
 
@@ -155,7 +168,7 @@ def layer_jacobian(t, y, P, C, prof, X, geo, f, gpl, J):
     dl[n - 1] = 0.0
     du[n - 1] = 0.0
     mean = total / n
-    f[n] = G_p * (C[C_V] / h - mean)
+    f[n] = G_p * (load_point_velocity(t, C) / h - mean)
     f[n + 1] = h * mean
     return -G_p * dmu_sum / n
 
@@ -236,7 +249,32 @@ class LayerModel:
         """The forcing of a time segment: g(t) = g0 + g1 (t - t_ref), ρ_i(t) = prof_i g(t).
         ``time_dependent``: whether the right side then depends on t (a ramp)."""
         self.C[[C_TREF, C_G0, C_G1]] = t_ref, g0, g1
-        self.time_dependent = g1 != 0.0 and self.vibrated
+        self._update_time_dependence()
+
+    def set_loading(self, t_ref, v0, v1, amplitude=0.0, omega=0.0):
+        """The load-point velocity of a time segment [m/s]: v(t) = v0 + v1 (t - t_ref)
+        + amplitude sin(omega t) (``loading``)."""
+        self.C[[C_VREF, C_V, C_V1, C_VA, C_VW]] = t_ref, v0, v1, amplitude, omega
+        self.v = float(v0)
+        self._update_time_dependence()
+
+    def velocity(self, t):
+        """v(t) [m/s] in the current segment."""
+        C = self.C
+        return C[C_V] + C[C_V1] * (t - C[C_VREF]) + C[C_VA] * math.sin(C[C_VW] * t)
+
+    def displacement(self, t0, t1):
+        """∫ v dt [m] from t0 to t1 within the current segment."""
+        C = self.C
+        out = C[C_V] * (t1 - t0) + 0.5 * C[C_V1] * ((t1 - C[C_VREF]) ** 2 - (t0 - C[C_VREF]) ** 2)
+        if C[C_VA] != 0.0:
+            out += C[C_VA] / C[C_VW] * (math.cos(C[C_VW] * t0) - math.cos(C[C_VW] * t1))
+        return out
+
+    def _update_time_dependence(self):
+        C = self.C
+        self.time_dependent = bool((C[C_G1] != 0.0 and self.vibrated) or C[C_V1] != 0.0
+                                   or C[C_VA] != 0.0)
 
     def rho(self, t):
         """ρ(z_i, t) [-] in the current segment."""

@@ -637,11 +637,15 @@ def _check_values(path, d):
 def estimate_size(scene) -> tuple[int, float]:
     """(samples, bytes) a run of ``scene`` is expected to write: the regular grid plus the
     samples at slip events, bounded by the total variation of μ (about twice the loading,
-    2 (G/p)(|v|/h) T) over output.dmu, doubled for the slip-rate samples."""
+    2 (k/p) max|v| T, k = G/h by default) over output.dmu, doubled for the slip-rate
+    samples."""
     T, n = scene["loading.duration"], scene["grid.n"]
     dt = scene["output.dt"] or T / 1000
     regular = T / dt + 1
-    loading = 2 * scene["material.G"] / scene["loading.p"] * abs(scene["loading.v"]) / scene["loading.h"] * T
+    from .loading import Loading
+
+    load = Loading(scene)
+    loading = 2 * load.stiffness * load.max_speed() / scene["loading.p"] * T
     events = 2 * loading / scene["output.dmu"]
     rows = regular + events
     return int(min(rows, 1e18)), rows * 8.0 * (2 * n + len(SERIES))

@@ -52,7 +52,7 @@ class GougePDE(pde.PDEBase):
             S = S + np.diff(flux) / lay.dz
         rate = state.copy()
         rate[0].data[:] = S
-        rate[1].data[:] = m.G_p * (m.v / m.h - lay.mean(gpl))
+        rate[1].data[:] = m.G_p * (m.velocity(t) / m.h - lay.mean(gpl))
         return rate
 
     def make_evolution_rate(self, state, backend):

@@ -16,7 +16,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .layer import C_G1, C_GP, C_H, layer_jacobian, layer_rhs
+from .layer import C_G1, C_GP, C_H, C_V1, C_VA, layer_jacobian, layer_rhs
 from .linalg import _factor, _solve
 
 from . import _cache
@@ -77,7 +77,7 @@ def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, LU, ipiv, scal, gpl, k,
     """One RODAS4 step of size dt from (t, y). Fills y_new and kd (dense coefficients).
 
     Stages are evaluated at t + c_i dt; where the forcing varies within the segment
-    (C[C_G1] ≠ 0, a ramp) the γ_i dt ∂f/∂t terms are added, ∂f/∂t by a forward
+    (a ramp of ρ or v, a sinusoid on v) the γ_i dt ∂f/∂t terms are added, ∂f/∂t by a forward
     difference in t. Returns the error norm (``error_norm`` of k_6), or SINGULAR if the
     step matrix is singular, or INVALID if y_new is not finite or has χ ≤ 0.
     """
@@ -85,7 +85,7 @@ def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, LU, ipiv, scal, gpl, k,
     n = m - 2
     h = C[C_H]
     j_mu = layer_jacobian(t, y, P, C, prof, X, geo, f0, gpl, J)
-    td = C[C_G1] != 0.0
+    td = C[C_G1] != 0.0 or C[C_V1] != 0.0 or C[C_VA] != 0.0
     if td:
         dtf = 1e-7 * max(dt, 1e-12)
         layer_rhs(t + dtf, y, P, C, prof, X, geo, ft, gpl)

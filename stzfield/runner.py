@@ -30,6 +30,7 @@ from .errors import OutputError, RunInterrupted, SceneError, SolverError, signal
 from .laws import pack_params
 from .layer import LayerModel
 from .layout import Layout
+from .loading import Loading
 from .h5safe import checked_path
 from .integrators.base import integrate
 from .output import (FORMAT, LARGE_BYTES, Checkpoint, OutputWriter, estimate_size, file_info,
@@ -54,12 +55,14 @@ def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
     enable are not evaluated (``terms.flags``)."""
     p = scene["loading.p"]
     vib = vibration or Vibration(scene)
+    load = Loading(scene)
+    k = scene["loading.stiffness"]
     model = LayerModel(
         np.r_[pack_params(scene.section("material"), p), term_params(scene)],
         n=scene["grid.n"],
         h=scene["loading.h"],
         v=scene["loading.v"],
-        G_p=scene["material.G"] / p,
+        G_p=k * scene["loading.h"] / p if k > 0 else scene["material.G"] / p,  # (k h)/p, eq. (3)
         effects=flags(scene),
         D0=scene["effects.diffusion.D0"],
         ell=scene["effects.diffusion.length"],
@@ -68,6 +71,8 @@ def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
         layout=Layout.of(scene),
     )
     model.set_segment(*vib.segment(0.0))
+    model.loading = load
+    model.set_loading(*load.segment(0.0), load.amplitude, load.omega)
     model.inv_chi_tilde_numpy = vib.inv_chi_tilde
     return model
 
@@ -340,11 +345,15 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
     T = scene["loading.duration"]
     t0, y_start = (ck.t, ck.y) if ck else (0.0, y0)
 
+    load = model.loading
+
     def start_segment(t):
         model.set_segment(*vib.segment(t))
+        model.set_loading(*load.segment(t), load.amplitude, load.omega)
 
+    breaks = sorted({*vib.breaks(t0, T), *load.breaks(t0, T)})
     integ = Segmented(scene["solver.method"], model, t0, y_start, T, scene["solver.rtol"],
-                      scene["solver.atol"], breaks=vib.breaks(t0, T), start=start_segment,
+                      scene["solver.atol"], breaks=breaks, start=start_segment,
                       first_step=ck.h_next if ck else None)
     writer = OutputWriter(path, scene, model, vib.rho_w * vib.profile,
                           attrs={"tables": tables}, resume=path if ck else None)

@@ -46,6 +46,7 @@ from .integrators import METHODS  # noqa: E402  (the one registry of time integr
 PROFILES = ("uniform", "gaussian", "noise", "step", "table")
 VIB_PROFILES = ("uniform", "bottom", "top", "both", "table")
 SCHEDULES = ("always", "windows", "ramp", "steps")
+LOAD_SCHEDULES = ("constant", "steps", "ramp")
 PATH_KEYS = ("output.path", "initial.table", "effects.vibration.profile_table")
 
 
@@ -130,6 +131,22 @@ KEYS: tuple[Key, ...] = (
     _r("loading.p", 40e6, "Pa", "confining pressure p", 1e3, 1e10),
     _r("loading.h", 1e-3, "m", "gouge layer thickness h", 1e-6, 1.0),
     _r("loading.duration", 0.02, "s", "simulated time", 1e-9, 1e6),
+    Key("loading.schedule", "constant", "-", "load-point velocity v(t): constant (loading.v); "
+        "steps (loading.v until the first point, then v_i from t_i on; v = 0 holds); ramp "
+        "(piecewise linear from loading.v at t = 0 through the points, constant after the "
+        "last) (stzfield.loading)", str, lambda x: x in LOAD_SCHEDULES,
+        "one of " + ", ".join(repr(x) for x in LOAD_SCHEDULES)),
+    Key("loading.points", [], "s, m/s", "steps/ramp schedule: [[t, v], ...]", list,
+        lambda x: _pairs(x, increasing=True) and all(abs(b) <= 100 for _, b in x),
+        "a list of [t, v] pairs, t strictly increasing from >= 0, |v| <= 100 m/s",
+        _when("loading.schedule", ("steps", "ramp"))),
+    _r("loading.oscillation_amplitude", 0.0, "m/s", "amplitude A of a sinusoid added to v(t): "
+       "v + A sin(2π t / loading.oscillation_period)", 0.0, 100.0),
+    _r("loading.oscillation_period", 1e-3, "s", "period of the sinusoid added to v(t)", 1e-9,
+       1e6, lo_open=True, used_when=(lambda v: v["loading.oscillation_amplitude"] > 0,
+                                     "loading.oscillation_amplitude > 0")),
+    _r("loading.stiffness", 0.0, "Pa/m", "stiffness k of the loading system, ṡ = k (v - "
+       "h⟨γ̇pl⟩); 0: k = G/h, the paper's eq. (3)", 0.0, 1e18),
     _r("initial.mu", 0.001, "-", "initial stress ratio μ(0) = s/p", -10.0, 10.0),
     _r("initial.chi", 0.18, "-", "initial compactivity χ(0): the base level of the profile",
        0.005, 10.0, used_when=NOT_TABLE),
@@ -425,6 +442,14 @@ def _cross_checks(v: dict, explicit: set):
             raise SceneError("scene key 'initial.profile' = 'noise': the noise field is built on "
                              "uniform cells; use grid.spacing = 'uniform'")
     T = v["loading.duration"]
+    if v["loading.schedule"] != "constant":
+        if not v["loading.points"]:
+            raise SceneError(f"scene key 'loading.points' = []: loading.schedule = "
+                             f"'{v['loading.schedule']}' needs at least one [t, v] point")
+        if v["loading.points"][-1][0] >= T:
+            raise SceneError(f"scene key 'loading.points' = {v['loading.points']!r}: the last "
+                             f"point, t = {v['loading.points'][-1][0]!r} s, is not before "
+                             f"loading.duration = {T!r} s")
     if v["output.dt"] > T:
         raise SceneError(f"scene key 'output.dt' = {v['output.dt']!r} s: must be <= "
                          f"loading.duration = {T!r} s (0: duration/1000)")

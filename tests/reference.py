@@ -35,8 +35,8 @@ def chi_hat(q, c=TABLE1):
     return c["chi_hat0"] + brentq(g, lo, hi, xtol=1e-300, rtol=1e-15, maxiter=1000)
 
 
-def rates(mu, chi, v, p, h, rho=0.0, chi_tilde=0.25, c=TABLE1):
-    """(μ̇, χ̇, γ̇pl) of the homogeneous model."""
+def rates(mu, chi, v, p, h, rho=0.0, chi_tilde=0.25, c=TABLE1, k=None):
+    """(μ̇, χ̇, γ̇pl) of the homogeneous model (k: loading stiffness [Pa/m], default G/h)."""
     tau = c["a"] * math.sqrt(c["rho_g"] / p)
     mu0 = c["mu1"] + c["mu2"] * math.exp(1 / chi)
     T = math.tanh(c["eps0"] * mu / (c["epsZ"] * chi))
@@ -54,31 +54,42 @@ def rates(mu, chi, v, p, h, rho=0.0, chi_tilde=0.25, c=TABLE1):
         Gamma * (1 - chi / ch) - xi * chi / ch)  # (5)
     if rho > 0:
         dchi += c["A0"] * rho / (tau * c["eps1"]) * (1 - math.exp(-q * q / rho) * chi / chi_tilde)
-    dmu = c["G"] / p * (v / h - gpl)  # (3)
+    dmu = (c["G"] / p * (v / h - gpl) if k is None  # (3)
+           else k / p * (v - h * gpl))  # (3) with a loading stiffness k instead of G/h
     return dmu, dchi, gpl
 
 
 def solve(duration, v=0.1, p=40e6, h=1e-3, mu0=0.001, chi0=0.18, rho=0.0, chi_tilde=0.25,
-          rtol=1e-10, atol=1e-13, breaks=()):
+          rtol=1e-10, atol=1e-13, breaks=(), k=None):
     """Radau solution with dense output and the times of the stress peaks.
 
-    ``rho`` is a number or a function of t; ``breaks`` are times where it jumps or kinks
-    (each segment between breaks is solved separately). Returns an object with
+    ``rho`` and ``v`` are numbers or functions of t; ``breaks`` are times where they jump or
+    kink (each segment between breaks is solved separately); ``k``: loading stiffness. Returns an object with
     ``sol(t)`` (rows μ, χ) and ``t_events[0]`` (stress peaks).
     """
     rho_of_t = rho if callable(rho) else (lambda t: rho)
+    v_of_t = v if callable(v) else (lambda t: v)
+
+    seg_end = [duration]
+
+    def forcing(t):  # the segment's own values at its right end (steps are right-continuous)
+        t = min(t, seg_end[0] - 1e-13 * seg_end[0])
+        return v_of_t(t), rho_of_t(t)
 
     def f(t, y):
-        dmu, dchi, _ = rates(y[0], y[1], v, p, h, rho_of_t(t), chi_tilde)
+        vt, rt = forcing(t)
+        dmu, dchi, _ = rates(y[0], y[1], vt, p, h, rt, chi_tilde, k=k)
         return [dmu, dchi]
 
     def peak(t, y):  # μ̇ = 0 going from loading to slip
-        return rates(y[0], y[1], v, p, h, rho_of_t(t), chi_tilde)[0]
+        vt, rt = forcing(t)
+        return rates(y[0], y[1], vt, p, h, rt, chi_tilde, k=k)[0]
 
     peak.direction = -1
     edges = [0.0, *sorted(b for b in breaks if 0 < b < duration), duration]
     y, pieces, peaks = [mu0, chi0], [], []
     for a, b in zip(edges[:-1], edges[1:]):
+        seg_end[0] = b
         seg = solve_ivp(f, (a, b), y, method="Radau", rtol=rtol, atol=atol,
                         dense_output=True, events=peak)
         assert seg.success, seg.message

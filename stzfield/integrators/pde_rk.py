@@ -34,7 +34,7 @@ class PdeRungeKutta(Integrator):
         steps = self.solver.info.get("steps", 0)
         t = min(self.stepper(self.state, self.t, self.t + dt), self.t_bound)  # py-pde may overshoot by dt_min
         mu = self.state[1].data[0]
-        y = self.model.layout.pack(self.state[0].data, mu, self.s0 + self.model.v * (t - self.t0)
+        y = self.model.layout.pack(self.state[0].data, mu, self.s0 + self.model.displacement(self.t0, t)
                                    - self.model.h / self.model.G_p * (mu - self.mu0))
         self.check(y, t)
         self.t_old, self.y_old, self.t, self.y = self.t, self.y, t, y

@@ -1,0 +1,138 @@
+"""Loading schedules v(t) and the loading stiffness (stzfield.loading): against independent
+solutions of the homogeneous equations with the same schedule, the slip identity, exact
+resume across a step, and bad schedules refused."""
+
+import math
+import os
+import signal
+
+import numpy as np
+import pytest
+import reference
+
+import stzfield
+from stzfield.scene import SceneError
+
+T = 0.02
+BASE = {"loading": {"duration": T}, "solver": {"rtol": 1e-9, "atol": 1e-12}}
+
+
+def scene_with(**loading):
+    return stzfield.make_scene({**BASE, "loading": {**BASE["loading"], **loading}})
+
+
+def run(scene, tmp_path, name):
+    return stzfield.read_output(stzfield.run(scene, tmp_path / f"{name}.h5", progress=False))
+
+
+@pytest.mark.parametrize("schedule", ["steps", "ramp"])
+def test_a_single_segment_schedule_is_constant_loading_to_the_bit(tmp_path, schedule):
+    const = run(scene_with(), tmp_path, "const")
+    sched = run(scene_with(schedule=schedule, points=[[0.0, 0.1]]), tmp_path, schedule)
+    for key in ("t", "mu", "chi", "slip", "slip_rate"):
+        np.testing.assert_array_equal(sched[key], const[key])
+
+
+def _v_step(t):
+    return 0.1 if t < 0.006 else (1.0 if t < 0.012 else 0.0)
+
+
+CASES = {  # scene loading keys, v(t) for the reference, its breaks, stiffness
+    "velocity step and hold": ({"schedule": "steps", "points": [[0.006, 1.0], [0.012, 0.0]]},
+                               _v_step, (0.006, 0.012), None),
+    "ramp": ({"schedule": "ramp", "points": [[0.008, 0.5], [0.014, 0.02]]},
+             lambda t: float(np.interp(t, [0, 0.008, 0.014], [0.1, 0.5, 0.02])), (0.008, 0.014),
+             None),
+    "sinusoid": ({"oscillation_amplitude": 0.05, "oscillation_period": 2e-3},
+                 lambda t: 0.1 + 0.05 * math.sin(2 * math.pi * t / 2e-3), (), None),
+    "soft machine": ({"stiffness": 0.5 * 109e6 / 1e-3}, 0.1, (), 0.5 * 109e6 / 1e-3),
+}
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_schedules_match_an_independent_solution(tmp_path, case):
+    """N = 1: μ(t) against scipy's Radau on the paper's two ODEs with the same v(t) and
+    stiffness (tests/reference.py), and the slip identity s = ∫v dt - (p/k)(μ - μ(0))."""
+    keys, v, breaks, k = CASES[case]
+    d = run(scene_with(**keys), tmp_path, "run")
+    assert d["attrs"]["status"] == "complete"
+    sol = reference.solve(T, v=v, breaks=breaks, k=k)
+    np.testing.assert_allclose(d["mu"], sol.sol(d["t"])[0], rtol=0, atol=2e-5)
+    assert np.max(np.abs(d["chi"][:, 0] - sol.sol(d["t"])[1])) < 2e-5
+    vt = np.vectorize(v) if callable(v) else (lambda t: np.full_like(t, v))
+    fine = np.linspace(0, T, 400001)  # the switching times are nodes: the midpoint rule is
+    mid = 0.5 * (fine[1:] + fine[:-1])  # exact on steps and ramps
+    disp = np.interp(d["t"], fine, np.r_[0.0, np.cumsum(vt(mid) * np.diff(fine))])
+    kk = k or 109e6 / 1e-3
+    np.testing.assert_allclose(d["slip"], disp - 40e6 / kk * (d["mu"] - d["mu"][0]), rtol=0,
+                               atol=1e-9 + 1e-6 * np.abs(d["slip"]).max())
+
+
+def test_every_switch_of_the_schedule_is_a_sample(tmp_path):
+    d = run(scene_with(schedule="steps", points=[[0.006, 1.0], [0.012, 0.0]]), tmp_path, "s")
+    for tb in (0.006, 0.012):
+        assert np.min(np.abs(d["t"] - tb)) == 0.0
+
+
+def test_default_stiffness_is_g_over_h():
+    from stzfield.runner import build_model
+
+    a = build_model(scene_with())
+    b = build_model(scene_with(stiffness=109e6 / 1e-3))
+    assert b.G_p == pytest.approx(a.G_p, rel=1e-14)
+
+
+def test_a_layer_with_a_velocity_step_stays_uniform_and_homogeneous(tmp_path):
+    keys = {"schedule": "steps", "points": [[0.006, 1.0]]}
+    one = run(scene_with(**keys), tmp_path, "one")
+    many = run(stzfield.make_scene({**BASE, "loading": {**BASE["loading"], **keys},
+                                    "grid": {"n": 16},
+                                    "effects": {"diffusion": {"enabled": True, "D0": 1e-6}},
+                                    "solver": {"rtol": 1e-7}}), tmp_path, "many")
+    assert np.all(np.ptp(many["chi"], axis=1) == 0)
+    common, i, j = np.intersect1d(one["t"], many["t"], return_indices=True)  # regular samples
+    assert common.size > 900
+    np.testing.assert_allclose(many["mu"][j], one["mu"][i], rtol=0, atol=1e-4)
+
+
+def test_resume_across_a_velocity_step_is_exact(tmp_path, monkeypatch):
+    from stzfield import sampling
+
+    scene = scene_with(schedule="steps", points=[[0.006, 1.0], [0.012, 0.0]])
+    scene = scene.derive([("solver.rtol", 1e-6), ("solver.atol", 1e-9)])
+    ref = run(scene, tmp_path, "ref")
+    orig = sampling.Sampler.__call__
+    calls = {"n": 0}
+
+    def patched(self, integ):
+        orig(self, integ)
+        calls["n"] += 1
+        if calls["n"] == ref["attrs"]["solver_steps"] // 2:
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(sampling.Sampler, "__call__", patched)
+    with pytest.raises(stzfield.RunInterrupted):
+        stzfield.run(scene, tmp_path / "cut.h5", progress=False)
+    monkeypatch.setattr(sampling.Sampler, "__call__", orig)
+    stzfield.run(resume=tmp_path / "cut.h5", progress=False)
+    got = stzfield.read_output(tmp_path / "cut.h5")
+    for key in ("t", "mu", "chi", "slip"):
+        np.testing.assert_array_equal(got[key], ref[key])
+
+
+@pytest.mark.parametrize("keys,words", [
+    ({"schedule": "steps"}, ["loading.points", "needs at least one"]),
+    ({"schedule": "steps", "points": [[0.01, 1.0], [0.005, 0.0]]},
+     ["loading.points", "strictly increasing"]),
+    ({"schedule": "ramp", "points": [[0.03, 1.0]]}, ["loading.points", "loading.duration = 0.02"]),
+    ({"schedule": "steps", "points": [[0.01, 500.0]]}, ["loading.points", "100 m/s"]),
+    ({"points": [[0.01, 1.0]]}, ["loading.points", "set but not used", "loading.schedule"]),
+    ({"oscillation_period": 1e-3 * 2}, ["loading.oscillation_period", "set but not used"]),
+    ({"stiffness": -1.0}, ["loading.stiffness", "-1.0", "from 0"]),
+    ({"schedule": "sine"}, ["loading.schedule", "'sine'", "'constant', 'steps', 'ramp'"]),
+])
+def test_bad_schedules_are_refused_before_compute(keys, words):
+    with pytest.raises(SceneError) as err:
+        scene_with(**keys)
+    for w in words:
+        assert w in str(err.value)

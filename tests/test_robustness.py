@@ -478,7 +478,8 @@ def test_stale_cases_are_recomputed_and_interrupted_ones_resumed(cli, tmp_path):
 
 
 def test_two_sweeps_into_one_folder(tmp_path):
-    (tmp_path / "long.toml").write_text(LONG)
+    # a run of a few seconds: the interrupt must find both cases still running
+    (tmp_path / "long.toml").write_text(LONG.replace("duration = 0.03", "duration = 0.1"))
     argv = [sys.executable, "-m", "stzfield", "sweep", "--quiet", str(tmp_path / "long.toml"),
             "--vary", "initial.chi=0.18", "-o", str(tmp_path / "sw"), "--workers", "1"]
     first = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -498,7 +499,8 @@ def test_ctrl_c_on_a_sweep_stops_every_case_truthfully_and_the_rerun_resumes(tmp
 
     from stzfield.sweep import read_summary
 
-    (tmp_path / "long.toml").write_text(LONG)
+    # a run of a few seconds: the interrupt must find both cases still running
+    (tmp_path / "long.toml").write_text(LONG.replace("duration = 0.03", "duration = 0.1"))
     argv = [sys.executable, "-m", "stzfield", "sweep", "--quiet", str(tmp_path / "long.toml"),
             "--vary", "initial.chi=0.18,0.19", "-o", str(tmp_path / "sw"), "--workers", "2"]
     proc = subprocess.Popen(argv, start_new_session=True, stdout=subprocess.DEVNULL,

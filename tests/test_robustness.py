@@ -260,7 +260,9 @@ def test_plot_argument_errors(cli, files):
 # concurrent writers
 # ---------------------------------------------------------------------------------
 
-LONG = ("[loading]\nv = 1.0\nh = 0.01\nduration = 0.03\n[initial]\nprofile = 'gaussian'\n"
+# A band run of a few seconds, long enough to be caught running by signals, kills, locks
+# and limits on any machine.
+LONG = ("[loading]\nv = 1.0\nh = 0.01\nduration = 0.1\n[initial]\nprofile = 'gaussian'\n"
         "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 256\n"
         "[effects.diffusion]\nenabled = true\nlength = 3.5e-4\n")
 
@@ -305,7 +307,7 @@ def test_full_disk_leaves_a_readable_failed_file(tmp_path):
     exit 2, the file readable up to its last flush and marked failed."""
     # 0.12 s of loading write about 4.6 MB (compressed) in about 5 s, flushed every second:
     # the limit falls after the first data flushes and well before the end
-    (tmp_path / "s.toml").write_text(LONG.replace("duration = 0.03", "duration = 0.12"))
+    (tmp_path / "s.toml").write_text(LONG.replace("duration = 0.1", "duration = 0.12"))
     code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
             "resource.setrlimit(resource.RLIMIT_FSIZE, (2_500_000, 2_500_000)); "
             "from stzfield.cli import console; sys.argv = ['stzfield'] + sys.argv[1:]; console()")
@@ -478,8 +480,7 @@ def test_stale_cases_are_recomputed_and_interrupted_ones_resumed(cli, tmp_path):
 
 
 def test_two_sweeps_into_one_folder(tmp_path):
-    # a run of a few seconds: the interrupt must find both cases still running
-    (tmp_path / "long.toml").write_text(LONG.replace("duration = 0.03", "duration = 0.1"))
+    (tmp_path / "long.toml").write_text(LONG)
     argv = [sys.executable, "-m", "stzfield", "sweep", "--quiet", str(tmp_path / "long.toml"),
             "--vary", "initial.chi=0.18", "-o", str(tmp_path / "sw"), "--workers", "1"]
     first = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
@@ -499,8 +500,7 @@ def test_ctrl_c_on_a_sweep_stops_every_case_truthfully_and_the_rerun_resumes(tmp
 
     from stzfield.sweep import read_summary
 
-    # a run of a few seconds: the interrupt must find both cases still running
-    (tmp_path / "long.toml").write_text(LONG.replace("duration = 0.03", "duration = 0.1"))
+    (tmp_path / "long.toml").write_text(LONG)
     argv = [sys.executable, "-m", "stzfield", "sweep", "--quiet", str(tmp_path / "long.toml"),
             "--vary", "initial.chi=0.18,0.19", "-o", str(tmp_path / "sw"), "--workers", "2"]
     proc = subprocess.Popen(argv, start_new_session=True, stdout=subprocess.DEVNULL,

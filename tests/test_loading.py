@@ -68,9 +68,17 @@ def test_schedules_match_an_independent_solution(tmp_path, case):
                                atol=1e-9 + 1e-6 * np.abs(d["slip"]).max())
 
 
-def test_every_switch_of_the_schedule_is_a_sample(tmp_path):
-    d = run(scene_with(schedule="steps", points=[[0.006, 1.0], [0.012, 0.0]]), tmp_path, "s")
-    for tb in (0.006, 0.012):
+def test_every_switch_of_both_schedules_is_a_sample(tmp_path):
+    """Velocity steps and vibration windows together: the integrator stops at the union of
+    their switching times, and each is a sample."""
+    scene = stzfield.make_scene({**BASE, "loading": {**BASE["loading"], "schedule": "steps",
+                                                     "points": [[0.006, 1.0], [0.012, 0.0]]},
+                                 "effects": {"vibration": {"enabled": True, "rho": 1e-3,
+                                                           "schedule": "windows",
+                                                           "windows": [[0.004, 0.009]]}}})
+    d = run(scene, tmp_path, "s")
+    assert d["attrs"]["status"] == "complete"
+    for tb in (0.004, 0.006, 0.009, 0.012):
         assert np.min(np.abs(d["t"] - tb)) == 0.0
 
 

@@ -36,7 +36,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .diagnostics import stress_events
+from .diagnostics import event_stress, stress_events
 from .errors import RunInterrupted, SolverError, signal_name
 from .output import read_output
 
@@ -51,7 +51,7 @@ SERIES_GRID = 20001
 
 def measures(d) -> dict[str, tuple[float, str]]:
     """{quantity: (value, unit)} of an output dict (``read_output``)."""
-    t, mu, rate = d["t"], d["mu"], d["slip_rate"]
+    t, mu, rate = d["t"], event_stress(d), d["slip_rate"]
     peaks, mins = stress_events(t, mu)
     out = {}
     for k, (a, b) in enumerate(zip(peaks, mins), start=1):

@@ -121,6 +121,8 @@ EVENT_DOC = """Slip events of a run (Lieou et al. 2016, section 3), from t, μ, 
   accumulated in each slip / stick phase.
 - ``steady_sliding``: the stress varies by less than ``steady_tol`` (relative) over the
   last ``steady_window`` fraction of the run.
+- Under a normal-stress schedule events are found on μ p(t)/p(0), the shear stress over the
+  initial normal stress (``event_stress``), and peak μ and stress drops are in that unit.
 """
 
 
@@ -155,10 +157,19 @@ def stress_events(t, mu, min_drop=0.02, min_drop_abs=1e-3):
     return peaks[keep], mins[keep]
 
 
+def event_stress(d) -> np.ndarray:
+    """The series slip events are found on: μ, or, under a normal-stress schedule, the shear
+    stress over the initial normal stress μ p(t)/p(0) (μ itself jumps at a step of p)."""
+    p = d.get("p")
+    if p is None or not np.size(p) or np.all(p == p[0]):
+        return d["mu"]
+    return d["mu"] * p / p[0]
+
+
 def slip_events(d, baseline=None, min_drop=0.02, large_drop=0.5, steady_window=0.2,
                 steady_tol=1e-3):
     """Event metrics of an output (the dict of ``read_output``); see ``EVENT_DOC``."""
-    t, mu, rate, slip = d["t"], d["mu"], d["slip_rate"], d["slip"]
+    t, mu, rate, slip = d["t"], event_stress(d), d["slip_rate"], d["slip"]
     peaks, mins = stress_events(t, mu, min_drop)
     out = {"n_events": int(peaks.size), "peak_times": t[peaks], "peak_mu": mu[peaks],
            "min_times": t[mins], "min_mu": mu[mins]}

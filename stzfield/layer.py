@@ -258,6 +258,12 @@ class LayerModel:
         self.v = float(v0)
         self._update_time_dependence()
 
+    def set_pressure(self, P, G_p):
+        """New material parameters P (packed at a new p: τ changes) and G_p = k h / p."""
+        self.P[:] = P
+        self.G_p = float(G_p)
+        self.C[C_GP] = self.G_p
+
     def velocity(self, t):
         """v(t) [m/s] in the current segment."""
         C = self.C

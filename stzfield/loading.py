@@ -1,5 +1,11 @@
-"""The load-point velocity v(t) [m/s] and the loading stiffness k [Pa/m] (stzfield's
-extension of the paper's constant loading, eq. 3: ṡ = k (v(t) - h⟨γ̇pl⟩), k = G/h there).
+"""The load-point velocity v(t) [m/s], the normal stress p(t) [Pa] and the loading
+stiffness k [Pa/m] (stzfield's extension of the paper's constant loading, eq. 3:
+ṡ = k (v(t) - h⟨γ̇pl⟩), k = G/h there).
+
+Normal stress: constant, or steps (``loading.p_schedule``). At a step the shear stress
+s = μp is continuous, so μ is multiplied by p(t⁻)/p(t); τ = a√(ρ_g/p) and μ̇ = (k/p)(v -
+h⟨γ̇pl⟩) take the new p from there on. (Ramps of p, where μ̇ would gain -μṗ/p and τ would
+vary within a segment, are not supported.)
 
 Schedules (``loading.schedule``): constant, v = loading.v; steps, loading.v until the first
 point, then v_i from t_i until the next point (a hold is v = 0, a creep a small v); ramp,
@@ -31,6 +37,24 @@ class Loading:
         self.omega = 2.0 * math.pi / scene["loading.oscillation_period"]
         k = scene["loading.stiffness"]
         self.stiffness = k if k > 0 else scene["material.G"] / scene["loading.h"]
+        self.p0 = scene["loading.p"]
+        pp = np.array(scene["loading.p_points"] if scene["loading.p_schedule"] == "steps"
+                      else [], dtype=float).reshape(-1, 2)
+        self.tp, self.pp = pp[:, 0], pp[:, 1]
+
+    def p(self, t: float) -> float:
+        """Normal stress p(t) [Pa], right-continuous at steps."""
+        i = np.searchsorted(self.tp, t, side="right") - 1
+        return float(self.pp[i]) if i >= 0 else self.p0
+
+    def p_jump(self, t: float) -> float:
+        """p(t⁻)/p(t) at a normal-stress step at t (1 elsewhere): the factor on μ that keeps
+        the shear stress μp continuous."""
+        i = np.flatnonzero(self.tp == t)
+        if not i.size:
+            return 1.0
+        before = float(self.pp[i[0] - 1]) if i[0] > 0 else self.p0
+        return before / float(self.pp[i[0]])
 
     def _ramp_nodes(self):
         if self.t_pts.size and self.t_pts[0] == 0.0:
@@ -44,10 +68,9 @@ class Loading:
                                         if self.amplitude else 0.0)
 
     def breaks(self, t0: float, t1: float) -> list[float]:
-        """Switching (or kink) times of v strictly inside (t0, t1)."""
-        if self.schedule == "constant":
-            return []
-        return sorted({float(t) for t in self.t_pts if t0 < t < t1})
+        """Switching (or kink) times of v and p strictly inside (t0, t1)."""
+        times = [] if self.schedule == "constant" else list(self.t_pts)
+        return sorted({float(t) for t in (*times, *self.tp) if t0 < t < t1})
 
     def segment(self, t: float) -> tuple[float, float, float]:
         """(t_ref, v0, v1) with v(s) = v0 + v1 (s - t_ref) (plus the sinusoid) on the segment

@@ -12,6 +12,8 @@ Layout (SI units; each dataset carries a ``units`` attribute):
     gamma_pl   [1/s]      (nt, nz)   plastic strain rate γ̇pl(z, t)  shuffle + gzip 4)
     rho_profile [-]       (nz,)      ρ_w f(z);  rho_factor [-] (nt,): g(t);
                                      ρ(z, t) = rho_profile · rho_factor
+    p          [Pa]       (nt,)      normal stress p(t) (shear stress μp; at a step the
+                                     sample at its time holds the state before it)
     band_center [m], band_width [m], localization_index [-], peak_to_mean [-]   (nt,)
                                      localization diagnostics of γ̇pl(z) (``diagnostics``)
     checkpoint [mixed]    (2, K + nz + 2)  the integrator's exact state, two CRC-checked
@@ -56,13 +58,14 @@ from .lock import WriterLock, is_locked
 
 FORMAT = 2
 UNITS = {"t": "s", "mu": "1", "slip_rate": "m/s", "slip": "m", "z": "m", "chi": "1",
-         "gamma_pl": "1/s", "rho_profile": "1", "dz": "m", "rho_factor": "1", **diagnostics.UNITS}
-SERIES = ("t", "mu", "slip_rate", "slip", "rho_factor", *diagnostics.NAMES)
+         "gamma_pl": "1/s", "rho_profile": "1", "dz": "m", "rho_factor": "1", "p": "Pa",
+         **diagnostics.UNITS}
+SERIES = ("t", "mu", "slip_rate", "slip", "rho_factor", "p", *diagnostics.NAMES)
 LONG_NAMES = {
     "t": "time", "z": "position across the layer (cell centre)", "dz": "cell width", "mu": "stress ratio s/p",
     "slip_rate": "slip rate h <gamma_pl>", "slip": "slip", "chi": "compactivity chi(z, t)",
     "gamma_pl": "plastic strain rate gamma_pl(z, t)", "rho_profile": "vibration intensity "
-    "rho_w f(z)", "rho_factor": "vibration schedule g(t)", "band_center": "band centre",
+    "rho_w f(z)", "rho_factor": "vibration schedule g(t)", "p": "normal stress p(t)", "band_center": "band centre",
     "band_width": "band width (FWHM of |gamma_pl|)", "localization_index": "localization "
     "index (smallest fraction of the layer with 90 % of the plastic rate)",
     "peak_to_mean": "max |gamma_pl| / mean |gamma_pl|", "checkpoint": "integrator checkpoint"}
@@ -168,6 +171,7 @@ class OutputWriter:
                  flush_seconds=1.0, max_buffer_bytes=32e6):
         self.path = Path(path)
         self.layout = model.layout
+        self.p0 = scene["loading.p"]
         self.n = n = model.n
         self.h = model.h
         self.flush_seconds = flush_seconds
@@ -234,6 +238,9 @@ class OutputWriter:
             for name in (*SERIES, *FIELDS):
                 ds = self.f[name]
                 ds.resize(k, axis=0)
+                if name == "p" and name not in src:  # written before normal-stress schedules
+                    ds[:] = self.p0
+                    continue
                 for a in range(0, k, block):
                     ds[a: a + block] = src[name][a: min(k, a + block)]
             self.count = k
@@ -247,9 +254,10 @@ class OutputWriter:
         """Samples stored so far, buffered ones included."""
         return self.count + len(self.buf)
 
-    def append(self, t, y, gpl, g):
-        """Buffer the sample (t, y) with its γ̇pl(z) [1/s] and schedule value g(t)."""
-        self.buf.append((t, y.copy(), gpl.copy(), g))
+    def append(self, t, y, gpl, g, p):
+        """Buffer the sample (t, y) with its γ̇pl(z) [1/s], schedule value g(t) and normal
+        stress p [Pa]."""
+        self.buf.append((t, y.copy(), gpl.copy(), g, p))
         if len(self.buf) >= self.max_rows:
             self._write_samples()
 
@@ -265,7 +273,8 @@ class OutputWriter:
         G = np.array([b[2] for b in self.buf])
         lay = self.layout
         cols = {"mu": lay.mu(Y), "slip_rate": self.h * lay.mean(G), "slip": lay.slip(Y),
-                "rho_factor": np.array([b[3] for b in self.buf]), "chi": lay.chi(Y),
+                "rho_factor": np.array([b[3] for b in self.buf]),
+                "p": np.array([b[4] for b in self.buf]), "chi": lay.chi(Y),
                 "gamma_pl": G, **diagnostics.localization_series(
                     G, self.h, None if lay.uniform else lay.dz), "t": t}
         try:
@@ -443,7 +452,7 @@ def _check_layout(path, f, attrs):
     if not isinstance(attrs["scene"], str):
         raise OutputError(f"'{path}' is damaged: its scene attribute is not text")
     for name in (*SERIES, *FIELDS, "z", "rho_profile"):
-        if name in ("rho_factor", *diagnostics.NAMES) and name not in f:
+        if name in ("rho_factor", "p", *diagnostics.NAMES) and name not in f:
             continue  # files of stzfield 0.1 lack some series
         if not isinstance(f.get(name), h5py.Dataset):
             raise OutputError(f"'{path}' is damaged: dataset '{name}' is missing")

@@ -50,19 +50,29 @@ NOTICE_BYTES = 1e8
 RESUMABLE_STATUS = ("interrupted", "failed", "killed")
 
 
+def params_at(scene: Scene, p: float) -> np.ndarray:
+    """The packed parameters P of the kernels at normal stress p [Pa] (τ depends on p)."""
+    return np.r_[pack_params(scene.section("material"), p), term_params(scene)]
+
+
+def stiffness_ratio(scene: Scene, p: float) -> float:
+    """k h / p [-] of μ̇ = (k h/p)(v/h - ⟨γ̇pl⟩) (G/p, eq. 3, unless loading.stiffness)."""
+    k = scene["loading.stiffness"]
+    return k * scene["loading.h"] / p if k > 0 else scene["material.G"] / p
+
+
 def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
     """The discretised layer of a scene, its forcing set for t = 0; effects it does not
     enable are not evaluated (``terms.flags``)."""
     p = scene["loading.p"]
     vib = vibration or Vibration(scene)
     load = Loading(scene)
-    k = scene["loading.stiffness"]
     model = LayerModel(
-        np.r_[pack_params(scene.section("material"), p), term_params(scene)],
+        params_at(scene, p),
         n=scene["grid.n"],
         h=scene["loading.h"],
         v=scene["loading.v"],
-        G_p=k * scene["loading.h"] / p if k > 0 else scene["material.G"] / p,  # (k h)/p, eq. (3)
+        G_p=stiffness_ratio(scene, p),
         effects=flags(scene),
         D0=scene["effects.diffusion.D0"],
         ell=scene["effects.diffusion.length"],
@@ -72,6 +82,7 @@ def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
     )
     model.set_segment(*vib.segment(0.0))
     model.loading = load
+    model.p = p
     model.set_loading(*load.segment(0.0), load.amplitude, load.omega)
     model.inv_chi_tilde_numpy = vib.inv_chi_tilde
     return model
@@ -347,9 +358,18 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
 
     load = model.loading
 
-    def start_segment(t):
+    def start_segment(t, y):
         model.set_segment(*vib.segment(t))
         model.set_loading(*load.segment(t), load.amplitude, load.omega)
+        p = load.p(t)
+        if p != model.p:
+            model.set_pressure(params_at(scene, p), stiffness_ratio(scene, p))
+            model.p = p
+        jump = load.p_jump(t)  # a state at a step's time is the one before the step
+        if jump != 1.0:
+            y = y.copy()
+            y[model.n] *= jump
+        return y
 
     breaks = sorted({*vib.breaks(t0, T), *load.breaks(t0, T)})
     integ = Segmented(scene["solver.method"], model, t0, y_start, T, scene["solver.rtol"],

@@ -61,7 +61,7 @@ class Sampler:
         if t <= self.last_t:
             return
         gpl = self.plastic_rate(t, y) if gpl is None else gpl
-        self.w.append(t, y, gpl, self.vib.g(t))
+        self.w.append(t, y, gpl, self.vib.g(t), self.model.p)
         self.last_t = t
         self.last_rate = self.model.h * self.model.mean(gpl)
         self.last_lr = _log10_rate(self.last_rate)

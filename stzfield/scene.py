@@ -47,6 +47,7 @@ PROFILES = ("uniform", "gaussian", "noise", "step", "table")
 VIB_PROFILES = ("uniform", "bottom", "top", "both", "table")
 SCHEDULES = ("always", "windows", "ramp", "steps")
 LOAD_SCHEDULES = ("constant", "steps", "ramp")
+P_SCHEDULES = ("constant", "steps")
 PATH_KEYS = ("output.path", "initial.table", "effects.vibration.profile_table")
 
 
@@ -145,6 +146,15 @@ KEYS: tuple[Key, ...] = (
     _r("loading.oscillation_period", 1e-3, "s", "period of the sinusoid added to v(t)", 1e-9,
        1e6, lo_open=True, used_when=(lambda v: v["loading.oscillation_amplitude"] > 0,
                                      "loading.oscillation_amplitude > 0")),
+    Key("loading.p_schedule", "constant", "-", "normal stress p(t): constant (loading.p); "
+        "steps (loading.p until the first point, then p_i from t_i on). The shear stress is "
+        "continuous at a step, so μ jumps by p_before/p_after, and τ = a√(ρ_g/p) changes",
+        str, lambda x: x in P_SCHEDULES, "one of " + ", ".join(repr(x) for x in P_SCHEDULES)),
+    Key("loading.p_points", [], "s, Pa", "normal-stress steps: [[t, p], ...]", list,
+        lambda x: _pairs(x, increasing=True, positive=True) and all(
+            1e3 <= b <= 1e10 for _, b in x),
+        "a list of [t, p] pairs, t > 0 strictly increasing, 1000 <= p <= 1e10 Pa",
+        _when("loading.p_schedule", "steps")),
     _r("loading.stiffness", 0.0, "Pa/m", "stiffness k of the loading system, ṡ = k (v - "
        "h⟨γ̇pl⟩); 0: k = G/h, the paper's eq. (3)", 0.0, 1e18),
     _r("initial.mu", 0.001, "-", "initial stress ratio μ(0) = s/p", -10.0, 10.0),
@@ -450,6 +460,14 @@ def _cross_checks(v: dict, explicit: set):
             raise SceneError(f"scene key 'loading.points' = {v['loading.points']!r}: the last "
                              f"point, t = {v['loading.points'][-1][0]!r} s, is not before "
                              f"loading.duration = {T!r} s")
+    if v["loading.p_schedule"] == "steps":
+        pts = v["loading.p_points"]
+        if not pts:
+            raise SceneError("scene key 'loading.p_points' = []: loading.p_schedule = 'steps' "
+                             "needs at least one [t, p] point")
+        if pts[-1][0] >= T:
+            raise SceneError(f"scene key 'loading.p_points' = {pts!r}: the last step, t = "
+                             f"{pts[-1][0]!r} s, is not before loading.duration = {T!r} s")
     if v["output.dt"] > T:
         raise SceneError(f"scene key 'output.dt' = {v['output.dt']!r} s: must be <= "
                          f"loading.duration = {T!r} s (0: duration/1000)")

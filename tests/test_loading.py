@@ -144,3 +144,97 @@ def test_bad_schedules_are_refused_before_compute(keys, words):
         scene_with(**keys)
     for w in words:
         assert w in str(err.value)
+
+
+# ---------------------------------------------------------------------------------
+# normal-stress steps
+# ---------------------------------------------------------------------------------
+
+P_STEP = {"p_schedule": "steps", "p_points": [[0.008, 60e6]]}
+
+
+def test_a_normal_stress_step_keeps_the_shear_stress_and_matches_an_independent_solution(
+        tmp_path):
+    """p: 40 → 60 MPa at 8 ms. The reference solves the paper's equations at 40 MPa to the
+    step, multiplies μ by 40/60 (the shear stress μp is continuous) and goes on at 60 MPa
+    (τ(p) and G/p change with it)."""
+    d = run(scene_with(**P_STEP), tmp_path, "p")
+    tb = 0.008
+    first = reference.solve(tb, p=40e6)
+    mu_b, chi_b = first.sol(tb)
+    second = reference.solve(T - tb, p=60e6, mu0=mu_b * 40 / 60, chi0=chi_b)
+    t, mu = d["t"], d["mu"]
+    before, after = t <= tb, t > tb
+    np.testing.assert_allclose(mu[before], first.sol(t[before])[0], rtol=0, atol=2e-5)
+    np.testing.assert_allclose(mu[after], second.sol(t[after] - tb)[0], rtol=0, atol=1e-4)
+    np.testing.assert_array_equal(d["p"], np.where(t <= tb, 40e6, 60e6))
+    # the shear stress right after the step differs from the one at it by the elastic
+    # loading in between, G/h v δt, not by a jump
+    i = int(np.flatnonzero(t == tb)[0])
+    ds = mu[i + 1] * d["p"][i + 1] - mu[i] * d["p"][i]
+    assert abs(ds) <= 1.01 * 109e6 / 1e-3 * 0.1 * (t[i + 1] - t[i]) + 1.0
+
+
+def test_a_layer_under_a_normal_stress_step_is_the_homogeneous_model(tmp_path):
+    one = run(scene_with(**P_STEP), tmp_path, "one")
+    many = run(stzfield.make_scene({**BASE, "loading": {**BASE["loading"], **P_STEP},
+                                    "grid": {"n": 8}, "solver": {"rtol": 1e-9}}), tmp_path, "many")
+    assert np.all(np.ptp(many["chi"], axis=1) == 0)
+    common, i, j = np.intersect1d(one["t"], many["t"], return_indices=True)
+    np.testing.assert_allclose(many["mu"][j], one["mu"][i], rtol=0, atol=1e-5)
+
+
+def test_resume_exactly_at_a_normal_stress_step(tmp_path, monkeypatch):
+    """Interrupted at the sample of the step itself (the state before the jump): the resumed
+    run applies the jump once and equals the uninterrupted run bit for bit."""
+    from stzfield import sampling
+
+    scene = scene_with(**P_STEP).derive([("solver.rtol", 1e-6), ("solver.atol", 1e-9)])
+    ref = run(scene, tmp_path, "ref")
+    orig = sampling.Sampler.__call__
+
+    def patched(self, integ):
+        orig(self, integ)
+        if getattr(integ, "at_break", False):
+            os.kill(os.getpid(), signal.SIGTERM)
+
+    monkeypatch.setattr(sampling.Sampler, "__call__", patched)
+    with pytest.raises(stzfield.RunInterrupted):
+        stzfield.run(scene, tmp_path / "cut.h5", progress=False)
+    monkeypatch.setattr(sampling.Sampler, "__call__", orig)
+    assert stzfield.file_info(tmp_path / "cut.h5")["t_reached"] == 0.008
+    stzfield.run(resume=tmp_path / "cut.h5", progress=False)
+    got = stzfield.read_output(tmp_path / "cut.h5")
+    for key in ("t", "mu", "chi", "slip", "p"):
+        np.testing.assert_array_equal(got[key], ref[key])
+
+
+@pytest.mark.parametrize("keys,words", [
+    ({"p_schedule": "steps"}, ["loading.p_points", "needs at least one"]),
+    ({"p_schedule": "steps", "p_points": [[0.0, 50e6]]}, ["loading.p_points", "t > 0"]),
+    ({"p_schedule": "steps", "p_points": [[0.01, -5e6]]}, ["loading.p_points", "1000 <= p"]),
+    ({"p_schedule": "steps", "p_points": [[0.02, 50e6]]},
+     ["loading.p_points", "loading.duration = 0.02"]),
+    ({"p_schedule": "ramp", "p_points": [[0.01, 50e6]]}, ["loading.p_schedule", "'ramp'"]),
+    ({"p_points": [[0.01, 50e6]]}, ["loading.p_points", "set but not used"]),
+])
+def test_bad_normal_stress_schedules_are_refused(keys, words):
+    with pytest.raises(SceneError) as err:
+        scene_with(**keys)
+    for w in words:
+        assert w in str(err.value)
+
+
+def test_events_are_found_on_the_shear_stress_under_a_normal_stress_step():
+    """μ drops by a third when p steps from 40 to 60 MPa at constant shear stress: not a
+    slip event (events are found on μ p(t)/p(0))."""
+    from stzfield.diagnostics import event_stress, slip_events
+
+    t = np.linspace(0, 1e-2, 1001)
+    s = 0.3 + 10 * t  # shear stress / 40 MPa, loading steadily
+    p = np.where(t < 5e-3, 40e6, 60e6)
+    d = {"t": t, "mu": s * 40e6 / p, "p": p, "slip_rate": np.zeros_like(t),
+         "slip": np.zeros_like(t)}
+    np.testing.assert_allclose(event_stress(d), s, rtol=1e-14)
+    assert slip_events(d)["n_events"] == 0
+    assert slip_events({**d, "p": np.full_like(t, 40e6)})["n_events"] == 1  # μ alone would

@@ -14,7 +14,9 @@ class Segmented:
     """Integrates across switching times without ever stepping over one.
 
     Between consecutive ``breaks`` a fresh integrator runs to exactly the break (the
-    forcing is set for the new segment by ``start(t)``); the step size carries over.
+    forcing is set for the new segment by ``start(t, y)``, which returns the state the
+    segment starts from: y, or y after a jump such as μ at a normal-stress step); the step
+    size carries over.
     ``at_break`` is true right after a step that ended on a break, so a sample can be
     stored there.
     """
@@ -25,14 +27,14 @@ class Segmented:
         self.name = method
         self.t_bound = float(t_bound)
         self.ends = [b for b in sorted(breaks) if t0 < b < t_bound] + [self.t_bound]
-        self.start = start or (lambda t: None)
+        self.start = start or (lambda t, y: y)
         self.done = new_stats()
         self.at_break = False
         self.cur = self._segment(t0, np.asarray(y0, dtype=float), first_step)
 
     def _segment(self, t, y, first_step):
         end = self.ends.pop(0)
-        self.start(t)
+        y = self.start(t, y)
         first_step = min(first_step, end - t) if first_step and math.isfinite(first_step) else None
         return make(self.method, self.model, t, y, end, self.rtol, self.atol,
                     first_step=first_step)

@@ -239,8 +239,13 @@ def _client(scheduler, n_workers):
                              f"({type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''})") from None
     # Each case is its own process; the local workers only start and watch them, so they
     # are threads of this process: a Ctrl-C reaches the sweep alone, which stops the cases.
+    # distributed's own log goes to stderr; at shutdown after a Ctrl-C a worker's heartbeat
+    # can fail and log a traceback there. Its errors in this in-process cluster are not the
+    # user's: the cases' outcomes are reported by the sweep itself.
+    import logging
+
     cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=False,
-                           dashboard_address=None)
+                           dashboard_address=None, silence_logs=logging.CRITICAL)
     return Client(cluster), cluster
 
 

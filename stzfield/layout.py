@@ -45,12 +45,11 @@ def refined_edges(n, h, a, b, factor, ramp=0.0) -> np.ndarray:
 
     target = np.arange(n + 1) / n
     lo, hi = np.zeros(n + 1), np.full(n + 1, float(h))
-    for _ in range(200):  # bisection: deterministic to the last bit, ξ(z) is monotone
-        mid = 0.5 * (lo + hi)
-        below = xi(mid) < target
-        lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
-        if np.all((hi - lo) <= 4 * np.finfo(float).eps * h):
-            break
+    with np.errstate(all="ignore"):
+        for _ in range(80):  # bisection, a fixed count: each edge depends on its ξ alone
+            mid = 0.5 * (lo + hi)  # (so the edges of N cells are exactly among those of 2N)
+            below = xi(mid) < target
+            lo, hi = np.where(below, mid, lo), np.where(below, hi, mid)
     edges = 0.5 * (lo + hi)
     edges[0], edges[-1] = 0.0, h
     return edges
@@ -100,14 +99,24 @@ class Layout:
         n, h = scene["grid.n"], scene["loading.h"]
         if scene["grid.spacing"] == "uniform":
             return cls(n, h)
-        return cls(n, h, refined_edges(n, h, scene["grid.refine_from"], scene["grid.refine_to"],
-                                       scene["grid.refine_factor"], scene["grid.refine_ramp"]))
+        edges = refined_edges(n, h, scene["grid.refine_from"], scene["grid.refine_to"],
+                              scene["grid.refine_factor"], scene["grid.refine_ramp"])
+        with np.errstate(all="ignore"):
+            widths = np.diff(edges)
+        if not (np.all(np.isfinite(edges)) and widths.min() > 1e-9 * h / n):
+            from .errors import SceneError
+
+            raise SceneError(f"scene key 'grid.refine_ramp' = {scene['grid.refine_ramp']!r} m: "
+                             "the refined grid gets cells of (nearly) zero width; use 0 (a "
+                             "quarter of the window) or a ramp of a few cells")
+        return cls(n, h, edges)
 
     def mean(self, x):
         """The layer average ⟨x⟩ = Σ x_i Δz_i / h of cell values (along the last axis)."""
         if self.uniform:  # np.mean's own sum and division, without its overhead
             return np.add.reduce(x, axis=-1) / self.n
-        return (np.asarray(x) @ self.dz) / self.h
+        # row by row the same sum whatever the number of rows (a BLAS matrix product is not)
+        return np.add.reduce(np.asarray(x) * self.dz, axis=-1) / self.h
 
     def chi(self, y):
         """χ(z) [-] of a state (or of each row of a stack of states): a view."""

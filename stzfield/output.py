@@ -646,15 +646,18 @@ def _check_values(path, d):
 def estimate_size(scene) -> tuple[int, float]:
     """(samples, bytes) a run of ``scene`` is expected to write: the regular grid plus the
     samples at slip events, bounded by the total variation of μ (about twice the loading,
-    2 (k/p) max|v| T, k = G/h by default) over output.dmu, doubled for the slip-rate
-    samples."""
+    2 (k/p) max|v| T with k at most G/h) over output.dmu, doubled for the slip-rate samples.
+    An estimate, not a bound, for machines stiffer than G/h."""
     T, n = scene["loading.duration"], scene["grid.n"]
     dt = scene["output.dt"] or T / 1000
     regular = T / dt + 1
     from .loading import Loading
 
     load = Loading(scene)
-    loading = 2 * load.stiffness * load.max_speed() / scene["loading.p"] * T
+    # a machine stiffer than the layer (G/h) is used to make it slide steadily: the layer's
+    # own G/h bounds the stress variation of its events
+    k = min(load.stiffness, scene["material.G"] / scene["loading.h"])
+    loading = 2 * k * load.max_speed() / min([scene["loading.p"], *load.pp]) * T
     events = 2 * loading / scene["output.dmu"]
     rows = regular + events
     return int(min(rows, 1e18)), rows * 8.0 * (2 * n + len(SERIES))

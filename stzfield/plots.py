@@ -54,9 +54,14 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     fig, ax = plt.subplots(figsize=(9.5, 3.5))
     rate = np.abs(d["slip_rate"][keep])
     positive = rate[rate > 0]
-    floor = positive.min() / 10 if positive.size else abs(v) * 1e-6
+    from .loading import Loading
+
+    load = Loading(d["scene"])
+    v_t = np.abs([load.v(ti) for ti in d["t"][keep]])
+    floor = positive.min() / 10 if positive.size else max(v_t.max(), 1e-30) * 1e-6
     ax.semilogy(t, np.maximum(rate, floor), lw=1, label="h⟨γ̇pl⟩")
-    ax.axhline(abs(v), color="k", ls=":", lw=1, label="loading rate v")
+    ax.semilogy(t, np.maximum(v_t, floor), color="k", ls=":", lw=1,
+                label="load-point velocity v(t)")
     _shade(ax, t, rate == 0, "jammed: slip rate exactly 0 (drawn at the floor)")
     ax.set_ylim(bottom=floor / 2)
     ax.set(ylabel="slip rate [m/s]", title=title)

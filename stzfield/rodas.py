@@ -87,7 +87,9 @@ def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, LU, ipiv, scal, gpl, k,
     j_mu = layer_jacobian(t, y, P, C, prof, X, geo, f0, gpl, J)
     td = C[C_G1] != 0.0 or C[C_V1] != 0.0 or C[C_VA] != 0.0
     if td:
-        dtf = 1e-7 * max(dt, 1e-12)
+        dtf = (t + 1e-7 * max(dt, 1e-12)) - t  # the increment t + dtf really has
+        if dtf == 0.0:  # t so large that 1e-7 dt is below its last bit
+            dtf = np.nextafter(t, math.inf) - t
         layer_rhs(t + dtf, y, P, C, prof, X, geo, ft, gpl)
         for j in range(m):
             ft[j] = (ft[j] - f0[j]) / dtf

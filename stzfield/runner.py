@@ -379,7 +379,7 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
                           attrs={"tables": tables}, resume=path if ck else None)
     dt = scene["output.dt"] or T / 1000
     sampler = Sampler(writer, model, vib, dt, scene["output.dmu"], scene["output.dlog_rate"],
-                      state=ck.sampler if ck else None)
+                      state=ck.sampler if ck else None, t0=t0)
     prev = dict(ck.stats) if ck else {}
     wall0 = time.perf_counter()
 

@@ -18,11 +18,14 @@ class Sampler:
     """Feeds an ``OutputWriter``; ``state`` (and ``state=`` on construction) is what a
     checkpoint must carry for a resumed run to store exactly the same samples."""
 
-    def __init__(self, writer, model, vibration, dt, mu_step, log_rate_step, state=None):
+    def __init__(self, writer, model, vibration, dt, mu_step, log_rate_step, state=None,
+                 t0=0.0):
         self.w, self.model, self.vib = writer, model, vibration
         self.dt, self.mu_step, self.log_rate_step = dt, mu_step, log_rate_step
         k, last_t, last_mu, last_lr = state or (1, -math.inf, math.nan, math.nan)
         self.k, self.last_t, self.last_mu, self.last_lr = int(k), last_t, last_mu, last_lr
+        if state is not None:  # the next regular time after t0 on this run's grid (a resume
+            self.k = _next_regular(t0, dt)  # may change output.dt; unchanged: the same k)
         self.last_rate = 10.0**last_lr if math.isfinite(last_lr) else 0.0  # slip rate [m/s]
 
     @property
@@ -95,6 +98,16 @@ class Sampler:
         gpl = self.plastic_rate(t1, y)
         if abs(_log10_rate(self.model.h * self.model.mean(gpl)) - self.last_lr) >= self.log_rate_step:
             self.store(t1, y, gpl)
+
+
+def _next_regular(t, dt):
+    """The smallest k ≥ 1 with k dt > t (1 + 1e-12): the sampler's index after a step to t."""
+    k = max(1, int(t * (1 + 1e-12) // dt))
+    while k * dt <= t * (1 + 1e-12):
+        k += 1
+    while k > 1 and (k - 1) * dt > t * (1 + 1e-12):
+        k -= 1
+    return k
 
 
 def _log10_rate(rate):

@@ -460,6 +460,13 @@ def _cross_checks(v: dict, explicit: set):
             raise SceneError(f"scene key 'loading.points' = {v['loading.points']!r}: the last "
                              f"point, t = {v['loading.points'][-1][0]!r} s, is not before "
                              f"loading.duration = {T!r} s")
+    for key, on in (("loading.points", v["loading.schedule"] != "constant"),
+                    ("loading.p_points", v["loading.p_schedule"] == "steps")):
+        times = [0.0, *(t for t, _ in v[key])] if on else []
+        gaps = [b - a for a, b in zip(times, times[1:]) if b > 0]
+        if gaps and min(gaps) < 1e-9 * T:
+            raise SceneError(f"scene key '{key}' = {v[key]!r}: switching times must be at least "
+                             f"1e-9 × loading.duration = {1e-9 * T:.3g} s apart (and from t = 0)")
     if v["loading.p_schedule"] == "steps":
         pts = v["loading.p_points"]
         if not pts:

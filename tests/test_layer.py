@@ -109,6 +109,10 @@ def test_refined_diffusion_conserves_total_chi_and_converges_at_second_order():
 def test_refined_grids_are_nested_and_graded():
     from stzfield.layout import refined_edges
 
+    for n in range(2, 33):  # nested to the bit at every N, also where a ramp is sharp
+        for args in ((1e-3, 3e-4, 7e-4, 8.0, 3e-5), (1e-3, 0.0, 2e-4, 5.0, 0.0)):
+            np.testing.assert_array_equal(refined_edges(2 * n, *args)[::2],
+                                          refined_edges(n, *args))
     e1 = refined_edges(200, 0.01, 0.004, 0.006, 16.0)
     e2 = refined_edges(400, 0.01, 0.004, 0.006, 16.0)
     np.testing.assert_array_equal(e2[::2], e1)

@@ -137,6 +137,9 @@ def test_resume_across_a_velocity_step_is_exact(tmp_path, monkeypatch):
     ({"points": [[0.01, 1.0]]}, ["loading.points", "set but not used", "loading.schedule"]),
     ({"oscillation_period": 1e-3 * 2}, ["loading.oscillation_period", "set but not used"]),
     ({"stiffness": -1.0}, ["loading.stiffness", "-1.0", "from 0"]),
+    ({"schedule": "steps", "points": [[0.0005, 1.0], [0.0005000000000000001, 0.5]]},
+     ["loading.points", "at least 1e-9 × loading.duration"]),
+    ({"schedule": "steps", "points": [[1e-20, 1.0]]}, ["loading.points", "from t = 0"]),
     ({"schedule": "sine"}, ["loading.schedule", "'sine'", "'constant', 'steps', 'ramp'"]),
 ])
 def test_bad_schedules_are_refused_before_compute(keys, words):
@@ -238,3 +241,34 @@ def test_events_are_found_on_the_shear_stress_under_a_normal_stress_step():
     np.testing.assert_allclose(event_stress(d), s, rtol=1e-14)
     assert slip_events(d)["n_events"] == 0
     assert slip_events({**d, "p": np.full_like(t, 40e6)})["n_events"] == 1  # μ alone would
+
+
+@pytest.mark.parametrize("method", ["rodas4", "bdf", "radau", "lsoda", "cvode", "cvode-sparse"])
+def test_every_method_follows_a_ramp(tmp_path, method):
+    """A ramp from rest: μ is quadratic in t while the layer is jammed, so methods whose
+    stored samples lie between steps must interpolate better than linearly."""
+    v = lambda t: float(np.interp(t, [0, 0.015], [0.0, 0.8]))  # noqa: E731
+    sol = reference.solve(T, v=v, breaks=(0.015,))
+    scene = stzfield.make_scene({"loading": {"duration": T, "schedule": "ramp",
+                                             "points": [[0.0, 0.0], [0.015, 0.8]]},
+                                 "solver": {"method": method, "rtol": 1e-9, "atol": 1e-12}})
+    d = run(scene, tmp_path, method)
+    assert np.max(np.abs(d["mu"] - sol.sol(d["t"])[0])) < 1e-4
+
+
+def test_a_ramp_late_in_time_costs_what_it_costs_early(tmp_path):
+    """∂f/∂t of a ramp by a forward difference must use the increment t + δ really has:
+    at t ≈ 1e4 s the same 10 ms ramp takes as many steps as at t = 0 (within 20 %)."""
+    from stzfield.integrators.base import integrate
+    from stzfield.integrators.rodas4 import Rodas4
+    from stzfield.runner import build_model, initial_vector
+
+    steps = []
+    for t0 in (0.0, 1e4):
+        scene = scene_with(schedule="ramp", points=[[0.01, 0.5]])
+        m = build_model(scene)
+        m.set_loading(t0, 0.1, 40.0)  # v = 0.1 + 40 (t - t0): the ramp, shifted to t0
+        integ = integrate(Rodas4(m, t0, initial_vector(scene, m), t0 + 0.01, rtol=1e-8,
+                                 atol=1e-11))
+        steps.append(integ.stats["steps"])
+    assert steps[1] <= 1.2 * steps[0], steps

@@ -43,6 +43,14 @@ def test_bad_refined_grids_are_refused_before_compute(grid, words):
         assert w in str(err.value)
 
 
+def test_a_ramp_that_collapses_cells_is_refused(tmp_path):
+    scene = stzfield.make_scene({"grid": {"n": 16, "spacing": "refined", "refine_to": 3e-4,
+                                          "refine_ramp": 5e-324}})
+    with pytest.raises(SceneError, match="grid.refine_ramp.*zero width"):
+        stzfield.run(scene, tmp_path / "r.h5", progress=False)
+    assert not list(tmp_path.iterdir())
+
+
 def test_noise_profile_and_trackers_are_refused_on_refined_grids(tmp_path):
     with pytest.raises(SceneError, match="noise"):
         stzfield.make_scene({"grid": {"n": 16, **WINDOW}, "initial": {"profile": "noise"}})
@@ -145,5 +153,5 @@ def test_refined_file_stores_cell_widths_and_resumes_exactly(tmp_path, monkeypat
     monkeypatch.setattr(sampling.Sampler, "__call__", orig)
     stzfield.run(resume=out, progress=False)
     got = stzfield.read_output(out)
-    for k in ("t", "mu", "chi", "gamma_pl", "dz", "band_width"):
+    for k in ("t", "mu", "chi", "gamma_pl", "dz", "band_width", "slip_rate", "slip"):
         np.testing.assert_array_equal(got[k], ref[k])

@@ -84,20 +84,37 @@ class CvodeIntegrator(Integrator):
                         **({"sparsity": sparsity} if linsolver == "sparse" else {}))
         self._s = sun.cvode.CVODE(rhsfn, **opts)
         self._s.init_step(t0, self.y.copy())
+        self.f = self._rate(self.t, self.y)
 
     def step(self):
         res = self._s.step(self.t_bound, method="onestep", tstop=self.t_bound)
         if not res.success:
             raise SolverError(f"CVODE failed at t = {self.t:.9g} s: {res.message}; last state at "
                               f"{where(self.model, self.y)}")
-        self.t_old, self.y_old = self.t, self.y
+        self.t_old, self.y_old, self.f_old = self.t, self.y, self.f
         self.t, self.y = float(np.ravel(res.t)[-1]), np.array(res.y).reshape(-1, self.y.size)[-1]
         self.check(self.y, self.t)
+        self.f = self._rate(self.t, self.y)
         self.stats["steps"] += 1
         self.last_step = self.t - self.t_old
 
+    def _rate(self, t, y):
+        self.stats["nfev"] += 1
+        return self.model.rhs(np.ascontiguousarray(y, dtype=float), t=t).copy()
+
     def interpolate(self, t):
-        """Linear interpolation on the last step (CVODE's own interpolant is not exposed
-        step by step without moving the solver)."""
-        th = (t - self.t_old) / (self.t - self.t_old) if self.t > self.t_old else 1.0
-        return (1 - th) * self.y_old + th * self.y
+        """Cubic Hermite interpolation on the last step from the states and rates at its
+        ends (CVODE's own interpolant is not exposed step by step without moving the
+        solver; a linear one is exact for μ only under constant loading while jammed)."""
+        dt = self.t - self.t_old
+        if dt <= 0.0:
+            return self.y.copy()
+        th = (t - self.t_old) / dt
+        h00, h10 = (1 + 2 * th) * (1 - th) ** 2, th * (1 - th) ** 2
+        h01, h11 = th * th * (3 - 2 * th), th * th * (th - 1)
+        out = h00 * self.y_old + h10 * dt * self.f_old + h01 * self.y + h11 * dt * self.f
+        n = self.model.n
+        bad = ~(out[:n] > 0.0)  # a stiff end rate that overshoots: linear there
+        if bad.any():
+            out[:n][bad] = ((1 - th) * self.y_old[:n] + th * self.y[:n])[bad]
+        return out

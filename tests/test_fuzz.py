@@ -75,8 +75,8 @@ def test_set_values_load_or_name_the_key(key, text):
 def test_arbitrary_text_is_valid_toml_or_a_scene_error(tmp_path_factory, text):
     path = tmp_path_factory.mktemp("t") / "t.toml"
     path.write_text(text)
-    try:
-        tomllib.loads(text)
+    try:  # as the loader reads it: text mode, so a lone '\r' is a newline
+        tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError:
         try:
             load_scene(path)

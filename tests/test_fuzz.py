@@ -6,7 +6,7 @@ import tomllib
 
 import tomli_w
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import stzfield
@@ -72,6 +72,7 @@ def test_set_values_load_or_name_the_key(key, text):
 
 @settings(max_examples=60, deadline=None)
 @given(text=st.text(max_size=60))
+@example(text="\r")
 def test_arbitrary_text_is_valid_toml_or_a_scene_error(tmp_path_factory, text):
     path = tmp_path_factory.mktemp("t") / "t.toml"
     path.write_text(text)

@@ -3,12 +3,11 @@ solutions of the homogeneous equations with the same schedule, the slip identity
 resume across a step, and bad schedules refused."""
 
 import math
-import os
-import signal
 
 import numpy as np
 import pytest
 import reference
+from interrupts import sigterm_run
 
 import stzfield
 from stzfield.scene import SceneError
@@ -104,24 +103,11 @@ def test_a_layer_with_a_velocity_step_stays_uniform_and_homogeneous(tmp_path):
 
 
 def test_resume_across_a_velocity_step_is_exact(tmp_path, monkeypatch):
-    from stzfield import sampling
-
     scene = scene_with(schedule="steps", points=[[0.006, 1.0], [0.012, 0.0]])
     scene = scene.derive([("solver.rtol", 1e-6), ("solver.atol", 1e-9)])
     ref = run(scene, tmp_path, "ref")
-    orig = sampling.Sampler.__call__
-    calls = {"n": 0}
-
-    def patched(self, integ):
-        orig(self, integ)
-        calls["n"] += 1
-        if calls["n"] == ref["attrs"]["solver_steps"] // 2:
-            os.kill(os.getpid(), signal.SIGTERM)
-
-    monkeypatch.setattr(sampling.Sampler, "__call__", patched)
-    with pytest.raises(stzfield.RunInterrupted):
-        stzfield.run(scene, tmp_path / "cut.h5", progress=False)
-    monkeypatch.setattr(sampling.Sampler, "__call__", orig)
+    half = ref["attrs"]["solver_steps"] // 2
+    sigterm_run(monkeypatch, scene, tmp_path / "cut.h5", lambda k, integ: k == half)
     stzfield.run(resume=tmp_path / "cut.h5", progress=False)
     got = stzfield.read_output(tmp_path / "cut.h5")
     for key in ("t", "mu", "chi", "slip"):
@@ -190,21 +176,10 @@ def test_a_layer_under_a_normal_stress_step_is_the_homogeneous_model(tmp_path):
 def test_resume_exactly_at_a_normal_stress_step(tmp_path, monkeypatch):
     """Interrupted at the sample of the step itself (the state before the jump): the resumed
     run applies the jump once and equals the uninterrupted run bit for bit."""
-    from stzfield import sampling
-
     scene = scene_with(**P_STEP).derive([("solver.rtol", 1e-6), ("solver.atol", 1e-9)])
     ref = run(scene, tmp_path, "ref")
-    orig = sampling.Sampler.__call__
-
-    def patched(self, integ):
-        orig(self, integ)
-        if getattr(integ, "at_break", False):
-            os.kill(os.getpid(), signal.SIGTERM)
-
-    monkeypatch.setattr(sampling.Sampler, "__call__", patched)
-    with pytest.raises(stzfield.RunInterrupted):
-        stzfield.run(scene, tmp_path / "cut.h5", progress=False)
-    monkeypatch.setattr(sampling.Sampler, "__call__", orig)
+    sigterm_run(monkeypatch, scene, tmp_path / "cut.h5",
+                lambda k, integ: getattr(integ, "at_break", False))
     assert stzfield.file_info(tmp_path / "cut.h5")["t_reached"] == 0.008
     stzfield.run(resume=tmp_path / "cut.h5", progress=False)
     got = stzfield.read_output(tmp_path / "cut.h5")

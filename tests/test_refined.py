@@ -1,11 +1,9 @@
 """Refined grids (grid.spacing = "refined"): validation, the identities of the uniform grid,
 convergence to the same solution as uniform grids, diagnostics, exact resume."""
 
-import os
-import signal
-
 import numpy as np
 import pytest
+from interrupts import sigterm_run
 
 import stzfield
 from stzfield.diagnostics import localization
@@ -130,27 +128,13 @@ def test_localization_on_cells_of_any_width():
 
 
 def test_refined_file_stores_cell_widths_and_resumes_exactly(tmp_path, monkeypatch):
-    from stzfield import sampling
-
     scene = band(48, WINDOW, rtol=1e-6, atol=1e-9)
     ref = stzfield.read_output(stzfield.run(scene, tmp_path / "ref.h5", progress=False))
     assert ref["dz"].sum() == pytest.approx(H, rel=1e-14)
     np.testing.assert_allclose(ref["z"], np.cumsum(ref["dz"]) - 0.5 * ref["dz"], rtol=1e-12)
     np.testing.assert_allclose(ref["slip_rate"], H * (ref["gamma_pl"] @ ref["dz"]) / H, rtol=1e-12)
-    orig = sampling.Sampler.__call__
-    calls = {"n": 0}
-
-    def patched(self, integ):
-        orig(self, integ)
-        calls["n"] += 1
-        if calls["n"] == ref["attrs"]["solver_steps"] // 2:
-            os.kill(os.getpid(), signal.SIGTERM)
-
-    monkeypatch.setattr(sampling.Sampler, "__call__", patched)
-    out = tmp_path / "cut.h5"
-    with pytest.raises(stzfield.RunInterrupted):
-        stzfield.run(scene, out, progress=False)
-    monkeypatch.setattr(sampling.Sampler, "__call__", orig)
+    out, half = tmp_path / "cut.h5", ref["attrs"]["solver_steps"] // 2
+    sigterm_run(monkeypatch, scene, out, lambda k, integ: k == half)
     stzfield.run(resume=out, progress=False)
     got = stzfield.read_output(out)
     for k in ("t", "mu", "chi", "gamma_pl", "dz", "band_width", "slip_rate", "slip"):

@@ -255,25 +255,10 @@ def test_outputs_open_with_xarray_with_coordinates_and_units(tmp_path):
 def test_resume_with_another_output_dt_keeps_the_new_regular_grid(tmp_path, monkeypatch):
     """output.dt may change on resume: the regular samples after the cut follow the new
     grid (the sampler's index is recomputed from the checkpoint time)."""
-    import os
-    import signal
-
-    from stzfield import sampling
+    from interrupts import sigterm_run
 
     scene = stzfield.make_scene({"loading": {"duration": 0.01}, "output": {"dt": 1e-5}})
-    orig = sampling.Sampler.__call__
-    calls = {"n": 0}
-
-    def patched(self, integ):
-        orig(self, integ)
-        calls["n"] += 1
-        if calls["n"] == 200:
-            os.kill(os.getpid(), signal.SIGTERM)
-
-    monkeypatch.setattr(sampling.Sampler, "__call__", patched)
-    with pytest.raises(stzfield.RunInterrupted):
-        stzfield.run(scene, tmp_path / "r.h5", progress=False)
-    monkeypatch.setattr(sampling.Sampler, "__call__", orig)
+    sigterm_run(monkeypatch, scene, tmp_path / "r.h5", lambda k, integ: k == 200)
     cut = stzfield.file_info(tmp_path / "r.h5")["t_reached"]
     stzfield.run(resume=tmp_path / "r.h5", progress=False, overrides=["output.dt=1e-3"])
     t = read_output(tmp_path / "r.h5")["t"]

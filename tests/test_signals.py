@@ -140,26 +140,14 @@ def test_sigkill_after_a_known_number_of_samples(tmp_path, ref):
 def test_in_process_interrupts_at_many_steps_resume_exactly(tmp_path, ref, monkeypatch):
     """The signal flag checked after step k, for k spread over the whole run (events
     included), then resumed: bitwise equal every time."""
-    from stzfield import sampling
+    from interrupts import sigterm_run
 
     scene, r = ref
-    orig = sampling.Sampler.__call__
     steps = r["attrs"]["solver_steps"]
     for k in np.linspace(1, steps - 1, 4).astype(int):
-        calls = {"n": 0}
-
-        def patched(self, integ, k=k, calls=calls):
-            orig(self, integ)
-            calls["n"] += 1
-            if calls["n"] == k:
-                os.kill(os.getpid(), signal.SIGTERM)
-
-        monkeypatch.setattr(sampling.Sampler, "__call__", patched)
         out = tmp_path / f"s{k}.h5"
-        with pytest.raises(stzfield.RunInterrupted) as err:
-            stzfield.run(scene, out, progress=False)
-        assert err.value.exit_code == 143
-        monkeypatch.setattr(sampling.Sampler, "__call__", orig)
+        err = sigterm_run(monkeypatch, scene, out, lambda n, integ, k=k: n == k)
+        assert err.exit_code == 143
         assert read_output(out)["attrs"]["status"] == "interrupted"
         stzfield.run(resume=out, progress=False)
         assert_prefix(read_output(out), r, complete=True)

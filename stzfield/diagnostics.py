@@ -25,45 +25,16 @@ UNITS = {"band_center": "m", "band_width": "m", "localization_index": "1", "peak
 
 
 def localization(gpl: np.ndarray, h: float, dz=None) -> tuple[float, float, float, float]:
-    """(band_center, band_width, localization_index, peak_to_mean) of one profile; ``dz``:
-    the cell widths [m] of a non-uniform grid (None: N cells of h/N)."""
+    """(band_center, band_width, localization_index, peak_to_mean) of one profile on cells
+    of widths ``dz`` [m] (None: N cells of h/N): every sum weighted by Δz_i, the
+    half-maximum edges interpolated linearly between cell centres (a wall bounds an edge
+    that reaches it)."""
     r = np.abs(np.asarray(gpl, dtype=float))
     n = r.size
     peak = r.max()
     if not peak > 0:
         return (np.nan,) * 4
-    if dz is not None:
-        return _localization_cells(r, np.asarray(dz, dtype=float), h, peak)
-    dz = h / n
-    i = int(np.argmax(r))
-    center = float(((np.arange(n) + 0.5) * dz) @ r / r.sum())
-    half = 0.5 * peak
-
-    def edge(step):
-        j = i
-        while 0 <= j + step < n and r[j + step] > half:
-            j += step
-        if not 0 <= j + step < n:
-            return (j + 0.5 + 0.5 * step) * dz  # reaches the wall: the wall bounds it
-        # linear interpolation between cell j (> half) and j + step (<= half)
-        frac = (r[j] - half) / (r[j] - r[j + step])
-        return (j + 0.5 + step * frac) * dz
-
-    width = edge(+1) - edge(-1)
-    order = np.sort(r)[::-1]
-    cum = np.cumsum(order)
-    k = int(np.searchsorted(cum, 0.9 * cum[-1])) + 1
-    # fraction of a cell where the 90 % is reached, for a smooth index
-    prev = cum[k - 2] if k >= 2 else 0.0
-    frac = (0.9 * cum[-1] - prev) / order[k - 1] if order[k - 1] > 0 else 1.0
-    index = (k - 1 + frac) / n
-    return center, width, index, peak / r.mean()
-
-
-def _localization_cells(r, dz, h, peak):
-    """``localization`` on cells of widths dz: the same definitions with every sum
-    weighted by Δz_i and the half-maximum edges interpolated between cell centres."""
-    n = r.size
+    dz = np.full(n, h / n) if dz is None else np.asarray(dz, dtype=float)
     edges = np.r_[0.0, np.cumsum(dz)]
     z = 0.5 * (edges[1:] + edges[:-1])
     w = r * dz
@@ -84,6 +55,7 @@ def _localization_cells(r, dz, h, peak):
     order = np.argsort(r)[::-1]
     cum = np.cumsum(w[order])
     k = int(np.searchsorted(cum, 0.9 * cum[-1])) + 1
+    # the fraction of the last cell where the 90 % is reached, for a smooth index
     prev = cum[k - 2] if k >= 2 else 0.0
     last = order[k - 1]
     frac = (0.9 * cum[-1] - prev) / w[last] if w[last] > 0 else 1.0

@@ -3,6 +3,8 @@
 - uniform:   χ0
 - gaussian:  χ0 + A exp(-(z - zc)²/(2w²))
 - step:      χ0 for z < zc, χ0 + A for z ≥ zc
+- cosine:    χ0 + A cos(mπz/h), m = initial.mode: one no-flux mode of the layer (m = 0:
+             a uniform shift), the perturbation of a linear stability check (``stability``)
 - noise:     χ0 + δχ(z), a seeded Gaussian random field with correlation length λ: a
              sum of the no-flux cosine modes cos(kπz/h), k = 1 … K = ⌈6h/(πλ)⌉, with
              random normal amplitudes weighted by exp(-(kπλ)²/(4h²)) (a Gaussian
@@ -115,6 +117,8 @@ def initial_chi(scene: Scene) -> np.ndarray:
         chi = chi0 + A * bump
     elif kind == "step":
         chi = np.where(z >= zc, chi0 + A, chi0)
+    elif kind == "cosine":
+        chi = chi0 + A * np.cos(scene["initial.mode"] * np.pi * z / h)
     elif kind == "noise":
         chi = chi0 + _noise(n, h, A, scene["initial.correlation_length"], scene["initial.seed"])
     else:

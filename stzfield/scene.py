@@ -43,7 +43,7 @@ PRESETS = {  # chosen from `stzfield bench` (docs/solvers.md, "What accuracy cos
     "reference": {"solver.rtol": 1e-9, "solver.atol": 1e-12, "grid.n": 1024},
 }
 from .integrators import METHODS  # noqa: E402  (the one registry of time integrators)
-PROFILES = ("uniform", "gaussian", "noise", "step", "table")
+PROFILES = ("uniform", "gaussian", "noise", "step", "cosine", "table")
 VIB_PROFILES = ("uniform", "bottom", "top", "both", "table")
 SCHEDULES = ("always", "windows", "ramp", "steps")
 LOAD_SCHEDULES = ("constant", "steps", "ramp")
@@ -164,14 +164,18 @@ KEYS: tuple[Key, ...] = (
         "shape of χ(z, 0) added to initial.chi (see stzfield.profiles)", str,
         lambda x: x in PROFILES, "one of " + ", ".join(repr(p) for p in PROFILES)),
     _r("initial.amplitude", 0.0, "-",
-       "gaussian: peak Δχ; noise: RMS of Δχ; step: Δχ above initial.center", -10.0, 10.0,
-       used_when=_when("initial.profile", ("gaussian", "noise", "step"))),
+       "gaussian: peak Δχ; noise: RMS of Δχ; step: Δχ above initial.center; cosine: "
+       "amplitude of the mode", -10.0, 10.0,
+       used_when=_when("initial.profile", ("gaussian", "noise", "step", "cosine"))),
     _r("initial.center", 5e-4, "m", "gaussian: centre; step: position of the step (within "
        "[0, loading.h])", 0.0, 1.0, used_when=GAUSS_STEP),
     _r("initial.width", 5e-5, "m", "gaussian: standard deviation", 1e-9, 1.0,
        used_when=_when("initial.profile", "gaussian")),
     _r("initial.correlation_length", 5e-5, "m", "noise: correlation length", 1e-9, 1.0,
        used_when=_when("initial.profile", "noise")),
+    Key("initial.mode", 1, "-", "cosine: mode number m of χ0 + A cos(mπz/h) (0: uniform)", int,
+        lambda x: 0 <= x <= 10**6, "an integer from 0 to 1000000",
+        _when("initial.profile", "cosine")),
     Key("initial.seed", 0, "-", "noise: random seed (same seed, same field on any grid)", int,
         lambda x: 0 <= x < 2**63, "an integer from 0 to 2**63 - 1",
         _when("initial.profile", "noise")),
@@ -511,6 +515,7 @@ def make_scene(data: dict | None = None, overrides=(), name="scene", strict: boo
         if key not in SCHEMA:
             raise _unknown(key, value)
         values[key] = _check(SCHEMA[key], value)
+    file_values = {k: values[k] for k, _ in in_file}  # before the overrides (``derive``)
     if strict:  # a file's keys must be used by the file itself ...
         _unused(values, {k for k, _ in in_file})
     for key, value in over:
@@ -528,7 +533,7 @@ def make_scene(data: dict | None = None, overrides=(), name="scene", strict: boo
             values[key] = value
     scene = Scene(values)
     scene.name = name
-    scene.given = tuple((k, values[k]) for k in dict(in_file))
+    scene.given = tuple(file_values.items())
     scene.overrides = tuple((k, values[k]) for k in dict(over))
     return scene
 

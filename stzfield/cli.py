@@ -57,6 +57,27 @@ def _workers(text):
     return value
 
 
+def _values(text):
+    """'A:B:N' (N log-spaced values from A to B) or 'V1,V2,...'; every value finite > 0."""
+    try:
+        if ":" in text:
+            a, b, n = text.split(":")
+            a, b, n = float(a), float(b), int(n)
+            if not (1 <= n <= 400 and a > 0 and b > 0 and math.isfinite(a) and math.isfinite(b)):
+                raise ValueError
+            import numpy as np
+
+            values = [float(x) for x in np.geomspace(a, b, n)]
+        else:
+            values = [float(x) for x in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected A:B:N (N from 1 to 400 log-spaced "
+                                         "values, A, B > 0) or V1,V2,...") from None
+    if not all(math.isfinite(v) and v > 0 for v in values):
+        raise argparse.ArgumentTypeError(f"{text!r}: values must be finite and > 0")
+    return values
+
+
 def _parser() -> _Parser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", help="show tracebacks of errors")
@@ -143,6 +164,28 @@ def _parser() -> _Parser:
     bn.add_argument("--preset", choices=("draft", "standard", "reference"),
                     help="with --scenes: every scene at this solver.preset's tolerance and, "
                     "with diffusion, its grid.n (OUT/scenes_PRESET.md)")
+    st = sub.add_parser("stability", parents=[common], epilog=EPILOG,
+                        help="linear stability map of steady sliding over v and k (or p), "
+                        "optionally checked by simulation")
+    st.add_argument("scene", help="scene TOML file or shipped scene name")
+    st.add_argument("--v", type=_values, default=[0.01, 3.0, 14], metavar="A:B:N|V1,...",
+                    help="load-point velocities [m/s] (default 0.01:3:14)")
+    axis = st.add_mutually_exclusive_group()
+    axis.add_argument("--k", type=_values, metavar="A:B:N|V1,...",
+                      help="loading stiffnesses [Pa/m] (default: 0.2 to 10 G/h, 10 values)")
+    axis.add_argument("--p", type=_values, metavar="A:B:N|V1,...",
+                      help="normal stresses [Pa] instead of stiffnesses")
+    st.add_argument("--rho", type=float, help="uniform vibration intensity [-] (default: the "
+                    "scene's)")
+    st.add_argument("--check", action="store_true",
+                    help="also run every point from its perturbed steady state (a Dask sweep) "
+                    "and compare")
+    st.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override a scene key (repeatable)")
+    st.add_argument("--workers", type=_workers, default=2, help="local Dask workers (default 2)")
+    st.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    st.add_argument("--quiet", action="store_true", help="no progress bar")
+    st.add_argument("-o", "--out", help="output folder (default output/stability_<scene>)")
     sub.add_parser("keys", parents=[common],
                    help="print every scene key with default, unit and meaning")
     return ap
@@ -319,6 +362,31 @@ def _main(argv) -> int:
                                          else (32, 64, 128, 256, 512, 1024, 2048))
         print(run_bench(args.out, methods, rtols, space_ns=ns, budget=args.budget,
                         argv=["stzfield", *argv]))
+        return 0
+    if args.cmd == "stability":
+        from .scene import load_scene
+        from .stability import check_map, stability_map, write_report
+        from .sweep import _check_resources
+
+        if args.rho is not None and not (math.isfinite(args.rho) and args.rho >= 0):
+            raise UsageError(f"--rho {args.rho!r}: must be a finite number >= 0")
+        _check_resources(args.workers, args.scheduler, None)
+        scene = load_scene(args.scene, args.set)
+        out = args.out or os.path.join("output", f"stability_{scene.name}")
+        if args.p:
+            axis, y = "p", args.p
+        else:
+            import numpy as np
+
+            G_h = scene["material.G"] / scene["loading.h"]
+            axis, y = "stiffness", args.k or list(np.geomspace(0.2 * G_h, 10 * G_h, 10))
+        smap = stability_map(scene, args.v, y, axis=axis, rho=args.rho)
+        check = None
+        if args.check:
+            check = check_map(smap, os.path.join(out, "check"), n_workers=args.workers,
+                              scheduler=args.scheduler, progress=not args.quiet)
+        for p in write_report(smap, out, check, ["stzfield", *argv]):
+            print(p)
         return 0
     if args.cmd == "paper":
         from .paper import reproduce

@@ -232,3 +232,67 @@ def plot_compare(paths, out) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+STABILITY_COLOURS = {"stable": "#d9ecd0", "stick-slip": "#f4c7a1", "saddle": "#e8a3a3",
+                     "banding": "#b9cbe8", "none": "#dddddd"}
+SIM_MARKERS = {"steady": ("o", "#2a7a2a"), "stick-slip": ("x", "#b34700"),
+               "slow slip": ("^", "#8a5a00"), "banded": ("s", "#1f4e9a")}
+
+
+def plot_stability(smap, check, out) -> Path:
+    """The linear classes of a stability map (``stability.StabilityMap``) as coloured
+    cells on log axes, the critical stiffness k_c(v) on a stiffness map, and, with a
+    ``check``, each run's class as a marker (open: marginal)."""
+    from matplotlib.patches import Patch
+
+    kinds = list(STABILITY_COLOURS)
+    code = np.vectorize(lambda k: kinds.index(k))(smap.kind)
+    fig, ax = plt.subplots(figsize=(7.5, 4.8))
+
+    def edges(x):
+        lx = np.log(x)
+        mid = 0.5 * (lx[1:] + lx[:-1]) if x.size > 1 else np.array([])
+        step = (lx[1] - lx[0]) if x.size > 1 else 0.1
+        return np.exp(np.r_[lx[0] - step / 2, mid, lx[-1] + step / 2])
+
+    from matplotlib.colors import ListedColormap
+
+    ax.pcolormesh(edges(smap.v), edges(smap.y), code, cmap=ListedColormap(list(STABILITY_COLOURS.values())),
+                  vmin=-0.5, vmax=len(kinds) - 0.5, shading="flat")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    handles = [Patch(color=STABILITY_COLOURS[k], label=f"linear: {k}") for k in kinds
+               if np.any(smap.kind == k)]
+    if smap.axis == "stiffness":
+        v, kc = smap.kc_curve
+        ok = (kc > 0) & np.isfinite(kc)
+        if np.any(ok):
+            handles += ax.plot(np.where(ok, v, np.nan), kc, "k-", lw=1.5,
+                               label="k_c(v), linear theory")
+        G_h = smap.scene["material.G"] / smap.scene["loading.h"]
+        handles.append(ax.axhline(G_h, color="0.3", ls="--", lw=1, label="k = G/h (the paper)"))
+        ax.set_ylim(edges(smap.y)[0], edges(smap.y)[-1])
+    if check is not None:
+        ykey = f"loading.{smap.axis}"
+        for kind, (m, c) in SIM_MARKERS.items():
+            for marginal in (False, True):
+                rows = [r for r in check.rows if r["sim_kind"] == kind and r["marginal"] == marginal]
+                if rows:
+                    style = ({"c": c} if m == "x" else
+                             {"facecolors": "none" if marginal else c, "edgecolors": c})
+                    h = ax.scatter([r["loading.v"] for r in rows], [r[ykey] for r in rows],
+                                   marker=m, s=28, linewidths=1.2, **style,
+                                   label=f"simulated: {kind}" if not marginal else None)
+                    if not marginal:
+                        handles.append(h)
+    ax.set_xlabel("load-point velocity v [m/s]")
+    ax.set_ylabel("loading stiffness k [Pa/m]" if smap.axis == "stiffness" else "normal stress p [Pa]")
+    sc = smap.scene
+    ax.set_title(f"{sc.name}: N = {sc['grid.n']}, ρ = {smap.rho:g}", fontsize=10)
+    ax.legend(handles=handles, fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
+    out = Path(out)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -164,6 +164,7 @@ class StabilityMap:
     k_c: np.ndarray
     branches: np.ndarray
     scene: Scene
+    kc_curve: tuple = ()  # (v, k_c) on a fine grid of v, on a stiffness map
 
     def point(self, j, i) -> dict:
         """The scene overrides of map point (v_i, y_j)."""
@@ -193,8 +194,13 @@ def stability_map(scene: Scene, v, y, axis="stiffness", rho=None) -> StabilityMa
             kind[j, i], rate[j, i], banding[j, i] = b.kind, b.rate, b.banding
             chi[j, i], mu[j, i], k_c[j, i] = b.chi, b.mu, b.k_c
     used_rho = (scene["effects.vibration.rho"] if an.vibrated else 0.0) if rho is None else rho
+    curve = ()
+    if axis == "stiffness":  # k_c does not depend on k: one branch set per v
+        vf = np.geomspace(v.min(), v.max(), 200) if v.size > 1 else v
+        kc = [min((b.k_c for b in an.branches(v=x, rho=rho)), default=np.nan) for x in vf]
+        curve = (vf, np.array(kc))
     return StabilityMap(v, axis, y, float(used_rho), kind, rate, banding, chi, mu, k_c, count,
-                        scene)
+                        scene, curve)
 
 
 # ---------------------------------------------------------------------------------
@@ -211,8 +217,10 @@ MARGIN = 2.0  # |Re λ| T below this: the run is too short to tell growth from d
 
 
 def dominant(b: Branch) -> complex:
-    """The eigenvalue of the fastest-growing mode of a branch [1/s]."""
+    """The eigenvalue of the fastest-growing mode of a branch [1/s] (of a pair, the one
+    with Im λ ≥ 0)."""
     lam = complex(b.eig[np.argmax(b.eig.real)])
+    lam = complex(lam.real, abs(lam.imag))
     return complex(b.banding, 0.0) if b.banding > lam.real else lam
 
 
@@ -258,6 +266,7 @@ class MapCheck:
     smap: StabilityMap
     rows: list
     summary: str  # the sweep's summary.csv
+    e_folds: float = 40.0
 
     @property
     def decided(self) -> list:
@@ -326,7 +335,7 @@ def check_map(smap: StabilityMap, out_dir, *, amplitude=1e-6, e_folds=40.0, n_wo
                      "omega": abs(lam.imag), "duration": T, **sim,
                      "marginal": abs(lam.real) * T < MARGIN,
                      "agree": lin_grows == (sim["sim_kind"] != "steady")})
-    return MapCheck(smap, rows, str(summary))
+    return MapCheck(smap, rows, str(summary), e_folds)
 
 
 def pencil_rates(t, X, rel=1e-4) -> np.ndarray:
@@ -348,15 +357,16 @@ def pencil_rates(t, X, rel=1e-4) -> np.ndarray:
     return lam[np.argsort(-np.linalg.norm(amp, axis=1))]
 
 
-def simulated_rate(scene: Scene, out, v=None, p=None, k=None, rho=None, amplitude=1e-8,
+def simulated_rate(scene: Scene, out, v=None, p=None, k=None, rho=None,
                    progress=False) -> tuple[complex, complex]:
     """(λ of linear theory, λ measured in a simulation) of the fastest mode at one point.
 
-    The run starts from the most stable steady branch perturbed by ``amplitude``
-    (``perturbed_scene``; χ's response to it is ~10³ times larger in the slip rate, so
-    it must be small) and lasts while the perturbation stays linear: it grows to 1e-5 or
-    decays to 1e-11, sampled uniformly. λ is measured from the deviations of μ and every
-    χ_i alone (``pencil_rates``), without the Jacobian. Written to ``out`` (HDF5).
+    The run starts from the most stable steady branch perturbed (``perturbed_scene``) by a
+    relative 1e-8 where λ grows (to 1e-5) or 1e-6 where it decays (to 1e-9): χ's effect on
+    the slip rate is ~10³ times larger, so the run stays linear, and solver noise (rtol
+    1e-11) stays small beside it. It is sampled uniformly, and λ is measured from the
+    deviations of μ and every χ_i alone (``pencil_rates`` on all but the first tenth),
+    without the Jacobian. Written to ``out`` (HDF5).
     """
     from .output import read_output
     from .runner import run
@@ -366,18 +376,20 @@ def simulated_rate(scene: Scene, out, v=None, p=None, k=None, rho=None, amplitud
     if b is None:
         raise SceneError("no steady state at this point")
     lam = dominant(b)
-    T = math.log(1e-5 / amplitude if lam.real > 0 else amplitude / 1e-11) / abs(lam.real)
+    amplitude = 1e-8 if lam.real > 0 else 1e-6
+    T = math.log(1e3) / abs(lam.real)
+    dt = T / 2000
     point = {"loading.v": v or scene["loading.v"], "loading.p": p or scene["loading.p"],
-             "loading.stiffness": k or an.k_default, "output.dt": T / 2000,
+             "loading.stiffness": k or an.k_default, "output.dt": dt,
              "output.dmu": 10.0, "output.dlog_rate": 100.0}
     rho = (scene["effects.vibration.rho"] if an.vibrated else 0.0) if rho is None else rho
     base, case = perturbed_scene(scene, rho, point, b, amplitude, T)
     d = read_output(run(base, out, overrides=case, progress=progress, overwrite=True))
     t = d["t"]
-    k_ = np.rint(t / (T / 2000))
-    keep = np.abs(t - k_ * T / 2000) < 1e-9 * T
+    keep = (np.abs(t - np.rint(t / dt) * dt) < 1e-9 * T) & (t >= 0.1 * T)
     X = np.column_stack([d["mu"] - b.mu, d["chi"] - b.chi])[keep]
-    return lam, complex(pencil_rates(t[keep][100:], X[100:])[0])
+    got = complex(pencil_rates(t[keep], X)[0])
+    return lam, complex(got.real, abs(got.imag))
 
 
 def _branch_at(smap, j, i) -> Branch:
@@ -385,3 +397,88 @@ def _branch_at(smap, j, i) -> Branch:
     smap._an = an
     kw = {"k": smap.y[j]} if smap.axis == "stiffness" else {"p": smap.y[j]}
     return first_branch(an.branches(v=smap.v[i], rho=smap.rho, **kw))
+
+
+# ---------------------------------------------------------------------------------
+# the report: table, markdown and plot
+# ---------------------------------------------------------------------------------
+def _fmt(x) -> str:
+    return f"{x:.4g}" if isinstance(x, float) else str(x)
+
+
+def write_report(smap: StabilityMap, out_dir, check: MapCheck | None = None,
+                 argv=None) -> list:
+    """Write ``stability.csv`` (every map point; with ``check`` its run's class),
+    ``stability.md`` (what was computed, k_c(v) on a stiffness map, the agreement) and
+    ``stability.png`` (``plots.plot_stability``) into ``out_dir``; returns their paths."""
+    import csv
+    from pathlib import Path
+
+    from ._version import __version__
+    from .plots import plot_stability
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ykey, yunit = ("stiffness", "Pa/m") if smap.axis == "stiffness" else ("p", "Pa")
+    sims = {(r["loading.v"], r[f"loading.{ykey}"]): r for r in check.rows} if check else {}
+    cols = ["v [m/s]", f"{ykey} [{yunit}]", "kind", "growth rate [1/s]",
+            "banding rate [1/s]", "chi_ss", "mu_ss", "k_c [Pa/m]", "branches"]
+    if check:
+        cols += ["simulated", "simulated rate [1/s]", "amplification", "peak slip rate / v",
+                 "marginal", "agree"]
+    with open(out / "stability.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(cols)
+        for j, y in enumerate(smap.y):
+            for i, v in enumerate(smap.v):
+                row = [v, y, smap.kind[j, i], smap.rate[j, i], smap.banding[j, i],
+                       smap.chi[j, i], smap.mu[j, i], smap.k_c[j, i], smap.branches[j, i]]
+                r = sims.get((float(v), float(y)))
+                if check:
+                    row += ([r["sim_kind"], r["sim_rate"], r["amplification"],
+                             r["peak_slip_rate_over_v"], r["marginal"], r["agree"]]
+                            if r else [""] * 6)
+                w.writerow(row)
+    sc = smap.scene
+    lines = [f"# Stability map of scene `{sc.name}`", "",
+             f"Generated by `{' '.join(argv or ['stzfield.stability.write_report'])}` on "
+             f"stzfield {__version__}.", "",
+             f"Steady sliding of the layer (N = {sc['grid.n']}, h = {sc['loading.h']:g} m, "
+             f"ρ = {smap.rho:g}) over v = {smap.v.min():.3g} … {smap.v.max():.3g} m/s and "
+             + (f"k = {smap.y.min():.3g} … {smap.y.max():.3g} Pa/m (p = {sc['loading.p']:.3g} Pa)"
+                if smap.axis == "stiffness" else
+                f"p = {smap.y.min():.3g} … {smap.y.max():.3g} Pa (k = "
+                f"{sc['loading.stiffness'] or sc['material.G'] / sc['loading.h']:.3g} Pa/m)")
+             + ", the most stable steady branch at each point.", "",
+             "| linear class | points | meaning |", "|---|---|---|"]
+    for kind in (*KINDS, "none"):
+        n = int(np.sum(smap.kind == kind))
+        if n:
+            lines.append(f"| {kind} | {n} | "
+                         f"{KIND_HELP.get(kind, 'no steady state at this rate')} |")
+    if smap.axis == "stiffness":
+        kc = np.nanmax(np.where(np.isfinite(smap.k_c), smap.k_c, np.nan), axis=0)
+        lines += ["", "| v [m/s] | k_c [Pa/m] | k_c h/G |", "|---|---|---|"]
+        G_h = sc["material.G"] / sc["loading.h"]
+        lines += [f"| {v:.4g} | {k:.4g} | {k / G_h:.4g} |" for v, k in zip(smap.v, kc)]
+    if check:
+        dec, bad = check.decided, check.disagreements
+        lines += ["", f"Checked by {len(check.rows)} runs from the perturbed steady state "
+                  f"(relative perturbation 1e-6, {check.e_folds:g}/|λ| seconds each; sweep "
+                  f"summary `{Path(check.summary).name}` in `{Path(check.summary).parent}`): "
+                  f"**linear theory and simulation agree on {len(dec) - len(bad)} of "
+                  f"{len(dec)} decided points**; {len(check.rows) - len(dec)} marginal "
+                  f"(|Re λ| T < {MARGIN:g}).", "",
+                  "| simulated class | runs | meaning |", "|---|---|---|"]
+        for kind in SIM_KINDS:
+            n = sum(r["sim_kind"] == kind for r in check.rows)
+            if n:
+                lines.append(f"| {kind} | {n} | {SIM_HELP[kind]} |")
+        if bad:
+            lines += ["", "Disagreements:", ""]
+            lines += [f"- v = {r['loading.v']:.4g}, {ykey} = {r[f'loading.{ykey}']:.4g}: "
+                      f"linear {r['linear_kind']} (Re λ = {r['rate']:.4g}), simulated "
+                      f"{r['sim_kind']}" for r in bad]
+    (out / "stability.md").write_text("\n".join(lines) + "\n")
+    png = plot_stability(smap, check, out / "stability.png")
+    return [out / "stability.csv", out / "stability.md", png]

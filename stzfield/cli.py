@@ -164,6 +164,24 @@ def _parser() -> _Parser:
     bn.add_argument("--preset", choices=("draft", "standard", "reference"),
                     help="with --scenes: every scene at this solver.preset's tolerance and, "
                     "with diffusion, its grid.n (OUT/scenes_PRESET.md)")
+    lb = sub.add_parser("lab", parents=[common], epilog=EPILOG,
+                        help="lab protocols: steady-state friction curve, velocity step, "
+                        "slide-hold-slide (table and plot)")
+    lb.add_argument("protocol", choices=("steady", "step", "shs"))
+    lb.add_argument("scene", help="scene TOML file or shipped scene name")
+    lb.add_argument("--v", type=_values, default=[1e-3, 3.0, 40], metavar="A:B:N|V1,...",
+                    help="steady: load-point velocities [m/s] (default 1e-3:3:40)")
+    lb.add_argument("--to", type=_values, metavar="V1", help="step: the new velocity [m/s] "
+                    "(default 10 × loading.v)")
+    lb.add_argument("--at", type=_seconds, metavar="SECONDS",
+                    help="step: time of the step (default a third of loading.duration)")
+    lb.add_argument("--holds", type=_values, default=[1e-3, 1e-2, 1e-1], metavar="A:B:N|H1,...",
+                    help="shs: hold times [s] (default 1e-3,1e-2,1e-1)")
+    lb.add_argument("--reshear", type=_seconds, metavar="SECONDS",
+                    help="shs: sliding time before and after each hold (default loading.duration)")
+    lb.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override a scene key (repeatable)")
+    lb.add_argument("-o", "--out", help="output folder (default output/lab_<scene>)")
     st = sub.add_parser("stability", parents=[common], epilog=EPILOG,
                         help="linear stability map of steady sliding over v and k (or p), "
                         "optionally checked by simulation")
@@ -362,6 +380,19 @@ def _main(argv) -> int:
                                          else (32, 64, 128, 256, 512, 1024, 2048))
         print(run_bench(args.out, methods, rtols, space_ns=ns, budget=args.budget,
                         argv=["stzfield", *argv]))
+        return 0
+    if args.cmd == "lab":
+        from .lab import write_lab
+        from .scene import load_scene
+
+        scene = load_scene(args.scene, args.set)
+        if args.to is not None and len(args.to) != 1:
+            raise UsageError(f"--to: one velocity, not {len(args.to)}")
+        kw = {"v": args.v, "v1": args.to[0] if args.to else 10 * scene["loading.v"],
+              "t_step": args.at, "holds": args.holds, "reshear": args.reshear}
+        for p in write_lab(args.protocol, scene, args.out or os.path.join(
+                "output", f"lab_{scene.name}"), **kw):
+            print(p)
         return 0
     if args.cmd == "stability":
         from .scene import load_scene

@@ -296,3 +296,52 @@ def plot_stability(smap, check, out) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_lab(kind, res, scene, out) -> Path:
+    """The plot of one lab protocol (``lab.write_lab``): μ_ss(v), χ_ss(v) for ``steady``;
+    μ against slip around the step for ``step``; μ(t) and Δμ_peak against hold time for
+    ``shs``."""
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.6))
+    if kind == "steady":
+        br = res["branches"]
+        if br.size:
+            axes[0].semilogx(br[:, 0], br[:, 2], ".", ms=3, color="0.6", label="every branch")
+            axes[1].semilogx(br[:, 0], br[:, 1], ".", ms=3, color="0.6")
+        axes[0].semilogx(res["v"], res["mu"], "-", label="most stable branch")
+        axes[1].semilogx(res["v"], res["chi"], "-")
+        axes[0].set(xlabel="v [m/s]", ylabel="steady friction μ_ss")
+        axes[1].set(xlabel="v [m/s]", ylabel="steady compactivity χ_ss")
+        axes[0].legend(fontsize=7)
+    elif kind == "step":
+        d = res["data"]
+        after = d["t"] >= res["t_step"]
+        s0 = d["slip"][after][0]
+        axes[0].plot(d["t"] * 1e3, d["mu"], lw=1)
+        axes[0].axvline(res["t_step"] * 1e3, color="0.5", ls=":")
+        axes[0].set(xlabel="time [ms]", ylabel="μ")
+        axes[1].plot((d["slip"][after] - s0) * 1e6, d["mu"][after], lw=1)
+        for y, lab in ((res["mu_ss0"], "μ_ss0"), (res["mu_ss1"], "μ_ss1")):
+            axes[1].axhline(y, color="0.5", ls="--", lw=0.8)
+            axes[1].text(0, y, lab, fontsize=7, va="bottom")
+        axes[1].set(xlabel="slip after the step [µm]", ylabel="μ",
+                    title=f"v {res['v0']:g} → {res['v1']:g} m/s: a = {res['direct_effect']:.3g}, "
+                    f"a - b = {res['a_minus_b']:.3g}", )
+        axes[1].title.set_fontsize(8)
+    else:
+        d = res["data"]
+        axes[0].plot(d["t"] * 1e3, d["mu"], lw=1)
+        axes[0].set(xlabel="time [ms]", ylabel="μ")
+        rows = res["rows"]
+        axes[1].semilogx([r["hold"] for r in rows], [r["delta_mu_peak"] for r in rows], "o-",
+                         label="Δμ peak on re-shear")
+        axes[1].semilogx([r["hold"] for r in rows], [r["relaxation"] for r in rows], "s--",
+                         label="relaxation during the hold")
+        axes[1].set(xlabel="hold time [s]", ylabel="Δμ")
+        axes[1].legend(fontsize=7)
+    fig.suptitle(f"{scene.name}", fontsize=9)
+    out = Path(out)
+    fig.tight_layout()
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -1,0 +1,190 @@
+"""Lab-style results: steady-state friction curves, velocity steps, slide-hold-slide.
+
+- ``steady_curve``: μ_ss(v) and χ_ss(v) of every steady branch (``steady.steady_states``),
+  with the steady-state rate dependence a - b = dμ_ss/d ln v of the most stable branch.
+- ``velocity_step``: the load point steps from v0 to v1 at t_step. From the run: μ_ss0
+  (before the step), the peak μ after it, μ_ss1 (the end of the run), the direct effect
+  a = (μ_peak - μ_ss0)/ln(v1/v0), the apparent a - b = (μ_ss1 - μ_ss0)/ln(v1/v0) and the
+  evolution distance d_c [m]: the slip from the peak until μ - μ_ss1 has fallen to 1/e of
+  μ_peak - μ_ss1 (rate-and-state conventions, e.g. Marone 1998, Annu. Rev. Earth Planet.
+  Sci. 26, 643). With a finite stiffness the peak is lowered by the machine's elasticity,
+  as in a lab; it is reported with k.
+- ``slide_hold_slide``: sliding at v, held at v = 0 for each hold time, re-sheared at v
+  for ``reshear`` seconds after each hold (one run): Δμ_peak = peak μ on re-shear - μ
+  before the hold (the healing), and the relaxation μ_before - μ at the end of the hold.
+
+A homogeneous scene (grid.n = 1) starts exactly at its steady state at v0, so the step
+sees no start-up transient; a layer starts from its own initial profile (a seeded band
+forms first) and μ_ss0 is the mean μ over the last tenth before the step.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SceneError
+from .scene import Scene
+
+
+def steady_curve(scene: Scene, v, rho=None) -> dict:
+    """μ_ss and χ_ss [-] at each v [m/s]: ``branches`` (v, χ_ss, μ_ss) rows of every branch;
+    ``v``, ``chi``, ``mu`` of the most stable branch and its ``a_minus_b`` (centred
+    differences in ln v)."""
+    from .stability import Analysis, first_branch
+
+    an = Analysis(scene)
+    v = np.asarray(v, dtype=float)
+    rows, best = [], []
+    for x in v:
+        bs = an.branches(v=x, rho=rho)
+        rows += [(x, b.chi, b.mu) for b in bs]
+        b = first_branch(bs)
+        best.append((b.chi, b.mu) if b else (np.nan, np.nan))
+    chi, mu = np.array(best).T.reshape(2, -1)
+    amb = np.gradient(mu, np.log(v)) if v.size > 2 else np.full(v.size, np.nan)
+    return {"v": v, "chi": chi, "mu": mu, "a_minus_b": amb, "branches": np.array(rows)}
+
+
+def _start(scene: Scene, v0: float) -> list:
+    """Overrides that start a homogeneous scene at its steady state at v0."""
+    if scene["grid.n"] > 1:
+        return []
+    from .stability import Analysis, first_branch
+
+    b = first_branch(Analysis(scene).branches(v=v0))
+    if b is None:
+        raise SceneError(f"scene key 'loading.v' = {v0!r}: no steady state at this rate")
+    return [("initial.chi", b.chi), ("initial.mu", b.mu), ("initial.profile", "uniform")]
+
+
+def _check_positive(key, x):
+    if not (isinstance(x, (int, float)) and math.isfinite(x) and x > 0):
+        raise SceneError(f"{key} = {x!r}: must be a finite number > 0")
+
+
+def velocity_step(scene: Scene, v1: float, out, t_step=None, duration=None,
+                  progress=False) -> dict:
+    """Step the load-point velocity from loading.v to v1 [m/s] at t_step [s] (default:
+    a third of the duration) and measure the response (module docstring); the run is
+    written to ``out``."""
+    from .output import read_output
+    from .runner import run
+
+    v0 = scene["loading.v"]
+    T = duration or scene["loading.duration"]
+    t_step = T / 3 if t_step is None else t_step
+    for key, x in (("v1", v1), ("t_step", t_step), ("duration", T)):
+        _check_positive(key, x)
+    if not t_step < T or v1 == v0:
+        raise SceneError(f"t_step = {t_step!r} s, v1 = {v1!r} m/s: need t_step < duration "
+                         f"({T!r} s) and v1 != loading.v ({v0!r} m/s)")
+    over = [*_start(scene, v0), ("loading.schedule", "steps"),
+            ("loading.points", [[t_step, v1]]), ("loading.duration", T)]
+    d = read_output(run(scene, out, overrides=over, progress=progress, overwrite=True))
+    t, mu, slip = d["t"], d["mu"], d["slip"]
+    before = (t < t_step) & (t >= 0.9 * t_step)
+    after = t >= t_step
+    mu0 = float(mu[before].mean())
+    ip = np.flatnonzero(after)[np.argmax(mu[after])]
+    mu1 = float(mu[-1])
+    excess = mu[ip:] - mu1
+    target = (mu[ip] - mu1) / math.e
+    j = np.flatnonzero(excess <= target) if mu[ip] > mu1 else np.array([], int)
+    dc = float(slip[ip + j[0]] - slip[ip]) if j.size else math.nan
+    ln = math.log(v1 / v0)
+    k = scene["loading.stiffness"] or scene["material.G"] / scene["loading.h"]
+    return {"v0": v0, "v1": v1, "t_step": t_step, "stiffness": k, "mu_ss0": mu0,
+            "mu_peak": float(mu[ip]), "mu_ss1": mu1, "direct_effect": (mu[ip] - mu0) / ln,
+            "a_minus_b": (mu1 - mu0) / ln, "evolution_distance": dc,
+            "settled": bool(abs(mu[-1] - mu[int(0.9 * mu.size)]) < 1e-3 * abs(mu1)),
+            "data": d}
+
+
+def slide_hold_slide(scene: Scene, holds, out, reshear=None, hold_v=0.0,
+                     progress=False) -> dict:
+    """Holds of ``holds`` [s] at load-point velocity ``hold_v`` [m/s] (0: a true hold),
+    each followed by ``reshear`` [s] (default: loading.duration) at loading.v, in one run
+    written to ``out`` (module docstring). Returns ``rows`` (hold, Δμ_peak, relaxation,
+    χ change over the hold) and the run's data."""
+    from .output import read_output
+    from .runner import run
+
+    v = scene["loading.v"]
+    reshear = scene["loading.duration"] if reshear is None else reshear
+    holds = [float(h) for h in holds]
+    _check_positive("reshear", reshear)
+    for h in holds:
+        _check_positive("hold", h)
+    if not (math.isfinite(hold_v) and 0 <= hold_v < v):
+        raise SceneError(f"hold_v = {hold_v!r}: must be >= 0 and below loading.v = {v!r} m/s")
+    t0, pts = reshear, []
+    for h in holds:
+        pts += [[t0, hold_v], [t0 + h, v]]
+        t0 += h + reshear
+    over = [*_start(scene, v), ("loading.schedule", "steps"), ("loading.points", pts),
+            ("loading.duration", t0)]
+    d = read_output(run(scene, out, overrides=over, progress=progress, overwrite=True))
+    t, mu, chi = d["t"], d["mu"], d["chi"]
+    rows = []
+    for h, (a, b) in zip(holds, zip(pts[0::2], pts[1::2])):
+        i0 = np.searchsorted(t, a[0]) - 1
+        i1 = np.searchsorted(t, b[0]) - 1
+        re = (t >= b[0]) & (t <= b[0] + reshear)
+        rows.append({"hold": h, "mu_before": float(mu[i0]), "mu_end_of_hold": float(mu[i1]),
+                     "delta_mu_peak": float(mu[re].max() - mu[i0]),
+                     "relaxation": float(mu[i0] - mu[i1]),
+                     "delta_chi_hold": float(d["chi"][i1].mean() - chi[i0].mean())})
+    return {"rows": rows, "data": d, "points": pts}
+
+
+def report(rows: list[dict], columns: dict) -> str:
+    """A markdown table of ``rows`` with ``columns`` (key → header)."""
+    head = "| " + " | ".join(columns.values()) + " |\n|" + "---|" * len(columns)
+    body = ["| " + " | ".join(f"{r[k]:.5g}" if isinstance(r[k], float) else str(r[k])
+                              for k in columns) + " |" for r in rows]
+    return "\n".join([head, *body]) + "\n"
+
+
+def write_lab(kind: str, scene: Scene, out_dir, **kw) -> list[Path]:
+    """Run one protocol (``steady``, ``step`` or ``shs``) and write its table (.md) and
+    plot (.png) into ``out_dir``; returns the paths."""
+    out = Path(out_dir)
+    made = not out.exists()
+    out.mkdir(parents=True, exist_ok=True)
+    try:
+        return _write_lab(kind, scene, out, **kw)
+    except BaseException:
+        if made and not any(out.iterdir()):  # bad input: leave nothing behind
+            out.rmdir()
+        raise
+
+
+def _write_lab(kind, scene, out, **kw):
+    from .plots import plot_lab
+
+    if kind == "steady":
+        res = steady_curve(scene, kw["v"], kw.get("rho"))
+        rows = [{"v": a, "chi": b, "mu": c, "amb": e} for a, b, c, e in
+                zip(res["v"], res["chi"], res["mu"], res["a_minus_b"])]
+        text = report(rows, {"v": "v [m/s]", "chi": "χ_ss", "mu": "μ_ss",
+                             "amb": "a - b = dμ_ss/d ln v"})
+    elif kind == "step":
+        res = velocity_step(scene, kw["v1"], out / "velocity_step.h5", kw.get("t_step"))
+        text = report([res], {"v0": "v0 [m/s]", "v1": "v1 [m/s]", "stiffness": "k [Pa/m]",
+                              "mu_ss0": "μ_ss0", "mu_peak": "μ peak", "mu_ss1": "μ_ss1",
+                              "direct_effect": "a", "a_minus_b": "a - b",
+                              "evolution_distance": "d_c [m]", "settled": "settled"})
+    elif kind == "shs":
+        res = slide_hold_slide(scene, kw["holds"], out / "slide_hold_slide.h5",
+                               kw.get("reshear"))
+        text = report(res["rows"], {"hold": "hold [s]", "mu_before": "μ before",
+                                    "relaxation": "relaxation Δμ", "delta_chi_hold":
+                                    "Δχ over the hold", "delta_mu_peak": "Δμ peak on re-shear"})
+    else:
+        raise ValueError(f"kind {kind!r}: allowed 'steady', 'step', 'shs'")
+    md = out / f"{kind}.md"
+    md.write_text(f"# {kind} of scene `{scene.name}`\n\n{text}")
+    return [md, plot_lab(kind, res, scene, out / f"{kind}.png")]

@@ -1,0 +1,98 @@
+"""Lab protocols (stzfield.lab) against independent references: the steady-state solver
+at both rates of a velocity step, the shear stress across a normal-stress step, and the
+hold physics of the homogeneous model (no plastic flow at v = 0 without vibration)."""
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import stzfield
+from stzfield.lab import slide_hold_slide, steady_curve, velocity_step, write_lab
+from stzfield.scene import SceneError
+from stzfield.steady import steady_states
+from stzfield.runner import build_model
+
+SCENE = "lab_velocity_step"
+
+
+def test_a_velocity_step_ends_at_the_steady_state_of_the_new_rate(tmp_path):
+    sc = stzfield.load_scene(SCENE)
+    res = velocity_step(sc, 1.0, tmp_path / "vs.h5", t_step=0.02, duration=0.05)
+    m = build_model(sc)
+    (chi0, mu0), = steady_states(m, 0.1)
+    (chi1, mu1), = steady_states(m, 1.0)
+    assert res["mu_ss0"] == pytest.approx(mu0, abs=1e-9)  # started at the steady state
+    assert res["mu_ss1"] == pytest.approx(mu1, abs=1e-6) and res["settled"]
+    assert res["a_minus_b"] == pytest.approx((mu1 - mu0) / math.log(10), abs=1e-6)
+    # the direct effect: μ rises above μ_ss0 before it falls; d_c a positive slip
+    assert res["mu_peak"] > mu0 and res["direct_effect"] > 0
+    assert 0 < res["evolution_distance"] < res["data"]["slip"][-1]
+    # the steady curve gives the same a - b sign (velocity weakening between the rates)
+    curve = steady_curve(sc, np.geomspace(0.1, 1.0, 9))
+    assert np.all(curve["a_minus_b"] < 0)
+    assert curve["mu"][0] == pytest.approx(mu0, rel=1e-12)
+
+
+def test_a_velocity_step_on_a_layer_is_the_homogeneous_step(tmp_path):
+    """A uniform layer (no seed) steps exactly like one cell: its start is uniform too."""
+    sc = stzfield.load_scene(SCENE)
+    one = velocity_step(sc, 1.0, tmp_path / "one.h5", t_step=0.01, duration=0.03)
+    (chi0, mu0), = steady_states(build_model(sc), 0.1)
+    layer = sc.derive(["grid.n=8", "effects.diffusion.enabled=true", f"initial.chi={chi0!r}",
+                       f"initial.mu={mu0!r}"])
+    lay = velocity_step(layer, 1.0, tmp_path / "layer.h5", t_step=0.01, duration=0.03)
+    for key in ("mu_peak", "mu_ss1", "direct_effect", "a_minus_b"):
+        assert lay[key] == pytest.approx(one[key], rel=1e-6), key
+
+
+def test_holds_relax_without_healing_in_the_homogeneous_model(tmp_path):
+    """At v = 0 and ρ = 0, μ̇ = -(k h/p) ⟨γ̇pl⟩ relaxes the stress, and χ̇ ∝ γ̇pl: once the
+    stress is below the yield stress nothing moves, so every hold ends at the same state and
+    re-shear returns to the steady friction without a peak above it (no healing)."""
+    sc = stzfield.load_scene(SCENE)
+    res = slide_hold_slide(sc, [1e-3, 1e-2], tmp_path / "shs.h5", reshear=0.005)
+    r1, r2 = res["rows"]
+    assert r1["relaxation"] > 1e-3
+    assert r2["relaxation"] == pytest.approx(r1["relaxation"], rel=1e-6)
+    assert abs(r1["delta_mu_peak"]) < 1e-8 and abs(r2["delta_mu_peak"]) < 1e-8
+
+
+def test_lab_command_writes_table_and_plot_and_refuses_bad_input(tmp_path):
+    out = tmp_path / "lab"
+    p = subprocess.run([sys.executable, "-m", "stzfield", "lab", "steady", SCENE, "--v",
+                        "0.01:1:5", "-o", str(out)], capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert (out / "steady.png").stat().st_size > 0
+    assert len([ln for ln in (out / "steady.md").read_text().splitlines() if ln[:3] in ("| 0", "| 1")]) == 5
+    bad = tmp_path / "bad"
+    for args in (["step", SCENE, "--at", "1"], ["step", SCENE, "--to", "0.1"],
+                 ["shs", SCENE, "--holds", "0"], ["step", SCENE, "--to", "-1"]):
+        p = subprocess.run([sys.executable, "-m", "stzfield", "lab", *args, "-o", str(bad)],
+                           capture_output=True, text=True)
+        assert p.returncode == 2, args
+        assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
+        assert not bad.exists()
+    with pytest.raises(SceneError, match="hold_v"):
+        slide_hold_slide(stzfield.load_scene(SCENE), [1e-3], tmp_path / "x.h5", hold_v=0.2)
+    assert not (tmp_path / "x.h5").exists()
+
+
+def test_lab_scenes_do_what_they_say(tmp_path):
+    """The shipped protocol scenes: the normal-stress step keeps μp continuous and ends at
+    the steady friction at the new p; the hold series holds (slip stops)."""
+    d = stzfield.read_output(stzfield.run("lab_normal_stress_step", tmp_path / "p.h5",
+                                          progress=False))
+    sc = stzfield.load_scene("lab_normal_stress_step")
+    from stzfield.stability import Analysis
+
+    (b,) = Analysis(sc).branches(p=50e6)
+    assert d["p"][-1] == 50e6 and d["mu"][-1] == pytest.approx(b.mu, abs=1e-7)
+    d = stzfield.read_output(stzfield.run("lab_slide_hold_slide", tmp_path / "shs.h5",
+                                          progress=False))
+    t, slip = d["t"], d["slip"]
+    late_hold = (t > 0.05) & (t < 0.141)  # within the 100 ms hold, after the relaxation
+    assert np.ptp(slip[late_hold]) < 1e-12
+    assert slip[-1] - slip[t <= 0.141][-1] > 0.5e-3  # re-shear: 10 ms at 0.1 m/s

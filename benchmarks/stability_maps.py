@@ -31,7 +31,7 @@ def main():
         if quick:
             args = [a if not (":" in a and a[0].isdigit()) else ":".join(a.split(":")[:2] + ["4"])
                     for a in args]
-        cmd = ["stzfield", "stability", *args, "--check", "--quiet", "-o", str(out)]
+        cmd = ["stzfield", "stability", *args, "--check", "--quiet", "--force", "-o", str(out)]
         print(" ".join(cmd), flush=True)
         subprocess.run(cmd, check=True, cwd=root)
         if not quick:

@@ -169,24 +169,25 @@ def _parser() -> _Parser:
                         "slide-hold-slide (table and plot)")
     lb.add_argument("protocol", choices=("steady", "step", "shs"))
     lb.add_argument("scene", help="scene TOML file or shipped scene name")
-    lb.add_argument("--v", type=_values, default=[1e-3, 3.0, 40], metavar="A:B:N|V1,...",
+    lb.add_argument("--v", type=_values, default="1e-3:3:40", metavar="A:B:N|V1,...",
                     help="steady: load-point velocities [m/s] (default 1e-3:3:40)")
     lb.add_argument("--to", type=_values, metavar="V1", help="step: the new velocity [m/s] "
                     "(default 10 × loading.v)")
     lb.add_argument("--at", type=_seconds, metavar="SECONDS",
                     help="step: time of the step (default a third of loading.duration)")
-    lb.add_argument("--holds", type=_values, default=[1e-3, 1e-2, 1e-1], metavar="A:B:N|H1,...",
+    lb.add_argument("--holds", type=_values, default="1e-3,1e-2,1e-1", metavar="A:B:N|H1,...",
                     help="shs: hold times [s] (default 1e-3,1e-2,1e-1)")
     lb.add_argument("--reshear", type=_seconds, metavar="SECONDS",
                     help="shs: sliding time before and after each hold (default loading.duration)")
     lb.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override a scene key (repeatable)")
     lb.add_argument("-o", "--out", help="output folder (default output/lab_<scene>)")
+    lb.add_argument("--force", action="store_true", help="replace this protocol's results there")
     st = sub.add_parser("stability", parents=[common], epilog=EPILOG,
                         help="linear stability map of steady sliding over v and k (or p), "
                         "optionally checked by simulation")
     st.add_argument("scene", help="scene TOML file or shipped scene name")
-    st.add_argument("--v", type=_values, default=[0.01, 3.0, 14], metavar="A:B:N|V1,...",
+    st.add_argument("--v", type=_values, default="0.01:3:14", metavar="A:B:N|V1,...",
                     help="load-point velocities [m/s] (default 0.01:3:14)")
     axis = st.add_mutually_exclusive_group()
     axis.add_argument("--k", type=_values, metavar="A:B:N|V1,...",
@@ -204,6 +205,7 @@ def _parser() -> _Parser:
     st.add_argument("--scheduler", help="address of an existing Dask scheduler")
     st.add_argument("--quiet", action="store_true", help="no progress bar")
     st.add_argument("-o", "--out", help="output folder (default output/stability_<scene>)")
+    st.add_argument("--force", action="store_true", help="replace an existing report there")
     sub.add_parser("keys", parents=[common],
                    help="print every scene key with default, unit and meaning")
     return ap
@@ -391,7 +393,7 @@ def _main(argv) -> int:
         kw = {"v": args.v, "v1": args.to[0] if args.to else 10 * scene["loading.v"],
               "t_step": args.at, "holds": args.holds, "reshear": args.reshear}
         for p in write_lab(args.protocol, scene, args.out or os.path.join(
-                "output", f"lab_{scene.name}"), **kw):
+                "output", f"lab_{scene.name}"), overwrite=args.force, **kw):
             print(p)
         return 0
     if args.cmd == "stability":
@@ -404,6 +406,9 @@ def _main(argv) -> int:
         _check_resources(args.workers, args.scheduler, None)
         scene = load_scene(args.scene, args.set)
         out = args.out or os.path.join("output", f"stability_{scene.name}")
+        from .stability import check_report_target
+
+        check_report_target(out, args.force)
         if args.p:
             axis, y = "p", args.p
         else:
@@ -416,7 +421,7 @@ def _main(argv) -> int:
         if args.check:
             check = check_map(smap, os.path.join(out, "check"), n_workers=args.workers,
                               scheduler=args.scheduler, progress=not args.quiet)
-        for p in write_report(smap, out, check, ["stzfield", *argv]):
+        for p in write_report(smap, out, check, ["stzfield", *argv], overwrite=args.force):
             print(p)
         return 0
     if args.cmd == "paper":

@@ -36,7 +36,7 @@ def steady_curve(scene: Scene, v, rho=None) -> dict:
     from .stability import Analysis, first_branch
 
     an = Analysis(scene)
-    v = np.asarray(v, dtype=float)
+    v = np.unique(np.asarray(v, dtype=float))
     rows, best = [], []
     for x in v:
         bs = an.branches(v=x, rho=rho)
@@ -49,15 +49,20 @@ def steady_curve(scene: Scene, v, rho=None) -> dict:
 
 
 def _start(scene: Scene, v0: float) -> list:
-    """Overrides that start a homogeneous scene at its steady state at v0."""
+    """Overrides that hold p and the vibration constant and remove a sinusoid (the protocol
+    is the only change of the loading), and start a homogeneous scene at its steady state
+    at v0."""
+    over = [("loading.p_schedule", "constant"), ("loading.oscillation_amplitude", 0.0)]
+    if scene["effects.vibration.enabled"]:
+        over.append(("effects.vibration.schedule", "always"))
     if scene["grid.n"] > 1:
-        return []
+        return over
     from .stability import Analysis, first_branch
 
     b = first_branch(Analysis(scene).branches(v=v0))
     if b is None:
         raise SceneError(f"scene key 'loading.v' = {v0!r}: no steady state at this rate")
-    return [("initial.chi", b.chi), ("initial.mu", b.mu), ("initial.profile", "uniform")]
+    return [*over, ("initial.chi", b.chi), ("initial.mu", b.mu), ("initial.profile", "uniform")]
 
 
 def _check_positive(key, x):
@@ -66,10 +71,11 @@ def _check_positive(key, x):
 
 
 def velocity_step(scene: Scene, v1: float, out, t_step=None, duration=None,
-                  progress=False) -> dict:
+                  progress=False, overwrite=False) -> dict:
     """Step the load-point velocity from loading.v to v1 [m/s] at t_step [s] (default:
     a third of the duration) and measure the response (module docstring); the run is
-    written to ``out``."""
+    written to ``out`` (an existing stzfield file there is replaced only with
+    ``overwrite``)."""
     from .output import read_output
     from .runner import run
 
@@ -78,33 +84,35 @@ def velocity_step(scene: Scene, v1: float, out, t_step=None, duration=None,
     t_step = T / 3 if t_step is None else t_step
     for key, x in (("v1", v1), ("t_step", t_step), ("duration", T)):
         _check_positive(key, x)
+    if not v0 > 0:
+        raise SceneError(f"scene key 'loading.v' = {v0!r}: a velocity step starts from v > 0")
     if not t_step < T or v1 == v0:
         raise SceneError(f"t_step = {t_step!r} s, v1 = {v1!r} m/s: need t_step < duration "
                          f"({T!r} s) and v1 != loading.v ({v0!r} m/s)")
     over = [*_start(scene, v0), ("loading.schedule", "steps"),
             ("loading.points", [[t_step, v1]]), ("loading.duration", T)]
-    d = read_output(run(scene, out, overrides=over, progress=progress, overwrite=True))
+    d = read_output(run(scene, out, overrides=over, progress=progress, overwrite=overwrite))
     t, mu, slip = d["t"], d["mu"], d["slip"]
-    before = (t < t_step) & (t >= 0.9 * t_step)
-    after = t >= t_step
-    mu0 = float(mu[before].mean())
-    ip = np.flatnonzero(after)[np.argmax(mu[after])]
+    before = np.flatnonzero(t < t_step)
+    mu0 = float(mu[before[-max(1, before.size // 10):]].mean())
+    after = np.flatnonzero(t >= t_step)
+    sign = 1.0 if v1 > v0 else -1.0  # the direct effect is a rise on a step up, a drop down
+    ip = after[np.argmax(sign * mu[after])]
     mu1 = float(mu[-1])
-    excess = mu[ip:] - mu1
-    target = (mu[ip] - mu1) / math.e
-    j = np.flatnonzero(excess <= target) if mu[ip] > mu1 else np.array([], int)
-    dc = float(slip[ip + j[0]] - slip[ip]) if j.size else math.nan
+    j = np.flatnonzero(sign * (mu[ip:] - mu1) <= sign * (mu[ip] - mu1) / math.e)
+    dc = float(slip[ip + j[0]] - slip[ip]) if j.size and sign * (mu[ip] - mu1) > 0 else math.nan
     ln = math.log(v1 / v0)
     k = scene["loading.stiffness"] or scene["material.G"] / scene["loading.h"]
+    late = mu[t >= t[-1] - 0.1 * (t[-1] - t_step)]
     return {"v0": v0, "v1": v1, "t_step": t_step, "stiffness": k, "mu_ss0": mu0,
             "mu_peak": float(mu[ip]), "mu_ss1": mu1, "direct_effect": (mu[ip] - mu0) / ln,
             "a_minus_b": (mu1 - mu0) / ln, "evolution_distance": dc,
-            "settled": bool(abs(mu[-1] - mu[int(0.9 * mu.size)]) < 1e-3 * abs(mu1)),
+            "settled": bool(np.ptp(late) < 1e-3 * abs(mu1)),
             "data": d}
 
 
 def slide_hold_slide(scene: Scene, holds, out, reshear=None, hold_v=0.0,
-                     progress=False) -> dict:
+                     progress=False, overwrite=False) -> dict:
     """Holds of ``holds`` [s] at load-point velocity ``hold_v`` [m/s] (0: a true hold),
     each followed by ``reshear`` [s] (default: loading.duration) at loading.v, in one run
     written to ``out`` (module docstring). Returns ``rows`` (hold, Δμ_peak, relaxation,
@@ -126,7 +134,7 @@ def slide_hold_slide(scene: Scene, holds, out, reshear=None, hold_v=0.0,
         t0 += h + reshear
     over = [*_start(scene, v), ("loading.schedule", "steps"), ("loading.points", pts),
             ("loading.duration", t0)]
-    d = read_output(run(scene, out, overrides=over, progress=progress, overwrite=True))
+    d = read_output(run(scene, out, overrides=over, progress=progress, overwrite=overwrite))
     t, mu, chi = d["t"], d["mu"], d["chi"]
     rows = []
     for h, (a, b) in zip(holds, zip(pts[0::2], pts[1::2])):
@@ -148,21 +156,35 @@ def report(rows: list[dict], columns: dict) -> str:
     return "\n".join([head, *body]) + "\n"
 
 
-def write_lab(kind: str, scene: Scene, out_dir, **kw) -> list[Path]:
+FILES = {"steady": (), "step": ("velocity_step.h5",), "shs": ("slide_hold_slide.h5",)}
+
+
+def write_lab(kind: str, scene: Scene, out_dir, overwrite=False, **kw) -> list[Path]:
     """Run one protocol (``steady``, ``step`` or ``shs``) and write its table (.md) and
-    plot (.png) into ``out_dir``; returns the paths."""
+    plot (.png) into ``out_dir``; returns the paths. Existing results there are replaced
+    only with ``overwrite``."""
+    from .errors import OutputError
+
     out = Path(out_dir)
+    if kind not in FILES:
+        raise ValueError(f"kind {kind!r}: allowed 'steady', 'step', 'shs'")
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"output folder '{out}' is an existing file")
+    old = [f for f in (f"{kind}.md", f"{kind}.png", *FILES[kind]) if (out / f).exists()]
+    if old and not overwrite:
+        raise OutputError(f"'{out}' already holds {', '.join(old)}; pass --force "
+                          "(overwrite=True) to replace them")
     made = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     try:
-        return _write_lab(kind, scene, out, **kw)
+        return _write_lab(kind, scene, out, overwrite=overwrite, **kw)
     except BaseException:
         if made and not any(out.iterdir()):  # bad input: leave nothing behind
             out.rmdir()
         raise
 
 
-def _write_lab(kind, scene, out, **kw):
+def _write_lab(kind, scene, out, overwrite, **kw):
     from .plots import plot_lab
 
     if kind == "steady":
@@ -172,14 +194,15 @@ def _write_lab(kind, scene, out, **kw):
         text = report(rows, {"v": "v [m/s]", "chi": "χ_ss", "mu": "μ_ss",
                              "amb": "a - b = dμ_ss/d ln v"})
     elif kind == "step":
-        res = velocity_step(scene, kw["v1"], out / "velocity_step.h5", kw.get("t_step"))
+        res = velocity_step(scene, kw["v1"], out / "velocity_step.h5", kw.get("t_step"),
+                            overwrite=overwrite)
         text = report([res], {"v0": "v0 [m/s]", "v1": "v1 [m/s]", "stiffness": "k [Pa/m]",
                               "mu_ss0": "μ_ss0", "mu_peak": "μ peak", "mu_ss1": "μ_ss1",
                               "direct_effect": "a", "a_minus_b": "a - b",
                               "evolution_distance": "d_c [m]", "settled": "settled"})
     elif kind == "shs":
         res = slide_hold_slide(scene, kw["holds"], out / "slide_hold_slide.h5",
-                               kw.get("reshear"))
+                               kw.get("reshear"), overwrite=overwrite)
         text = report(res["rows"], {"hold": "hold [s]", "mu_before": "μ before",
                                     "relaxation": "relaxation Δμ", "delta_chi_hold":
                                     "Δχ over the hold", "delta_mu_peak": "Δμ peak on re-shear"})

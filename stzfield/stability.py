@@ -40,7 +40,7 @@ from .layer import inv_chi_tilde
 KINDS = ("stable", "stick-slip", "saddle", "banding")
 KIND_HELP = {
     "stable": "every mode decays: steady sliding",
-    "stick-slip": "the homogeneous mode oscillates and grows (k < k_c): stick-slip or slow slip",
+    "stick-slip": "the homogeneous mode grows, as a spiral or a node (k < k_c): stick-slip or slow slip",
     "saddle": "a real homogeneous mode grows (velocity strengthening turned unstable)",
     "banding": "the homogeneous mode decays but a spatial mode grows: the layer localizes",
 }
@@ -92,11 +92,14 @@ class Analysis:
         self.k_default = scene["loading.stiffness"] or scene["material.G"] / scene["loading.h"]
 
     def _check(self, v, p, k, rho):
-        for key, x, lo in (("loading.v", v, 0.0), ("loading.p", p, 0.0),
-                           ("loading.stiffness", k, 0.0), ("effects.vibration.rho", rho, -1.0)):
-            if not (isinstance(x, (int, float)) and math.isfinite(x) and x > lo):
-                allowed = "a finite number >= 0" if lo < 0 else "a finite number > 0"
-                raise SceneError(f"scene key '{key}' = {x!r}: {allowed}")
+        from .scene import SCHEMA, _check
+
+        for key, x in (("loading.v", v), ("loading.p", p), ("loading.stiffness", k),
+                       ("effects.vibration.rho", rho)):
+            _check(SCHEMA[key], x)  # the scene's own range and message
+            if key != "effects.vibration.rho" and not x > 0:
+                raise SceneError(f"scene key '{key}' = {x!r}: the stability analysis needs "
+                                 "a finite number > 0")
         if rho > 0 and not self.vibrated:
             raise SceneError(f"scene key 'effects.vibration.rho' = {rho!r}: vibration is off in "
                              "this scene; allowed: 0, or set effects.vibration.enabled = true")
@@ -177,7 +180,7 @@ def stability_map(scene: Scene, v, y, axis="stiffness", rho=None) -> StabilityMa
     if axis not in ("stiffness", "p"):
         raise ValueError(f"axis {axis!r}: allowed 'stiffness' or 'p'")
     an = Analysis(scene)
-    v, y = np.asarray(v, dtype=float), np.asarray(y, dtype=float)
+    v, y = np.unique(np.asarray(v, dtype=float)), np.unique(np.asarray(y, dtype=float))
     shape = (y.size, v.size)
     kind = np.full(shape, "", dtype=object)
     rate, banding, chi, mu, k_c = (np.full(shape, np.nan) for _ in range(5))
@@ -301,7 +304,8 @@ def perturbed_scene(scene: Scene, rho: float, point: dict, b: Branch, amplitude:
 def check_map(smap: StabilityMap, out_dir, *, amplitude=1e-6, e_folds=40.0, n_workers=2,
               scheduler=None, progress=True) -> MapCheck:
     """Run every point of a map from its steady state (``perturbed_scene``) for
-    ``e_folds``/|λ| seconds (λ the fastest-growing eigenvalue there), as one Dask sweep
+    ``e_folds``/|Re λ| seconds (at most 10·e_folds/|λ|; λ the fastest-growing eigenvalue
+    there), as one Dask sweep
     (``sweep.sweep``: resumable, cases reused), classify each run (``classify_run``) and
     compare: linear theory and simulation agree where both say "decays" or both "grows".
     A point with |Re λ| T < MARGIN is ``marginal`` (the run cannot tell) and not counted.
@@ -316,7 +320,7 @@ def check_map(smap: StabilityMap, out_dir, *, amplitude=1e-6, e_folds=40.0, n_wo
                 continue
             b = _branch_at(smap, j, i)
             lam = dominant(b)
-            T = e_folds / abs(lam)
+            T = min(e_folds / abs(lam.real), 10 * e_folds / abs(lam))
             scene, case = perturbed_scene(smap.scene, smap.rho, smap.point(j, i), b,
                                           amplitude, T)
             for k, x in case:
@@ -406,17 +410,38 @@ def _fmt(x) -> str:
     return f"{x:.4g}" if isinstance(x, float) else str(x)
 
 
+REPORT = ("stability.csv", "stability.md", "stability.png")
+
+
+def check_report_target(out_dir, overwrite=False):
+    """OutputError (before any compute) if ``out_dir`` is a file, or holds a report and
+    not ``overwrite``."""
+    from pathlib import Path
+
+    from .errors import OutputError
+
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"output folder '{out}' is an existing file")
+    old = [f for f in REPORT if (out / f).exists()]
+    if old and not overwrite:
+        raise OutputError(f"'{out}' already holds {', '.join(old)}; pass --force "
+                          "(overwrite=True) to replace them")
+
+
 def write_report(smap: StabilityMap, out_dir, check: MapCheck | None = None,
-                 argv=None) -> list:
+                 argv=None, overwrite=False) -> list:
     """Write ``stability.csv`` (every map point; with ``check`` its run's class),
     ``stability.md`` (what was computed, k_c(v) on a stiffness map, the agreement) and
-    ``stability.png`` (``plots.plot_stability``) into ``out_dir``; returns their paths."""
+    ``stability.png`` (``plots.plot_stability``) into ``out_dir``; returns their paths.
+    An existing report is replaced only with ``overwrite``."""
     import csv
     from pathlib import Path
 
     from ._version import __version__
     from .plots import plot_stability
 
+    check_report_target(out_dir, overwrite)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     ykey, yunit = ("stiffness", "Pa/m") if smap.axis == "stiffness" else ("p", "Pa")
@@ -464,7 +489,8 @@ def write_report(smap: StabilityMap, out_dir, check: MapCheck | None = None,
     if check:
         dec, bad = check.decided, check.disagreements
         lines += ["", f"Checked by {len(check.rows)} runs from the perturbed steady state "
-                  f"(relative perturbation 1e-6, {check.e_folds:g}/|λ| seconds each; sweep "
+                  f"(relative perturbation 1e-6, {check.e_folds:g}/|Re λ| seconds each, at most "
+                  f"{10 * check.e_folds:g}/|λ|; sweep "
                   f"summary `{Path(check.summary).name}` in `{Path(check.summary).parent}`): "
                   f"**linear theory and simulation agree on {len(dec) - len(bad)} of "
                   f"{len(dec)} decided points**; {len(check.rows) - len(dec)} marginal "

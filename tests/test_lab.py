@@ -96,3 +96,34 @@ def test_lab_scenes_do_what_they_say(tmp_path):
     late_hold = (t > 0.05) & (t < 0.141)  # within the 100 ms hold, after the relaxation
     assert np.ptp(slip[late_hold]) < 1e-12
     assert slip[-1] - slip[t <= 0.141][-1] > 0.5e-3  # re-shear: 10 ms at 0.1 m/s
+
+
+def test_existing_results_are_not_replaced_without_force(tmp_path):
+    out = tmp_path / "lab"
+    cmd = [sys.executable, "-m", "stzfield", "lab", "steady", SCENE, "--v", "0.1,1", "-o", str(out)]
+    assert subprocess.run(cmd, capture_output=True).returncode == 0
+    before = (out / "steady.md").read_bytes()
+    p = subprocess.run([*cmd[:7], "0.2,2", *cmd[8:]], capture_output=True, text=True)
+    assert p.returncode == 2 and "--force" in p.stderr
+    assert (out / "steady.md").read_bytes() == before
+    assert subprocess.run([*cmd, "--force"], capture_output=True).returncode == 0
+    afile = tmp_path / "afile"
+    afile.write_text("precious")
+    for sub in (["lab", "steady", SCENE], ["stability", "paper_fig4_unvibrated"]):
+        p = subprocess.run([sys.executable, "-m", "stzfield", *sub, "-o", str(afile)],
+                           capture_output=True, text=True)
+        assert p.returncode == 2 and "existing file" in p.stderr
+    assert afile.read_text() == "precious"
+
+
+def test_a_step_down_measures_the_drop_and_other_loading_is_held(tmp_path):
+    """A step down: the direct effect is a drop (a > 0 from a negative Δμ over a negative
+    ln(v1/v0)); the normal-stress schedule of the scene is held off during the protocol."""
+    sc = stzfield.load_scene(SCENE, ["loading.v=1.0"])
+    res = velocity_step(sc, 0.3, tmp_path / "down.h5", t_step=0.01, duration=0.04)
+    assert res["mu_peak"] < res["mu_ss0"] and res["direct_effect"] > 0
+    (chi1, mu1), = steady_states(build_model(sc), 0.3)
+    assert res["mu_ss1"] == pytest.approx(mu1, abs=1e-6)
+    held = velocity_step(stzfield.load_scene("lab_normal_stress_step"), 1.0,
+                         tmp_path / "held.h5", t_step=0.01, duration=0.03)
+    assert np.all(held["data"]["p"] == 40e6)

@@ -4,7 +4,7 @@ vibration, and a layer that forms shear bands, each checked by simulation.
     python benchmarks/stability_maps.py [--quick]
 
 Runs ``stzfield stability ... --check`` for each map (sweeps under output/stability_maps/)
-and copies each report (stability.md, .csv, .png) to docs/stability/<map>/. About 15 min
+and copies each report (stability.md, .csv, .png) to docs/stability/<map>/. About 7 min
 on 2 cores (``--quick``: coarse maps, a few minutes, written under output/ only).
 """
 

@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import SceneError
+from .loading import stiffness
 from .scene import Scene
 
 
@@ -102,7 +103,7 @@ def velocity_step(scene: Scene, v1: float, out, t_step=None, duration=None,
     j = np.flatnonzero(sign * (mu[ip:] - mu1) <= sign * (mu[ip] - mu1) / math.e)
     dc = float(slip[ip + j[0]] - slip[ip]) if j.size and sign * (mu[ip] - mu1) > 0 else math.nan
     ln = math.log(v1 / v0)
-    k = scene["loading.stiffness"] or scene["material.G"] / scene["loading.h"]
+    k = stiffness(scene)
     late = mu[t >= t[-1] - 0.1 * (t[-1] - t_step)]
     return {"v0": v0, "v1": v1, "t_step": t_step, "stiffness": k, "mu_ss0": mu0,
             "mu_peak": float(mu[ip]), "mu_ss1": mu1, "direct_effect": (mu[ip] - mu0) / ln,

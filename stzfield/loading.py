@@ -25,6 +25,12 @@ import numpy as np
 from .scene import Scene
 
 
+def stiffness(scene: Scene) -> float:
+    """The loading stiffness k [Pa/m]: loading.stiffness, or G/h (the paper's) where it is 0."""
+    k = scene["loading.stiffness"]
+    return k if k > 0 else scene["material.G"] / scene["loading.h"]
+
+
 class Loading:
     """v(t) and k of one scene."""
 
@@ -35,8 +41,7 @@ class Loading:
         self.t_pts, self.v_pts = pts[:, 0], pts[:, 1]
         self.amplitude = scene["loading.oscillation_amplitude"]
         self.omega = 2.0 * math.pi / scene["loading.oscillation_period"]
-        k = scene["loading.stiffness"]
-        self.stiffness = k if k > 0 else scene["material.G"] / scene["loading.h"]
+        self.stiffness = stiffness(scene)
         self.p0 = scene["loading.p"]
         pp = np.array(scene["loading.p_points"] if scene["loading.p_schedule"] == "steps"
                       else [], dtype=float).reshape(-1, 2)

@@ -36,6 +36,7 @@ from .scene import Scene
 from .steady import steady_states
 from .terms import VIBRATION, local_rate
 from .layer import inv_chi_tilde
+from .loading import stiffness
 
 KINDS = ("stable", "stick-slip", "saddle", "banding")
 KIND_HELP = {
@@ -89,7 +90,7 @@ class Analysis:
             from scipy.linalg import null_space
 
             self.Q = null_space(lay.dz[None, :])
-        self.k_default = scene["loading.stiffness"] or scene["material.G"] / scene["loading.h"]
+        self.k_default = stiffness(scene)
 
     def _check(self, v, p, k, rho):
         from .scene import SCHEMA, _check
@@ -473,7 +474,7 @@ def write_report(smap: StabilityMap, out_dir, check: MapCheck | None = None,
              + (f"k = {smap.y.min():.3g} … {smap.y.max():.3g} Pa/m (p = {sc['loading.p']:.3g} Pa)"
                 if smap.axis == "stiffness" else
                 f"p = {smap.y.min():.3g} … {smap.y.max():.3g} Pa (k = "
-                f"{sc['loading.stiffness'] or sc['material.G'] / sc['loading.h']:.3g} Pa/m)")
+                f"{stiffness(sc):.3g} Pa/m)")
              + ", the most stable steady branch at each point.", "",
              "| linear class | points | meaning |", "|---|---|---|"]
     for kind in (*KINDS, "none"):

@@ -38,13 +38,13 @@ from .terms import VIBRATION, local_rate
 from .layer import inv_chi_tilde
 from .loading import stiffness
 
-KINDS = ("stable", "stick-slip", "saddle", "banding")
 KIND_HELP = {
     "stable": "every mode decays: steady sliding",
     "stick-slip": "the homogeneous mode grows, as a spiral or a node (k < k_c): stick-slip or slow slip",
     "saddle": "a real homogeneous mode grows (velocity strengthening turned unstable)",
     "banding": "the homogeneous mode decays but a spatial mode grows: the layer localizes",
 }
+KINDS = tuple(KIND_HELP)
 
 
 @dataclass
@@ -91,6 +91,7 @@ class Analysis:
 
             self.Q = null_space(lay.dz[None, :])
         self.k_default = stiffness(scene)
+        self.rho_default = scene["effects.vibration.rho"] if self.vibrated else 0.0
 
     def _check(self, v, p, k, rho):
         from .scene import SCHEMA, _check
@@ -113,7 +114,7 @@ class Analysis:
         v = sc["loading.v"] if v is None else v
         p = sc["loading.p"] if p is None else p
         k = self.k_default if k is None else k
-        rho = (sc["effects.vibration.rho"] if self.vibrated else 0.0) if rho is None else rho
+        rho = self.rho_default if rho is None else rho
         self._check(v, p, k, rho)
         kappa = k * m.h / p
         m.set_pressure(params_at(sc, p), kappa)
@@ -137,11 +138,6 @@ class Analysis:
         return out
 
 
-def critical_stiffness(scene: Scene, v, p=None, rho=None) -> list[float]:
-    """k_c [Pa/m] of every steady branch at v [m/s] (module docstring)."""
-    return [b.k_c for b in Analysis(scene).branches(v=v, p=p, rho=rho)]
-
-
 def first_branch(branches: list[Branch]) -> Branch | None:
     """The branch a map shows: the most stable one (smallest fastest growth rate)."""
     return min(branches, key=lambda b: b.rate) if branches else None
@@ -151,9 +147,9 @@ def first_branch(branches: list[Branch]) -> Branch | None:
 class StabilityMap:
     """Linear stability over a plane of v [m/s] and ``axis`` ('stiffness' [Pa/m] or 'p' [Pa]).
 
-    ``kind[j, i]``, ``rate[j, i]`` [1/s], ``chi``, ``mu`` at (v_i, y_j), for the most
-    stable steady branch there (``branches`` counts them); ``k_c[j, i]`` the critical
-    stiffness of that branch at y_j's p.
+    ``best[j, i]`` is the most stable steady ``Branch`` at (v_i, y_j) (None where there is
+    none; ``branches`` counts them all); ``kind``, ``rate`` [1/s], ``banding`` [1/s],
+    ``chi``, ``mu`` and ``k_c`` [Pa/m] are its values as arrays.
     """
 
     v: np.ndarray
@@ -167,6 +163,7 @@ class StabilityMap:
     mu: np.ndarray
     k_c: np.ndarray
     branches: np.ndarray
+    best: np.ndarray
     scene: Scene
     kc_curve: tuple = ()  # (v, k_c) on a fine grid of v, on a stiffness map
 
@@ -186,37 +183,38 @@ def stability_map(scene: Scene, v, y, axis="stiffness", rho=None) -> StabilityMa
     kind = np.full(shape, "", dtype=object)
     rate, banding, chi, mu, k_c = (np.full(shape, np.nan) for _ in range(5))
     count = np.zeros(shape, dtype=int)
+    best = np.full(shape, None, dtype=object)
     for j, yj in enumerate(y):
         for i, vi in enumerate(v):
             kw = {"k": yj} if axis == "stiffness" else {"p": yj}
             bs = an.branches(v=vi, rho=rho, **kw)
             count[j, i] = len(bs)
-            b = first_branch(bs)
+            b = best[j, i] = first_branch(bs)
             if b is None:
                 kind[j, i] = "none"
                 continue
             kind[j, i], rate[j, i], banding[j, i] = b.kind, b.rate, b.banding
             chi[j, i], mu[j, i], k_c[j, i] = b.chi, b.mu, b.k_c
-    used_rho = (scene["effects.vibration.rho"] if an.vibrated else 0.0) if rho is None else rho
+    used_rho = an.rho_default if rho is None else rho
     curve = ()
     if axis == "stiffness":  # k_c does not depend on k: one branch set per v
         vf = np.geomspace(v.min(), v.max(), 200) if v.size > 1 else v
         kc = [min((b.k_c for b in an.branches(v=x, rho=rho)), default=np.nan) for x in vf]
         curve = (vf, np.array(kc))
     return StabilityMap(v, axis, y, float(used_rho), kind, rate, banding, chi, mu, k_c, count,
-                        scene, curve)
+                        best, scene, curve)
 
 
 # ---------------------------------------------------------------------------------
 # the map checked against simulation
 # ---------------------------------------------------------------------------------
-SIM_KINDS = ("steady", "stick-slip", "slow slip", "banded")
 SIM_HELP = {
     "steady": "the perturbation decays: steady sliding",
     "stick-slip": "it grows into slip events faster than 10 v",
     "slow slip": "it grows into oscillations whose slip rate stays below 10 v",
     "banded": "it grows and the flow localizes (localization index < 0.5)",
 }
+SIM_KINDS = tuple(SIM_HELP)
 MARGIN = 2.0  # |Re λ| T below this: the run is too short to tell growth from decay
 
 
@@ -317,9 +315,9 @@ def check_map(smap: StabilityMap, out_dir, *, amplitude=1e-6, e_folds=40.0, n_wo
     pts, vary, scene = [], {}, None
     for j in range(smap.y.size):
         for i in range(smap.v.size):
-            if smap.kind[j, i] == "none":
+            b = smap.best[j, i]
+            if b is None:
                 continue
-            b = _branch_at(smap, j, i)
             lam = dominant(b)
             T = min(e_folds / abs(lam.real), 10 * e_folds / abs(lam))
             scene, case = perturbed_scene(smap.scene, smap.rho, smap.point(j, i), b,
@@ -387,7 +385,7 @@ def simulated_rate(scene: Scene, out, v=None, p=None, k=None, rho=None,
     point = {"loading.v": v or scene["loading.v"], "loading.p": p or scene["loading.p"],
              "loading.stiffness": k or an.k_default, "output.dt": dt,
              "output.dmu": 10.0, "output.dlog_rate": 100.0}
-    rho = (scene["effects.vibration.rho"] if an.vibrated else 0.0) if rho is None else rho
+    rho = an.rho_default if rho is None else rho
     base, case = perturbed_scene(scene, rho, point, b, amplitude, T)
     d = read_output(run(base, out, overrides=case, progress=progress, overwrite=True))
     t = d["t"]
@@ -397,20 +395,9 @@ def simulated_rate(scene: Scene, out, v=None, p=None, k=None, rho=None,
     return lam, complex(got.real, abs(got.imag))
 
 
-def _branch_at(smap, j, i) -> Branch:
-    an = Analysis(smap.scene) if not hasattr(smap, "_an") else smap._an
-    smap._an = an
-    kw = {"k": smap.y[j]} if smap.axis == "stiffness" else {"p": smap.y[j]}
-    return first_branch(an.branches(v=smap.v[i], rho=smap.rho, **kw))
-
-
 # ---------------------------------------------------------------------------------
 # the report: table, markdown and plot
 # ---------------------------------------------------------------------------------
-def _fmt(x) -> str:
-    return f"{x:.4g}" if isinstance(x, float) else str(x)
-
-
 REPORT = ("stability.csv", "stability.md", "stability.png")
 
 

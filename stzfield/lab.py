@@ -164,17 +164,12 @@ def write_lab(kind: str, scene: Scene, out_dir, overwrite=False, **kw) -> list[P
     """Run one protocol (``steady``, ``step`` or ``shs``) and write its table (.md) and
     plot (.png) into ``out_dir``; returns the paths. Existing results there are replaced
     only with ``overwrite``."""
-    from .errors import OutputError
+    from .output import check_result_folder
 
     out = Path(out_dir)
     if kind not in FILES:
         raise ValueError(f"kind {kind!r}: allowed 'steady', 'step', 'shs'")
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"output folder '{out}' is an existing file")
-    old = [f for f in (f"{kind}.md", f"{kind}.png", *FILES[kind]) if (out / f).exists()]
-    if old and not overwrite:
-        raise OutputError(f"'{out}' already holds {', '.join(old)}; pass --force "
-                          "(overwrite=True) to replace them")
+    check_result_folder(out, (f"{kind}.md", f"{kind}.png", *FILES[kind]), overwrite)
     made = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     try:
@@ -201,14 +196,12 @@ def _write_lab(kind, scene, out, overwrite, **kw):
                               "mu_ss0": "μ_ss0", "mu_peak": "μ peak", "mu_ss1": "μ_ss1",
                               "direct_effect": "a", "a_minus_b": "a - b",
                               "evolution_distance": "d_c [m]", "settled": "settled"})
-    elif kind == "shs":
+    else:  # "shs" (write_lab checked the kind)
         res = slide_hold_slide(scene, kw["holds"], out / "slide_hold_slide.h5",
                                kw.get("reshear"), overwrite=overwrite)
         text = report(res["rows"], {"hold": "hold [s]", "mu_before": "μ before",
                                     "relaxation": "relaxation Δμ", "delta_chi_hold":
                                     "Δχ over the hold", "delta_mu_peak": "Δμ peak on re-shear"})
-    else:
-        raise ValueError(f"kind {kind!r}: allowed 'steady', 'step', 'shs'")
     md = out / f"{kind}.md"
     md.write_text(f"# {kind} of scene `{scene.name}`\n\n{text}")
     return [md, plot_lab(kind, res, scene, out / f"{kind}.png")]

@@ -402,6 +402,18 @@ def _silence_h5py():
         sys.excepthook = excepthook
 
 
+def check_result_folder(out, names, overwrite=False):
+    """OutputError (before any compute) if the results folder ``out`` is an existing file,
+    or already holds any of ``names`` and not ``overwrite`` (``lab``, ``stability``)."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"output folder '{out}' is an existing file")
+    old = [f for f in names if (out / f).exists()]
+    if old and not overwrite:
+        raise OutputError(f"'{out}' already holds {', '.join(old)}; pass --force "
+                          "(overwrite=True) to replace them")
+
+
 def ck_slot(seq: int) -> int:
     return seq % 2
 

@@ -404,17 +404,9 @@ REPORT = ("stability.csv", "stability.md", "stability.png")
 def check_report_target(out_dir, overwrite=False):
     """OutputError (before any compute) if ``out_dir`` is a file, or holds a report and
     not ``overwrite``."""
-    from pathlib import Path
+    from .output import check_result_folder
 
-    from .errors import OutputError
-
-    out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise OutputError(f"output folder '{out}' is an existing file")
-    old = [f for f in REPORT if (out / f).exists()]
-    if old and not overwrite:
-        raise OutputError(f"'{out}' already holds {', '.join(old)}; pass --force "
-                          "(overwrite=True) to replace them")
+    check_result_folder(out_dir, REPORT, overwrite)
 
 
 def write_report(smap: StabilityMap, out_dir, check: MapCheck | None = None,

@@ -145,7 +145,7 @@ def slide_hold_slide(scene: Scene, holds, out, reshear=None, hold_v=0.0,
         rows.append({"hold": h, "mu_before": float(mu[i0]), "mu_end_of_hold": float(mu[i1]),
                      "delta_mu_peak": float(mu[re].max() - mu[i0]),
                      "relaxation": float(mu[i0] - mu[i1]),
-                     "delta_chi_hold": float(d["chi"][i1].mean() - chi[i0].mean())})
+                     "delta_chi_hold": float(np.average(chi[i1] - chi[i0], weights=d["dz"]))})
     return {"rows": rows, "data": d, "points": pts}
 
 

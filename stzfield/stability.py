@@ -98,6 +98,7 @@ class Analysis:
 
         for key, x in (("loading.v", v), ("loading.p", p), ("loading.stiffness", k),
                        ("effects.vibration.rho", rho)):
+            x = x.item() if isinstance(x, np.generic) else x  # a plain repr in the message
             _check(SCHEMA[key], x)  # the scene's own range and message
             if key != "effects.vibration.rho" and not x > 0:
                 raise SceneError(f"scene key '{key}' = {x!r}: the stability analysis needs "

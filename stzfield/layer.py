@@ -6,7 +6,7 @@ width Δz_i (h/N on a uniform grid), the stress ratio μ shared by the layer, th
     χ̇_i = S(μ, χ_i, ρ_i(t)) + (F_{i+1/2} - F_{i-1/2}) / Δz_i,
     F_{i+1/2} = D_{i+1/2} (χ_{i+1} - χ_i) / (z_{i+1} - z_i),  D_{i+1/2} = (D_i + D_{i+1})/2,
     D_i = D0 + ℓ² |γ̇pl_i|,  F_{-1/2} = F_{N-1/2} = 0 (no flux at the walls),
-    μ̇ = (G/p) (v/h - ⟨γ̇pl⟩),   ṡ = h ⟨γ̇pl⟩,  ⟨γ̇pl⟩ = Σ γ̇pl_i Δz_i / h   (paper eq. 3)
+    μ̇ = (G/p) (v/h - ⟨γ̇pl⟩) [- μ ṗ/p],   ṡ = h ⟨γ̇pl⟩,  ⟨γ̇pl⟩ = Σ γ̇pl_i Δz_i / h   (eq. 3)
 
 S is the sum of the enabled terms of eq. (5) (``terms.local_rate``). The finite-volume
 form conserves Σ χ_i Δz_i exactly under diffusion alone. The kernels take the uniform
@@ -19,7 +19,11 @@ Everything a kernel needs travels in five arrays: ``P`` the material parameters
 effect flags, and the forcing of the current time segment), ``prof`` the vibration
 profile ρ_w f(z_i), ``X`` the χ̃(ρ) table and ``geo`` the cell geometry. Within a segment the forcing is
 g(t) = g0 + g1 (t - t_ref), so ρ_i(t) = prof_i g(t): the kernels take the time t and the
-integrators see a non-autonomous right side only where g1 ≠ 0 (ramps).
+integrators see a non-autonomous right side only where g1 ≠ 0 (ramps). A ramp of the
+normal stress p(t) = p0 + p1 (t - t_ref) (``loading``) is the one case where the kernels
+change their inputs: each call first sets τ = a√(ρ_g/p(t)) in P and kh/p(t) in C
+(``pressure_at``), a function of t alone, so the order of calls does not matter; the
+μ row gains -μ ṗ/p (σ = μp obeys σ̇ = k(v - h⟨γ̇pl⟩)).
 """
 
 from __future__ import annotations
@@ -30,15 +34,26 @@ import numba as nb
 import numpy as np
 
 from . import _cache
-from .laws import plastic_rate
+from .laws import I_TAU, plastic_rate
 from .layout import Layout
 from .terms import DIFFUSION, VIBRATION, local_rate  # noqa: F401  (DIFFUSION: pde)
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
 (C_GP, C_V, C_H, C_D0, C_ELL2, C_FLAGS, C_TREF, C_G0, C_G1, C_ICHIT, C_TABLE, C_VREF, C_V1,
- C_VA, C_VW) = range(15)
-C_SIZE = 15
+ C_VA, C_VW, C_PREF, C_P0, C_P1, C_KH, C_A, C_RHOG, C_PDOT) = range(22)
+C_SIZE = 22
+
+
+@nb.njit(cache=True, inline="always")
+def pressure_at(t, P, C):
+    """On a ramp of p (C[C_P1] ≠ 0): set τ(p(t)) in P, kh/p(t) in C[C_GP] and ṗ/p in
+    C[C_PDOT]; nothing otherwise."""
+    if C[C_P1] != 0.0:
+        p = C[C_P0] + C[C_P1] * (t - C[C_PREF])
+        P[I_TAU] = C[C_A] * math.sqrt(C[C_RHOG] / p)
+        C[C_GP] = C[C_KH] / p
+        C[C_PDOT] = C[C_P1] / p
 
 
 @nb.njit(cache=True, inline="always")
@@ -86,6 +101,7 @@ def layer_rhs(t, y, P, C, prof, X, geo, f, gpl):
     n = y.size - 2
     mu = y[n]
     h = C[C_H]
+    pressure_at(t, P, C)
     inv_dz2 = (n / h) ** 2
     effects = int(C[C_FLAGS])
     g = C[C_G0] + C[C_G1] * (t - C[C_TREF])
@@ -106,6 +122,8 @@ def layer_rhs(t, y, P, C, prof, X, geo, f, gpl):
             f[i + 1] -= flux * geo[2, i]
     mean = total / n
     f[n] = C[C_GP] * (load_point_velocity(t, C) / h - mean)
+    if C[C_P1] != 0.0:
+        f[n] -= mu * C[C_PDOT]
     f[n + 1] = h * mean
     return f
 
@@ -115,10 +133,12 @@ def layer_jacobian(t, y, P, C, prof, X, geo, f, gpl, J):
     """Right side f and the Jacobian of the χ, μ rows at time t (module docstring).
 
     J rows: 0 dl, 1 dd, 2 du (sub-, main and super-diagonal of ∂χ̇/∂χ), 3 bcol = ∂χ̇/∂μ,
-    4 crow = ∂μ̇/∂χ. Returns ∂μ̇/∂μ. The slip row is -(h p/G) times the μ row.
+    4 crow = ∂μ̇/∂χ. Returns ∂μ̇/∂μ. The slip row is -(h p/G) times the μ row without
+    its -μṗ/p term (``slip_row``).
     """
     n = y.size - 2
     mu = y[n]
+    pressure_at(t, P, C)
     h, G_p = C[C_H], C[C_GP]
     inv_dz2 = (n / h) ** 2
     effects = int(C[C_FLAGS])
@@ -170,6 +190,9 @@ def layer_jacobian(t, y, P, C, prof, X, geo, f, gpl, J):
     mean = total / n
     f[n] = G_p * (load_point_velocity(t, C) / h - mean)
     f[n + 1] = h * mean
+    if C[C_P1] != 0.0:
+        f[n] -= mu * C[C_PDOT]
+        return -G_p * dmu_sum / n - C[C_PDOT]
     return -G_p * dmu_sum / n
 
 
@@ -190,11 +213,12 @@ def jacobian_pattern(n):
     return rows, cols
 
 
-def jacobian_values(J, j_mu, h_over_Gp):
+def jacobian_values(J, j_mu, h_over_Gp, pdot=0.0):
     """Nonzeros of the Jacobian from the pieces of ``layer_jacobian`` (slip row = -(h p/G)
-    times the μ row)."""
+    times the μ row without its -ṗ/p, ``pdot`` = C[C_PDOT])."""
     dl, dd, du, bcol, crow = J
-    return np.r_[dd, du[:-1], dl[:-1], bcol, crow, j_mu, -h_over_Gp * crow, -h_over_Gp * j_mu]
+    return np.r_[dd, du[:-1], dl[:-1], bcol, crow, j_mu, -h_over_Gp * crow,
+                 -h_over_Gp * (j_mu + pdot)]
 
 
 def pchip_table(rho, chi_tilde) -> np.ndarray:
@@ -222,12 +246,12 @@ class LayerModel:
                  chi_tilde=0.25, layout=None):
         self.P = np.asarray(P, dtype=np.float64)
         self.layout = layout or Layout(n, h)
-        self.n, self.h, self.v, self.G_p = self.layout.n, self.layout.h, float(v), float(G_p)
+        self.n, self.h, self.v = self.layout.n, self.layout.h, float(v)
         self.effects = int(effects)
         self.D0, self.ell2 = float(D0), float(ell) ** 2
         self.C = np.zeros(C_SIZE)
         self.C[[C_GP, C_V, C_H, C_D0, C_ELL2, C_FLAGS]] = (
-            self.G_p, self.v, self.h, float(D0), float(ell) ** 2, float(self.effects))
+            float(G_p), self.v, self.h, float(D0), float(ell) ** 2, float(self.effects))
         self.prof = np.zeros(n) if profile is None else np.array(profile, dtype=np.float64)
         if isinstance(chi_tilde, (int, float)):
             self.C[C_ICHIT] = 1.0 / chi_tilde
@@ -261,8 +285,33 @@ class LayerModel:
     def set_pressure(self, P, G_p):
         """New material parameters P (packed at a new p: τ changes) and G_p = k h / p."""
         self.P[:] = P
-        self.G_p = float(G_p)
-        self.C[C_GP] = self.G_p
+        self.C[C_GP] = float(G_p)
+
+    def set_pressure_ramp(self, t_ref, p0, p1, kh=0.0, a=0.0, rho_g=0.0):
+        """p(t) = p0 + p1 (t - t_ref) [Pa] in the current segment (p1 = 0: constant, as set
+        by ``set_pressure``); kh [Pa] (k h, or G), a [-] and ρ_g [kg/m³] give kh/p and τ."""
+        self.C[[C_PREF, C_P0, C_P1, C_KH, C_A, C_RHOG, C_PDOT]] = (
+            t_ref, p0, p1, kh, a, rho_g, p1 / p0 if p1 else 0.0)
+        self._update_time_dependence()
+
+    def set_time(self, t):
+        """τ, G/p and ṗ/p at time t (only a ramp of p changes them)."""
+        pressure_at(t, self.P, self.C)
+
+    def pressure(self, t):
+        """p(t) [Pa] in the current segment (``set_pressure_ramp``)."""
+        C = self.C
+        return C[C_P0] + C[C_P1] * (t - C[C_PREF]) if C[C_P1] != 0.0 else C[C_P0]
+
+    @property
+    def G_p(self):
+        """k h / p [-] at the time of the last kernel call (``set_time``)."""
+        return self.C[C_GP]
+
+    @property
+    def pdot(self):
+        """ṗ/p [1/s] at the time of the last kernel call (0 off a ramp of p)."""
+        return self.C[C_PDOT]
 
     def velocity(self, t):
         """v(t) [m/s] in the current segment."""
@@ -280,7 +329,7 @@ class LayerModel:
     def _update_time_dependence(self):
         C = self.C
         self.time_dependent = bool((C[C_G1] != 0.0 and self.vibrated) or C[C_V1] != 0.0
-                                   or C[C_VA] != 0.0)
+                                   or C[C_VA] != 0.0 or C[C_P1] != 0.0)
 
     def rho(self, t):
         """ρ(z_i, t) [-] in the current segment."""
@@ -297,7 +346,8 @@ class LayerModel:
 
     def jacobian_values(self, y, f, t=0.0):
         """Nonzeros of the Jacobian at y (order of ``jacobian_pattern``); fills f = dy/dt."""
-        return jacobian_values(*self.jacobian(y, f, t), self.h / self.G_p)
+        J, j_mu = self.jacobian(y, f, t)
+        return jacobian_values(J, j_mu, self.h / self.G_p, self.pdot)
 
     def jacobian_dense(self, y, t=0.0):
         """Dense (N+2)×(N+2) Jacobian (tests)."""
@@ -315,6 +365,7 @@ class LayerModel:
     def plastic_rate(self, y, rho=None, t=0.0):
         """γ̇pl(z) [1/s] of state y at ρ(z) (default: the current segment's at time t)."""
         rho = self.rho(t) if rho is None else rho
+        self.set_time(t)
         lay = self.layout
         return plastic_rate_array(lay.mu(y), lay.chi(y), rho, self.P, np.empty(self.n))
 

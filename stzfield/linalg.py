@@ -5,7 +5,8 @@ The Newton-type matrix of an implicit step for y = [χ_0..χ_{N-1}, μ, s] is
     M = [[T, -b, 0], [-cᵀ, σ, 0], [(h/Gp)cᵀ, (h/Gp)j, 1/(γΔt)]],
     T = I/(γΔt) - A (A tridiagonal: ∂χ̇/∂χ), σ = 1/(γΔt) - j (j = ∂μ̇/∂μ),
 
-with b = ∂χ̇/∂μ, c = ∂μ̇/∂χ and Gp = G/p. It is solved by block elimination: two
+with b = ∂χ̇/∂μ, c = ∂μ̇/∂χ and Gp = G/p (on a ramp of p, j in the slip row is
+j + ṗ/p: the slip rate has no -μṗ/p term). It is solved by block elimination: two
 tridiagonal solves with T (w = T⁻¹b once per factorisation, u = T⁻¹r per right side)
 and the scalar Schur complement σ - c·w. T is factorised with partial pivoting (the
 LAPACK dgttrf/dgttrs algorithm), because inside a shear band ∂S/∂χ > 0 and T loses
@@ -105,12 +106,12 @@ class BorderedSystem:
         self.ipiv = np.empty(n, dtype=np.int64)
         self.scal = np.zeros(9)
 
-    def factor(self, y, J, j_mu, gdt, h_over_Gp):
+    def factor(self, y, J, j_mu, gdt, h_over_Gp, pdot=0.0):
         """Factorise M for the Jacobian rows J and ∂μ̇/∂μ from ``layer.layer_jacobian``.
 
         Returns the index of a zero pivot (or -1) so the caller can reject the step.
         """
-        return _factor(y, J, j_mu, gdt, h_over_Gp, self.LU, self.ipiv, self.scal)
+        return _factor(y, J, j_mu, gdt, h_over_Gp, pdot, self.LU, self.ipiv, self.scal)
 
     def solve(self, rhs, crow, out):
         """out = M⁻¹ rhs."""
@@ -118,7 +119,7 @@ class BorderedSystem:
 
 
 @nb.njit(cache=True)
-def _factor(y, J, j_mu, gdt, h_over_Gp, LU, ipiv, scal):
+def _factor(y, J, j_mu, gdt, h_over_Gp, pdot, LU, ipiv, scal):
     dl, dd, du, bcol, crow = J[0], J[1], J[2], J[3], J[4]
     fdl, fd, fdu, du2, w = LU[0], LU[1], LU[2], LU[3], LU[4]
     n = fd.size
@@ -139,7 +140,7 @@ def _factor(y, J, j_mu, gdt, h_over_Gp, LU, ipiv, scal):
     scal[S_SCHUR_UNIFORM] = sigma - csum * bcol[0] / alpha if alpha != 0.0 else 0.0
     scal[S_UNIFORM] = 1.0 if (_is_uniform(y, n) and alpha != 0.0 and scal[S_SCHUR_UNIFORM] != 0.0) else 0.0
     scal[S_GDT] = gdt
-    scal[S_JMU] = j_mu
+    scal[S_JMU] = j_mu + pdot
     bad = gttrf(fdl, fd, fdu, du2, ipiv)
     if bad >= 0:
         return bad

@@ -2,10 +2,10 @@
 stiffness k [Pa/m] (stzfield's extension of the paper's constant loading, eq. 3:
 ṡ = k (v(t) - h⟨γ̇pl⟩), k = G/h there).
 
-Normal stress: constant, or steps (``loading.p_schedule``). At a step the shear stress
-s = μp is continuous, so μ is multiplied by p(t⁻)/p(t); τ = a√(ρ_g/p) and μ̇ = (k/p)(v -
-h⟨γ̇pl⟩) take the new p from there on. (Ramps of p, where μ̇ would gain -μṗ/p and τ would
-vary within a segment, are not supported.)
+Normal stress (``loading.p_schedule``): constant, steps or a piecewise-linear ramp. The
+shear stress σ = μp obeys σ̇ = k (v - h⟨γ̇pl⟩) whatever p does, so σ is continuous: at a
+step μ is multiplied by p(t⁻)/p(t); on a ramp μ̇ = (k h/p)(v/h - ⟨γ̇pl⟩) - μ ṗ/p. τ =
+a√(ρ_g/p) follows p (on a ramp the kernels evaluate τ(p(t)) at every t, ``layer``).
 
 Schedules (``loading.schedule``): constant, v = loading.v; steps, loading.v until the first
 point, then v_i from t_i until the next point (a hold is v = 0, a creep a small v); ramp,
@@ -43,20 +43,33 @@ class Loading:
         self.omega = 2.0 * math.pi / scene["loading.oscillation_period"]
         self.stiffness = stiffness(scene)
         self.p0 = scene["loading.p"]
-        pp = np.array(scene["loading.p_points"] if scene["loading.p_schedule"] == "steps"
+        self.p_schedule = scene["loading.p_schedule"]
+        pp = np.array(scene["loading.p_points"] if self.p_schedule != "constant"
                       else [], dtype=float).reshape(-1, 2)
         self.tp, self.pp = pp[:, 0], pp[:, 1]
 
     def p(self, t: float) -> float:
         """Normal stress p(t) [Pa], right-continuous at steps."""
+        t_ref, p0, p1 = self.p_segment(t)
+        return p0 + p1 * (t - t_ref) if p1 else p0
+
+    def p_segment(self, t: float) -> tuple[float, float, float]:
+        """(t_ref, p0, p1) [s, Pa, Pa/s] with p(s) = p0 + p1 (s - t_ref) on the segment that
+        starts at t."""
         i = np.searchsorted(self.tp, t, side="right") - 1
-        return float(self.pp[i]) if i >= 0 else self.p0
+        if self.p_schedule != "ramp":
+            return 0.0, float(self.pp[i]) if i >= 0 else self.p0, 0.0
+        tn, pn = np.r_[0.0, self.tp], np.r_[self.p0, self.pp]
+        if i + 1 >= len(self.tp):
+            return 0.0, float(pn[-1]), 0.0
+        return float(tn[i + 1]), float(pn[i + 1]), float((pn[i + 2] - pn[i + 1])
+                                                           / (tn[i + 2] - tn[i + 1]))
 
     def p_jump(self, t: float) -> float:
-        """p(t⁻)/p(t) at a normal-stress step at t (1 elsewhere): the factor on μ that keeps
-        the shear stress μp continuous."""
+        """p(t⁻)/p(t) at a normal-stress step at t (1 elsewhere, and on ramps): the factor
+        on μ that keeps the shear stress μp continuous."""
         i = np.flatnonzero(self.tp == t)
-        if not i.size:
+        if not i.size or self.p_schedule != "steps":
             return 1.0
         before = float(self.pp[i[0] - 1]) if i[0] > 0 else self.p0
         return before / float(self.pp[i[0]])

@@ -43,6 +43,7 @@ class GougePDE(pde.PDEBase):
     def evolution_rate(self, state, t=0):
         m = self.model
         chi, mu = state[0].data, state[1].data[0]
+        m.set_time(t)
         rho = m.rho(t)
         S, gpl = numpy_local_rate(mu, chi, rho, m.inv_chi_tilde_numpy(rho), m.P, m.effects)
         lay = m.layout
@@ -52,24 +53,25 @@ class GougePDE(pde.PDEBase):
             S = S + np.diff(flux) / lay.dz
         rate = state.copy()
         rate[0].data[:] = S
-        rate[1].data[:] = m.G_p * (m.velocity(t) / m.h - lay.mean(gpl))
+        rate[1].data[:] = m.G_p * (m.velocity(t) / m.h - lay.mean(gpl)) - mu * m.pdot
         return rate
 
     def make_evolution_rate(self, state, backend):
         if getattr(backend, "name", backend) != "numba":
             return super().make_evolution_rate(state, backend)
-        args = self.model.args
+        P0, C0, prof, X, geo = self.model.args  # numba freezes these as read-only constants
         n = self.model.n
 
         @nb.njit
         def rhs(data, t):
+            P, C = P0.copy(), C0.copy()  # layer_rhs writes τ(p(t)) on a ramp of p
             y = np.empty(n + 2)
             y[:n] = data[0]
             y[n] = data[1][0]
             y[n + 1] = 0.0
             f = np.empty(n + 2)
             gpl = np.empty(n)
-            layer_rhs(t, y, *args, f, gpl)
+            layer_rhs(t, y, P, C, prof, X, geo, f, gpl)
             out = np.empty_like(data)
             out[0] = f[:n]
             out[1] = f[n]

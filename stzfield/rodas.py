@@ -16,7 +16,7 @@ import math
 import numba as nb
 import numpy as np
 
-from .layer import C_G1, C_GP, C_H, C_V1, C_VA, layer_jacobian, layer_rhs
+from .layer import C_G1, C_GP, C_H, C_P1, C_PDOT, C_V1, C_VA, layer_jacobian, layer_rhs
 from .linalg import _factor, _solve
 
 from . import _cache
@@ -77,7 +77,7 @@ def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, LU, ipiv, scal, gpl, k,
     """One RODAS4 step of size dt from (t, y). Fills y_new and kd (dense coefficients).
 
     Stages are evaluated at t + c_i dt; where the forcing varies within the segment
-    (a ramp of ρ or v, a sinusoid on v) the γ_i dt ∂f/∂t terms are added, ∂f/∂t by a forward
+    (a ramp of ρ, v or p, a sinusoid on v) the γ_i dt ∂f/∂t terms are added, ∂f/∂t by a forward
     difference in t. Returns the error norm (``error_norm`` of k_6), or SINGULAR if the
     step matrix is singular, or INVALID if y_new is not finite or has χ ≤ 0.
     """
@@ -85,7 +85,8 @@ def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, LU, ipiv, scal, gpl, k,
     n = m - 2
     h = C[C_H]
     j_mu = layer_jacobian(t, y, P, C, prof, X, geo, f0, gpl, J)
-    td = C[C_G1] != 0.0 or C[C_V1] != 0.0 or C[C_VA] != 0.0
+    td = C[C_G1] != 0.0 or C[C_V1] != 0.0 or C[C_VA] != 0.0 or C[C_P1] != 0.0
+    h_over_Gp, pdot = h / C[C_GP], C[C_PDOT]  # at t (the stages below move them)
     if td:
         dtf = (t + 1e-7 * max(dt, 1e-12)) - t  # the increment t + dtf really has
         if dtf == 0.0:  # t so large that 1e-7 dt is below its last bit
@@ -94,7 +95,7 @@ def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, LU, ipiv, scal, gpl, k,
         for j in range(m):
             ft[j] = (ft[j] - f0[j]) / dtf
             f0[j] += dt * D[0] * ft[j]
-    if _factor(y, J, j_mu, GAMMA * dt, h / C[C_GP], LU, ipiv, scal) >= 0:
+    if _factor(y, J, j_mu, GAMMA * dt, h_over_Gp, pdot, LU, ipiv, scal) >= 0:
         return SINGULAR
     _solve(f0, J[4], LU, ipiv, scal, k[0])
     for i in range(1, 6):

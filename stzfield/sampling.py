@@ -34,7 +34,7 @@ class Sampler:
 
     def plastic_rate(self, t, y):
         """γ̇pl(z) [1/s] of state y at time t (ρ right-continuous at a switch, as g(t))."""
-        return self.model.plastic_rate(y, rho=self.vib.rho(t))
+        return self.model.plastic_rate(y, rho=self.vib.rho(t), t=t)
 
     def _rate_peak(self, integ, t0, t1, guess):
         """The time of the largest slip rate near ``guess`` in (t0, t1): golden-section
@@ -64,7 +64,7 @@ class Sampler:
         if t <= self.last_t:
             return
         gpl = self.plastic_rate(t, y) if gpl is None else gpl
-        self.w.append(t, y, gpl, self.vib.g(t), self.model.p)
+        self.w.append(t, y, gpl, self.vib.g(t), self.model.pressure(t))
         self.last_t = t
         self.last_rate = self.model.h * self.model.mean(gpl)
         self.last_lr = _log10_rate(self.last_rate)

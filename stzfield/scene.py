@@ -35,6 +35,7 @@ class Key:
     check: Callable[[Any], bool] | None = None
     allowed: str = "any finite number"
     used_when: tuple | None = None
+    bounds: tuple | None = None  # (lo, hi) of a float key with a physical range
 
 
 PRESETS = {  # chosen from `stzfield bench` (docs/solvers.md, "What accuracy costs")
@@ -47,7 +48,7 @@ PROFILES = ("uniform", "gaussian", "noise", "step", "cosine", "table")
 VIB_PROFILES = ("uniform", "bottom", "top", "both", "table")
 SCHEDULES = ("always", "windows", "ramp", "steps")
 LOAD_SCHEDULES = ("constant", "steps", "ramp")
-P_SCHEDULES = ("constant", "steps")
+P_SCHEDULES = ("constant", "steps", "ramp")
 PATH_KEYS = ("output.path", "initial.table", "effects.vibration.profile_table")
 
 
@@ -81,7 +82,7 @@ def _r(name, default, unit, help, lo, hi, lo_open=False, used_when=None):
     check = (lambda x: lo < x <= hi) if lo_open else (lambda x: lo <= x <= hi)
     allowed = (f"a finite number > {lo:g} and <= {hi:g}" if lo_open
                else f"a finite number from {lo:g} to {hi:g}")
-    return Key(name, default, unit, help, float, check, allowed, used_when)
+    return Key(name, default, unit, help, float, check, allowed, used_when, (lo, hi))
 
 
 def _when(key, values, text=None):
@@ -147,14 +148,16 @@ KEYS: tuple[Key, ...] = (
        1e6, lo_open=True, used_when=(lambda v: v["loading.oscillation_amplitude"] > 0,
                                      "loading.oscillation_amplitude > 0")),
     Key("loading.p_schedule", "constant", "-", "normal stress p(t): constant (loading.p); "
-        "steps (loading.p until the first point, then p_i from t_i on). The shear stress is "
-        "continuous at a step, so μ jumps by p_before/p_after, and τ = a√(ρ_g/p) changes",
+        "steps (loading.p until the first point, then p_i from t_i on); ramp (piecewise "
+        "linear from loading.p at t = 0 through the points, constant after the last). The "
+        "shear stress μp is continuous: μ jumps by p_before/p_after at a step and gains "
+        "-μṗ/p on a ramp; τ = a√(ρ_g/p) follows p",
         str, lambda x: x in P_SCHEDULES, "one of " + ", ".join(repr(x) for x in P_SCHEDULES)),
-    Key("loading.p_points", [], "s, Pa", "normal-stress steps: [[t, p], ...]", list,
+    Key("loading.p_points", [], "s, Pa", "normal-stress steps/ramp: [[t, p], ...]", list,
         lambda x: _pairs(x, increasing=True, positive=True) and all(
             1e3 <= b <= 1e10 for _, b in x),
         "a list of [t, p] pairs, t > 0 strictly increasing, 1000 <= p <= 1e10 Pa",
-        _when("loading.p_schedule", "steps")),
+        _when("loading.p_schedule", ("steps", "ramp"))),
     _r("loading.stiffness", 0.0, "Pa/m", "stiffness k of the loading system, ṡ = k (v - "
        "h⟨γ̇pl⟩); 0: k = G/h, the paper's eq. (3)", 0.0, 1e18),
     _r("initial.mu", 0.001, "-", "initial stress ratio μ(0) = s/p", -10.0, 10.0),
@@ -465,19 +468,19 @@ def _cross_checks(v: dict, explicit: set):
                              f"point, t = {v['loading.points'][-1][0]!r} s, is not before "
                              f"loading.duration = {T!r} s")
     for key, on in (("loading.points", v["loading.schedule"] != "constant"),
-                    ("loading.p_points", v["loading.p_schedule"] == "steps")):
+                    ("loading.p_points", v["loading.p_schedule"] != "constant")):
         times = [0.0, *(t for t, _ in v[key])] if on else []
         gaps = [b - a for a, b in zip(times, times[1:]) if b > 0]
         if gaps and min(gaps) < 1e-9 * T:
             raise SceneError(f"scene key '{key}' = {v[key]!r}: switching times must be at least "
                              f"1e-9 × loading.duration = {1e-9 * T:.3g} s apart (and from t = 0)")
-    if v["loading.p_schedule"] == "steps":
-        pts = v["loading.p_points"]
+    if v["loading.p_schedule"] != "constant":
+        pts, sched = v["loading.p_points"], v["loading.p_schedule"]
         if not pts:
-            raise SceneError("scene key 'loading.p_points' = []: loading.p_schedule = 'steps' "
-                             "needs at least one [t, p] point")
+            raise SceneError(f"scene key 'loading.p_points' = []: loading.p_schedule = "
+                             f"'{sched}' needs at least one [t, p] point")
         if pts[-1][0] >= T:
-            raise SceneError(f"scene key 'loading.p_points' = {pts!r}: the last step, t = "
+            raise SceneError(f"scene key 'loading.p_points' = {pts!r}: the last point, t = "
                              f"{pts[-1][0]!r} s, is not before loading.duration = {T!r} s")
     if v["output.dt"] > T:
         raise SceneError(f"scene key 'output.dt' = {v['output.dt']!r} s: must be <= "

@@ -66,9 +66,16 @@ def solve(duration, v=0.1, p=40e6, h=1e-3, mu0=0.001, chi0=0.18, rho=0.0, chi_ti
     ``rho`` and ``v`` are numbers or functions of t; ``breaks`` are times where they jump or
     kink (each segment between breaks is solved separately); ``k``: loading stiffness. Returns an object with
     ``sol(t)`` (rows μ, χ) and ``t_events[0]`` (stress peaks).
+
+    ``p`` a function of t (a continuous normal-stress history): the state is the shear
+    stress σ = μp instead of μ, with σ̇ = k (v - h γ̇pl) (k = G/h by default) and μ = σ/p(t),
+    so the -μṗ/p of the package's μ equation is not written anywhere here.
     """
     rho_of_t = rho if callable(rho) else (lambda t: rho)
     v_of_t = v if callable(v) else (lambda t: v)
+    if callable(p):
+        return _solve_stress(duration, v_of_t, p, h, mu0, chi0, rho, chi_tilde, rtol, atol,
+                             breaks, k)
 
     seg_end = [duration]
 
@@ -111,4 +118,40 @@ def solve(duration, v=0.1, p=40e6, h=1e-3, mu0=0.001, chi0=0.18, rho=0.0, chi_ti
 
     res = Solution()
     res.sol, res.t_events = sol, [np.array(peaks)]
+    return res
+
+
+def _solve_stress(duration, v_of_t, p_of_t, h, mu0, chi0, rho, chi_tilde, rtol, atol,
+                  breaks, k):
+    kk = TABLE1["G"] / h if k is None else k
+
+    def f(t, y):
+        sigma, chi = y
+        p = p_of_t(t)
+        _, dchi, gpl = rates(sigma / p, chi, v_of_t(t), p, h, rho, chi_tilde, k=k)
+        return [kk * (v_of_t(t) - h * gpl), dchi]
+
+    edges = [0.0, *sorted(b for b in breaks if 0 < b < duration), duration]
+    y, pieces = [mu0 * p_of_t(0.0), chi0], []
+    for a, b in zip(edges[:-1], edges[1:]):
+        seg = solve_ivp(f, (a, b), y, method="Radau", rtol=rtol, atol=atol, dense_output=True)
+        assert seg.success, seg.message
+        pieces.append((a, b, seg.sol))
+        y = seg.y[:, -1]
+
+    def sol(t):
+        t = np.asarray(t, dtype=float)
+        out = np.empty((2,) + t.shape)
+        for a, b, s in pieces:
+            m = (t >= a) & (t <= b)
+            if m.any():
+                out[:, m] = s(t[m])
+        out[0] /= np.vectorize(p_of_t)(t)
+        return out
+
+    class Solution:
+        pass
+
+    res = Solution()
+    res.sol, res.t_events = sol, [np.array([])]
     return res

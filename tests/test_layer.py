@@ -194,3 +194,45 @@ def test_a_run_without_trackers_does_not_import_py_pde(tmp_path):
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "r.h5")],
                          capture_output=True, text=True, check=True).stdout.strip()
     assert out == "False"
+
+
+def test_a_normal_stress_ramp_in_the_kernels():
+    """On a ramp of p the kernels evaluate τ(p(t)) and kh/p(t) at the time they are called:
+    the compiled right side equals the numpy path, the μ row is (kh/p)(v/h - ⟨γ̇pl⟩) - μṗ/p
+    at that t, the analytic Jacobian matches finite differences and the bordered solve
+    (whose slip row has no ṗ/p) matches the dense one."""
+    from stzfield.laws import I_TAU, inertial_time
+
+    scene = stzfield.make_scene({"grid": {"n": 6}, "effects": {"diffusion": {"enabled": True}},
+                                 "loading": {"p_schedule": "ramp", "p_points": [[0.01, 60e6]]}})
+    m = build_model(scene)
+    y, t = state(m.n, 3), 0.004
+    p = 40e6 + 20e6 * t / 0.01
+    f = m.rhs(y, t=t)
+    assert m.P[I_TAU] == pytest.approx(inertial_time(scene["material.a"], scene["material.rho_g"], p), rel=1e-14)
+    gpl = m.plastic_rate(y, t=t)
+    mu = y[m.n]
+    assert f[m.n] == pytest.approx(109e6 / p * (0.1 / 1e-3 - m.mean(gpl)) - mu * 2e9 / p,
+                                   rel=1e-12)
+    eq = GougePDE(m)
+    st = eq.make_state(y[: m.n], mu)
+    ref = eq.evolution_rate(st, t)
+    np.testing.assert_allclose(f[m.n], ref[1].data[0], rtol=1e-12)
+    np.testing.assert_allclose(f[: m.n], ref[0].data, rtol=1e-7, atol=1e-8 * np.abs(f[: m.n]).max())
+    J = m.jacobian_dense(y, t)
+    Jfd = np.empty_like(J)
+    for j in range(y.size):
+        dy = 1e-7 * max(abs(y[j]), 1e-3)
+        yp, ym = y.copy(), y.copy()
+        yp[j] += dy
+        ym[j] -= dy
+        Jfd[:, j] = (m.rhs(yp, t=t) - m.rhs(ym, t=t)) / (2 * dy)
+    scale = np.abs(Jfd).max(axis=1, keepdims=True) + 1e-30
+    assert np.max(np.abs(J - Jfd) / scale) < 1e-5
+    Jp, j_mu = m.jacobian(y, np.empty_like(y), t)
+    lin = BorderedSystem(m.n)
+    assert lin.factor(y, Jp, j_mu, 1e-6, m.h / m.G_p, m.pdot) == -1
+    r = np.random.default_rng(0).normal(size=m.n + 2)
+    x = lin.solve(r, Jp[4], np.empty(m.n + 2))
+    np.testing.assert_allclose((np.eye(m.n + 2) / 1e-6 - J) @ x, r, rtol=1e-9,
+                               atol=1e-9 * np.abs(r).max())

@@ -193,7 +193,10 @@ def test_resume_exactly_at_a_normal_stress_step(tmp_path, monkeypatch):
     ({"p_schedule": "steps", "p_points": [[0.01, -5e6]]}, ["loading.p_points", "1000 <= p"]),
     ({"p_schedule": "steps", "p_points": [[0.02, 50e6]]},
      ["loading.p_points", "loading.duration = 0.02"]),
-    ({"p_schedule": "ramp", "p_points": [[0.01, 50e6]]}, ["loading.p_schedule", "'ramp'"]),
+    ({"p_schedule": "ramp", "p_points": [[0.01, 50e6], [0.01, 30e6]]},
+     ["loading.p_points", "strictly increasing"]),
+    ({"p_schedule": "ramp", "p_points": [[0.01, 0.0]]}, ["loading.p_points", "1000 <= p"]),
+    ({"p_schedule": "oscillation"}, ["loading.p_schedule", "'ramp'"]),
     ({"p_points": [[0.01, 50e6]]}, ["loading.p_points", "set but not used"]),
 ])
 def test_bad_normal_stress_schedules_are_refused(keys, words):
@@ -216,6 +219,55 @@ def test_events_are_found_on_the_shear_stress_under_a_normal_stress_step():
     np.testing.assert_allclose(event_stress(d), s, rtol=1e-14)
     assert slip_events(d)["n_events"] == 0
     assert slip_events({**d, "p": np.full_like(t, 40e6)})["n_events"] == 1  # μ alone would
+
+
+P_RAMP = {"p_schedule": "ramp", "p_points": [[0.005, 50e6], [0.012, 30e6]]}
+
+
+def _p_ramp(t):
+    return float(np.interp(t, [0.0, 0.005, 0.012], [40e6, 50e6, 30e6]))
+
+
+@pytest.mark.parametrize("method", ["rodas4", "bdf", "cvode-sparse", "pde-rk"])
+def test_a_normal_stress_ramp_matches_an_independent_shear_stress_solution(tmp_path, method):
+    """p: 40 → 50 MPa over 5 ms, down to 30 MPa at 12 ms, then constant, across stick-slip.
+    The reference integrates the shear stress σ = μp (σ̇ = k(v - hγ̇pl), μ = σ/p(t), τ(p(t)))
+    instead of μ, so it has no -μṗ/p term to get wrong; the stored p is p(t), and the slip
+    obeys s = ∫v dt - (σ - σ(0))/k."""
+    scene = scene_with(**P_RAMP).derive([("solver.method", method)])
+    d = run(scene, tmp_path, method)
+    assert d["attrs"]["status"] == "complete"
+    sol = reference.solve(T, p=_p_ramp, breaks=(0.005, 0.012))
+    ref = sol.sol(d["t"])
+    tol = {"rodas4": 2e-5, "pde-rk": 3e-4}.get(method, 1e-4)  # as every_method_follows_a_ramp
+    np.testing.assert_allclose(d["mu"], ref[0], rtol=0, atol=tol)
+    assert np.max(np.abs(d["chi"][:, 0] - ref[1])) < tol
+    np.testing.assert_allclose(d["p"], np.vectorize(_p_ramp)(d["t"]), rtol=1e-12)
+    sigma = d["mu"] * d["p"]
+    np.testing.assert_allclose(d["slip"], 0.1 * d["t"] - (sigma - sigma[0]) / (109e6 / 1e-3),
+                               rtol=0, atol=1e-9 + 1e-6 * np.abs(d["slip"]).max())
+
+
+def test_a_layer_under_a_normal_stress_ramp_is_the_homogeneous_model(tmp_path):
+    one = run(scene_with(**P_RAMP), tmp_path, "one")
+    many = run(stzfield.make_scene({**BASE, "loading": {**BASE["loading"], **P_RAMP},
+                                    "grid": {"n": 8}}), tmp_path, "many")
+    assert np.all(np.ptp(many["chi"], axis=1) == 0)
+    common, i, j = np.intersect1d(one["t"], many["t"], return_indices=True)
+    assert common.size > 100
+    np.testing.assert_allclose(many["mu"][j], one["mu"][i], rtol=0, atol=1e-5)
+
+
+def test_a_flat_normal_stress_ramp_is_constant_loading(tmp_path):
+    """A ramp whose points all equal loading.p has p1 = 0 on every segment: the constant
+    path to the tolerance (not to the bit: the integrator stops at the switching time, as
+    for any schedule, and its steps before it change)."""
+    const = run(scene_with(), tmp_path, "const")
+    flat = run(scene_with(p_schedule="ramp", p_points=[[0.01, 40e6]]), tmp_path, "flat")
+    common, i, j = np.intersect1d(const["t"], flat["t"], return_indices=True)
+    assert common.size > 500
+    np.testing.assert_allclose(flat["mu"][j], const["mu"][i], rtol=0, atol=1e-5)
+    assert np.all(flat["p"] == 40e6)
 
 
 @pytest.mark.parametrize("method", ["rodas4", "bdf", "radau", "lsoda", "cvode", "cvode-sparse"])
@@ -247,3 +299,17 @@ def test_a_ramp_late_in_time_costs_what_it_costs_early(tmp_path):
                                  atol=1e-11))
         steps.append(integ.stats["steps"])
     assert steps[1] <= 1.2 * steps[0], steps
+
+
+def test_a_segment_ends_exactly_at_its_switching_time(tmp_path):
+    """From the steady state at 0.1 m/s the steps grow until the last one is cut to reach
+    the hold at 0.2 ms; t + (t_bound - t) misses t_bound by an ulp there, which used to leave
+    a last step of 2.7e-20 s and a next segment that started with it (step size collapsed)."""
+    from stzfield.lab import _start
+
+    sc = stzfield.load_scene("lab_velocity_step")
+    over = [*_start(sc, 0.1), ("loading.schedule", "steps"),
+            ("loading.points", [[2e-4, 0.0], [1.02e-2, 0.1]]), ("loading.duration", 1.04e-2)]
+    d = stzfield.read_output(stzfield.run(sc, tmp_path / "x.h5", overrides=over, progress=False))
+    assert d["attrs"]["status"] == "complete"
+    assert 2e-4 in d["t"] and np.min(np.diff(d["t"])) > 1e-12

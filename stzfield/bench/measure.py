@@ -121,7 +121,7 @@ def kernel_costs(scene, states, repeat=None):
         c_rhs = clock(lambda: model.rhs(y, f))
         c_jac = clock(lambda: model.jacobian(y, f))
         J, j_mu = model.jacobian(y, f)
-        c_lu = clock(lambda: lin.factor(y, J, j_mu, 1e-7, model.h / model.G_p))
+        c_lu = clock(lambda: lin.factor(y, J, j_mu, 1e-7, model.h / model.G_p, model.pdot))
         c_sol = clock(lambda: lin.solve(f, J[4], out))
         costs.append((c_rhs, c_jac, c_lu, c_sol))
     c_rhs, c_jac, c_lu, c_sol = np.mean(costs, axis=0)

@@ -52,7 +52,7 @@ class CvodeIntegrator(Integrator):
             def setup(t, y, yp, jok, jnew, gamma):
                 y = np.asarray(y).copy()
                 J, j_mu = model.jacobian(y, f_buf, t)
-                lin.factor(y, J, j_mu, gamma, model.h / model.G_p)
+                lin.factor(y, J, j_mu, gamma, model.h / model.G_p, model.pdot)
                 self._crow = J[4]
                 jnew[0] = 1
                 stats["njev"] += 1

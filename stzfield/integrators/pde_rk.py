@@ -3,7 +3,8 @@ numba backend), as a reference integrator: explicit, so its steps are bounded by
 stiffness. Each ``step`` is one call of py-pde's adaptive stepper over a fixed interval
 of (t_bound - t0)/MACRO (it takes as many internal steps as it needs; its step size
 carries over between calls); the state between is interpolated linearly. py-pde carries
-[χ, μ] only, so the slip is the exact identity s = v (t - t0) - (h p/G)(μ - μ(t0)) + s(t0).
+[χ, μ] only, so the slip is the exact identity s = ∫v dt - (μp - μ(t0)p(t0))/k + s(t0)
+(σ = μp obeys σ̇ = k(v - ṡ); p(t0)/k = h/Gp(t0)).
 """
 
 from __future__ import annotations
@@ -28,14 +29,16 @@ class PdeRungeKutta(Integrator):
                                                    tolerance=rtol)
         self.stepper = self.solver.make_stepper(self.state, dt=first_step or 1e-12)
         self.mu0, self.s0, self.t0 = lay.mu(self.y), lay.slip(self.y), self.t
+        self.p0, self.h_over_Gp = model.pressure(self.t), model.h / model.G_p  # p0/k
 
     def step(self):
         dt = min((self.t_bound - self.t0) / MACRO, self.t_bound - self.t)
         steps = self.solver.info.get("steps", 0)
         t = min(self.stepper(self.state, self.t, self.t + dt), self.t_bound)  # py-pde may overshoot by dt_min
         mu = self.state[1].data[0]
-        y = self.model.layout.pack(self.state[0].data, mu, self.s0 + self.model.displacement(self.t0, t)
-                                   - self.model.h / self.model.G_p * (mu - self.mu0))
+        m = self.model
+        y = m.layout.pack(self.state[0].data, mu, self.s0 + m.displacement(self.t0, t)
+                          - (mu * m.pressure(t) / self.p0 - self.mu0) * self.h_over_Gp)
         self.check(y, t)
         self.t_old, self.y_old, self.t, self.y = self.t, self.y, t, y
         new = self.solver.info.get("steps", 0) - steps

@@ -67,7 +67,8 @@ class Rodas4(Integrator):
         rejected = False
         control = self.control
         while True:
-            if self.t + h >= self.t_bound or self.t_bound - (self.t + h) < 1e-3 * h:
+            last = self.t + h >= self.t_bound or self.t_bound - (self.t + h) < 1e-3 * h
+            if last:
                 h = self.t_bound - self.t
             if not h >= self.min_step * max(1.0, abs(self.t)):  # also catches NaN
                 raise SolverError(
@@ -87,7 +88,8 @@ class Rodas4(Integrator):
             h = control.after_rejection(h, e)
             rejected = True
         self.t_old, self.y_old = self.t, self.y
-        self.t, self.y = self.t + h, y_new
+        # t + (t_bound - t) can miss t_bound by an ulp, leaving a last step of one ulp
+        self.t, self.y = self.t_bound if last else self.t + h, y_new
         self.h = control.after_accept(h, e, rejected)
         self.stats["steps"] += 1
         self.last_step = h

@@ -12,6 +12,13 @@
 - ``slide_hold_slide``: sliding at v, held at v = 0 for each hold time, re-sheared at v
   for ``reshear`` seconds after each hold (one run): Δμ_peak = peak μ on re-shear - μ
   before the hold (the healing), and the relaxation μ_before - μ at the end of the hold.
+  A re-shear too short for μ to climb back to μ_before has no Δμ_peak (NaN, and the row
+  says so) rather than a negative one.
+
+Each protocol is one run into its own file. Run again on the same folder, a complete file
+of the same protocol and scene is read instead of recomputed, and an interrupted one is
+resumed from its checkpoint (``runner.existing_run``, as sweep cases); anything else
+there is replaced only with ``overwrite``.
 
 A homogeneous scene (grid.n = 1) starts exactly at its steady state at v0, so the step
 sees no start-up transient; a layer starts from its own initial profile (a seeded band
@@ -71,28 +78,44 @@ def _check_positive(key, x):
         raise SceneError(f"{key} = {x!r}: must be a finite number > 0")
 
 
+def _run(scene: Scene, over: list, out, progress: bool, overwrite: bool) -> dict:
+    """The data of the protocol run ``scene`` + ``over`` in ``out``: read if a complete
+    file of it is there, resumed if an interrupted one is, else run."""
+    from .output import read_output
+    from .runner import existing_run, run
+
+    out = Path(out)
+    action, reason = existing_run(out, scene.derive(over))
+    if action == "reuse":
+        return read_output(out)
+    if action == "resume":
+        return read_output(run(resume=out, progress=progress))
+    return read_output(run(scene, out, overrides=over, progress=progress,
+                           overwrite=overwrite))
+
+
 def velocity_step(scene: Scene, v1: float, out, t_step=None, duration=None,
                   progress=False, overwrite=False) -> dict:
     """Step the load-point velocity from loading.v to v1 [m/s] at t_step [s] (default:
     a third of the duration) and measure the response (module docstring); the run is
-    written to ``out`` (an existing stzfield file there is replaced only with
-    ``overwrite``)."""
-    from .output import read_output
-    from .runner import run
-
+    written to ``out`` (reused or resumed there if it is the same run, another stzfield
+    file replaced only with ``overwrite``)."""
     v0 = scene["loading.v"]
     T = duration or scene["loading.duration"]
     t_step = T / 3 if t_step is None else t_step
-    for key, x in (("v1", v1), ("t_step", t_step), ("duration", T)):
+    for key, x in (("v1 (--to)", v1), ("t_step (--at)", t_step),
+                   ("duration (loading.duration)", T)):
         _check_positive(key, x)
     if not v0 > 0:
         raise SceneError(f"scene key 'loading.v' = {v0!r}: a velocity step starts from v > 0")
-    if not t_step < T or v1 == v0:
-        raise SceneError(f"t_step = {t_step!r} s, v1 = {v1!r} m/s: need t_step < duration "
-                         f"({T!r} s) and v1 != loading.v ({v0!r} m/s)")
+    if not t_step < T:
+        raise SceneError(f"t_step (--at) = {t_step!r} s: must be before the end of the run, "
+                         f"loading.duration = {T!r} s")
+    if v1 == v0:
+        raise SceneError(f"v1 (--to) = {v1!r} m/s: must differ from loading.v = {v0!r} m/s")
     over = [*_start(scene, v0), ("loading.schedule", "steps"),
             ("loading.points", [[t_step, v1]]), ("loading.duration", T)]
-    d = read_output(run(scene, out, overrides=over, progress=progress, overwrite=overwrite))
+    d = _run(scene, over, out, progress, overwrite)
     t, mu, slip = d["t"], d["mu"], d["slip"]
     before = np.flatnonzero(t < t_step)
     mu0 = float(mu[before[-max(1, before.size // 10):]].mean())
@@ -118,15 +141,14 @@ def slide_hold_slide(scene: Scene, holds, out, reshear=None, hold_v=0.0,
     each followed by ``reshear`` [s] (default: loading.duration) at loading.v, in one run
     written to ``out`` (module docstring). Returns ``rows`` (hold, Δμ_peak, relaxation,
     χ change over the hold) and the run's data."""
-    from .output import read_output
-    from .runner import run
-
     v = scene["loading.v"]
     reshear = scene["loading.duration"] if reshear is None else reshear
-    holds = [float(h) for h in holds]
-    _check_positive("reshear", reshear)
+    _check_positive("reshear (--reshear)", reshear)
     for h in holds:
-        _check_positive("hold", h)
+        _check_positive("hold time (--holds)", h)
+    holds = [float(h) for h in holds]
+    if not v > 0:
+        raise SceneError(f"scene key 'loading.v' = {v!r}: slide-hold-slide slides at v > 0")
     if not (math.isfinite(hold_v) and 0 <= hold_v < v):
         raise SceneError(f"hold_v = {hold_v!r}: must be >= 0 and below loading.v = {v!r} m/s")
     t0, pts = reshear, []
@@ -135,15 +157,17 @@ def slide_hold_slide(scene: Scene, holds, out, reshear=None, hold_v=0.0,
         t0 += h + reshear
     over = [*_start(scene, v), ("loading.schedule", "steps"), ("loading.points", pts),
             ("loading.duration", t0)]
-    d = read_output(run(scene, out, overrides=over, progress=progress, overwrite=overwrite))
+    d = _run(scene, over, out, progress, overwrite)
     t, mu, chi = d["t"], d["mu"], d["chi"]
     rows = []
     for h, (a, b) in zip(holds, zip(pts[0::2], pts[1::2])):
         i0 = np.searchsorted(t, a[0]) - 1
         i1 = np.searchsorted(t, b[0]) - 1
         re = (t >= b[0]) & (t <= b[0] + reshear)
+        back = bool(mu[re].max() >= mu[i0] - 1e-9 * max(1.0, abs(mu[i0])))
         rows.append({"hold": h, "mu_before": float(mu[i0]), "mu_end_of_hold": float(mu[i1]),
-                     "delta_mu_peak": float(mu[re].max() - mu[i0]),
+                     "delta_mu_peak": float(mu[re].max() - mu[i0]) if back else math.nan,
+                     "reshear_long_enough": back,
                      "relaxation": float(mu[i0] - mu[i1]),
                      "delta_chi_hold": float(np.average(chi[i1] - chi[i0], weights=d["dz"]))})
     return {"rows": rows, "data": d, "points": pts}
@@ -157,19 +181,20 @@ def report(rows: list[dict], columns: dict) -> str:
     return "\n".join([head, *body]) + "\n"
 
 
-FILES = {"steady": (), "step": ("velocity_step.h5",), "shs": ("slide_hold_slide.h5",)}
+KINDS = ("steady", "step", "shs")
 
 
 def write_lab(kind: str, scene: Scene, out_dir, overwrite=False, **kw) -> list[Path]:
     """Run one protocol (``steady``, ``step`` or ``shs``) and write its table (.md) and
     plot (.png) into ``out_dir``; returns the paths. Existing results there are replaced
-    only with ``overwrite``."""
+    only with ``overwrite``; the protocol's run file (velocity_step.h5,
+    slide_hold_slide.h5) is reused or resumed if it is the same run (``_run``)."""
     from .output import check_result_folder
 
     out = Path(out_dir)
-    if kind not in FILES:
+    if kind not in KINDS:
         raise ValueError(f"kind {kind!r}: allowed 'steady', 'step', 'shs'")
-    check_result_folder(out, (f"{kind}.md", f"{kind}.png", *FILES[kind]), overwrite)
+    check_result_folder(out, (f"{kind}.md", f"{kind}.png"), overwrite)
     made = not out.exists()
     out.mkdir(parents=True, exist_ok=True)
     try:
@@ -201,7 +226,11 @@ def _write_lab(kind, scene, out, overwrite, **kw):
                                kw.get("reshear"), overwrite=overwrite)
         text = report(res["rows"], {"hold": "hold [s]", "mu_before": "μ before",
                                     "relaxation": "relaxation Δμ", "delta_chi_hold":
-                                    "Δχ over the hold", "delta_mu_peak": "Δμ peak on re-shear"})
+                                    "Δχ over the hold", "delta_mu_peak": "Δμ peak on re-shear",
+                                    "reshear_long_enough": "μ back to μ before"})
+        if not all(r["reshear_long_enough"] for r in res["rows"]):
+            text += ("\nWhere μ does not climb back to μ before the hold within the re-shear, "
+                     "there is no Δμ peak (nan): give a longer --reshear.\n")
     md = out / f"{kind}.md"
     md.write_text(f"# {kind} of scene `{scene.name}`\n\n{text}")
     return [md, plot_lab(kind, res, scene, out / f"{kind}.png")]

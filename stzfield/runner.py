@@ -26,9 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import OutputError, RunInterrupted, SceneError, SolverError, signal_name
+from ._version import __version__
+from .errors import (OutputError, RunInterrupted, SceneError, SolverError, StzfieldError,
+                     signal_name)
 from .laws import pack_params
-from .layer import LayerModel
+from .layer import C_P1, LayerModel
 from .layout import Layout
 from .loading import Loading
 from .h5safe import checked_path
@@ -55,10 +57,26 @@ def params_at(scene: Scene, p: float) -> np.ndarray:
     return np.r_[pack_params(scene.section("material"), p), term_params(scene)]
 
 
-def stiffness_ratio(scene: Scene, p: float) -> float:
-    """k h / p [-] of μ̇ = (k h/p)(v/h - ⟨γ̇pl⟩) (G/p, eq. 3, unless loading.stiffness)."""
+def stiffness_h(scene: Scene) -> float:
+    """k h [Pa] (G, eq. 3, unless loading.stiffness)."""
     k = scene["loading.stiffness"]
-    return k * scene["loading.h"] / p if k > 0 else scene["material.G"] / p
+    return k * scene["loading.h"] if k > 0 else scene["material.G"]
+
+
+def stiffness_ratio(scene: Scene, p: float) -> float:
+    """k h / p [-] of μ̇ = (k h/p)(v/h - ⟨γ̇pl⟩)."""
+    return stiffness_h(scene) / p
+
+
+def set_pressure(model, scene: Scene, load: Loading, t: float):
+    """The normal stress of the segment that starts at t: p, τ(p) and kh/p, and on a ramp
+    of p its slope (the kernels then follow p(t), ``layer.pressure_at``)."""
+    t_ref, p0, p1 = load.p_segment(t)
+    p = p0 + p1 * (t - t_ref) if p1 else p0
+    if p != model.pressure(t) or p1 or model.C[C_P1]:
+        model.set_pressure(params_at(scene, p), stiffness_ratio(scene, p))
+    model.set_pressure_ramp(t_ref, p0, p1, stiffness_h(scene), scene["material.a"],
+                            scene["material.rho_g"])
 
 
 def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
@@ -82,7 +100,8 @@ def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
     )
     model.set_segment(*vib.segment(0.0))
     model.loading = load
-    model.p = p
+    model.set_pressure_ramp(0.0, p, 0.0)
+    set_pressure(model, scene, load, 0.0)
     model.set_loading(*load.segment(0.0), load.amplitude, load.omega)
     model.inv_chi_tilde_numpy = vib.inv_chi_tilde
     return model
@@ -91,6 +110,42 @@ def build_model(scene: Scene, vibration: Vibration | None = None) -> LayerModel:
 def initial_vector(scene: Scene, model: LayerModel) -> np.ndarray:
     """y0 = [χ(z, 0), μ(0), slip 0]."""
     return model.layout.pack(initial_chi(scene), scene["initial.mu"])
+
+
+def existing_run(path: Path, scene: Scene) -> tuple[str, str]:
+    """What to do with the file at ``path`` for a run of ``scene``: ('reuse' | 'resume' |
+    'run' | 'force' | 'fail', reason). Reuse a complete file of the same scene, tables and
+    version; resume an interrupted, failed or killed one; 'force' replaces anything else
+    (``sweep`` cases, ``lab`` runs)."""
+    if not path.exists():
+        return "run", ""
+    try:
+        info = file_info(path)
+    except OutputError as err:
+        return "fail", f"OutputError: {err}; remove the file to recompute the case"
+    try:
+        stored = make_scene(tomllib.loads(info["scene"]), strict=False)
+    except (tomllib.TOMLDecodeError, StzfieldError):
+        return "force", "stored scene unreadable"
+    same = ({k: v for k, v in stored.items() if k != "output.path"}
+            == {k: v for k, v in scene.items() if k != "output.path"}
+            and info["attrs"].get("version") == __version__
+            and _table_hashes(info["attrs"].get("tables", "{}"))
+            == _table_hashes(table_record(scene)))
+    if info["status"] == "running":
+        return "fail", f"OutputError: '{path}' is being written by another stzfield process"
+    if same and info["status"] == "complete":
+        return "reuse", ""
+    if same and info["status"] in RESUMABLE_STATUS and info["checkpoint"] is not None:
+        return "resume", info["status"]
+    return "force", "a different case" if not same else info["status"]
+
+
+def _table_hashes(text):
+    try:
+        return {k: v.get("sha256") for k, v in json.loads(text).items()}
+    except (ValueError, AttributeError):
+        return None
 
 
 def output_path(scene: Scene, out=None) -> Path:
@@ -352,29 +407,76 @@ def _under_py_pde(model, integ, on_step, y_start, t0, T, trackers, stop):
         raise _Stopped
 
 
-def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
+def segmented(scene: Scene, model, vib: Vibration, t0: float, y: np.ndarray,
+              first_step=None) -> Segmented:
+    """The integrator of a run from (t0, y) to loading.duration: it stops at every switch
+    of the forcing and there sets the new segment's ρ, v and p (μ rescaled at a step of p:
+    the state at a step's time is the one before the step)."""
     T = scene["loading.duration"]
-    t0, y_start = (ck.t, ck.y) if ck else (0.0, y0)
-
     load = model.loading
 
     def start_segment(t, y):
         model.set_segment(*vib.segment(t))
         model.set_loading(*load.segment(t), load.amplitude, load.omega)
-        p = load.p(t)
-        if p != model.p:
-            model.set_pressure(params_at(scene, p), stiffness_ratio(scene, p))
-            model.p = p
-        jump = load.p_jump(t)  # a state at a step's time is the one before the step
+        set_pressure(model, scene, load, t)
+        jump = load.p_jump(t)
         if jump != 1.0:
             y = y.copy()
             y[model.n] *= jump
         return y
 
     breaks = sorted({*vib.breaks(t0, T), *load.breaks(t0, T)})
-    integ = Segmented(scene["solver.method"], model, t0, y_start, T, scene["solver.rtol"],
-                      scene["solver.atol"], breaks=breaks, start=start_segment,
-                      first_step=ck.h_next if ck else None)
+    return Segmented(scene["solver.method"], model, t0, y, T, scene["solver.rtol"],
+                     scene["solver.atol"], breaks=breaks, start=start_segment,
+                     first_step=first_step)
+
+
+def simulate(scene: Scene | str, times, wall_limit: float | None = None) -> dict:
+    """One run of ``scene`` read at ``times`` [s] (sorted, within [0, loading.duration])
+    from the integrator's continuous extension, without an output file: ``t``, ``mu`` [-],
+    ``p`` [Pa], ``slip`` [m], ``slip_rate`` [m/s] = h⟨γ̇pl⟩ and ``chi`` (times × cells), and
+    the solver ``stats``. The same integration as ``run`` (a stored sample at one of the
+    times equals it bit for bit). SolverError if the run fails, TimeoutError after
+    ``wall_limit`` seconds."""
+    scene = load_scene(scene) if isinstance(scene, str) else scene
+    times = np.asarray(times, dtype=float)
+    T = scene["loading.duration"]
+    if times.ndim != 1 or times.size == 0 or np.any(np.diff(times) < 0) or \
+            times[0] < 0 or times[-1] > T:
+        raise SceneError(f"simulate: times must be a sorted 1-D array within [0, "
+                         f"loading.duration = {T!r} s]")
+    vib = Vibration(scene)
+    model = build_model(scene, vib)
+    y0 = initial_vector(scene, model)
+    ys, ps, rates = np.empty((times.size, y0.size)), np.empty(times.size), np.empty(times.size)
+    k = 0
+
+    def take(t, y):
+        nonlocal k
+        ys[k], ps[k] = y, model.pressure(t)
+        rates[k] = model.h * model.mean(model.plastic_rate(y, rho=vib.rho(t), t=t))
+        k += 1
+
+    while k < times.size and times[k] <= 0.0:
+        take(0.0, y0)
+    integ = segmented(scene, model, vib, 0.0, y0)
+    start = time.perf_counter()
+    while k < times.size:
+        integ.step()
+        if wall_limit and time.perf_counter() - start > wall_limit:
+            raise TimeoutError(f"stopped after {wall_limit:.3g} s of wall time at t = "
+                               f"{integ.t:.6g} s")
+        while k < times.size and times[k] <= integ.t:
+            take(times[k], integ.interpolate(times[k]) if times[k] < integ.t else integ.y)
+    lay = model.layout
+    return {"t": times, "mu": ys[:, lay.n], "p": ps, "slip": ys[:, lay.n + 1],
+            "slip_rate": rates, "chi": ys[:, :lay.n], "stats": dict(integ.stats)}
+
+
+def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
+    T = scene["loading.duration"]
+    t0, y_start = (ck.t, ck.y) if ck else (0.0, y0)
+    integ = segmented(scene, model, vib, t0, y_start, ck.h_next if ck else None)
     writer = OutputWriter(path, scene, model, vib.rho_w * vib.profile,
                           attrs={"tables": tables}, resume=path if ck else None)
     dt = scene["output.dt"] or T / 1000

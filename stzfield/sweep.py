@@ -27,24 +27,21 @@ from __future__ import annotations
 
 import csv
 import itertools
-import json
 import math
 import os
 import re
 import signal
 import subprocess
 import sys
-import tomllib
 import uuid
 from pathlib import Path
 
 import h5py
 import numpy as np
 
-from ._version import __version__
-from .errors import OutputError, RunInterrupted, SceneError, StzfieldError, SweepError
+from .errors import OutputError, RunInterrupted, SceneError, SweepError
 from .lock import WriterLock
-from .scene import Scene, make_scene, parse_set, variant_name
+from .scene import Scene, parse_set, variant_name
 
 METRICS = ("n_events", "first_event_time", "first_event_mu", "clock_advance", "slip_duration",
            "peak_slip_rate", "stress_drop_mu", "slip_distance", "creep_distance",
@@ -140,43 +137,6 @@ def _same(a, b):
         return math.isclose(float(a), float(b), rel_tol=0, abs_tol=0)
     except (TypeError, ValueError):
         return False
-
-
-def _plan_action(row) -> tuple[str, str]:
-    """('reuse' | 'resume' | 'run' | 'force' | 'fail', reason) for a case file on disk."""
-    from .output import file_info
-    from .runner import RESUMABLE_STATUS, table_record
-
-    path = row["path"]
-    if not path.exists():
-        return "run", ""
-    try:
-        info = file_info(path)
-    except OutputError as err:
-        return "fail", f"OutputError: {err}; remove the file to recompute the case"
-    try:
-        stored = make_scene(tomllib.loads(info["scene"]), strict=False)
-    except (tomllib.TOMLDecodeError, StzfieldError):
-        return "force", "stored scene unreadable"
-    same = ({k: v for k, v in stored.items() if k != "output.path"}
-            == {k: v for k, v in row["scene"].items() if k != "output.path"}
-            and info["attrs"].get("version") == __version__
-            and _table_hashes(info["attrs"].get("tables", "{}"))
-            == _table_hashes(table_record(row["scene"])))
-    if info["status"] == "running":
-        return "fail", f"OutputError: '{path}' is being written by another stzfield process"
-    if same and info["status"] == "complete":
-        return "reuse", ""
-    if same and info["status"] in RESUMABLE_STATUS and info["checkpoint"] is not None:
-        return "resume", info["status"]
-    return "force", "a different case" if not same else info["status"]
-
-
-def _table_hashes(text):
-    try:
-        return {k: v.get("sha256") for k, v in json.loads(text).items()}
-    except (ValueError, AttributeError):
-        return None
 
 
 def run_case(argv: list[str], path: str, stop_event: str | None = None,
@@ -312,10 +272,11 @@ def _run_all(rows, remote, n_workers, progress, case_wall_time) -> int | None:
     """Run the cases that need it; fills status, error, skipped, wall_time per row.
     Returns the signal number if the sweep was interrupted."""
     from .output import file_info
+    from .runner import existing_run
 
     jobs = []
     for row in rows:
-        action, reason = _plan_action(row)
+        action, reason = existing_run(row["path"], row["scene"])
         row.update(skipped=action == "reuse", wall_time=0.0, action=action)
         if action == "fail":
             row.update(status="failed", error=reason)

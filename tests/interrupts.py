@@ -12,6 +12,11 @@ def sigterm_run(monkeypatch, scene, out, when):
     """Run ``scene`` into ``out``, sending SIGTERM to this process from the sampler after the
     k-th accepted step once ``when(k, integ)`` is true; returns the RunInterrupted raised
     (the sampler is restored)."""
+    return sigterm_during(monkeypatch, lambda: stzfield.run(scene, out, progress=False), when)
+
+
+def sigterm_during(monkeypatch, call, when):
+    """``call()`` (which runs a scene), SIGTERM sent as in ``sigterm_run``."""
     from stzfield import sampling
 
     orig = sampling.Sampler.__call__
@@ -26,7 +31,7 @@ def sigterm_run(monkeypatch, scene, out, when):
     monkeypatch.setattr(sampling.Sampler, "__call__", patched)
     try:
         with pytest.raises(stzfield.RunInterrupted) as err:
-            stzfield.run(scene, out, progress=False)
+            call()
     finally:
         monkeypatch.setattr(sampling.Sampler, "__call__", orig)
     return err.value

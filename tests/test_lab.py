@@ -127,3 +127,44 @@ def test_a_step_down_measures_the_drop_and_other_loading_is_held(tmp_path):
     held = velocity_step(stzfield.load_scene("lab_normal_stress_step"), 1.0,
                          tmp_path / "held.h5", t_step=0.01, duration=0.03)
     assert np.all(held["data"]["p"] == 40e6)
+
+
+def test_an_interrupted_protocol_resumes_and_a_finished_one_is_reused(tmp_path, monkeypatch):
+    """SIGTERM in the middle of a velocity step: run again, the protocol resumes its own
+    file and ends bit for bit where an uninterrupted one does; a third call reads the
+    complete file instead of recomputing it; another run's file there is not replaced
+    without overwrite."""
+    from interrupts import sigterm_during
+
+    sc = stzfield.load_scene(SCENE)
+    kw = dict(t_step=0.01, duration=0.03)
+    ref = velocity_step(sc, 1.0, tmp_path / "ref.h5", **kw)
+    cut = tmp_path / "cut.h5"
+    sigterm_during(monkeypatch, lambda: velocity_step(sc, 1.0, cut, **kw),
+                   lambda k, integ: integ.t > 0.015)
+    assert stzfield.file_info(cut)["status"] == "interrupted"
+    got = velocity_step(sc, 1.0, cut, **kw)
+    for key in ("t", "mu", "chi", "slip"):
+        np.testing.assert_array_equal(got["data"][key], ref["data"][key])
+    assert got["a_minus_b"] == ref["a_minus_b"]
+    stamp = cut.stat().st_mtime_ns
+    assert velocity_step(sc, 1.0, cut, **kw)["mu_peak"] == ref["mu_peak"]
+    assert cut.stat().st_mtime_ns == stamp
+    with pytest.raises(stzfield.OutputError, match="force"):
+        velocity_step(sc, 2.0, cut, **kw)
+    assert cut.stat().st_mtime_ns == stamp
+
+
+def test_a_reshear_too_short_to_reload_has_no_peak(tmp_path):
+    """0.5 µs of re-shear at 0.1 m/s on k = 1.09e12 Pa/m reloads at most (k v/p) · 0.5 µs
+    = 1.4e-3 of μ, less than the relaxation of a 10 ms hold: μ never gets back to μ before,
+    so there is no Δμ peak (reported as nan and flagged), not a negative one. (The same
+    hold found a step of one ulp at the end of the first segment, which collapsed the
+    next segment's first step: fixed.)"""
+    sc = stzfield.load_scene(SCENE)
+    res = slide_hold_slide(sc, [1e-2], tmp_path / "short.h5", reshear=5e-7)
+    (row,) = res["rows"]
+    assert row["relaxation"] > 2e-3
+    assert not row["reshear_long_enough"] and math.isnan(row["delta_mu_peak"])
+    (ok,) = slide_hold_slide(sc, [1e-2], tmp_path / "long.h5", reshear=5e-3)["rows"]
+    assert ok["reshear_long_enough"] and abs(ok["delta_mu_peak"]) < 1e-8

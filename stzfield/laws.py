@@ -95,7 +95,8 @@ def _solve_w(target, w, P):
             w_lo = w
         else:
             w_hi = w
-        w_new = w - g / (df * u)
+        den = df * u  # 0 or not finite where χ̂A - χ̂0 is tiny and α_eff under/overflows
+        w_new = w - g / den if den != 0.0 and math.isfinite(den) else math.nan
         newton = w_lo <= w_new <= w_hi
         if not newton:
             w_new = 0.5 * (w_lo + w_hi)
@@ -141,7 +142,8 @@ def build_table(P):
         u = math.exp(w)
         f, df = _log_q_ratio(u, P)
         out[k] = w
-        out[TAB_N + k] = target / (df * u)  # dw/ds = (d target/ds) / (dg/dw)
+        den = df * u
+        out[TAB_N + k] = target / den if den != 0.0 and math.isfinite(den) else 0.0  # dw/ds
     return out
 
 

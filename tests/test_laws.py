@@ -157,6 +157,24 @@ def test_inv_chi_hat_inverts_c1_and_limits():
         assert np.isfinite(L.inv_chi_hat(q, P)[1])
 
 
+@pytest.mark.parametrize("gap", [1e-11, 1e-15])
+def test_inv_chi_hat_where_chi_hat_a_nearly_equals_chi_hat_0(gap):
+    """χ̂A - χ̂0 → 0 (a fit's profile reaches the bound χ̂0 < χ̂A): α_eff = χ̂1/u e^{-3u/δ}
+    vanishes for u ≫ δ and χ̂ tends to A/ln(q0/q) (C1 without α_eff) where that exceeds
+    χ̂0; the Newton iteration met a zero or infinite derivative there and divided by zero."""
+    values = {k: v for k, v in reference.TABLE1.items() if k != "G"}
+    values["chi_hat0"] = values["chi_hatA"] - gap
+    Pg = L.pack_params(values, 40e6)
+    for q in (*np.geomspace(1e-300, 1.99, 4000), 0.0048542531165335695):
+        inv, dinv = L.inv_chi_hat(q, Pg)
+        assert np.isfinite(inv) and np.isfinite(dinv)
+        limit = values["A"] / math.log(values["q0"] / q)
+        if limit > values["chi_hat0"] + 1e-3:
+            assert 1 / inv == pytest.approx(limit, rel=1e-12)
+        elif limit < values["chi_hat0"] - 1e-3:  # α_eff holds χ̂ within a few δ of χ̂0
+            assert 1 / inv == pytest.approx(values["chi_hat0"], rel=1e-6)
+
+
 @pytest.mark.parametrize("chi", [1e-3, 1e-2, 1.2e-3, 5e-4, 1e-300, 0.0, -0.01, 5.0, 50.0])
 def test_small_large_and_nonpositive_chi_stay_finite(chi):
     """e^{1/χ} never overflows; χ ≤ 0 is the continuous limit χ → 0⁺."""

@@ -206,6 +206,37 @@ def _parser() -> _Parser:
     st.add_argument("--quiet", action="store_true", help="no progress bar")
     st.add_argument("-o", "--out", help="output folder (default output/stability_<scene>)")
     st.add_argument("--force", action="store_true", help="replace an existing report there")
+    ft = sub.add_parser("fit", parents=[common], epilog=EPILOG,
+                        help="fit scene keys to a measured record (least squares, "
+                        "uncertainties, profiles, report)")
+    ft.add_argument("record", nargs="?", help="record file (CSV or HDF5: t [s], mu [-], "
+                    "optional slip_rate [m/s], sigma_mu [-]) or a shipped record's name")
+    ft.add_argument("--scene", help="scene to fit (file or shipped name; default: the "
+                    "record's '# scene:' metadata)")
+    ft.add_argument("--free", metavar="KEY,KEY,...", help="scene keys to fit")
+    ft.add_argument("--bounds", action="append", default=[], metavar="KEY=LO:HI",
+                    help="bounds of a free key (default: its physical range; repeatable)")
+    ft.add_argument("--misfit", default="mu", metavar="TERM[=W],...",
+                    help="misfit terms and weights: mu, slip_rate, events (default mu)")
+    ft.add_argument("--starts", type=int, default=1, help="number of starts (default 1: the "
+                    "scene's values; more: Sobol points within --spread of them)")
+    ft.add_argument("--spread", type=float, default=2.0, help="factor around the scene's "
+                    "values for extra starts (default 2)")
+    ft.add_argument("--rtol", type=float, default=1e-9, help="solver rtol of the fit's runs "
+                    "(default 1e-9)")
+    ft.add_argument("--profile-points", type=int, default=8,
+                    help="points per misfit profile (default 8; 0: no profiles)")
+    ft.add_argument("--no-events-first", action="store_true",
+                    help="do not fit event metrics first from each start")
+    ft.add_argument("--workers", type=int, default=2,
+                    help="local Dask worker processes (default 2; 1: run in this process)")
+    ft.add_argument("--scheduler", help="address of an existing Dask scheduler")
+    ft.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
+                    help="override a scene key (repeatable)")
+    ft.add_argument("--list", action="store_true", help="list the shipped records and stop")
+    ft.add_argument("--quiet", action="store_true", help="no progress lines")
+    ft.add_argument("-o", "--out", help="output folder (default output/fit_<record>)")
+    ft.add_argument("--force", action="store_true", help="replace an existing report there")
     sub.add_parser("keys", parents=[common],
                    help="print every scene key with default, unit and meaning")
     return ap
@@ -396,6 +427,8 @@ def _main(argv) -> int:
                 "output", f"lab_{scene.name}"), overwrite=args.force, **kw):
             print(p)
         return 0
+    if args.cmd == "fit":
+        return _fit(args)
     if args.cmd == "stability":
         from .scene import load_scene
         from .stability import check_map, stability_map, write_report
@@ -467,6 +500,65 @@ def _main(argv) -> int:
 
         for p in plot_run(path):
             print(p)
+    return 0
+
+
+def _fit(args) -> int:
+    import signal
+
+    from .fit import CACHE, NAMES, fit, write_fit
+    from .output import check_result_folder
+    from .records import read_record, shipped_records
+    from .scene import load_scene
+
+    if args.list:
+        for p in sorted(shipped_records().glob("*.csv")):
+            rec = read_record(p)
+            print(f"{p.stem}: scene {rec.meta.get('scene', '?')}; true {rec.meta.get('true', '?')}")
+        return 0
+    if not args.record or not args.free:
+        raise UsageError("fit needs RECORD and --free KEY,... (see stzfield fit --help)")
+    rec = read_record(args.record)
+    scene_name = args.scene or rec.meta.get("scene")
+    if not scene_name:
+        raise UsageError(f"record '{rec.path}' names no scene: give --scene")
+    scene = load_scene(scene_name, args.set)
+    bounds = {}
+    for spec in args.bounds:
+        key, _, rng = spec.partition("=")
+        lo, _, hi = rng.partition(":")
+        try:
+            bounds[key.strip()] = (float(lo), float(hi))
+        except ValueError:
+            raise UsageError(f"--bounds {spec!r}: expected KEY=LO:HI") from None
+    if not 1 <= args.workers <= 256:
+        raise UsageError(f"--workers {args.workers}: expected 1 to 256")
+    if not 0 <= args.profile_points <= 100:
+        raise UsageError(f"--profile-points {args.profile_points}: expected 0 to 100")
+    out = args.out or os.path.join("output", f"fit_{os.path.splitext(os.path.basename(rec.path))[0]}")
+    check_result_folder(out, NAMES, args.force)
+    free = [k.strip() for k in args.free.split(",") if k.strip()]
+    from .fit import make_problem
+
+    make_problem(scene, rec, free, bounds, args.misfit, args.rtol)  # every check before a run
+    os.makedirs(out, exist_ok=True)
+    cache = os.path.join(out, CACHE)
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    say = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
+    try:
+        res = fit(scene, rec, free, bounds, args.misfit, args.starts, args.spread,
+                  workers=args.workers if args.workers > 1 else 0, scheduler=args.scheduler,
+                  rtol=args.rtol, profile_points=args.profile_points, cache=cache,
+                  progress=say, events_first=False if args.no_events_first else "auto")
+    except KeyboardInterrupt:
+        raise RunInterrupted(f"fit interrupted; the runs so far are kept in {cache}: run the "
+                             "same command again to go on from them", signal.SIGINT) from None
+    for p in write_fit(res, out, overwrite=args.force):
+        print(p)
     return 0
 
 

@@ -35,6 +35,12 @@ class OutputError(StzfieldError, OSError):
     exit_code = 2
 
 
+class RecordError(StzfieldError, ValueError):
+    """A measured record that cannot be fitted (``records``): the message names the problem."""
+
+    exit_code = 2
+
+
 class SolverError(StzfieldError, RuntimeError):
     """The integrator could not continue; the message says when and where."""
 

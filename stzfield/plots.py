@@ -345,3 +345,49 @@ def plot_lab(kind, res, scene, out) -> Path:
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+def plot_fit(res, out) -> Path:
+    """A fit (``fit.write_fit``): record and fitted μ(t), residuals, the correlation matrix
+    of the fitted coordinates and the misfit profiles Δχ² of each free key."""
+    p = res.problem
+    rec = p.record
+    fig, axes = plt.subplots(2, 2, figsize=(10, 7))
+    ax = axes[0, 0]
+    ax.plot(rec.t * 1e3, rec.mu, ".", ms=2, color="0.5", label="record")
+    ax.plot(rec.t * 1e3, res.model_mu, "-", lw=1, color="C3", label="fit")
+    ax.set(xlabel="time [ms]", ylabel="μ", title="record and fit")
+    ax.legend(fontsize=7)
+    ax = axes[0, 1]
+    ax.plot(rec.t * 1e3, rec.mu - res.model_mu, ".", ms=2)
+    ax.axhline(0, color="0.5", lw=0.8)
+    ax.set(xlabel="time [ms]", ylabel="μ record − μ fit", title="residuals")
+    ax = axes[1, 0]
+    corr = np.nan_to_num(res.correlation, nan=0.0)
+    im = ax.imshow(corr, vmin=-1, vmax=1, cmap="RdBu_r")
+    names = [k.split(".")[-1] for k in p.free]
+    ax.set_xticks(range(p.n), names, rotation=45, fontsize=7)
+    ax.set_yticks(range(p.n), names, fontsize=7)
+    for i in range(p.n):
+        for j in range(p.n):
+            c = res.correlation[i, j]
+            ax.text(j, i, "—" if not np.isfinite(c) else f"{c:+.2f}", ha="center",
+                    va="center", fontsize=7)
+    fig.colorbar(im, ax=ax, shrink=0.8)
+    ax.set_title("correlation")
+    ax = axes[1, 1]
+    for j, key in enumerate(p.free):
+        prof = res.profiles.get(key)
+        if prof is None:
+            continue
+        xs = prof["values"] / res.values[j] if p.log[j] else prof["values"] - res.values[j]
+        ax.plot(xs, prof["delta_chi2"], "o-", ms=3, label=names[j])
+    ax.axhline(1.0, color="0.5", ls="--", lw=0.8)
+    ax.set(xlabel="θ / θ_fit (ln keys), θ − θ_fit (others)", ylabel="Δχ² (re-minimised)",
+           title="profiles", yscale="symlog")
+    ax.legend(fontsize=7)
+    fig.suptitle(f"fit of {p.scene.name} to {Path(rec.path).name}", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+    return Path(out)

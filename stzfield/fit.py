@@ -1,0 +1,773 @@
+"""Fit scene keys to a measured record, with uncertainties: ``fit(scene, record, free)``.
+
+Misfit. With the free keys θ (any float scene key with a physical range), each run of
+the scene (``runner.simulate``, read at the record's own times from the integrator's
+continuous extension, at the fit's tolerance ``rtol``) gives the residuals
+
+    r = [ w_mu (μ(t_i; θ) - μ_i) / σ_i ]                          term ``mu``
+      ⊕ [ w_v (log10 v(t_i; θ) - log10 v_i) / σ_v ]              term ``slip_rate``
+      ⊕ [ w_e (t_k(θ) - t_k)/σ_t, w_e (μ_k(θ) - μ_k)/σ, w_e (Δμ_k(θ) - Δμ_k)/σ ]  ``events``
+
+(v floored at 1e-6 of the record's largest slip rate, below which a measurement is
+noise; events k: the record's stress peaks with drops above 8 noise σ (the record's
+``sigma_mu``, else estimated from its second differences), their μ and stress drops, ``diagnostics.stress_events``;
+σ_i the record's ``sigma_mu``, else 1; σ_v in decades; σ_t the record's median sample
+interval), and ``scipy.optimize.least_squares`` (trust-region reflective, bounds) minimises
+½Σr². Keys bounded away from 0 are fitted as ln θ (scale-free steps); others as θ.
+
+Jacobian: central differences, step 1e-4 in the fitted coordinate (one-sided at a bound
+or where a run fails), the 2n runs of one Jacobian sent together to a Dask cluster of
+worker processes (``workers``) or run in this process. Several starts: the scene's values
+and ``starts - 1`` Sobol points within a factor ``spread`` of them; a start whose run
+fails is dropped. Every run is cached by its parameters (and saved in the output folder as
+it goes), so an interrupted fit run again replays what it had and goes on.
+
+Uncertainties: at the optimum, the covariance s²(JᵀJ)⁻¹ (s² = 1 with σ_i given, else the
+residual variance 2 cost/(m - n)) through the SVD of J; a direction with no curvature is
+reported, not inverted. Profiles: the misfit along each parameter over ±3σ (at most a
+factor 4), re-minimised over the others at every point, so a flat valley shows as one.
+A parameter is reported as constrained only if its 1σ is within a factor 2 (or a quarter
+of its bounds) and its profile rises by Δχ² ≥ 1 on both sides.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ._version import __version__
+from .errors import RecordError, SceneError, SolverError, StzfieldError
+from .records import Record
+from .scene import SCHEMA, Scene
+
+TERMS = ("mu", "slip_rate", "events")
+FD_STEP = 1e-6
+PENALTY = 1e4  # residual of a run that failed (per component)
+EVENT_NOISE = 8.0  # a stress drop counts as an event above this many noise σ
+RATE_FLOOR = 1e-6  # slip rates below this fraction of the record's largest count as equal
+
+
+@dataclass
+class Problem:
+    """What is fitted: the scene (at the fit's tolerance), the record, the free keys with
+    their bounds and coordinates, the misfit terms and their weights."""
+
+    scene: Scene
+    record: Record
+    free: tuple
+    lo: np.ndarray
+    hi: np.ndarray
+    log: np.ndarray
+    terms: dict
+    sigma_log_rate: float = 0.1
+    events: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return len(self.free)
+
+    @property
+    def x_lo(self):
+        return np.where(self.log, np.log(np.where(self.log, self.lo, 1.0)), self.lo)
+
+    @property
+    def x_hi(self):
+        return np.where(self.log, np.log(np.where(self.log, self.hi, 1.0)), self.hi)
+
+    def to_x(self, values) -> np.ndarray:
+        v = np.asarray(values, dtype=float)
+        return np.where(self.log, np.log(np.where(self.log, v, 1.0)), v)
+
+    def values(self, x) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        return np.where(self.log, np.exp(x), x)
+
+    def overrides(self, x) -> list:
+        return [(k, float(v)) for k, v in zip(self.free, self.values(x))]
+
+    @property
+    def start(self) -> np.ndarray:
+        return self.to_x([self.scene[k] for k in self.free])
+
+    def residuals(self, sim) -> np.ndarray:
+        """r(θ) of a run (module docstring)."""
+        rec, out = self.record, []
+        sig = rec.sigma_mu if rec.sigma_mu is not None else 1.0
+        if "mu" in self.terms:
+            out.append(self.terms["mu"] * (sim["mu"] - rec.mu) / sig)
+        if "slip_rate" in self.terms:
+            floor = RATE_FLOOR * np.abs(rec.slip_rate).max()
+            v = np.log10(np.maximum(np.abs(sim["slip_rate"]), floor))
+            v_rec = np.log10(np.maximum(np.abs(rec.slip_rate), floor))
+            out.append(self.terms["slip_rate"] * (v - v_rec) / self.sigma_log_rate)
+        if "events" in self.terms:
+            out.append(self.terms["events"] * self._event_residuals(sim["mu"]))
+        return np.concatenate(out)
+
+    def _event_residuals(self, mu):
+        from .diagnostics import stress_events
+
+        ev, t = self.events, self.record.t
+        peaks, mins = stress_events(t, mu, min_drop_abs=ev["min_drop_abs"])
+        k = ev["t"].size
+        r = np.full(3 * k, PENALTY)  # an event the run does not have
+        m = min(k, peaks.size)
+        sig = np.broadcast_to(ev["sigma"], (k,))[:m]
+        r[0:3 * m:3] = (t[peaks[:m]] - ev["t"][:m]) / ev["sigma_t"]
+        r[1:3 * m:3] = (mu[peaks[:m]] - ev["mu"][:m]) / sig
+        r[2:3 * m:3] = (mu[peaks[:m]] - mu[mins[:m]] - ev["drop"][:m]) / sig
+        return r
+
+    @property
+    def m(self) -> int:
+        return sum({"mu": len(self.record), "slip_rate": len(self.record),
+                    "events": 3 * self.events.get("t", np.empty(0)).size}[k] for k in self.terms)
+
+
+def make_problem(scene: Scene, record: Record, free, bounds=None, terms="mu",
+                 rtol=1e-9, sigma_log_rate=0.1) -> Problem:
+    """A checked ``Problem`` (SceneError or RecordError, one line, before any run)."""
+    free = tuple(free)
+    if not free:
+        raise SceneError("--free: name at least one scene key to fit")
+    if len(set(free)) != len(free):
+        raise SceneError(f"--free {','.join(free)}: a key is listed twice")
+    bounds = dict(bounds or {})
+    for key in bounds:
+        if key not in free:
+            raise SceneError(f"--bounds {key}: not a free key; free: {', '.join(free)}")
+    lo, hi = [], []
+    for key in free:
+        spec = SCHEMA.get(key)
+        if spec is None:
+            raise SceneError(f"--free {key}: unknown scene key")
+        if spec.bounds is None:
+            raise SceneError(f"--free {key}: not a number with a physical range "
+                             f"({spec.allowed}); only such keys can be fitted")
+        if spec.used_when is not None and not spec.used_when[0](scene):
+            raise SceneError(f"--free {key}: the scene does not use this key, so the record "
+                             "cannot depend on it")
+        a, b = bounds.get(key, spec.bounds)
+        if key == "material.chi_hat0" and "material.chi_hatA" not in free:  # χ̂0 < χ̂A
+            b = min(b, scene["material.chi_hatA"] * (1 - 1e-6))
+        if key == "material.chi_hatA" and "material.chi_hat0" not in free:
+            a = max(a, scene["material.chi_hat0"] * (1 + 1e-6))
+        if not (math.isfinite(a) and math.isfinite(b) and spec.bounds[0] <= a < b
+                <= spec.bounds[1]):
+            raise SceneError(f"--bounds {key}={a!r}:{b!r}: need lo < hi within the key's "
+                             f"range, {spec.allowed}")
+        if not a <= scene[key] <= b:
+            raise SceneError(f"scene key '{key}' = {scene[key]!r}: the start is outside its "
+                             f"bounds {a!r}:{b!r}")
+        lo.append(a)
+        hi.append(b)
+    if isinstance(terms, str):
+        terms = parse_terms(terms)
+    for t in terms:
+        if t not in TERMS:
+            raise SceneError(f"--misfit {t}: unknown term; allowed: {', '.join(TERMS)}")
+    if "slip_rate" in terms and (record.slip_rate is None or not np.abs(record.slip_rate).max() > 0):
+        raise RecordError(f"record '{record.path}': --misfit slip_rate needs a slip_rate "
+                          "column that is not all zero")
+    T = scene["loading.duration"]
+    if record.t[-1] > T * (1 + 1e-12):
+        raise RecordError(f"record '{record.path}': it ends at t = {record.t[-1]!r} s, after "
+                          f"the scene's loading.duration = {T!r} s")
+    if not (isinstance(rtol, float) and 1e-13 <= rtol <= 1e-4):
+        raise SceneError(f"--rtol {rtol!r}: must be from 1e-13 to 1e-4")
+    if not (math.isfinite(sigma_log_rate) and sigma_log_rate > 0):
+        raise SceneError(f"--sigma-log-rate {sigma_log_rate!r}: must be a number > 0")
+    lo, hi = np.array(lo), np.array(hi)
+    prob = Problem(scene.derive([("solver.rtol", rtol), ("solver.atol", rtol * 1e-3)]),
+                   record, free, lo, hi, lo > 0, dict(terms), sigma_log_rate)
+    if "events" in terms:
+        prob.events = record_events(record)
+        if not prob.events["t"].size:
+            raise RecordError(f"record '{record.path}': --misfit events, but the record has no "
+                              "stress drop (stzfield.diagnostics.stress_events)")
+    if prob.m <= prob.n:
+        raise RecordError(f"record '{record.path}': {prob.m} residuals for {prob.n} free "
+                          "parameters; a fit needs more residuals than parameters")
+    return prob
+
+
+def parse_terms(text: str) -> dict:
+    """'mu' or 'mu,events' or 'mu=1,slip_rate=0.5' → {term: weight}."""
+    out = {}
+    for part in filter(None, (p.strip() for p in text.split(","))):
+        name, _, w = part.partition("=")
+        try:
+            weight = float(w) if w else 1.0
+        except ValueError:
+            raise SceneError(f"--misfit {part}: the weight must be a number") from None
+        if name not in TERMS:
+            raise SceneError(f"--misfit {name}: unknown term; allowed: {', '.join(TERMS)}")
+        if not (math.isfinite(weight) and weight > 0):
+            raise SceneError(f"--misfit {part}: the weight must be > 0")
+        out[name] = weight
+    if not out:
+        raise SceneError("--misfit: name at least one term")
+    return out
+
+
+# ---------------------------------------------------------------------------------
+# running the model
+# ---------------------------------------------------------------------------------
+
+
+def evaluate(scene: Scene, overrides, times, wall_limit=None):
+    """One run for the fit (a Dask task): (μ, slip rate) at ``times``, the wall time, and
+    the error text of a run that failed ('' if none)."""
+    start = time.perf_counter()
+    try:
+        from .runner import simulate
+
+        sim = simulate(scene.derive(overrides), times, wall_limit=wall_limit)
+        return sim["mu"], sim["slip_rate"], time.perf_counter() - start, ""
+    except (StzfieldError, TimeoutError, ArithmeticError) as err:  # a failed case, reported
+        return None, None, time.perf_counter() - start, f"{type(err).__name__}: {err}"
+
+
+class Evaluator:
+    """Runs of the problem by their fitted coordinates x, cached (and saved to ``cache``
+    as they come, so a fit run again replays them); in this process or on Dask workers."""
+
+    def __init__(self, problem: Problem, workers: int = 0, scheduler: str | None = None,
+                 cache: Path | None = None):
+        self.problem = problem
+        self.store: dict = {}
+        self.runs = self.failed = self.replayed = 0
+        self.run_wall = 0.0
+        self.wall_limit = None
+        self.cache = Path(cache) if cache else None
+        self.client = self.cluster = None
+        self.key = _problem_key(problem)
+        if self.cache and self.cache.exists():
+            self._load()
+        if scheduler or workers > 1:
+            self.client, self.cluster = _client(scheduler, workers)
+
+    def _load(self):
+        try:
+            with np.load(self.cache, allow_pickle=False) as z:
+                if str(z["key"]) != self.key:
+                    return
+                for x, mu, v, ok in zip(z["x"], z["mu"], z["rate"], z["ok"]):
+                    self.store[x.tobytes()] = (mu, v, "") if ok else (None, None, "cached failure")
+        except (OSError, ValueError, KeyError):
+            return
+
+    def save(self):
+        if not self.cache or not self.store:
+            return
+        n = len(self.record.t)
+        xs = np.array([np.frombuffer(k) for k in self.store])
+        mu = np.array([v[0] if v[0] is not None else np.full(n, np.nan) for v in self.store.values()])
+        rate = np.array([v[1] if v[1] is not None else np.full(n, np.nan) for v in self.store.values()])
+        ok = np.array([v[0] is not None for v in self.store.values()])
+        tmp = self.cache.with_name(f".{self.cache.name}.{os.getpid()}.tmp.npz")
+        np.savez(tmp, key=self.key, x=xs, mu=mu, rate=rate, ok=ok)
+        os.replace(tmp, self.cache)
+
+    @property
+    def record(self):
+        return self.problem.record
+
+    def __call__(self, xs: list) -> list:
+        """(μ, slip rate, error) of each x."""
+        xs = [np.asarray(x, dtype=float) for x in xs]
+        todo = list({x.tobytes(): x for x in xs if x.tobytes() not in self.store}.values())
+        self.replayed += sum(x.tobytes() in self.store for x in xs)
+        if todo:
+            prob, t = self.problem, self.record.t
+            args = [(prob.scene, prob.overrides(x), t, self.wall_limit) for x in todo]
+            try:
+                if self.client is not None:
+                    from dask.distributed import as_completed
+
+                    futures = self.client.map(evaluate, *zip(*args), pure=False)
+                    index = {f.key: i for i, f in enumerate(futures)}
+                    for fut in as_completed(futures):
+                        self._keep(todo[index[fut.key]], fut.result())
+                else:
+                    for x, a in zip(todo, args):
+                        self._keep(x, evaluate(*a))
+            finally:  # what finished is kept, also when interrupted
+                self.save()
+        return [self.store[x.tobytes()] for x in xs]
+
+    def _keep(self, x, result):
+        mu, v, wall, err = result
+        self.store[x.tobytes()] = (mu, v, err)
+        self.runs += 1
+        self.failed += mu is None
+        self.run_wall += wall
+        if self.wall_limit is None and mu is not None:  # early rejection of runaways
+            self.wall_limit = max(30.0, 50.0 * wall)
+
+    def close(self):
+        self.save()
+        if self.client is not None:
+            self.client.close()
+        if self.cluster is not None:
+            self.cluster.close()
+
+
+def _problem_key(p: Problem) -> str:
+    h = hashlib.sha256()
+    for part in (p.scene.to_toml(), repr(p.free), repr(p.terms), __version__,
+                 p.record.t.tobytes(), p.record.mu.tobytes()):
+        h.update(part if isinstance(part, bytes) else part.encode())
+    return h.hexdigest()
+
+
+def _client(scheduler, workers):
+    from dask.distributed import Client, LocalCluster
+    import logging
+
+    if scheduler:
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError, ValueError) as err:
+            raise SceneError(f"--scheduler {scheduler!r}: cannot reach a Dask scheduler there "
+                             f"({type(err).__name__})") from None
+    # worker processes: the kernels hold the GIL, so threads would not run in parallel
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=logging.CRITICAL)
+    return Client(cluster), cluster
+
+
+# ---------------------------------------------------------------------------------
+# least squares
+# ---------------------------------------------------------------------------------
+
+
+class Objective:
+    """fun(x) and jac(x) for ``least_squares`` on an Evaluator, and their bookkeeping."""
+
+    def __init__(self, problem: Problem, ev: Evaluator, fixed=None):
+        self.p, self.ev = problem, ev
+        self.fixed = fixed or {}  # index → x value (profiles)
+        self.active = [j for j in range(problem.n) if j not in self.fixed]
+
+    def full(self, xa):
+        x = np.empty(self.p.n)
+        for j, v in self.fixed.items():
+            x[j] = v
+        x[self.active] = xa
+        return x
+
+    def _r(self, out):
+        mu, v, err = out
+        if mu is None:
+            return np.full(self.p.m, PENALTY)
+        return self.p.residuals({"mu": mu, "slip_rate": v})
+
+    def fun(self, xa):
+        return self._r(self.ev([self.full(xa)])[0])
+
+    def jac(self, xa):
+        x = self.full(xa)
+        lo, hi = self.p.x_lo, self.p.x_hi
+        pts, steps = [], []
+        for j in self.active:
+            d = FD_STEP * (1.0 if self.p.log[j] else max(abs(x[j]), 1e-3 * (hi[j] - lo[j])))
+            up, dn = min(x[j] + d, hi[j]), max(x[j] - d, lo[j])
+            a, b = x.copy(), x.copy()
+            a[j], b[j] = up, dn
+            pts += [a, b]
+            steps.append((up, dn))
+        outs = self.ev([x, *pts])
+        r0 = self._r(outs[0])
+        J = np.zeros((self.p.m, len(self.active)))
+        for c, (up, dn) in enumerate(steps):
+            oa, ob = outs[1 + 2 * c], outs[2 + 2 * c]
+            ra = self._r(oa) if oa[0] is not None else None
+            rb = self._r(ob) if ob[0] is not None else None
+            j = self.active[c]
+            if ra is not None and rb is not None:
+                J[:, c] = (ra - rb) / (up - dn)
+            elif ra is not None:
+                J[:, c] = (ra - r0) / (up - x[j])
+            elif rb is not None:
+                J[:, c] = (r0 - rb) / (x[j] - dn)
+        return J
+
+
+def _minimise(obj: Objective, x0, max_nfev):
+    from scipy.optimize import least_squares
+
+    lo = obj.p.x_lo[obj.active]
+    hi = obj.p.x_hi[obj.active]
+    x0 = np.clip(x0, lo, hi)
+    return least_squares(obj.fun, x0, jac=obj.jac, bounds=(lo, hi), method="trf",
+                         x_scale="jac", ftol=1e-12, xtol=1e-12, gtol=1e-12,
+                         max_nfev=max_nfev)
+
+
+def _starts(p: Problem, starts: int, spread: float, seed: int):
+    from scipy.stats import qmc
+
+    out = [p.start]
+    if starts > 1:
+        u = qmc.Sobol(p.n, seed=seed).random(starts - 1)
+        w = np.where(p.log, math.log(spread), (spread - 1) * np.maximum(np.abs(p.start), 1e-12))
+        out += list(np.clip(p.start + (2 * u - 1) * w, p.x_lo, p.x_hi))
+    return out
+
+
+@dataclass
+class FitResult:
+    """The fit: best values, uncertainties, correlation, profiles, starts, cost."""
+
+    problem: Problem
+    x: np.ndarray
+    values: np.ndarray
+    cost: float
+    residuals: np.ndarray
+    jac: np.ndarray
+    cov_x: np.ndarray
+    sigma_x: np.ndarray
+    correlation: np.ndarray
+    s2: float
+    chi2_red: float
+    weak: list
+    constrained: list
+    reasons: list
+    starts: list
+    profiles: dict
+    runs: int
+    failed: int
+    wall: float
+    run_wall: float
+    model_mu: np.ndarray
+    model_rate: np.ndarray
+    converged: bool = True
+
+    def interval(self, j, k=1.0):
+        """θ_j at x̂_j ∓ k σ_j (its physical unit)."""
+        a, b = self.x[j] - k * self.sigma_x[j], self.x[j] + k * self.sigma_x[j]
+        return tuple(self.problem.values(np.full(self.problem.n, v))[j] for v in (a, b))
+
+    def fitted_scene(self) -> Scene:
+        """The scene with the fitted values (at the fit's tolerance): it reproduces the fit."""
+        return self.problem.scene.derive(self.problem.overrides(self.x))
+
+
+def _event_stage(p: Problem, events_first) -> Problem | None:
+    """The problem on event metrics alone, to go first from each start (see ``fit``)."""
+    if events_first is False or set(p.terms) == {"events"}:
+        return None
+    events = record_events(p.record)
+    if events["t"].size < (2 if events_first == "auto" else 1):
+        return None
+    return Problem(p.scene, p.record, p.free, p.lo, p.hi, p.log, {"events": 1.0},
+                   p.sigma_log_rate, events)
+
+
+def record_events(rec: Record) -> dict:
+    """The record's stress peaks: times, μ, drops, their σ and σ_t (module docstring)."""
+    from .diagnostics import stress_events
+
+    noise = float(np.median(rec.sigma_mu)) if rec.sigma_mu is not None else noise_level(rec.mu)
+    rel = EVENT_NOISE * noise / max(np.abs(rec.mu).max(), 1e-300)
+    peaks, mins = stress_events(rec.t, rec.mu, min_drop_abs=rel)
+    return {"t": rec.t[peaks], "mu": rec.mu[peaks], "drop": rec.mu[peaks] - rec.mu[mins],
+            "sigma": rec.sigma_mu[peaks] if rec.sigma_mu is not None else 1.0,
+            "sigma_t": float(np.median(np.diff(rec.t))), "min_drop_abs": rel}
+
+
+def noise_level(mu) -> float:
+    """The standard deviation of white noise on a sampled signal, from the median absolute
+    second difference (robust to the signal itself where it is smooth on the samples)."""
+    return float(np.median(np.abs(np.diff(mu, 2))) / 0.6745 / math.sqrt(6.0))
+
+
+def fit(scene: Scene, record: Record, free, bounds=None, terms="mu", starts=1, spread=2.0,
+        workers=0, scheduler=None, rtol=1e-9, profile_points=8, max_nfev=60, seed=0,
+        cache=None, progress=None, events_first="auto") -> FitResult:
+    """Fit the keys ``free`` of ``scene`` to ``record`` (module docstring). ``workers`` > 1
+    runs on a local Dask cluster of that many processes (``scheduler``: an existing one);
+    ``profile_points`` per parameter (0: none); ``cache``: the file of cached runs.
+
+    ``events_first``: from each start, first minimise the event misfit alone, then the
+    requested one ("auto": where the record has at least two stress drops). μ(t) of a
+    stick-slip record is a rugged function of the parameters (an event a little early
+    mismatches every sample of its drop), so from a start some events off the μ misfit
+    stalls in a local minimum; the event times and drops are smooth in them."""
+    p = make_problem(scene, record, free, bounds, terms, rtol)
+    if not (isinstance(starts, int) and 1 <= starts <= 1000):
+        raise SceneError(f"--starts {starts!r}: must be from 1 to 1000")
+    if not (math.isfinite(spread) and spread > 1):
+        raise SceneError(f"--spread {spread!r}: must be > 1 (a factor)")
+    say = progress or (lambda msg: None)
+    wall0 = time.perf_counter()
+    ev = Evaluator(p, workers, scheduler, cache)
+    try:
+        tried = []
+        staged = _event_stage(p, events_first)
+        for i, x0 in enumerate(_starts(p, starts, spread, seed)):
+            start = x0
+            if ev([x0])[0][0] is None:  # early rejection of a start that does not run
+                tried.append({"start": p.values(x0), "ok": False, "error": ev([x0])[0][2]})
+                say(f"start {i + 1}: the run fails; dropped")
+                continue
+            nfev = 0
+            if staged is not None:
+                first = _minimise(Objective(staged, ev), x0, max_nfev)
+                x0, nfev = first.x, first.nfev
+            res = _minimise(Objective(p, ev), x0, max_nfev)
+            tried.append({"start": p.values(start), "ok": True, "x": res.x,
+                          "cost": float(res.cost), "nfev": int(res.nfev + nfev),
+                          "status": res.message, "converged": bool(res.status > 0)})
+            say(f"start {i + 1}/{starts}: cost {res.cost:.6g} after {res.nfev} evaluations "
+                f"({ev.runs} runs)")
+        good = [s for s in tried if s["ok"]]
+        if not good:
+            raise SolverError("no start runs: " + "; ".join(s["error"] for s in tried))
+        best = min(good, key=lambda s: s["cost"])
+        obj = Objective(p, ev)
+        x = best["x"]
+        r = obj.fun(x)
+        J = obj.jac(x)
+        out = _uncertainty(p, x, r, J)
+        profiles = _profiles(p, ev, x, out["sigma_x"], float(0.5 * r @ r), out["s2"],
+                             profile_points, max_nfev, say) if profile_points else {}
+        constrained, reasons = _verdicts(p, x, out["sigma_x"], profiles)
+        mu, rate, _ = ev([x])[0]
+    finally:
+        ev.close()
+    return FitResult(p, x, p.values(x), float(0.5 * r @ r), r, J, out["cov"], out["sigma_x"],
+                     out["corr"], out["s2"], out["chi2_red"], out["weak"], constrained,
+                     reasons, tried, profiles, ev.runs, ev.failed, time.perf_counter() - wall0,
+                     ev.run_wall, mu, rate, best["converged"])
+
+
+def _limits(p: Problem) -> np.ndarray:
+    """What 'constrained' means per coordinate: 1σ within a factor 2 (ln 2 on ln θ), or a
+    quarter of the bounds on a linear one."""
+    return np.where(p.log, math.log(2.0), 0.25 * (p.hi - p.lo))
+
+
+def _uncertainty(p: Problem, x, r, J):
+    """Covariance s²(JᵀJ)⁻¹ through the SVD of J in coordinates scaled by ``_limits``; a
+    direction without curvature (singular value below 1e-10 of the largest) has infinite
+    variance, and every direction whose 1σ exceeds 1 in those units is reported weak."""
+    m, n = J.shape
+    chi2_red = float(r @ r / max(m - n, 1))
+    s2 = 1.0 if p.record.sigma_mu is not None else chi2_red
+    L = _limits(p)
+    U, S, Vt = np.linalg.svd(J * L, full_matrices=False)
+    flat = S <= 1e-10 * max(S.max(), 1e-300)
+    inv = np.where(flat, 0.0, 1.0 / np.where(flat, 1.0, S) ** 2)
+    cov_u = s2 * (Vt.T * inv) @ Vt
+    sigma_dir = np.where(flat, np.inf, np.sqrt(s2 * inv))
+    cov = cov_u * np.outer(L, L)
+    for k in np.flatnonzero(flat):
+        hit = np.abs(Vt[k]) > 1e-8
+        cov[np.ix_(hit, hit)] = np.inf
+    sig = np.sqrt(np.abs(np.diag(cov)))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sig, sig)
+    corr[~np.isfinite(corr)] = np.nan
+    np.fill_diagonal(corr, 1.0)
+    weak = [{"direction": Vt[k] * L, "sigma": float(sigma_dir[k]),
+             "text": _combination(p, Vt[k] * L)} for k in range(n) if sigma_dir[k] > 1.0]
+    return {"cov": cov, "sigma_x": sig, "corr": corr, "s2": s2, "chi2_red": chi2_red,
+            "weak": weak}
+
+
+def _combination(p: Problem, v) -> str:
+    v = v / np.abs(v).max()
+    v = v if v[np.flatnonzero(np.abs(v) >= 0.05)[0]] > 0 else -v  # the first term positive
+    parts = []
+    for c, key, lg in zip(v, p.free, p.log):
+        if abs(c) < 0.05:
+            continue
+        name = f"ln {key}" if lg else key
+        parts.append(f"{'-' if c < 0 else '+'} {abs(c):.2f} {name}")
+    text = " ".join(parts)
+    return text[2:] if text.startswith("+ ") else text
+
+
+def _profile_point(p: Problem, j, xj, x_hat, max_nfev, cache_store):
+    """The misfit minimised over every key but j, with x_j fixed (a Dask task)."""
+    ev = Evaluator(p)
+    ev.store.update(cache_store)
+    obj = Objective(p, ev, fixed={j: xj})
+    if not obj.active:
+        r = obj.fun(np.empty(0))
+        return float(0.5 * r @ r), ev.runs
+    res = _minimise(obj, x_hat[obj.active], max_nfev)
+    return float(res.cost), ev.runs
+
+
+def _profiles(p, ev, x, sigma_x, cost, s2, k, max_nfev, say):
+    """Δχ² = 2(cost - cost_min)/s² at k points per parameter, re-minimised over the others."""
+    out = {}
+    tasks = []
+    for j in range(p.n):
+        cap = math.log(4.0) if p.log[j] else 0.25 * (p.hi[j] - p.lo[j])
+        w = min(3 * sigma_x[j], cap) if np.isfinite(sigma_x[j]) else cap
+        w = max(w, 1e-6 * (1.0 if p.log[j] else max(abs(x[j]), 1e-12)))
+        grid = np.linspace(x[j] - w, x[j] + w, k + 1)
+        grid = np.unique(np.clip(np.r_[grid, x[j]], p.x_lo[j], p.x_hi[j]))
+        out[p.free[j]] = {"x": grid, "values": np.exp(grid) if p.log[j] else grid,
+                          "delta_chi2": np.zeros(grid.size)}
+        tasks += [(j, g) for g in grid]
+    say(f"profiles: {len(tasks)} re-minimisations")
+    if ev.client is not None:
+        store = ev.client.scatter([dict(ev.store)], broadcast=True)[0]  # one object
+        futures = [ev.client.submit(_profile_point, p, j, g, x, max_nfev, store, pure=False)
+                   for j, g in tasks]
+        results = ev.client.gather(futures)
+    else:
+        results = [_profile_point(p, j, g, x, max_nfev, ev.store) for j, g in tasks]
+    for (j, g), (c, runs) in zip(tasks, results):
+        ev.runs += runs
+        prof = out[p.free[j]]
+        i = int(np.flatnonzero(prof["x"] == g)[0])
+        prof["delta_chi2"][i] = 2.0 * (c - cost) / s2
+    return out
+
+
+def _verdicts(p, x, sigma_x, profiles):
+    """Constrained or not, and why not, per free key (module docstring)."""
+    constrained, reasons = [], []
+    limits = _limits(p)
+    for j, key in enumerate(p.free):
+        why = []
+        if not np.isfinite(sigma_x[j]):
+            why.append("no curvature: the record does not depend on it")
+        elif sigma_x[j] > limits[j]:
+            why.append((f"1σ is a factor {math.exp(sigma_x[j]):.3g}" if sigma_x[j] < 20 else
+                        "1σ is a factor above 1e8") if p.log[j] else
+                       f"1σ = {sigma_x[j]:.3g}, more than a quarter of its bounds")
+        prof = profiles.get(key)
+        if prof is not None:
+            xs, d = prof["x"], prof["delta_chi2"]
+            flat = [side for side, part in (("low", d[xs < x[j]]), ("high", d[xs > x[j]]))
+                    if not (part.size and part.max() >= 1.0)]
+            if flat:
+                why.append(f"its profile stays below Δχ² = 1 on the {' and '.join(flat)} side "
+                           f"of the scan ({prof['values'][0]:.4g} … {prof['values'][-1]:.4g})")
+        constrained.append(not why)
+        reasons.append("; ".join(why))
+    return constrained, reasons
+
+
+def _not_converged(res) -> str:
+    return ("" if res.converged else
+            "**The optimiser stopped at its evaluation limit (max_nfev) without converging: "
+            "the values and uncertainties below are not those of an optimum.** ")
+
+
+# ---------------------------------------------------------------------------------
+# report
+# ---------------------------------------------------------------------------------
+
+
+def summary(res: FitResult) -> dict:
+    """The numbers of a fit as plain JSON-able values."""
+    p = res.problem
+    rows = []
+    for j, key in enumerate(p.free):
+        lo, hi = res.interval(j)
+        rows.append({"key": key, "unit": SCHEMA[key].unit, "value": float(res.values[j]),
+                     "start": float(p.scene[key]), "sigma_x": float(res.sigma_x[j]),
+                     "coordinate": "ln" if p.log[j] else "linear",
+                     "one_sigma": [float(lo), float(hi)],
+                     "bounds": [float(p.lo[j]), float(p.hi[j])],
+                     "constrained": bool(res.constrained[j]), "why_not": res.reasons[j],
+                     "true": _true(p.record).get(key)})
+    return {"stzfield_version": __version__, "record": p.record.path, "scene": p.scene.name,
+            "converged": res.converged,
+            "free": rows, "cost": res.cost, "chi2_red": res.chi2_red, "s2": res.s2,
+            "residuals": int(p.m), "terms": p.terms, "rtol": p.scene["solver.rtol"],
+            "correlation": np.where(np.isfinite(res.correlation), res.correlation, None).tolist(),
+            "weak_combinations": [{"combination": w["text"], "sigma": w["sigma"]} for w in res.weak],
+            "starts": [{"start": s["start"].tolist(), "ok": s["ok"],
+                        **({"value": p.values(s["x"]).tolist(), "cost": s["cost"],
+                            "nfev": s["nfev"]} if s["ok"] else {"error": s["error"]})}
+                       for s in res.starts],
+            "runs": res.runs, "failed_runs": res.failed, "wall_time_s": res.wall,
+            "run_wall_time_s": res.run_wall}
+
+
+def _true(record: Record) -> dict:
+    text = record.meta.get("true", "")
+    out = {}
+    for part in filter(None, (s.strip() for s in text.split(","))):
+        k, _, v = part.partition("=")
+        try:
+            out[k.strip()] = float(v)
+        except ValueError:
+            pass
+    return out
+
+
+def report_text(res: FitResult) -> str:
+    """A markdown report of a fit."""
+    s = summary(res)
+    p = res.problem
+    lines = [f"# Fit of `{p.scene.name}` to `{Path(p.record.path).name}`", "",
+             _not_converged(res) + f"{p.m} residuals ({', '.join(f'{k} × {w:g}' for k, w in p.terms.items())}), "
+             f"{p.n} free keys, cost ½Σr² = {res.cost:.6g}, χ²/(m − n) = {res.chi2_red:.4g}"
+             + ("" if res.s2 == 1.0 else f" (no σ given: the noise is estimated from the fit, "
+                f"s = {math.sqrt(res.s2):.3g})") + f". {res.runs} runs ({res.failed} failed), "
+             f"{res.wall:.1f} s wall ({res.run_wall:.1f} s in runs), solver rtol "
+             f"{p.scene['solver.rtol']:g}.", "",
+             "| key | fitted | 1σ range | start | true | constrained |", "|---|---|---|---|---|---|"]
+    for row in s["free"]:
+        true = "" if row["true"] is None else f"{row['true']:.6g}"
+        ok = "yes" if row["constrained"] else f"**no**: {row['why_not']}"
+        lines.append(f"| `{row['key']}` [{row['unit']}] | {row['value']:.6g} | "
+                     f"{row['one_sigma'][0]:.4g} … {row['one_sigma'][1]:.4g} | "
+                     f"{row['start']:.4g} | {true} | {ok} |")
+    lines += ["", "Correlation of the fitted coordinates:", "",
+              "| | " + " | ".join(f"`{k}`" for k in p.free) + " |",
+              "|---|" + "---|" * p.n]
+    for j, k in enumerate(p.free):
+        lines.append(f"| `{k}` | " + " | ".join("—" if not np.isfinite(c) else f"{c:+.3f}"
+                                                for c in res.correlation[j]) + " |")
+    if res.weak:
+        lines += ["", "Combinations the record does not constrain (within a factor 2 at 1σ):", ""]
+        lines += [f"- {w['text']} (1σ = {w['sigma']:.3g})" for w in res.weak]
+    lines += ["", "Starts:", "", "| start | result | cost | evaluations |", "|---|---|---|---|"]
+    for st in s["starts"]:
+        start = ", ".join(f"{v:.4g}" for v in st["start"])
+        if st["ok"]:
+            lines.append(f"| {start} | {', '.join(f'{v:.6g}' for v in st['value'])} | "
+                         f"{st['cost']:.6g} | {st['nfev']} |")
+        else:
+            lines.append(f"| {start} | failed: {st['error']} | | |")
+    return "\n".join(lines) + "\n"
+
+
+def write_fit(res: FitResult, out_dir, overwrite=False) -> list[Path]:
+    """fit.md, fit.json, fit.png and fitted.toml (the fitted scene) in ``out_dir``."""
+    from .output import check_result_folder
+    from .plots import plot_fit
+
+    out = Path(out_dir)
+    check_result_folder(out, NAMES, overwrite)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [out / n for n in NAMES]
+    paths[0].write_text(report_text(res))
+    paths[1].write_text(json.dumps(summary(res), indent=1))
+    plot_fit(res, paths[2])
+    sc = res.fitted_scene()
+    paths[3].write_text(f"# fitted by stzfield {__version__} to {res.problem.record.path}\n"
+                        + sc.to_toml(only_given=True))
+    return paths
+
+
+NAMES = ("fit.md", "fit.json", "fit.png", "fitted.toml")
+CACHE = "fit_runs.npz"

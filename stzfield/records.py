@@ -1,0 +1,220 @@
+"""Measured records for ``fit``: read, check and write one experiment's time series.
+
+A record is CSV or HDF5 with a time column ``t`` [s] and the friction ``mu`` [-] (shear
+over normal stress), optionally the slip rate ``slip_rate`` [m/s] and the standard
+deviation of each μ, ``sigma_mu`` [-]. A CSV file has one header row of names with their
+units in brackets (``t [s],mu [-],slip_rate [m/s]``); lines starting with ``#`` before it
+are metadata ``# key: value`` (the shipped synthetic records give ``scene``, ``true`` (the
+parameters that made them), ``noise``, ``sigma_mu``). An HDF5 file holds one dataset per
+column, each with a ``units`` attribute; a stzfield output file is a valid record.
+
+Everything is checked when the record is read (``RecordError``, one line naming the
+problem): known columns and units, numbers only (no NaN or inf), strictly increasing times
+from t >= 0 (no duplicates), at least ``MIN_SAMPLES`` samples, |μ| <= 10 (a larger value is
+a stress in Pa, not a stress ratio), positive standard deviations.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import RecordError
+
+COLUMNS = {"t": "s", "mu": "-", "slip_rate": "m/s", "sigma_mu": "-"}
+SAME_UNIT = {"-": ("-", "1", ""), "s": ("s",), "m/s": ("m/s", "m s-1", "m s^-1")}
+MIN_SAMPLES = 10
+
+
+@dataclass
+class Record:
+    """One experiment: ``t`` [s], ``mu`` [-], optionally ``slip_rate`` [m/s] and
+    ``sigma_mu`` [-] (per sample), and the file's metadata."""
+
+    t: np.ndarray
+    mu: np.ndarray
+    slip_rate: np.ndarray | None = None
+    sigma_mu: np.ndarray | None = None
+    meta: dict = field(default_factory=dict)
+    path: str = ""
+
+    def __len__(self):
+        return self.t.size
+
+
+def shipped_records() -> Path:
+    """The folder of the synthetic records that come with the package."""
+    from .scene import shipped_scenes
+
+    return shipped_scenes() / "records"
+
+
+def record_path(name: str | Path) -> Path:
+    """A record file, or the name of a shipped record (``stzfield fit --list``)."""
+    path = Path(name)
+    if path.exists():
+        return path
+    shipped = shipped_records() / f"{Path(name).stem}.csv"
+    if not path.suffix and shipped.exists():
+        return shipped
+    raise RecordError(f"record '{name}': no such file (shipped records: "
+                      f"{', '.join(sorted(p.stem for p in shipped_records().glob('*.csv')))})")
+
+
+def read_record(name: str | Path) -> Record:
+    """Read and check a record (module docstring): a CSV or HDF5 file or a shipped name."""
+    path = record_path(name)
+    try:
+        if path.suffix.lower() in (".h5", ".hdf5"):
+            cols, meta = _read_h5(path)
+        else:
+            cols, meta = _read_csv(path)
+    except RecordError:
+        raise
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise RecordError(f"record '{path}': cannot be read ({err})") from None
+    return check_record(cols, meta, str(path))
+
+
+def _unit_ok(unit: str, want: str) -> bool:
+    return unit.strip() in SAME_UNIT[want]
+
+
+def _read_csv(path: Path):
+    meta, lines = {}, path.read_text().splitlines()
+    body = []
+    for ln in lines:
+        if ln.startswith("#") and not body:
+            key, sep, value = ln[1:].partition(":")
+            if sep:
+                meta[key.strip()] = value.strip()
+        elif ln.strip():
+            body.append(ln)
+    if not body:
+        raise RecordError(f"record '{path}': no header row and no data")
+    rows = list(csv.reader(io.StringIO("\n".join(body))))
+    names, units = [], []
+    for head in rows[0]:
+        name, _, unit = head.strip().partition("[")
+        if not unit.endswith("]"):
+            raise RecordError(f"record '{path}': column '{head.strip()}' has no unit in "
+                              f"brackets (write e.g. 't [s]')")
+        names.append(name.strip())
+        units.append(unit[:-1])
+    cols = {}
+    for j, (name, unit) in enumerate(zip(names, units)):
+        vals = []
+        for i, row in enumerate(rows[1:], start=2):
+            if len(row) != len(names):
+                raise RecordError(f"record '{path}': line {i} of the table has {len(row)} "
+                                  f"values, the header {len(names)}")
+            try:
+                vals.append(float(row[j]))
+            except ValueError:
+                raise RecordError(f"record '{path}': column '{name}', line {i} of the table: "
+                                  f"{row[j]!r} is not a number") from None
+        cols[name] = (np.array(vals), unit)
+    return cols, meta
+
+
+def _read_h5(path: Path):
+    import h5py
+
+    cols, meta = {}, {}
+    with h5py.File(path, "r") as f:
+        for name in COLUMNS:
+            if name in f:
+                ds = f[name]
+                unit = ds.attrs.get("units", None)
+                if unit is None:
+                    raise RecordError(f"record '{path}': dataset '{name}' has no 'units' "
+                                      "attribute")
+                cols[name] = (np.asarray(ds[()], dtype=float), str(unit))
+        for k, v in f.attrs.items():
+            if isinstance(v, (str, bytes)) and k in ("scene", "true", "noise", "sigma_mu"):
+                meta[k] = v.decode() if isinstance(v, bytes) else v
+    return cols, meta
+
+
+def check_record(cols: dict, meta: dict | None = None, path: str = "record") -> Record:
+    """A ``Record`` from {name: (values, unit)} after every check of the module docstring."""
+    where = f"record '{path}'"
+    unknown = [n for n in cols if n not in COLUMNS]
+    if unknown:
+        raise RecordError(f"{where}: unknown column '{unknown[0]}'; allowed: "
+                          + ", ".join(f"{k} [{u}]" for k, u in COLUMNS.items()))
+    for need in ("t", "mu"):
+        if need not in cols:
+            raise RecordError(f"{where}: no '{need}' column ({need} [{COLUMNS[need]}] is "
+                              "required)")
+    for name, (vals, unit) in cols.items():
+        if not _unit_ok(unit, COLUMNS[name]):
+            hint = " (a shear stress is not a record column: divide it by the normal stress)" \
+                if name == "mu" else ""
+            raise RecordError(f"{where}: column '{name}' is in [{unit}], expected "
+                              f"[{COLUMNS[name]}]{hint}")
+        if vals.ndim != 1:
+            raise RecordError(f"{where}: column '{name}' is not one-dimensional")
+        bad = np.flatnonzero(~np.isfinite(vals))
+        if bad.size:
+            raise RecordError(f"{where}: column '{name}' sample {bad[0]} is {float(vals[bad[0]])!r} "
+                              f"({bad.size} non-finite values); remove or fill them")
+    sizes = {n: v.size for n, (v, _) in cols.items()}
+    if len(set(sizes.values())) > 1:
+        raise RecordError(f"{where}: columns of different lengths {sizes}")
+    t, mu = cols["t"][0], cols["mu"][0]
+    if t.size < MIN_SAMPLES:
+        raise RecordError(f"{where}: {t.size} samples; a record needs at least {MIN_SAMPLES}")
+    if t[0] < 0:
+        raise RecordError(f"{where}: t[0] = {float(t[0])!r} s; times start at t >= 0 (the start of "
+                          "the scene's run)")
+    dt = np.diff(t)
+    if np.any(dt == 0):
+        i = int(np.flatnonzero(dt == 0)[0])
+        raise RecordError(f"{where}: duplicate time t = {float(t[i])!r} s (samples {i} and {i + 1})")
+    if np.any(dt < 0):
+        i = int(np.flatnonzero(dt < 0)[0])
+        raise RecordError(f"{where}: times are not sorted: t[{i + 1}] = {float(t[i + 1])!r} s comes "
+                          f"after t[{i}] = {float(t[i])!r} s")
+    if np.abs(mu).max() > 10:
+        raise RecordError(f"{where}: |mu| reaches {np.abs(mu).max():.4g}; mu is the stress "
+                          "ratio [-] (shear / normal stress), not a stress in Pa")
+    rec = Record(t, mu, meta=dict(meta or {}), path=path)
+    if "slip_rate" in cols:
+        rec.slip_rate = cols["slip_rate"][0]
+    if "sigma_mu" in cols:
+        vals = cols["sigma_mu"][0]
+        if np.any(vals <= 0):
+            i = int(np.flatnonzero(vals <= 0)[0])
+            raise RecordError(f"{where}: column 'sigma_mu' sample {i} is {float(vals[i])!r}; a "
+                              "standard deviation must be > 0")
+        rec.sigma_mu = vals
+    meta = rec.meta
+    if rec.sigma_mu is None and "sigma_mu" in meta:
+        try:
+            s = float(meta["sigma_mu"])
+        except ValueError:
+            s = math.nan
+        if not (math.isfinite(s) and s > 0):
+            raise RecordError(f"{where}: metadata sigma_mu = {meta['sigma_mu']!r}: must be a "
+                              "number > 0")
+        rec.sigma_mu = np.full(t.size, s)
+    return rec
+
+
+def write_record(path, t, mu, slip_rate=None, sigma_mu=None, meta=None) -> Path:
+    """Write a CSV record (the format ``read_record`` reads), metadata first."""
+    path = Path(path)
+    cols = {"t": t, "mu": mu, "slip_rate": slip_rate, "sigma_mu": sigma_mu}
+    cols = {k: np.asarray(v, dtype=float) for k, v in cols.items() if v is not None}
+    lines = [f"# {k}: {v}" for k, v in (meta or {}).items()]
+    lines.append(",".join(f"{k} [{COLUMNS[k]}]" for k in cols))
+    for row in zip(*cols.values()):
+        lines.append(",".join(repr(float(x)) for x in row))
+    path.write_text("\n".join(lines) + "\n")
+    return path

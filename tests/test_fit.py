@@ -1,0 +1,221 @@
+"""Fitting scene keys to records (stzfield.fit, stzfield.records): truth recovered from
+noise-free and noisy synthetic records, an exact symmetry of the model reported as a
+combination the record cannot constrain, the fitted scene reproducing the fit, bad records
+refused, parallel runs equal to serial ones, and an interrupted fit resumed from its cache."""
+
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import stzfield
+from stzfield.fit import Evaluator, fit, make_problem, write_fit
+from stzfield.records import RecordError, check_record, read_record, write_record
+from stzfield.runner import simulate
+
+SHIPPED = {  # record: its free keys (those of its 'true' metadata)
+    "velocity_step": ["material.eps0", "material.chi_hat0", "material.eps1"],
+    "stick_slip": ["material.eps0", "material.chi_hat0"],
+    "vibrated": ["material.A0", "effects.vibration.rho"],
+}
+
+
+def true_values(rec):
+    return {k.strip(): float(v) for k, v in
+            (part.split("=") for part in rec.meta["true"].split(","))}
+
+
+def synthetic(scene, overrides, n, sigma=None, duration=None):
+    sc = scene.derive([("solver.rtol", 1e-11), ("solver.atol", 1e-14), *overrides])
+    t = np.linspace(0, duration or sc["loading.duration"], n + 1)[1:]
+    sim = simulate(sc, t)
+    cols = {"t": (t, "s"), "mu": (sim["mu"], "-")}
+    if sigma:
+        cols["sigma_mu"] = (np.full(n, sigma), "-")
+    return check_record(cols, path="synthetic")
+
+
+def test_a_noise_free_record_is_recovered_to_the_solver_tolerance():
+    """From the shipped scene's values (25 % and 7 % off), the least-squares fit lands on
+    the values that made the record to 1e-6 (the runs are accurate to about rtol)."""
+    sc = stzfield.load_scene("lab_velocity_step")
+    truth = {"material.eps0": 1.2, "material.chi_hat0": 0.32}
+    rec = synthetic(sc, truth.items(), 200)
+    res = fit(sc, rec, list(truth), rtol=1e-10, profile_points=0)
+    for key, v in zip(res.problem.free, res.values):
+        assert v == pytest.approx(truth[key], rel=1e-6), key
+    assert math.sqrt(res.s2) < 1e-7  # the residual noise level: the solver's, not data's
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_each_shipped_record_is_recovered_within_two_sigma(name):
+    """The shipped noisy records (σ = 1e-3 on μ): fitted from their shipped scene's values,
+    every key lands within 2σ of the truth, is reported constrained, and χ²/(m - n) is
+    about 1 (the misfit is the noise)."""
+    rec = read_record(name)
+    sc = stzfield.load_scene(rec.meta["scene"])
+    res = fit(sc, rec, SHIPPED[name], profile_points=0)
+    truth = true_values(rec)
+    p = res.problem
+    for j, key in enumerate(p.free):
+        x_true = math.log(truth[key]) if p.log[j] else truth[key]
+        assert abs(res.x[j] - x_true) < 2 * res.sigma_x[j], (key, res.values[j], truth[key])
+        assert res.constrained[j], res.reasons[j]
+    assert 0.85 < res.chi2_red < 1.15
+
+
+def test_an_exact_symmetry_of_the_model_is_reported_unconstrained():
+    """Without frictional noise and vibration the model depends on ε0, R0 and εZ only
+    through ε0R0 (in γ̇pl) and ε0/εZ (in T): scaling ε0 and εZ by c and R0 by 1/c changes
+    nothing. The fit must say so: all three keys unconstrained, and the weak combination
+    ln ε0 - ln R0 + ln εZ (up to sign and scale)."""
+    sc = stzfield.load_scene("paper_fig4_unvibrated", ["effects.friction_noise.enabled=false"])
+    rec = synthetic(sc, [], 300, sigma=1e-3, duration=0.01)
+    sc = sc.derive([("loading.duration", 0.01)])
+    free = ["material.eps0", "material.R0", "material.epsZ"]
+    res = fit(sc, rec, free, profile_points=0)
+    assert not any(res.constrained)
+    (weak,) = res.weak
+    d = weak["direction"] / weak["direction"][0]
+    np.testing.assert_allclose(d, [1.0, -1.0, 1.0], atol=1e-3)
+    assert "ln material.eps0" in weak["text"] and "- 1.00 ln material.R0" in weak["text"]
+    # and with the symmetry broken by fixing R0, the other two are constrained
+    two = fit(sc, rec, ["material.eps0", "material.epsZ"], profile_points=0)
+    assert all(two.constrained) and not two.weak
+
+
+def test_the_fitted_scene_reproduces_the_fit_and_the_report_is_written(tmp_path):
+    rec = read_record("vibrated")
+    sc = stzfield.load_scene("paper_fig4_vibrated")
+    res = fit(sc, rec, SHIPPED["vibrated"], profile_points=3)
+    paths = write_fit(res, tmp_path / "fit")
+    assert [p.name for p in paths] == ["fit.md", "fit.json", "fit.png", "fitted.toml"]
+    again = stzfield.load_scene(paths[3])
+    np.testing.assert_array_equal(simulate(again, rec.t)["mu"], res.model_mu)
+    for key, v in zip(res.problem.free, res.values):
+        assert again[key] == v
+    assert "| `material.A0` [-] |" in paths[0].read_text()
+    prof = res.profiles["material.A0"]
+    assert prof["delta_chi2"].min() == pytest.approx(0.0, abs=1e-6)
+    assert prof["delta_chi2"].max() > 1.0  # scanned out to 3σ: Δχ² ≈ 9 for a parabola
+    with pytest.raises(stzfield.OutputError, match="force"):
+        write_fit(res, tmp_path / "fit")
+
+
+def _csv(tmp_path, text):
+    p = tmp_path / "r.csv"
+    p.write_text(text)
+    return p
+
+
+GOOD = "t [s],mu [-]\n" + "".join(f"{0.001 * i!r},{0.5 + 0.01 * i!r}\n" for i in range(1, 13))
+
+
+@pytest.mark.parametrize("text,words", [
+    (GOOD.replace("0.003,", "0.0005,", 1), ["not sorted", "t[2]"]),
+    (GOOD.replace("0.003,", "0.002,", 1), ["duplicate time t = 0.002"]),
+    (GOOD.replace("0.53\n", "nan\n", 1), ["column 'mu'", "nan"]),
+    (GOOD.replace("t [s]", "t [ms]"), ["column 't' is in [ms], expected [s]"]),
+    (GOOD.replace("mu [-]", "mu [Pa]"), ["column 'mu' is in [Pa]", "normal stress"]),
+    ("t [s],mu [-]\n0.001,0.5\n0.002,0.6\n", ["2 samples", "at least 10"]),
+    (GOOD.replace(",0.5", ",5e7", 1), ["mu is the stress ratio"]),
+    (GOOD.replace("t [s]", "t"), ["no unit in brackets"]),
+    (GOOD.replace("mu [-]", "friction [-]"), ["unknown column 'friction'"]),
+    (GOOD.replace("0.001,0.51", "0.001,abc", 1), ["'abc' is not a number"]),
+    ("", ["no header row"]),
+])
+def test_bad_records_are_refused_with_the_problem_named(tmp_path, text, words):
+    with pytest.raises(RecordError) as err:
+        read_record(_csv(tmp_path, text))
+    for w in words:
+        assert w in str(err.value)
+
+
+def test_bad_fit_input_is_refused_before_any_run(tmp_path):
+    sc = stzfield.load_scene("lab_velocity_step")
+    rec = read_record("velocity_step")
+    for free, bounds, words in (
+            (["material.nope"], None, "unknown scene key"),
+            (["grid.n"], None, "only such keys can be fitted"),
+            (["material.A0"], None, "does not use this key"),
+            (["material.eps0", "material.eps0"], None, "listed twice"),
+            (["material.eps0"], {"material.eps0": (2.0, 1.0)}, "need lo < hi"),
+            (["material.eps0"], {"material.eps0": (2.0, 3.0)}, "outside its bounds")):
+        with pytest.raises(stzfield.SceneError, match=words):
+            make_problem(sc, rec, free, bounds)
+    short = stzfield.load_scene("lab_velocity_step", ["loading.duration=0.04"])
+    with pytest.raises(RecordError, match="after the scene's loading.duration"):
+        make_problem(short, rec, ["material.eps0"])
+    # the command: one line, exit 2, nothing written
+    out = tmp_path / "out"
+    for args in (["velocity_step", "--free", "material.nope"],
+                 [str(_csv(tmp_path, GOOD.replace("t [s]", "t [ms]"))), "--scene",
+                  "lab_velocity_step", "--free", "material.eps0"],
+                 ["velocity_step", "--free", "material.eps0", "--bounds", "material.eps0=a:b"],
+                 ["no_such_record", "--free", "material.eps0"]):
+        p = subprocess.run([sys.executable, "-m", "stzfield", "fit", *args, "-o", str(out)],
+                           capture_output=True, text=True)
+        assert p.returncode == 2, (args, p.stderr)
+        assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
+        assert not out.exists()
+
+
+def test_records_round_trip_and_a_stzfield_output_is_a_record(tmp_path):
+    rec = read_record("stick_slip")
+    back = read_record(write_record(tmp_path / "copy.csv", rec.t, rec.mu, rec.slip_rate,
+                                    meta=rec.meta))
+    np.testing.assert_array_equal(back.t, rec.t)
+    np.testing.assert_array_equal(back.mu, rec.mu)
+    assert back.meta["true"] == rec.meta["true"]
+    h5 = stzfield.run("paper_fig4_unvibrated", tmp_path / "run.h5", progress=False)
+    d = stzfield.read_output(h5)
+    from_h5 = read_record(h5)
+    np.testing.assert_array_equal(from_h5.mu, d["mu"])
+    np.testing.assert_array_equal(from_h5.slip_rate, d["slip_rate"])
+
+
+def test_parallel_runs_equal_serial_runs():
+    rec = read_record("vibrated")
+    p = make_problem(stzfield.load_scene("paper_fig4_vibrated"), rec, SHIPPED["vibrated"])
+    xs = [p.start + d for d in (0.0, 0.01, -0.02)]
+    serial = Evaluator(p)([x.copy() for x in xs])
+    par = Evaluator(p, workers=2)
+    try:
+        parallel = par([x.copy() for x in xs])
+    finally:
+        par.close()
+    for a, b in zip(serial, parallel):
+        np.testing.assert_array_equal(a[0], b[0])
+
+
+def test_an_interrupted_fit_resumes_from_its_cache(tmp_path, monkeypatch):
+    """Ctrl-C after 15 runs: the runs so far are in the cache; the same fit run again replays
+    them, goes on, and ends exactly where an uninterrupted fit ends; a third time it runs
+    nothing."""
+    from stzfield import fit as fitmod
+
+    rec = read_record("velocity_step")
+    sc = stzfield.load_scene("lab_velocity_step")
+    free = ["material.eps0", "material.chi_hat0"]
+    ref = fit(sc, rec, free, profile_points=0)
+    cache = tmp_path / "runs.npz"
+    orig, count = fitmod.evaluate, {"n": 0}
+
+    def interrupting(*a):
+        count["n"] += 1
+        if count["n"] > 15:
+            raise KeyboardInterrupt
+        return orig(*a)
+
+    monkeypatch.setattr(fitmod, "evaluate", interrupting)
+    with pytest.raises(KeyboardInterrupt):
+        fit(sc, rec, free, profile_points=0, cache=cache)
+    monkeypatch.setattr(fitmod, "evaluate", orig)
+    assert cache.exists()
+    again = fit(sc, rec, free, profile_points=0, cache=cache)
+    np.testing.assert_array_equal(again.x, ref.x)
+    assert again.runs == ref.runs - 15
+    third = fit(sc, rec, free, profile_points=0, cache=cache)
+    assert third.runs == 0 and np.array_equal(third.x, ref.x)

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 import stzfield
-from stzfield.records import write_record
+from stzfield.records import write_event_table, write_record
 from stzfield.runner import simulate
 
 SIGMA = 1e-3
@@ -46,7 +46,36 @@ def make(name, seed):
     return write_record(OUT / f"{name}.csv", t, mu, rate, meta=meta)
 
 
+def make_events(seed, sigma_t=2e-5, sigma_mu=2e-3):
+    """stick_slip_events: the event table (peak times, peak μ, stress drops) of the
+    stick_slip record's true run (the extrema of μ located on the integrator's continuous
+    extension), with noise σ_t, σ_μ."""
+    from stzfield.diagnostics import stress_events
+
+    scene_name, true, _ = RECORDS["stick_slip"]
+    scene = stzfield.load_scene(scene_name, [("solver.rtol", 1e-11), ("solver.atol", 1e-14),
+                                             *true.items()])
+    sim = simulate(scene, np.linspace(0.0, scene["loading.duration"], 4001), rates=False,
+                   extrema=True)
+    t, mu = np.r_[sim["t"], sim["extrema"][0]], np.r_[sim["mu"], sim["extrema"][1]]
+    order = np.argsort(t, kind="stable")
+    peaks, mins = stress_events(t[order], mu[order])
+    tp, mp, mm = t[order][peaks], mu[order][peaks], mu[order][mins]
+    rng = np.random.default_rng(seed)
+    n = peaks.size
+    meta = {"scene": scene_name, "true": ", ".join(f"{k}={v!r}" for k, v in true.items()),
+            "noise": f"gaussian sigma_t {sigma_t:g} s on t_peak, sigma_mu {sigma_mu:g} on "
+            f"mu_peak and stress_drop, seed {seed}", "sigma_t": repr(sigma_t),
+            "sigma_mu": repr(sigma_mu), "made by": "benchmarks/make_records.py (stzfield "
+            f"{stzfield.__version__}, rtol 1e-11)"}
+    return write_event_table(OUT / "stick_slip_events.csv",
+                             tp + sigma_t * rng.standard_normal(n),
+                             mp + sigma_mu * rng.standard_normal(n),
+                             mp - mm + sigma_mu * rng.standard_normal(n), meta=meta)
+
+
 if __name__ == "__main__":
     OUT.mkdir(exist_ok=True)
     for seed, name in enumerate(RECORDS):
         print(make(name, seed))
+    print(make_events(len(RECORDS)))

@@ -50,6 +50,7 @@ from .scene import SCHEMA, Scene
 TERMS = ("mu", "slip_rate", "events")
 FD_STEP = 1e-6
 PENALTY = 1e4  # residual of a run that failed (per component)
+EVENT_GRID = 1000  # times per run where the record is an event table
 EVENT_NOISE = 8.0  # a stress drop counts as an event above this many noise σ
 RATE_FLOOR = 1e-6  # slip rates below this fraction of the record's largest count as equal
 
@@ -96,6 +97,15 @@ class Problem:
     def start(self) -> np.ndarray:
         return self.to_x([self.scene[k] for k in self.free])
 
+    @property
+    def times(self) -> np.ndarray:
+        """Where each run is read: the record's times, or for an event table a uniform grid
+        of ``EVENT_GRID`` times over the run."""
+        if self.record.events is None:
+            return self.record.t
+        T = self.scene["loading.duration"]
+        return np.linspace(0.0, T, EVENT_GRID + 1)
+
     def residuals(self, sim) -> np.ndarray:
         """r(θ) of a run (module docstring)."""
         rec, out = self.record, []
@@ -108,26 +118,35 @@ class Problem:
             v_rec = np.log10(np.maximum(np.abs(rec.slip_rate), floor))
             out.append(self.terms["slip_rate"] * (v - v_rec) / self.sigma_log_rate)
         if "events" in self.terms:
-            out.append(self.terms["events"] * self._event_residuals(sim["mu"]))
+            t, mu = self.times, sim["mu"]
+            if self.record.events is not None:  # an event table: the exact extrema too
+                ext = sim["extrema"]
+                t = np.r_[t, ext[0]]
+                order = np.argsort(t, kind="stable")
+                t, mu = t[order], np.r_[mu, ext[1]][order]
+            out.append(self.terms["events"] * self._event_residuals(t, mu))
         return np.concatenate(out)
 
-    def _event_residuals(self, mu):
+    def _event_residuals(self, t, mu):
         from .diagnostics import stress_events
 
-        ev, t = self.events, self.record.t
+        ev = self.events
         peaks, mins = stress_events(t, mu, min_drop_abs=ev["min_drop_abs"])
         k = ev["t"].size
         r = np.full(3 * k, PENALTY)  # an event the run does not have
         m = min(k, peaks.size)
         sig = np.broadcast_to(ev["sigma"], (k,))[:m]
-        r[0:3 * m:3] = (t[peaks[:m]] - ev["t"][:m]) / ev["sigma_t"]
-        r[1:3 * m:3] = (mu[peaks[:m]] - ev["mu"][:m]) / sig
-        r[2:3 * m:3] = (mu[peaks[:m]] - mu[mins[:m]] - ev["drop"][:m]) / sig
+        sig_t = np.broadcast_to(ev["sigma_t"], (k,))[:m]
+        tp, mp, mm = t[peaks[:m]], mu[peaks[:m]], mu[mins[:m]]
+        r[0:3 * m:3] = (tp - ev["t"][:m]) / sig_t
+        r[1:3 * m:3] = (mp - ev["mu"][:m]) / sig
+        r[2:3 * m:3] = (mp - mm - ev["drop"][:m]) / sig
         return r
 
     @property
     def m(self) -> int:
-        return sum({"mu": len(self.record), "slip_rate": len(self.record),
+        n = self.record.t.size if self.record.t is not None else 0
+        return sum({"mu": n, "slip_rate": n,
                     "events": 3 * self.events.get("t", np.empty(0)).size}[k] for k in self.terms)
 
 
@@ -155,10 +174,6 @@ def make_problem(scene: Scene, record: Record, free, bounds=None, terms="mu",
             raise SceneError(f"--free {key}: the scene does not use this key, so the record "
                              "cannot depend on it")
         a, b = bounds.get(key, spec.bounds)
-        if key == "material.chi_hat0" and "material.chi_hatA" not in free:  # χ̂0 < χ̂A
-            b = min(b, scene["material.chi_hatA"] * (1 - 1e-6))
-        if key == "material.chi_hatA" and "material.chi_hat0" not in free:
-            a = max(a, scene["material.chi_hat0"] * (1 + 1e-6))
         if not (math.isfinite(a) and math.isfinite(b) and spec.bounds[0] <= a < b
                 <= spec.bounds[1]):
             raise SceneError(f"--bounds {key}={a!r}:{b!r}: need lo < hi within the key's "
@@ -168,8 +183,13 @@ def make_problem(scene: Scene, record: Record, free, bounds=None, terms="mu",
                              f"bounds {a!r}:{b!r}")
         lo.append(a)
         hi.append(b)
+    if record.events is not None and terms in ("mu", {"mu": 1.0}):
+        terms = "events"  # the default misfit of an event table
     if isinstance(terms, str):
         terms = parse_terms(terms)
+    if record.events is not None and set(terms) != {"events"}:
+        raise RecordError(f"record '{record.path}': an event table has no μ(t); its only "
+                          "misfit is --misfit events")
     for t in terms:
         if t not in TERMS:
             raise SceneError(f"--misfit {t}: unknown term; allowed: {', '.join(TERMS)}")
@@ -177,8 +197,9 @@ def make_problem(scene: Scene, record: Record, free, bounds=None, terms="mu",
         raise RecordError(f"record '{record.path}': --misfit slip_rate needs a slip_rate "
                           "column that is not all zero")
     T = scene["loading.duration"]
-    if record.t[-1] > T * (1 + 1e-12):
-        raise RecordError(f"record '{record.path}': it ends at t = {record.t[-1]!r} s, after "
+    end = float(record.t[-1] if record.events is None else record.events["t"][-1])
+    if end > T * (1 + 1e-12):
+        raise RecordError(f"record '{record.path}': it ends at t = {end!r} s, after "
                           f"the scene's loading.duration = {T!r} s")
     if not (isinstance(rtol, float) and 1e-13 <= rtol <= 1e-4):
         raise SceneError(f"--rtol {rtol!r}: must be from 1e-13 to 1e-4")
@@ -222,17 +243,20 @@ def parse_terms(text: str) -> dict:
 # ---------------------------------------------------------------------------------
 
 
-def evaluate(scene: Scene, overrides, times, wall_limit=None):
-    """One run for the fit (a Dask task): (μ, slip rate) at ``times``, the wall time, and
-    the error text of a run that failed ('' if none)."""
+def evaluate(scene: Scene, overrides, times, wall_limit=None, rates=True, extrema=False):
+    """One run for the fit (a Dask task): (μ, slip rate) at ``times``, the extrema of μ
+    (``runner.simulate``; None unless asked), the wall time, and the error text of a run
+    that failed ('' if none)."""
     start = time.perf_counter()
     try:
         from .runner import simulate
 
-        sim = simulate(scene.derive(overrides), times, wall_limit=wall_limit)
-        return sim["mu"], sim["slip_rate"], time.perf_counter() - start, ""
+        sim = simulate(scene.derive(overrides), times, wall_limit=wall_limit, rates=rates,
+                       extrema=extrema)
+        return (sim["mu"], sim["slip_rate"], sim.get("extrema"), time.perf_counter() - start,
+                "")
     except (StzfieldError, TimeoutError, ArithmeticError) as err:  # a failed case, reported
-        return None, None, time.perf_counter() - start, f"{type(err).__name__}: {err}"
+        return None, None, None, time.perf_counter() - start, f"{type(err).__name__}: {err}"
 
 
 class Evaluator:
@@ -259,21 +283,29 @@ class Evaluator:
             with np.load(self.cache, allow_pickle=False) as z:
                 if str(z["key"]) != self.key:
                     return
-                for x, mu, v, ok in zip(z["x"], z["mu"], z["rate"], z["ok"]):
-                    self.store[x.tobytes()] = (mu, v, "") if ok else (None, None, "cached failure")
+                for x, mu, v, e, ok in zip(z["x"], z["mu"], z["rate"], z["ext"], z["ok"]):
+                    e = e[:, np.isfinite(e[0])] if self.problem.record.events is not None \
+                        else None
+                    self.store[x.tobytes()] = (mu, v, e, "") if ok else \
+                        (None, None, None, "cached failure")
         except (OSError, ValueError, KeyError):
             return
 
     def save(self):
         if not self.cache or not self.store:
             return
-        n = len(self.record.t)
+        n = self.problem.times.size
         xs = np.array([np.frombuffer(k) for k in self.store])
         mu = np.array([v[0] if v[0] is not None else np.full(n, np.nan) for v in self.store.values()])
         rate = np.array([v[1] if v[1] is not None else np.full(n, np.nan) for v in self.store.values()])
         ok = np.array([v[0] is not None for v in self.store.values()])
+        exts = [v[2] if v[2] is not None else np.empty((2, 0)) for v in self.store.values()]
+        width = max(e.shape[1] for e in exts)
+        ext = np.full((len(exts), 2, width), np.nan)
+        for i, e in enumerate(exts):
+            ext[i, :, :e.shape[1]] = e
         tmp = self.cache.with_name(f".{self.cache.name}.{os.getpid()}.tmp.npz")
-        np.savez(tmp, key=self.key, x=xs, mu=mu, rate=rate, ok=ok)
+        np.savez(tmp, key=self.key, x=xs, mu=mu, rate=rate, ext=ext, ok=ok)
         os.replace(tmp, self.cache)
 
     @property
@@ -281,13 +313,15 @@ class Evaluator:
         return self.problem.record
 
     def __call__(self, xs: list) -> list:
-        """(μ, slip rate, error) of each x."""
+        """(μ, slip rate, extrema, error) of each x."""
         xs = [np.asarray(x, dtype=float) for x in xs]
         todo = list({x.tobytes(): x for x in xs if x.tobytes() not in self.store}.values())
         self.replayed += sum(x.tobytes() in self.store for x in xs)
         if todo:
-            prob, t = self.problem, self.record.t
-            args = [(prob.scene, prob.overrides(x), t, self.wall_limit) for x in todo]
+            prob, t = self.problem, self.problem.times
+            rates, ext = "slip_rate" in prob.terms, self.record.events is not None
+            args = [(prob.scene, prob.overrides(x), t, self.wall_limit, rates, ext)
+                    for x in todo]
             try:
                 if self.client is not None:
                     from dask.distributed import as_completed
@@ -304,8 +338,8 @@ class Evaluator:
         return [self.store[x.tobytes()] for x in xs]
 
     def _keep(self, x, result):
-        mu, v, wall, err = result
-        self.store[x.tobytes()] = (mu, v, err)
+        mu, v, ext, wall, err = result
+        self.store[x.tobytes()] = (mu, v, ext, err)
         self.runs += 1
         self.failed += mu is None
         self.run_wall += wall
@@ -322,8 +356,10 @@ class Evaluator:
 
 def _problem_key(p: Problem) -> str:
     h = hashlib.sha256()
+    rec = p.record
+    data = [rec.t, rec.mu] if rec.events is None else list(rec.events.values())
     for part in (p.scene.to_toml(), repr(p.free), repr(p.terms), __version__,
-                 p.record.t.tobytes(), p.record.mu.tobytes()):
+                 *(np.asarray(a, dtype=float).tobytes() for a in data)):
         h.update(part if isinstance(part, bytes) else part.encode())
     return h.hexdigest()
 
@@ -365,10 +401,10 @@ class Objective:
         return x
 
     def _r(self, out):
-        mu, v, err = out
+        mu, v, ext, err = out
         if mu is None:
             return np.full(self.p.m, PENALTY)
-        return self.p.residuals({"mu": mu, "slip_rate": v})
+        return self.p.residuals({"mu": mu, "slip_rate": v, "extrema": ext})
 
     def fun(self, xa):
         return self._r(self.ev([self.full(xa)])[0])
@@ -463,7 +499,7 @@ class FitResult:
 
 def _event_stage(p: Problem, events_first) -> Problem | None:
     """The problem on event metrics alone, to go first from each start (see ``fit``)."""
-    if events_first is False or set(p.terms) == {"events"}:
+    if events_first is False or set(p.terms) == {"events"} or p.record.events is not None:
         return None
     events = record_events(p.record)
     if events["t"].size < (2 if events_first == "auto" else 1):
@@ -476,6 +512,10 @@ def record_events(rec: Record) -> dict:
     """The record's stress peaks: times, μ, drops, their σ and σ_t (module docstring)."""
     from .diagnostics import stress_events
 
+    if rec.events is not None:
+        ev = dict(rec.events)
+        ev["min_drop_abs"] = 0.5 * ev["drop"].min() / max(np.abs(ev["mu"]).max(), 1e-300)
+        return ev
     noise = float(np.median(rec.sigma_mu)) if rec.sigma_mu is not None else noise_level(rec.mu)
     rel = EVENT_NOISE * noise / max(np.abs(rec.mu).max(), 1e-300)
     peaks, mins = stress_events(rec.t, rec.mu, min_drop_abs=rel)
@@ -516,7 +556,7 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms="mu", starts=1, s
         for i, x0 in enumerate(_starts(p, starts, spread, seed)):
             start = x0
             if ev([x0])[0][0] is None:  # early rejection of a start that does not run
-                tried.append({"start": p.values(x0), "ok": False, "error": ev([x0])[0][2]})
+                tried.append({"start": p.values(x0), "ok": False, "error": ev([x0])[0][3]})
                 say(f"start {i + 1}: the run fails; dropped")
                 continue
             nfev = 0
@@ -541,7 +581,7 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms="mu", starts=1, s
         profiles = _profiles(p, ev, x, out["sigma_x"], float(0.5 * r @ r), out["s2"],
                              profile_points, max_nfev, say) if profile_points else {}
         constrained, reasons = _verdicts(p, x, out["sigma_x"], profiles)
-        mu, rate, _ = ev([x])[0]
+        mu, rate = ev([x])[0][:2]
     finally:
         ev.close()
     return FitResult(p, x, p.values(x), float(0.5 * r @ r), r, J, out["cov"], out["sigma_x"],
@@ -562,7 +602,7 @@ def _uncertainty(p: Problem, x, r, J):
     variance, and every direction whose 1σ exceeds 1 in those units is reported weak."""
     m, n = J.shape
     chi2_red = float(r @ r / max(m - n, 1))
-    s2 = 1.0 if p.record.sigma_mu is not None else chi2_red
+    s2 = 1.0 if p.record.sigma_mu is not None or p.record.events is not None else chi2_red
     L = _limits(p)
     U, S, Vt = np.linalg.svd(J * L, full_matrices=False)
     flat = S <= 1e-10 * max(S.max(), 1e-300)

@@ -27,7 +27,7 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     path = Path(path)
     d = read_plottable(path)
     title = f"{d['attrs'].get('scene_name', path.stem)} ({d['attrs']['status']})"
-    p, v = _scene_value(d, "p"), _scene_value(d, "v")
+    p = _scene_value(d, "p")
     keep = d["t"] > 0 if log_time else np.ones(d["t"].size, bool)
     t = d["t"][keep] * 1e3
     written = []
@@ -354,14 +354,29 @@ def plot_fit(res, out) -> Path:
     rec = p.record
     fig, axes = plt.subplots(2, 2, figsize=(10, 7))
     ax = axes[0, 0]
-    ax.plot(rec.t * 1e3, rec.mu, ".", ms=2, color="0.5", label="record")
-    ax.plot(rec.t * 1e3, res.model_mu, "-", lw=1, color="C3", label="fit")
+    t = p.times
+    if rec.events is None:
+        ax.plot(rec.t * 1e3, rec.mu, ".", ms=2, color="0.5", label="record")
+    else:
+        ev = rec.events
+        ax.errorbar(ev["t"] * 1e3, ev["mu"], yerr=ev["sigma"], fmt="o", ms=3, color="0.3",
+                    label="record: peaks")
+        ax.vlines(ev["t"] * 1e3, ev["mu"] - ev["drop"], ev["mu"], color="0.5", lw=2,
+                  label="record: stress drops")
+    ax.plot(t * 1e3, res.model_mu, "-", lw=1, color="C3", label="fit")
     ax.set(xlabel="time [ms]", ylabel="μ", title="record and fit")
     ax.legend(fontsize=7)
     ax = axes[0, 1]
-    ax.plot(rec.t * 1e3, rec.mu - res.model_mu, ".", ms=2)
+    if rec.events is None:
+        ax.plot(rec.t * 1e3, rec.mu - res.model_mu, ".", ms=2)
+        ax.set(xlabel="time [ms]", ylabel="μ record − μ fit", title="residuals")
+    else:
+        r = res.residuals.reshape(-1, 3)
+        for c, lab in enumerate(("peak time / σ_t", "peak μ / σ", "stress drop / σ")):
+            ax.plot(np.arange(1, r.shape[0] + 1), r[:, c], "o-", ms=3, label=lab)
+        ax.set(xlabel="event", ylabel="fit − record [σ]", title="residuals")
+        ax.legend(fontsize=7)
     ax.axhline(0, color="0.5", lw=0.8)
-    ax.set(xlabel="time [ms]", ylabel="μ record − μ fit", title="residuals")
     ax = axes[1, 0]
     corr = np.nan_to_num(res.correlation, nan=0.0)
     im = ax.imshow(corr, vmin=-1, vmax=1, cmap="RdBu_r")

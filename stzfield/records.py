@@ -2,7 +2,10 @@
 
 A record is CSV or HDF5 with a time column ``t`` [s] and the friction ``mu`` [-] (shear
 over normal stress), optionally the slip rate ``slip_rate`` [m/s] and the standard
-deviation of each μ, ``sigma_mu`` [-]. A CSV file has one header row of names with their
+deviation of each μ, ``sigma_mu`` [-]. Or it is a table of slip events: the time of each
+stress peak ``t_peak`` [s], its friction ``mu_peak`` [-] and stress drop ``stress_drop``
+[-], with their standard deviations ``sigma_t`` [s] and ``sigma_mu`` [-] (columns, or one
+value each as metadata). A CSV file has one header row of names with their
 units in brackets (``t [s],mu [-],slip_rate [m/s]``); lines starting with ``#`` before it
 are metadata ``# key: value`` (the shipped synthetic records give ``scene``, ``true`` (the
 parameters that made them), ``noise``, ``sigma_mu``). An HDF5 file holds one dataset per
@@ -27,6 +30,8 @@ import numpy as np
 from .errors import RecordError
 
 COLUMNS = {"t": "s", "mu": "-", "slip_rate": "m/s", "sigma_mu": "-"}
+EVENT_COLUMNS = {"t_peak": "s", "mu_peak": "-", "stress_drop": "-", "sigma_t": "s",
+                 "sigma_mu": "-"}
 SAME_UNIT = {"-": ("-", "1", ""), "s": ("s",), "m/s": ("m/s", "m s-1", "m s^-1")}
 MIN_SAMPLES = 10
 
@@ -36,15 +41,16 @@ class Record:
     """One experiment: ``t`` [s], ``mu`` [-], optionally ``slip_rate`` [m/s] and
     ``sigma_mu`` [-] (per sample), and the file's metadata."""
 
-    t: np.ndarray
-    mu: np.ndarray
+    t: np.ndarray | None
+    mu: np.ndarray | None
     slip_rate: np.ndarray | None = None
     sigma_mu: np.ndarray | None = None
     meta: dict = field(default_factory=dict)
     path: str = ""
+    events: dict | None = None  # an event table: t, mu, drop, sigma_t, sigma [s, -, -, s, -]
 
     def __len__(self):
-        return self.t.size
+        return self.t.size if self.events is None else self.events["t"].size
 
 
 def shipped_records() -> Path:
@@ -127,7 +133,7 @@ def _read_h5(path: Path):
 
     cols, meta = {}, {}
     with h5py.File(path, "r") as f:
-        for name in COLUMNS:
+        for name in {**COLUMNS, **EVENT_COLUMNS}:
             if name in f:
                 ds = f[name]
                 unit = ds.attrs.get("units", None)
@@ -136,7 +142,8 @@ def _read_h5(path: Path):
                                       "attribute")
                 cols[name] = (np.asarray(ds[()], dtype=float), str(unit))
         for k, v in f.attrs.items():
-            if isinstance(v, (str, bytes)) and k in ("scene", "true", "noise", "sigma_mu"):
+            if isinstance(v, (str, bytes)) and k in ("scene", "true", "noise", "sigma_mu",
+                                                     "sigma_t"):
                 meta[k] = v.decode() if isinstance(v, bytes) else v
     return cols, meta
 
@@ -144,20 +151,23 @@ def _read_h5(path: Path):
 def check_record(cols: dict, meta: dict | None = None, path: str = "record") -> Record:
     """A ``Record`` from {name: (values, unit)} after every check of the module docstring."""
     where = f"record '{path}'"
-    unknown = [n for n in cols if n not in COLUMNS]
+    kinds = EVENT_COLUMNS if "t_peak" in cols else COLUMNS
+    unknown = [n for n in cols if n not in kinds]
     if unknown:
         raise RecordError(f"{where}: unknown column '{unknown[0]}'; allowed: "
-                          + ", ".join(f"{k} [{u}]" for k, u in COLUMNS.items()))
-    for need in ("t", "mu"):
+                          + ", ".join(f"{k} [{u}]" for k, u in COLUMNS.items())
+                          + "; or an event table: "
+                          + ", ".join(f"{k} [{u}]" for k, u in EVENT_COLUMNS.items()))
+    for need in ("t_peak", "mu_peak", "stress_drop") if kinds is EVENT_COLUMNS else ("t", "mu"):
         if need not in cols:
-            raise RecordError(f"{where}: no '{need}' column ({need} [{COLUMNS[need]}] is "
+            raise RecordError(f"{where}: no '{need}' column ({need} [{kinds[need]}] is "
                               "required)")
     for name, (vals, unit) in cols.items():
-        if not _unit_ok(unit, COLUMNS[name]):
+        if not _unit_ok(unit, kinds[name]):
             hint = " (a shear stress is not a record column: divide it by the normal stress)" \
                 if name == "mu" else ""
             raise RecordError(f"{where}: column '{name}' is in [{unit}], expected "
-                              f"[{COLUMNS[name]}]{hint}")
+                              f"[{kinds[name]}]{hint}")
         if vals.ndim != 1:
             raise RecordError(f"{where}: column '{name}' is not one-dimensional")
         bad = np.flatnonzero(~np.isfinite(vals))
@@ -167,6 +177,8 @@ def check_record(cols: dict, meta: dict | None = None, path: str = "record") -> 
     sizes = {n: v.size for n, (v, _) in cols.items()}
     if len(set(sizes.values())) > 1:
         raise RecordError(f"{where}: columns of different lengths {sizes}")
+    if kinds is EVENT_COLUMNS:
+        return _event_table(cols, dict(meta or {}), path)
     t, mu = cols["t"][0], cols["mu"][0]
     if t.size < MIN_SAMPLES:
         raise RecordError(f"{where}: {t.size} samples; a record needs at least {MIN_SAMPLES}")
@@ -209,12 +221,58 @@ def check_record(cols: dict, meta: dict | None = None, path: str = "record") -> 
 
 def write_record(path, t, mu, slip_rate=None, sigma_mu=None, meta=None) -> Path:
     """Write a CSV record (the format ``read_record`` reads), metadata first."""
+    return _write(path, {"t": t, "mu": mu, "slip_rate": slip_rate, "sigma_mu": sigma_mu},
+                  COLUMNS, meta)
+
+
+def write_event_table(path, t_peak, mu_peak, stress_drop, sigma_t=None, sigma_mu=None,
+                      meta=None) -> Path:
+    """Write a CSV event table (σ as columns, or given in ``meta``)."""
+    return _write(path, {"t_peak": t_peak, "mu_peak": mu_peak, "stress_drop": stress_drop,
+                         "sigma_t": sigma_t, "sigma_mu": sigma_mu}, EVENT_COLUMNS, meta)
+
+
+def _write(path, cols, units, meta) -> Path:
     path = Path(path)
-    cols = {"t": t, "mu": mu, "slip_rate": slip_rate, "sigma_mu": sigma_mu}
     cols = {k: np.asarray(v, dtype=float) for k, v in cols.items() if v is not None}
     lines = [f"# {k}: {v}" for k, v in (meta or {}).items()]
-    lines.append(",".join(f"{k} [{COLUMNS[k]}]" for k in cols))
+    lines.append(",".join(f"{k} [{units[k]}]" for k in cols))
     for row in zip(*cols.values()):
         lines.append(",".join(repr(float(x)) for x in row))
     path.write_text("\n".join(lines) + "\n")
     return path
+
+
+def _event_table(cols, meta, path) -> Record:
+    where = f"record '{path}'"
+    t, mu, drop = (cols[k][0] for k in ("t_peak", "mu_peak", "stress_drop"))
+    if t.size < 1:
+        raise RecordError(f"{where}: an event table needs at least one event")
+    if t[0] < 0 or np.any(np.diff(t) <= 0):
+        raise RecordError(f"{where}: t_peak must increase strictly from t >= 0 (one row per "
+                          "event, in order)")
+    if np.any(drop <= 0):
+        i = int(np.flatnonzero(drop <= 0)[0])
+        raise RecordError(f"{where}: stress_drop of event {i} is {float(drop[i])!r}; a drop "
+                          "is > 0")
+    if np.abs(mu).max() > 10:
+        raise RecordError(f"{where}: |mu_peak| reaches {np.abs(mu).max():.4g}; mu is the stress "
+                          "ratio [-], not a stress in Pa")
+    sig = {}
+    for name in ("sigma_t", "sigma_mu"):
+        if name in cols:
+            vals = cols[name][0]
+        elif name in meta:
+            try:
+                vals = np.full(t.size, float(meta[name]))
+            except ValueError:
+                vals = np.full(t.size, math.nan)
+        else:
+            raise RecordError(f"{where}: an event table needs {name} [{EVENT_COLUMNS[name]}], "
+                              f"a column or '# {name}: value' metadata (the misfit weighs times "
+                              "against frictions by them)")
+        if not np.all(np.isfinite(vals) & (vals > 0)):
+            raise RecordError(f"{where}: {name} must be a number > 0")
+        sig[name] = vals
+    ev = {"t": t, "mu": mu, "drop": drop, "sigma_t": sig["sigma_t"], "sigma": sig["sigma_mu"]}
+    return Record(None, None, meta=meta, path=path, events=ev)

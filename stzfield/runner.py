@@ -41,7 +41,7 @@ from .lock import WriterLock
 from .terms import flags
 from .terms import params as term_params
 from .profiles import initial_chi
-from .sampling import Sampler
+from .sampling import Sampler, _critical_points
 from .scene import Scene, as_pairs, load_scene, make_scene, variant_name
 from .integrators.segmented import Segmented
 from .vibration import Vibration
@@ -431,13 +431,17 @@ def segmented(scene: Scene, model, vib: Vibration, t0: float, y: np.ndarray,
                      first_step=first_step)
 
 
-def simulate(scene: Scene | str, times, wall_limit: float | None = None) -> dict:
+def simulate(scene: Scene | str, times, wall_limit: float | None = None,
+             rates: bool = True, extrema: bool = False) -> dict:
     """One run of ``scene`` read at ``times`` [s] (sorted, within [0, loading.duration])
     from the integrator's continuous extension, without an output file: ``t``, ``mu`` [-],
     ``p`` [Pa], ``slip`` [m], ``slip_rate`` [m/s] = h⟨γ̇pl⟩ and ``chi`` (times × cells), and
     the solver ``stats``. The same integration as ``run`` (a stored sample at one of the
     times equals it bit for bit). SolverError if the run fails, TimeoutError after
-    ``wall_limit`` seconds."""
+    ``wall_limit`` seconds. ``rates=False`` leaves the slip rate out (NaN; it costs a
+    plastic-rate evaluation per time). ``extrema=True`` adds ``extrema``: (2, k) times and
+    values of every maximum and minimum of μ inside a step, located on the continuous
+    extension as the sampler does (stress peaks between the requested times)."""
     scene = load_scene(scene) if isinstance(scene, str) else scene
     times = np.asarray(times, dtype=float)
     T = scene["loading.duration"]
@@ -448,21 +452,29 @@ def simulate(scene: Scene | str, times, wall_limit: float | None = None) -> dict
     vib = Vibration(scene)
     model = build_model(scene, vib)
     y0 = initial_vector(scene, model)
-    ys, ps, rates = np.empty((times.size, y0.size)), np.empty(times.size), np.empty(times.size)
+    ys, ps = np.empty((times.size, y0.size)), np.empty(times.size)
+    slip_rate = np.full(times.size, np.nan)
     k = 0
 
     def take(t, y):
         nonlocal k
         ys[k], ps[k] = y, model.pressure(t)
-        rates[k] = model.h * model.mean(model.plastic_rate(y, rho=vib.rho(t), t=t))
+        if rates:
+            slip_rate[k] = model.h * model.mean(model.plastic_rate(y, rho=vib.rho(t), t=t))
         k += 1
 
     while k < times.size and times[k] <= 0.0:
         take(0.0, y0)
     integ = segmented(scene, model, vib, 0.0, y0)
     start = time.perf_counter()
+    ext = []
     while k < times.size:
         integ.step()
+        if extrema:
+            c0, c1, c2, c3 = integ.mu_cubic()
+            for th in _critical_points(c1, 2.0 * c2, 3.0 * c3):
+                ext.append((integ.t_old + th * (integ.t - integ.t_old),
+                            c0 + th * (c1 + th * (c2 + th * c3))))
         if wall_limit and time.perf_counter() - start > wall_limit:
             raise TimeoutError(f"stopped after {wall_limit:.3g} s of wall time at t = "
                                f"{integ.t:.6g} s")
@@ -470,7 +482,8 @@ def simulate(scene: Scene | str, times, wall_limit: float | None = None) -> dict
             take(times[k], integ.interpolate(times[k]) if times[k] < integ.t else integ.y)
     lay = model.layout
     return {"t": times, "mu": ys[:, lay.n], "p": ps, "slip": ys[:, lay.n + 1],
-            "slip_rate": rates, "chi": ys[:, :lay.n], "stats": dict(integ.stats)}
+            "slip_rate": slip_rate, "chi": ys[:, :lay.n], "stats": dict(integ.stats),
+            **({"extrema": np.array(ext, dtype=float).reshape(-1, 2).T} if extrema else {})}
 
 
 def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):

@@ -66,6 +66,24 @@ def test_each_shipped_record_is_recovered_within_two_sigma(name):
     assert 0.85 < res.chi2_red < 1.15
 
 
+def test_an_event_table_is_fitted_within_two_sigma():
+    """The shipped event table (peak times, peak μ and stress drops of the stick_slip
+    record's true run, noise σ_t = 20 µs, σ = 2e-3): the model's peaks are its exact extrema
+    on the continuous extension, so the misfit is smooth in the parameters. χ²/(m - n) is 2.5
+    here: this noise draw is already 2.3 per residual at the true values."""
+    rec = read_record("stick_slip_events")
+    assert rec.events["t"].size == 4 and rec.t is None
+    res = fit(stzfield.load_scene(rec.meta["scene"]), rec, SHIPPED["stick_slip"],
+              profile_points=0)
+    truth = true_values(rec)
+    for j, key in enumerate(res.problem.free):
+        assert abs(res.x[j] - math.log(truth[key])) < 2 * res.sigma_x[j], key
+        assert res.constrained[j]
+    with pytest.raises(RecordError, match="only misfit is --misfit events"):
+        make_problem(stzfield.load_scene(rec.meta["scene"]), rec, ["material.eps0"],
+                     terms="mu,events")
+
+
 def test_an_exact_symmetry_of_the_model_is_reported_unconstrained():
     """Without frictional noise and vibration the model depends on ε0, R0 and εZ only
     through ε0R0 (in γ̇pl) and ε0/εZ (in T): scaling ε0 and εZ by c and R0 by 1/c changes
@@ -125,6 +143,13 @@ GOOD = "t [s],mu [-]\n" + "".join(f"{0.001 * i!r},{0.5 + 0.01 * i!r}\n" for i in
     (GOOD.replace("mu [-]", "friction [-]"), ["unknown column 'friction'"]),
     (GOOD.replace("0.001,0.51", "0.001,abc", 1), ["'abc' is not a number"]),
     ("", ["no header row"]),
+    ("# sigma_mu: 0.002\nt_peak [s],mu_peak [-],stress_drop [-]\n0.004,1.2,0.9\n",
+     ["needs sigma_t [s]"]),
+    ("# sigma_mu: 0.002\n# sigma_t: 1e-5\nt_peak [s],mu_peak [-],stress_drop [-]\n"
+     "0.004,1.2,0.9\n0.003,1.1,0.5\n", ["t_peak must increase"]),
+    ("# sigma_mu: 0.002\n# sigma_t: 1e-5\nt_peak [s],mu_peak [-],stress_drop [-]\n"
+     "0.004,1.2,-0.9\n", ["stress_drop of event 0"]),
+    ("t_peak [s],mu [-]\n0.004,1.2\n", ["unknown column 'mu'"]),
 ])
 def test_bad_records_are_refused_with_the_problem_named(tmp_path, text, words):
     with pytest.raises(RecordError) as err:

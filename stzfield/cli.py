@@ -505,11 +505,13 @@ def _main(argv) -> int:
 
 def _fit(args) -> int:
     import signal
+    import tomllib
 
-    from .fit import CACHE, NAMES, fit, write_fit
+    from .fit import CACHE, NAMES, check_options, fit, make_problem, write_fit
+    from .lock import WriterLock
     from .output import check_result_folder
     from .records import read_record, shipped_records
-    from .scene import load_scene
+    from .scene import load_scene, make_scene
 
     if args.list:
         for p in sorted(shipped_records().glob("*.csv")):
@@ -519,10 +521,12 @@ def _fit(args) -> int:
     if not args.record or not args.free:
         raise UsageError("fit needs RECORD and --free KEY,... (see stzfield fit --help)")
     rec = read_record(args.record)
-    scene_name = args.scene or rec.meta.get("scene")
-    if not scene_name:
+    if args.scene or rec.meta.get("scene"):
+        scene = load_scene(args.scene or rec.meta["scene"], args.set)
+    elif rec.meta.get("scene_toml"):  # a stzfield output as the record: its own scene
+        scene = make_scene(tomllib.loads(rec.meta["scene_toml"]), args.set, name="record_scene")
+    else:
         raise UsageError(f"record '{rec.path}' names no scene: give --scene")
-    scene = load_scene(scene_name, args.set)
     bounds = {}
     for spec in args.bounds:
         key, _, rng = spec.partition("=")
@@ -531,34 +535,47 @@ def _fit(args) -> int:
             bounds[key.strip()] = (float(lo), float(hi))
         except ValueError:
             raise UsageError(f"--bounds {spec!r}: expected KEY=LO:HI") from None
-    if not 1 <= args.workers <= 256:
-        raise UsageError(f"--workers {args.workers}: expected 1 to 256")
-    if not 0 <= args.profile_points <= 100:
-        raise UsageError(f"--profile-points {args.profile_points}: expected 0 to 100")
+    workers = args.workers if args.workers > 1 else 0
+    check_options(args.starts, args.spread, workers, args.profile_points)
+    free = [k.strip() for k in args.free.split(",") if k.strip()]
+    make_problem(scene, rec, free, bounds, args.misfit, args.rtol)  # every check before a run
     out = args.out or os.path.join("output", f"fit_{os.path.splitext(os.path.basename(rec.path))[0]}")
     check_result_folder(out, NAMES, args.force)
-    free = [k.strip() for k in args.free.split(",") if k.strip()]
-    from .fit import make_problem
-
-    make_problem(scene, rec, free, bounds, args.misfit, args.rtol)  # every check before a run
-    os.makedirs(out, exist_ok=True)
     cache = os.path.join(out, CACHE)
+    got = {}
 
-    def on_term(signum, frame):
+    def on_signal(signum, frame):
+        got.setdefault("signum", signum)
         raise KeyboardInterrupt
 
-    signal.signal(signal.SIGTERM, on_term)
+    def defer(signum, frame):
+        got.setdefault("signum", signum)
+
     say = None if args.quiet else (lambda msg: print(msg, file=sys.stderr, flush=True))
-    try:
-        res = fit(scene, rec, free, bounds, args.misfit, args.starts, args.spread,
-                  workers=args.workers if args.workers > 1 else 0, scheduler=args.scheduler,
-                  rtol=args.rtol, profile_points=args.profile_points, cache=cache,
-                  progress=say, events_first=False if args.no_events_first else "auto")
-    except KeyboardInterrupt:
-        raise RunInterrupted(f"fit interrupted; the runs so far are kept in {cache}: run the "
-                             "same command again to go on from them", signal.SIGINT) from None
-    for p in write_fit(res, out, overwrite=args.force):
+    with WriterLock(out):
+        check_result_folder(out, NAMES, args.force)  # again, under the lock
+        old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+        try:
+            res = fit(scene, rec, free, bounds, args.misfit, args.starts, args.spread,
+                      workers=workers, scheduler=args.scheduler, rtol=args.rtol,
+                      profile_points=args.profile_points, cache=cache, progress=say,
+                      events_first=False if args.no_events_first else "auto")
+        except KeyboardInterrupt:
+            signum = got.get("signum", signal.SIGINT)
+            raise RunInterrupted(f"fit interrupted; the runs so far are kept in {cache}: run "
+                                 "the same command again to go on from them", signum) from None
+        for s in old:  # the report is written whole, even if a signal comes now
+            signal.signal(s, defer)
+        try:
+            paths = write_fit(res, out, overwrite=args.force)
+        finally:
+            for s, h in old.items():
+                signal.signal(s, h)
+    for p in paths:
         print(p)
+    if "signum" in got:
+        raise RunInterrupted("interrupted after the fit was complete; its report is written",
+                             got["signum"])
     return 0
 
 

@@ -15,7 +15,7 @@ noise; events k: the record's stress peaks with drops above 8 noise σ (the reco
 interval), and ``scipy.optimize.least_squares`` (trust-region reflective, bounds) minimises
 ½Σr². Keys bounded away from 0 are fitted as ln θ (scale-free steps); others as θ.
 
-Jacobian: central differences, step 1e-4 in the fitted coordinate (one-sided at a bound
+Jacobian: central differences, step 1e-6 in the fitted coordinate (one-sided at a bound
 or where a run fails), the 2n runs of one Jacobian sent together to a Dask cluster of
 worker processes (``workers``) or run in this process. Several starts: the scene's values
 and ``starts - 1`` Sobol points within a factor ``spread`` of them; a start whose run
@@ -27,7 +27,9 @@ residual variance 2 cost/(m - n)) through the SVD of J; a direction with no curv
 reported, not inverted. Profiles: the misfit along each parameter over ±3σ (at most a
 factor 4), re-minimised over the others at every point, so a flat valley shows as one.
 A parameter is reported as constrained only if its 1σ is within a factor 2 (or a quarter
-of its bounds) and its profile rises by Δχ² ≥ 1 on both sides.
+of its bounds), its profile rises by Δχ² ≥ 1 on both sides and finds no lower misfit, and,
+where the record gives σ, χ²/(m - n) is within 4 standard deviations of 1 (else the model
+does not fit the record and its σ mean nothing).
 """
 
 from __future__ import annotations
@@ -48,6 +50,8 @@ from .records import Record
 from .scene import SCHEMA, Scene
 
 TERMS = ("mu", "slip_rate", "events")
+MODEL_SECTIONS = ("material", "initial", "loading", "effects")
+NOT_MODEL = ("loading.duration",)
 FD_STEP = 1e-6
 PENALTY = 1e4  # residual of a run that failed (per component)
 EVENT_GRID = 1000  # times per run where the record is an event table
@@ -133,14 +137,17 @@ class Problem:
         ev = self.events
         peaks, mins = stress_events(t, mu, min_drop_abs=ev["min_drop_abs"])
         k = ev["t"].size
-        r = np.full(3 * k, PENALTY)  # an event the run does not have
         m = min(k, peaks.size)
-        sig = np.broadcast_to(ev["sigma"], (k,))[:m]
-        sig_t = np.broadcast_to(ev["sigma_t"], (k,))[:m]
-        tp, mp, mm = t[peaks[:m]], mu[peaks[:m]], mu[mins[:m]]
-        r[0:3 * m:3] = (tp - ev["t"][:m]) / sig_t
-        r[1:3 * m:3] = (mp - ev["mu"][:m]) / sig
-        r[2:3 * m:3] = (mp - mm - ev["drop"][:m]) / sig
+        sig = np.broadcast_to(ev["sigma"], (k,))
+        sig_t = np.broadcast_to(ev["sigma_t"], (k,))
+        # an event the run does not have counts as at the end of the run, with no drop: an
+        # event that moves out of the run's end leaves it without a jump in its time
+        tp, mp, mm = np.full(k, t[-1]), np.full(k, mu[-1]), np.full(k, mu[-1])
+        tp[:m], mp[:m], mm[:m] = t[peaks[:m]], mu[peaks[:m]], mu[mins[:m]]
+        r = np.empty(3 * k)
+        r[0::3] = (tp - ev["t"]) / sig_t
+        r[1::3] = (mp - ev["mu"]) / sig
+        r[2::3] = (mp - mm - ev["drop"]) / sig
         return r
 
     @property
@@ -153,7 +160,7 @@ class Problem:
 def make_problem(scene: Scene, record: Record, free, bounds=None, terms="mu",
                  rtol=1e-9, sigma_log_rate=0.1) -> Problem:
     """A checked ``Problem`` (SceneError or RecordError, one line, before any run)."""
-    free = tuple(free)
+    free = tuple(k.strip() for k in free.split(",")) if isinstance(free, str) else tuple(free)
     if not free:
         raise SceneError("--free: name at least one scene key to fit")
     if len(set(free)) != len(free):
@@ -170,6 +177,9 @@ def make_problem(scene: Scene, record: Record, free, bounds=None, terms="mu",
         if spec.bounds is None:
             raise SceneError(f"--free {key}: not a number with a physical range "
                              f"({spec.allowed}); only such keys can be fitted")
+        if key.split(".")[0] not in MODEL_SECTIONS or key in NOT_MODEL:
+            raise SceneError(f"--free {key}: not a model key; only material, initial, loading "
+                             "(but loading.duration) and effects keys can be fitted")
         if spec.used_when is not None and not spec.used_when[0](scene):
             raise SceneError(f"--free {key}: the scene does not use this key, so the record "
                              "cannot depend on it")
@@ -187,6 +197,10 @@ def make_problem(scene: Scene, record: Record, free, bounds=None, terms="mu",
         terms = "events"  # the default misfit of an event table
     if isinstance(terms, str):
         terms = parse_terms(terms)
+    for name, w in dict(terms).items():
+        if name not in TERMS or not (isinstance(w, (int, float)) and math.isfinite(w) and w > 0):
+            raise SceneError(f"--misfit {name}={w!r}: terms are {', '.join(TERMS)}, each with a "
+                             "weight > 0")
     if record.events is not None and set(terms) != {"events"}:
         raise RecordError(f"record '{record.path}': an event table has no μ(t); its only "
                           "misfit is --misfit events")
@@ -201,8 +215,9 @@ def make_problem(scene: Scene, record: Record, free, bounds=None, terms="mu",
     if end > T * (1 + 1e-12):
         raise RecordError(f"record '{record.path}': it ends at t = {end!r} s, after "
                           f"the scene's loading.duration = {T!r} s")
-    if not (isinstance(rtol, float) and 1e-13 <= rtol <= 1e-4):
-        raise SceneError(f"--rtol {rtol!r}: must be from 1e-13 to 1e-4")
+    if not (isinstance(rtol, float) and 1e-13 <= rtol <= 1e-7):
+        raise SceneError(f"--rtol {rtol!r}: must be from 1e-13 to 1e-7 (the Jacobian's "
+                         f"differences of step {FD_STEP:g} need runs far more accurate)")
     if not (math.isfinite(sigma_log_rate) and sigma_log_rate > 0):
         raise SceneError(f"--sigma-log-rate {sigma_log_rate!r}: must be a number > 0")
     lo, hi = np.array(lo), np.array(hi)
@@ -230,6 +245,8 @@ def parse_terms(text: str) -> dict:
             raise SceneError(f"--misfit {part}: the weight must be a number") from None
         if name not in TERMS:
             raise SceneError(f"--misfit {name}: unknown term; allowed: {', '.join(TERMS)}")
+        if name in out:
+            raise SceneError(f"--misfit {text}: {name} is listed twice")
         if not (math.isfinite(weight) and weight > 0):
             raise SceneError(f"--misfit {part}: the weight must be > 0")
         out[name] = weight
@@ -267,7 +284,8 @@ class Evaluator:
                  cache: Path | None = None):
         self.problem = problem
         self.store: dict = {}
-        self.runs = self.failed = self.replayed = 0
+        self.runs = self.failed = 0
+        self.from_disk, self.used_from_disk = set(), set()
         self.run_wall = 0.0
         self.wall_limit = None
         self.cache = Path(cache) if cache else None
@@ -288,8 +306,10 @@ class Evaluator:
                         else None
                     self.store[x.tobytes()] = (mu, v, e, "") if ok else \
                         (None, None, None, "cached failure")
-        except (OSError, ValueError, KeyError):
-            return
+                    self.from_disk.add(x.tobytes())
+        except Exception:  # noqa: BLE001  a damaged cache is only a loss of time: start afresh
+            self.store.clear()
+            self.from_disk.clear()
 
     def save(self):
         if not self.cache or not self.store:
@@ -304,6 +324,7 @@ class Evaluator:
         ext = np.full((len(exts), 2, width), np.nan)
         for i, e in enumerate(exts):
             ext[i, :, :e.shape[1]] = e
+        self.cache.parent.mkdir(parents=True, exist_ok=True)
         tmp = self.cache.with_name(f".{self.cache.name}.{os.getpid()}.tmp.npz")
         np.savez(tmp, key=self.key, x=xs, mu=mu, rate=rate, ext=ext, ok=ok)
         os.replace(tmp, self.cache)
@@ -316,7 +337,7 @@ class Evaluator:
         """(μ, slip rate, extrema, error) of each x."""
         xs = [np.asarray(x, dtype=float) for x in xs]
         todo = list({x.tobytes(): x for x in xs if x.tobytes() not in self.store}.values())
-        self.replayed += sum(x.tobytes() in self.store for x in xs)
+        self.used_from_disk |= {x.tobytes() for x in xs} & self.from_disk
         if todo:
             prob, t = self.problem, self.problem.times
             rates, ext = "slip_rate" in prob.terms, self.record.events is not None
@@ -328,14 +349,23 @@ class Evaluator:
 
                     futures = self.client.map(evaluate, *zip(*args), pure=False)
                     index = {f.key: i for i, f in enumerate(futures)}
-                    for fut in as_completed(futures):
-                        self._keep(todo[index[fut.key]], fut.result())
+                    try:
+                        for fut in as_completed(futures):
+                            self._keep(todo[index[fut.key]], fut.result())
+                    except BaseException:
+                        self.client.cancel(futures)
+                        raise
                 else:
                     for x, a in zip(todo, args):
                         self._keep(x, evaluate(*a))
             finally:  # what finished is kept, also when interrupted
                 self.save()
         return [self.store[x.tobytes()] for x in xs]
+
+    @property
+    def replayed_runs(self) -> int:
+        """Runs of the cache file that this fit has used instead of running them."""
+        return len(self.used_from_disk)
 
     def _keep(self, x, result):
         mu, v, ext, wall, err = result
@@ -374,7 +404,9 @@ def _client(scheduler, workers):
         except (OSError, TimeoutError, ValueError) as err:
             raise SceneError(f"--scheduler {scheduler!r}: cannot reach a Dask scheduler there "
                              f"({type(err).__name__})") from None
-    # worker processes: the kernels hold the GIL, so threads would not run in parallel
+    # worker processes: the kernels hold the GIL, so threads would not run in parallel.
+    # After a Ctrl-C, asyncio reports the cancelled tasks as never retrieved: not the user's.
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
                            dashboard_address=None, silence_logs=logging.CRITICAL)
     return Client(cluster), cluster
@@ -486,6 +518,7 @@ class FitResult:
     model_mu: np.ndarray
     model_rate: np.ndarray
     converged: bool = True
+    replayed: int = 0
 
     def interval(self, j, k=1.0):
         """θ_j at x̂_j ∓ k σ_j (its physical unit)."""
@@ -530,6 +563,24 @@ def noise_level(mu) -> float:
     return float(np.median(np.abs(np.diff(mu, 2))) / 0.6745 / math.sqrt(6.0))
 
 
+def check_options(starts=1, spread=2.0, workers=0, profile_points=8, max_nfev=60):
+    """SceneError (before any run or file) for a bad option of ``fit``."""
+    def whole(x, lo, hi):
+        return isinstance(x, int) and not isinstance(x, bool) and lo <= x <= hi
+
+    if not whole(starts, 1, 1000):
+        raise SceneError(f"--starts {starts!r}: must be a whole number from 1 to 1000")
+    if not (isinstance(spread, (int, float)) and math.isfinite(spread) and spread > 1):
+        raise SceneError(f"--spread {spread!r}: must be a finite factor > 1")
+    if not whole(workers, 0, 256):
+        raise SceneError(f"--workers {workers!r}: must be a whole number from 0 to 256")
+    if not whole(profile_points, 0, 100):
+        raise SceneError(f"--profile-points {profile_points!r}: must be a whole number from 0 "
+                         "to 100")
+    if not whole(max_nfev, 1, 100000):
+        raise SceneError(f"max_nfev {max_nfev!r}: must be a whole number from 1")
+
+
 def fit(scene: Scene, record: Record, free, bounds=None, terms="mu", starts=1, spread=2.0,
         workers=0, scheduler=None, rtol=1e-9, profile_points=8, max_nfev=60, seed=0,
         cache=None, progress=None, events_first="auto") -> FitResult:
@@ -542,11 +593,8 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms="mu", starts=1, s
     stick-slip record is a rugged function of the parameters (an event a little early
     mismatches every sample of its drop), so from a start some events off the μ misfit
     stalls in a local minimum; the event times and drops are smooth in them."""
+    check_options(starts, spread, workers, profile_points, max_nfev)
     p = make_problem(scene, record, free, bounds, terms, rtol)
-    if not (isinstance(starts, int) and 1 <= starts <= 1000):
-        raise SceneError(f"--starts {starts!r}: must be from 1 to 1000")
-    if not (math.isfinite(spread) and spread > 1):
-        raise SceneError(f"--spread {spread!r}: must be > 1 (a factor)")
     say = progress or (lambda msg: None)
     wall0 = time.perf_counter()
     ev = Evaluator(p, workers, scheduler, cache)
@@ -567,8 +615,8 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms="mu", starts=1, s
             tried.append({"start": p.values(start), "ok": True, "x": res.x,
                           "cost": float(res.cost), "nfev": int(res.nfev + nfev),
                           "status": res.message, "converged": bool(res.status > 0)})
-            say(f"start {i + 1}/{starts}: cost {res.cost:.6g} after {res.nfev} evaluations "
-                f"({ev.runs} runs)")
+            say(f"start {i + 1}/{starts}: cost {res.cost:.6g} after {res.nfev + nfev} "
+                f"evaluations ({ev.runs} runs)")
         good = [s for s in tried if s["ok"]]
         if not good:
             raise SolverError("no start runs: " + "; ".join(s["error"] for s in tried))
@@ -580,14 +628,14 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms="mu", starts=1, s
         out = _uncertainty(p, x, r, J)
         profiles = _profiles(p, ev, x, out["sigma_x"], float(0.5 * r @ r), out["s2"],
                              profile_points, max_nfev, say) if profile_points else {}
-        constrained, reasons = _verdicts(p, x, out["sigma_x"], profiles)
+        constrained, reasons = _verdicts(p, x, out["sigma_x"], profiles, out["chi2_red"])
         mu, rate = ev([x])[0][:2]
     finally:
         ev.close()
     return FitResult(p, x, p.values(x), float(0.5 * r @ r), r, J, out["cov"], out["sigma_x"],
                      out["corr"], out["s2"], out["chi2_red"], out["weak"], constrained,
                      reasons, tried, profiles, ev.runs, ev.failed, time.perf_counter() - wall0,
-                     ev.run_wall, mu, rate, best["converged"])
+                     ev.run_wall, mu, rate, best["converged"], ev.replayed_runs)
 
 
 def _limits(p: Problem) -> np.ndarray:
@@ -637,16 +685,22 @@ def _combination(p: Problem, v) -> str:
     return text[2:] if text.startswith("+ ") else text
 
 
-def _profile_point(p: Problem, j, xj, x_hat, max_nfev, cache_store):
-    """The misfit minimised over every key but j, with x_j fixed (a Dask task)."""
-    ev = Evaluator(p)
-    ev.store.update(cache_store)
+def _profile_point(p: Problem, j, xj, x_hat, max_nfev, cache_store=None, ev=None):
+    """The misfit minimised over every key but j, with x_j fixed: (cost, runs, the new
+    runs by key). A Dask task (its own Evaluator, primed with ``cache_store``), or run on
+    the fit's own Evaluator ``ev``."""
+    if ev is None:
+        ev = Evaluator(p)
+        ev.store.update(cache_store or {})
+    known, runs0 = set(ev.store), ev.runs
     obj = Objective(p, ev, fixed={j: xj})
     if not obj.active:
         r = obj.fun(np.empty(0))
-        return float(0.5 * r @ r), ev.runs
-    res = _minimise(obj, x_hat[obj.active], max_nfev)
-    return float(res.cost), ev.runs
+        cost = float(0.5 * r @ r)
+    else:
+        cost = float(_minimise(obj, x_hat[obj.active], max_nfev).cost)
+    new = {k: v for k, v in ev.store.items() if k not in known}
+    return cost, ev.runs - runs0, new
 
 
 def _profiles(p, ev, x, sigma_x, cost, s2, k, max_nfev, say):
@@ -668,22 +722,36 @@ def _profiles(p, ev, x, sigma_x, cost, s2, k, max_nfev, say):
         futures = [ev.client.submit(_profile_point, p, j, g, x, max_nfev, store, pure=False)
                    for j, g in tasks]
         results = ev.client.gather(futures)
+        for _, runs, new in results:
+            ev.store.update(new)
+            ev.runs += runs
+        ev.save()
     else:
-        results = [_profile_point(p, j, g, x, max_nfev, ev.store) for j, g in tasks]
-    for (j, g), (c, runs) in zip(tasks, results):
-        ev.runs += runs
+        results = [_profile_point(p, j, g, x, max_nfev, ev=ev) for j, g in tasks]
+    for (j, g), (c, runs, _) in zip(tasks, results):
         prof = out[p.free[j]]
         i = int(np.flatnonzero(prof["x"] == g)[0])
         prof["delta_chi2"][i] = 2.0 * (c - cost) / s2
     return out
 
 
-def _verdicts(p, x, sigma_x, profiles):
+def misfit_too_large(p: Problem, chi2_red: float) -> bool:
+    """With σ given, whether χ²/(m - n) is too large for noise alone (beyond 4 standard
+    deviations of its distribution, √(2/(m - n)))."""
+    given = p.record.sigma_mu is not None or p.record.events is not None
+    return given and chi2_red > 1.0 + 4.0 * math.sqrt(2.0 / max(p.m - p.n, 1))
+
+
+def _verdicts(p, x, sigma_x, profiles, chi2_red=1.0):
     """Constrained or not, and why not, per free key (module docstring)."""
     constrained, reasons = [], []
     limits = _limits(p)
+    bad_fit = misfit_too_large(p, chi2_red)
     for j, key in enumerate(p.free):
         why = []
+        if bad_fit:
+            why.append(f"the model does not fit the record within its σ (χ²/(m − n) = "
+                       f"{chi2_red:.3g}), so σ is not to be trusted")
         if not np.isfinite(sigma_x[j]):
             why.append("no curvature: the record does not depend on it")
         elif sigma_x[j] > limits[j]:
@@ -698,15 +766,28 @@ def _verdicts(p, x, sigma_x, profiles):
             if flat:
                 why.append(f"its profile stays below Δχ² = 1 on the {' and '.join(flat)} side "
                            f"of the scan ({prof['values'][0]:.4g} … {prof['values'][-1]:.4g})")
+            if d.min() < -0.01:
+                i = int(np.argmin(d))
+                why.append(f"its profile found a lower misfit (Δχ² = {d[i]:.3g} at "
+                           f"{prof['values'][i]:.6g}): the fit is not at the minimum")
         constrained.append(not why)
         reasons.append("; ".join(why))
     return constrained, reasons
 
 
 def _not_converged(res) -> str:
-    return ("" if res.converged else
-            "**The optimiser stopped at its evaluation limit (max_nfev) without converging: "
-            "the values and uncertainties below are not those of an optimum.** ")
+    out = "" if res.converged else (
+        "**The optimiser stopped at its evaluation limit (max_nfev) without converging: "
+        "the values and uncertainties below are not those of an optimum.** ")
+    lower = [k for k, pr in res.profiles.items() if pr["delta_chi2"].min() < -0.01]
+    if lower:
+        out += (f"**The profile of {', '.join(lower)} found a lower misfit than the fit: it is "
+                "not at the minimum (more --starts, or start from that point).** ")
+    if misfit_too_large(res.problem, res.chi2_red):
+        out += (f"**χ²/(m − n) = {res.chi2_red:.3g} with the record's σ: the model does not fit "
+                "the record (a key that should be free, another scene, or σ too small); the 1σ "
+                "ranges below assume that it does.** ")
+    return out
 
 
 # ---------------------------------------------------------------------------------
@@ -757,13 +838,15 @@ def report_text(res: FitResult) -> str:
     """A markdown report of a fit."""
     s = summary(res)
     p = res.problem
+    noise = "" if res.s2 == 1.0 else (f" (no σ given: the noise is estimated from the fit, "
+                                      f"s = {math.sqrt(res.s2):.3g})")
+    replayed = f", {res.replayed} replayed from the cache" if res.replayed else ""
+    terms = ", ".join(f"{k} × {w:g}" for k, w in p.terms.items())
     lines = [f"# Fit of `{p.scene.name}` to `{Path(p.record.path).name}`", "",
-             _not_converged(res) + f"{p.m} residuals ({', '.join(f'{k} × {w:g}' for k, w in p.terms.items())}), "
-             f"{p.n} free keys, cost ½Σr² = {res.cost:.6g}, χ²/(m − n) = {res.chi2_red:.4g}"
-             + ("" if res.s2 == 1.0 else f" (no σ given: the noise is estimated from the fit, "
-                f"s = {math.sqrt(res.s2):.3g})") + f". {res.runs} runs ({res.failed} failed), "
-             f"{res.wall:.1f} s wall ({res.run_wall:.1f} s in runs), solver rtol "
-             f"{p.scene['solver.rtol']:g}.", "",
+             f"{_not_converged(res)}{p.m} residuals ({terms}), {p.n} free keys, cost ½Σr² = "
+             f"{res.cost:.6g}, χ²/(m − n) = {res.chi2_red:.4g}{noise}. {res.runs} runs "
+             f"({res.failed} failed{replayed}), {res.wall:.1f} s wall ({res.run_wall:.1f} s in "
+             f"runs), solver rtol {p.scene['solver.rtol']:g}.", "",
              "| key | fitted | 1σ range | start | true | constrained |", "|---|---|---|---|---|---|"]
     for row in s["free"]:
         true = "" if row["true"] is None else f"{row['true']:.6g}"
@@ -791,6 +874,17 @@ def report_text(res: FitResult) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _finite(obj):
+    """JSON has no inf or NaN: they become null."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(v) for v in obj]
+    return obj
+
+
 def write_fit(res: FitResult, out_dir, overwrite=False) -> list[Path]:
     """fit.md, fit.json, fit.png and fitted.toml (the fitted scene) in ``out_dir``."""
     from .output import check_result_folder
@@ -801,7 +895,7 @@ def write_fit(res: FitResult, out_dir, overwrite=False) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     paths = [out / n for n in NAMES]
     paths[0].write_text(report_text(res))
-    paths[1].write_text(json.dumps(summary(res), indent=1))
+    paths[1].write_text(json.dumps(_finite(summary(res)), indent=1))
     plot_fit(res, paths[2])
     sc = res.fitted_scene()
     paths[3].write_text(f"# fitted by stzfield {__version__} to {res.problem.record.path}\n"

@@ -408,6 +408,11 @@ def check_result_folder(out, names, overwrite=False):
     out = Path(out)
     if out.exists() and not out.is_dir():
         raise OutputError(f"output folder '{out}' is an existing file")
+    for parent in out.parents:
+        if parent.exists():
+            if not parent.is_dir():
+                raise OutputError(f"output folder '{out}': '{parent}' is a file, not a folder")
+            break
     old = [f for f in names if (out / f).exists()]
     if old and not overwrite:
         raise OutputError(f"'{out}' already holds {', '.join(old)}; pass --force "

@@ -399,8 +399,9 @@ def plot_fit(res, out) -> Path:
         ax.plot(xs, prof["delta_chi2"], "o-", ms=3, label=names[j])
     ax.axhline(1.0, color="0.5", ls="--", lw=0.8)
     ax.set(xlabel="θ / θ_fit (ln keys), θ − θ_fit (others)", ylabel="Δχ² (re-minimised)",
-           title="profiles", yscale="symlog")
-    ax.legend(fontsize=7)
+           title="profiles" if res.profiles else "profiles (none computed)", yscale="symlog")
+    if res.profiles:
+        ax.legend(fontsize=7)
     fig.suptitle(f"fit of {p.scene.name} to {Path(rec.path).name}", fontsize=9)
     fig.tight_layout()
     fig.savefig(out, dpi=120)

@@ -34,6 +34,7 @@ EVENT_COLUMNS = {"t_peak": "s", "mu_peak": "-", "stress_drop": "-", "sigma_t": "
                  "sigma_mu": "-"}
 SAME_UNIT = {"-": ("-", "1", ""), "s": ("s",), "m/s": ("m/s", "m s-1", "m s^-1")}
 MIN_SAMPLES = 10
+SIGMA_MIN = 1e-12  # below this a σ of μ is below the model's own accuracy
 
 
 @dataclass
@@ -92,7 +93,7 @@ def _unit_ok(unit: str, want: str) -> bool:
 
 
 def _read_csv(path: Path):
-    meta, lines = {}, path.read_text().splitlines()
+    meta, lines = {}, path.read_text(encoding="utf-8-sig").splitlines()  # a BOM (Excel)
     body = []
     for ln in lines:
         if ln.startswith("#") and not body:
@@ -110,6 +111,8 @@ def _read_csv(path: Path):
         if not unit.endswith("]"):
             raise RecordError(f"record '{path}': column '{head.strip()}' has no unit in "
                               f"brackets (write e.g. 't [s]')")
+        if name.strip() in names:
+            raise RecordError(f"record '{path}': column '{name.strip()}' appears twice")
         names.append(name.strip())
         units.append(unit[:-1])
     cols = {}
@@ -136,15 +139,22 @@ def _read_h5(path: Path):
         for name in {**COLUMNS, **EVENT_COLUMNS}:
             if name in f:
                 ds = f[name]
+                if not isinstance(ds, h5py.Dataset) or ds.dtype.kind not in "fiu":
+                    raise RecordError(f"record '{path}': '{name}' is not a numeric dataset")
                 unit = ds.attrs.get("units", None)
                 if unit is None:
                     raise RecordError(f"record '{path}': dataset '{name}' has no 'units' "
                                       "attribute")
-                cols[name] = (np.asarray(ds[()], dtype=float), str(unit))
+                unit = unit.decode() if isinstance(unit, bytes) else str(unit)
+                cols[name] = (np.asarray(ds[()], dtype=float), unit)
         for k, v in f.attrs.items():
-            if isinstance(v, (str, bytes)) and k in ("scene", "true", "noise", "sigma_mu",
-                                                     "sigma_t"):
-                meta[k] = v.decode() if isinstance(v, bytes) else v
+            v = v.decode() if isinstance(v, bytes) else v
+            if not isinstance(v, str):
+                continue
+            if k == "scene" and "\n" in v:  # a stzfield output: its own scene, as TOML
+                meta["scene_toml"] = v
+            elif k in ("scene", "true", "noise", "sigma_mu", "sigma_t"):
+                meta[k] = v
     return cols, meta
 
 
@@ -201,10 +211,10 @@ def check_record(cols: dict, meta: dict | None = None, path: str = "record") -> 
         rec.slip_rate = cols["slip_rate"][0]
     if "sigma_mu" in cols:
         vals = cols["sigma_mu"][0]
-        if np.any(vals <= 0):
-            i = int(np.flatnonzero(vals <= 0)[0])
+        if np.any(vals < SIGMA_MIN):
+            i = int(np.flatnonzero(vals < SIGMA_MIN)[0])
             raise RecordError(f"{where}: column 'sigma_mu' sample {i} is {float(vals[i])!r}; a "
-                              "standard deviation must be > 0")
+                              f"standard deviation of μ must be >= {SIGMA_MIN:g}")
         rec.sigma_mu = vals
     meta = rec.meta
     if rec.sigma_mu is None and "sigma_mu" in meta:
@@ -212,9 +222,9 @@ def check_record(cols: dict, meta: dict | None = None, path: str = "record") -> 
             s = float(meta["sigma_mu"])
         except ValueError:
             s = math.nan
-        if not (math.isfinite(s) and s > 0):
+        if not (math.isfinite(s) and s >= SIGMA_MIN):
             raise RecordError(f"{where}: metadata sigma_mu = {meta['sigma_mu']!r}: must be a "
-                              "number > 0")
+                              f"number >= {SIGMA_MIN:g}")
         rec.sigma_mu = np.full(t.size, s)
     return rec
 
@@ -271,8 +281,9 @@ def _event_table(cols, meta, path) -> Record:
             raise RecordError(f"{where}: an event table needs {name} [{EVENT_COLUMNS[name]}], "
                               f"a column or '# {name}: value' metadata (the misfit weighs times "
                               "against frictions by them)")
-        if not np.all(np.isfinite(vals) & (vals > 0)):
-            raise RecordError(f"{where}: {name} must be a number > 0")
+        floor = SIGMA_MIN if name == "sigma_mu" else 1e-15
+        if not np.all(np.isfinite(vals) & (vals >= floor)):
+            raise RecordError(f"{where}: {name} must be a number >= {floor:g}")
         sig[name] = vals
     ev = {"t": t, "mu": mu, "drop": drop, "sigma_t": sig["sigma_t"], "sigma": sig["sigma_mu"]}
     return Record(None, None, meta=meta, path=path, events=ev)

@@ -175,7 +175,18 @@ def test_bad_fit_input_is_refused_before_any_run(tmp_path):
         make_problem(short, rec, ["material.eps0"])
     # the command: one line, exit 2, nothing written
     out = tmp_path / "out"
+    afile = tmp_path / "afile"
+    afile.write_text("keep")
     for args in (["velocity_step", "--free", "material.nope"],
+                 ["velocity_step", "--free", "solver.rtol"],
+                 ["velocity_step", "--free", "loading.duration"],
+                 ["velocity_step", "--free", "material.eps0", "--starts", "0"],
+                 ["velocity_step", "--free", "material.eps0", "--spread", "1"],
+                 ["velocity_step", "--free", "material.eps0", "--rtol", "1e-4"],
+                 ["velocity_step", "--free", "material.eps0", "--misfit", "mu=1,mu=5"],
+                 [str(_csv(tmp_path, GOOD.replace("mu [-]", "mu [-],mu [-]").replace(
+                     "\n0.0", ",0.5\n0.0").replace("0.62\n", "0.62,0.5\n"))),
+                  "--scene", "lab_velocity_step", "--free", "material.eps0"],
                  [str(_csv(tmp_path, GOOD.replace("t [s]", "t [ms]"))), "--scene",
                   "lab_velocity_step", "--free", "material.eps0"],
                  ["velocity_step", "--free", "material.eps0", "--bounds", "material.eps0=a:b"],
@@ -185,6 +196,78 @@ def test_bad_fit_input_is_refused_before_any_run(tmp_path):
         assert p.returncode == 2, (args, p.stderr)
         assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
         assert not out.exists()
+    p = subprocess.run([sys.executable, "-m", "stzfield", "fit", "velocity_step", "--free",
+                        "material.eps0", "-o", str(afile / "sub")], capture_output=True, text=True)
+    assert p.returncode == 2 and "is a file, not a folder" in p.stderr
+    assert afile.read_text() == "keep"
+
+
+def test_a_byte_order_mark_is_read_and_a_repeated_column_is_refused(tmp_path):
+    p = tmp_path / "bom.csv"
+    p.write_text("\ufeff# scene: lab_velocity_step\n" + GOOD, encoding="utf-8")
+    rec = read_record(p)
+    assert rec.meta["scene"] == "lab_velocity_step" and rec.t.size == 12
+    with pytest.raises(RecordError, match="column 'mu' appears twice"):
+        read_record(_csv(tmp_path, "t [s],mu [-],mu [-]\n" + "".join(
+            f"{0.001 * i!r},0.5,0.5\n" for i in range(1, 13))))
+
+
+def test_a_model_that_does_not_fit_within_sigma_is_not_called_constrained(tmp_path):
+    """The velocity-step record was made with ε1 = 0.25; the scene has 0.3. Fitting ε0 and
+    χ̂0 alone cannot explain it: χ²/(m - n) ≈ 16 with the record's σ, so no key is reported
+    constrained and the report says the model does not fit (the 1σ ranges would be 20σ off
+    the truth)."""
+    rec = read_record("velocity_step")
+    res = fit(stzfield.load_scene("lab_velocity_step"), rec,
+              ["material.eps0", "material.chi_hat0"], profile_points=0)
+    assert res.chi2_red > 10
+    assert not any(res.constrained)
+    assert all("does not fit the record" in r for r in res.reasons)
+    paths = write_fit(res, tmp_path / "f")
+    assert "the model does not fit the record" in paths[0].read_text()
+    import json
+
+    def no_constants(name):
+        raise AssertionError(f"non-standard JSON {name}")
+
+    json.loads(paths[1].read_text(), parse_constant=no_constants)
+
+
+def test_the_command_exits_143_on_sigterm_resumes_and_takes_the_folder_alone(tmp_path):
+    """SIGTERM in the middle: exit 143 and the message; a second fit into the same folder
+    while the first runs is refused; the same command again replays the kept runs and ends
+    with the report of the uninterrupted fit."""
+    import os
+    import signal
+    import time
+
+    out = tmp_path / "f"
+    cmd = [sys.executable, "-m", "stzfield", "fit", "velocity_step", "--free",
+           "material.eps0,material.chi_hat0,material.eps1", "--workers", "1",
+           "--profile-points", "0", "-o", str(out)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    cache = out / "fit_runs.npz"
+    for _ in range(600):
+        if cache.exists():
+            break
+        time.sleep(0.05)
+    other = subprocess.run(cmd, capture_output=True, text=True)
+    assert other.returncode == 2 and "another stzfield process" in other.stderr
+    os.kill(proc.pid, signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert "fit interrupted" in err and "fit_runs.npz" in err
+    assert not (out / "fit.md").exists()
+    again = subprocess.run(cmd, capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    text = (out / "fit.md").read_text()
+    assert "replayed from the cache" in text
+    ref = fit(stzfield.load_scene("lab_velocity_step"), read_record("velocity_step"),
+              ["material.eps0", "material.chi_hat0", "material.eps1"], profile_points=0)
+    import json
+
+    got = json.loads((out / "fit.json").read_text())
+    assert [r["value"] for r in got["free"]] == [float(v) for v in ref.values]
 
 
 def test_records_round_trip_and_a_stzfield_output_is_a_record(tmp_path):
@@ -197,6 +280,7 @@ def test_records_round_trip_and_a_stzfield_output_is_a_record(tmp_path):
     h5 = stzfield.run("paper_fig4_unvibrated", tmp_path / "run.h5", progress=False)
     d = stzfield.read_output(h5)
     from_h5 = read_record(h5)
+    assert "scene" not in from_h5.meta and "[loading]" in from_h5.meta["scene_toml"]
     np.testing.assert_array_equal(from_h5.mu, d["mu"])
     np.testing.assert_array_equal(from_h5.slip_rate, d["slip_rate"])
 

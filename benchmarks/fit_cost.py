@@ -59,7 +59,10 @@ def main():
             "record fitted from its shipped scene's values, once in this process and once on "
             "a local Dask cluster of 2 worker processes (2 cores). \"runs\" counts every model "
             "run of the fit (starts, Jacobians, profiles); \"in runs\" is the time inside them "
-            "in the serial fit.\n\n" + head + "\n" + body + "\n")
+            "in the serial fit. The two fits give the same values bit for bit. The speed-up "
+            "is bounded by the fit's serial part: each trial point of the optimiser is one "
+            "run, and only the 2n runs of a Jacobian and the profile points run side by "
+            "side.\n\n" + head + "\n" + body + "\n")
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(text)
     print(text)

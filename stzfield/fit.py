@@ -294,7 +294,9 @@ class Evaluator:
         if self.cache and self.cache.exists():
             self._load()
         if scheduler or workers > 1:
-            self.client, self.cluster = _client(scheduler, workers)
+            from .sweep import dask_client
+
+            self.client, self.cluster = dask_client(scheduler, workers, processes=True)
 
     def _load(self):
         try:
@@ -392,24 +394,6 @@ def _problem_key(p: Problem) -> str:
                  *(np.asarray(a, dtype=float).tobytes() for a in data)):
         h.update(part if isinstance(part, bytes) else part.encode())
     return h.hexdigest()
-
-
-def _client(scheduler, workers):
-    from dask.distributed import Client, LocalCluster
-    import logging
-
-    if scheduler:
-        try:
-            return Client(scheduler, timeout="10s"), None
-        except (OSError, TimeoutError, ValueError) as err:
-            raise SceneError(f"--scheduler {scheduler!r}: cannot reach a Dask scheduler there "
-                             f"({type(err).__name__})") from None
-    # worker processes: the kernels hold the GIL, so threads would not run in parallel.
-    # After a Ctrl-C, asyncio reports the cancelled tasks as never retrieved: not the user's.
-    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
-    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=logging.CRITICAL)
-    return Client(cluster), cluster
 
 
 # ---------------------------------------------------------------------------------

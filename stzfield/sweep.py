@@ -188,7 +188,9 @@ def run_case(argv: list[str], path: str, stop_event: str | None = None,
             "wall_time": time.perf_counter() - t0}
 
 
-def _client(scheduler, n_workers):
+def dask_client(scheduler, n_workers, processes=False):
+    """(client, local cluster or None): on the scheduler at that address, or on a local
+    cluster of ``n_workers`` workers, threads of this process unless ``processes``."""
     from dask.distributed import Client, LocalCluster
 
     if scheduler:
@@ -204,7 +206,11 @@ def _client(scheduler, n_workers):
     # user's: the cases' outcomes are reported by the sweep itself.
     import logging
 
-    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=False,
+    # Worker processes (``fit``: the kernels hold the GIL, so threads would not run in
+    # parallel): after a Ctrl-C, asyncio reports their cancelled tasks as never retrieved.
+    if processes:
+        logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+    cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
                            dashboard_address=None, silence_logs=logging.CRITICAL)
     return Client(cluster), cluster
 
@@ -242,7 +248,7 @@ def sweep(scene: Scene, vary: dict, out_dir: str | Path | None = None, *, zip_va
     baseline = _baseline(baseline, rows, keys)
     # an existing scheduler must be reachable before any file is made; a local cluster
     # is started only if a case needs to run
-    remote = _client(scheduler, n_workers)[0] if scheduler else None
+    remote = dask_client(scheduler, n_workers)[0] if scheduler else None
     try:
         try:
             (out / "cases").mkdir(parents=True, exist_ok=True)
@@ -293,7 +299,7 @@ def _run_all(rows, remote, n_workers, progress, case_wall_time) -> int | None:
         jobs.append((row, argv))
     signum = None
     if jobs:
-        client, cluster = (remote, None) if remote is not None else _client(None, n_workers)
+        client, cluster = (remote, None) if remote is not None else dask_client(None, n_workers)
         try:
             signum = _submit(jobs, client, progress, case_wall_time)
         finally:

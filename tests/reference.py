@@ -104,6 +104,16 @@ def solve(duration, v=0.1, p=40e6, h=1e-3, mu0=0.001, chi0=0.18, rho=0.0, chi_ti
         peaks.extend(seg.t_events[0])
         y = seg.y[:, -1]
 
+    class Solution:
+        pass
+
+    res = Solution()
+    res.sol, res.t_events = _joined(pieces), [np.array(peaks)]
+    return res
+
+
+def _joined(pieces, scale=None):
+    """sol(t) of the segments' dense outputs (row 0 divided by ``scale(t)`` if given)."""
     def sol(t):
         t = np.asarray(t, dtype=float)
         out = np.empty((2,) + t.shape)
@@ -111,14 +121,11 @@ def solve(duration, v=0.1, p=40e6, h=1e-3, mu0=0.001, chi0=0.18, rho=0.0, chi_ti
             m = (t >= a) & (t <= b)
             if m.any():
                 out[:, m] = s(t[m])
+        if scale is not None:
+            out[0] /= np.vectorize(scale)(t)
         return out
 
-    class Solution:
-        pass
-
-    res = Solution()
-    res.sol, res.t_events = sol, [np.array(peaks)]
-    return res
+    return sol
 
 
 def _solve_stress(duration, v_of_t, p_of_t, h, mu0, chi0, rho, chi_tilde, rtol, atol,
@@ -139,19 +146,9 @@ def _solve_stress(duration, v_of_t, p_of_t, h, mu0, chi0, rho, chi_tilde, rtol, 
         pieces.append((a, b, seg.sol))
         y = seg.y[:, -1]
 
-    def sol(t):
-        t = np.asarray(t, dtype=float)
-        out = np.empty((2,) + t.shape)
-        for a, b, s in pieces:
-            m = (t >= a) & (t <= b)
-            if m.any():
-                out[:, m] = s(t[m])
-        out[0] /= np.vectorize(p_of_t)(t)
-        return out
-
     class Solution:
         pass
 
     res = Solution()
-    res.sol, res.t_events = sol, [np.array([])]
+    res.sol, res.t_events = _joined(pieces, p_of_t), [np.array([])]
     return res

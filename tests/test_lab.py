@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import stzfield
-from stzfield.lab import slide_hold_slide, steady_curve, velocity_step, write_lab
+from stzfield.lab import slide_hold_slide, steady_curve, velocity_step
 from stzfield.scene import SceneError
 from stzfield.steady import steady_states
 from stzfield.runner import build_model

@@ -57,16 +57,22 @@ def test_compiled_path_matches_numpy_evolution_rate(which, grid):
 def test_analytic_jacobian_matches_finite_differences(which, grid):
     m = model_for(grid=grid, **EFFECTS[which])
     y = state(m.n, 1)
-    J = m.jacobian_dense(y)
+    assert_jacobian_matches_fd(m, y)
+
+
+def assert_jacobian_matches_fd(m, y, t=0.0):
+    """The analytic Jacobian at (t, y) against central differences, row-scaled, to 1e-5."""
+    J = m.jacobian_dense(y, t)
     Jfd = np.empty_like(J)
     for j in range(y.size):
         dy = 1e-7 * max(abs(y[j]), 1e-3)
         yp, ym = y.copy(), y.copy()
         yp[j] += dy
         ym[j] -= dy
-        Jfd[:, j] = (m.rhs(yp) - m.rhs(ym)) / (2 * dy)
+        Jfd[:, j] = (m.rhs(yp, t=t) - m.rhs(ym, t=t)) / (2 * dy)
     scale = np.abs(Jfd).max(axis=1, keepdims=True) + 1e-30
     assert np.max(np.abs(J - Jfd) / scale) < 1e-5
+    return J
 
 
 def test_diffusion_conserves_total_chi_and_decays_cosine_mode():
@@ -219,16 +225,7 @@ def test_a_normal_stress_ramp_in_the_kernels():
     ref = eq.evolution_rate(st, t)
     np.testing.assert_allclose(f[m.n], ref[1].data[0], rtol=1e-12)
     np.testing.assert_allclose(f[: m.n], ref[0].data, rtol=1e-7, atol=1e-8 * np.abs(f[: m.n]).max())
-    J = m.jacobian_dense(y, t)
-    Jfd = np.empty_like(J)
-    for j in range(y.size):
-        dy = 1e-7 * max(abs(y[j]), 1e-3)
-        yp, ym = y.copy(), y.copy()
-        yp[j] += dy
-        ym[j] -= dy
-        Jfd[:, j] = (m.rhs(yp, t=t) - m.rhs(ym, t=t)) / (2 * dy)
-    scale = np.abs(Jfd).max(axis=1, keepdims=True) + 1e-30
-    assert np.max(np.abs(J - Jfd) / scale) < 1e-5
+    J = assert_jacobian_matches_fd(m, y, t)
     Jp, j_mu = m.jacobian(y, np.empty_like(y), t)
     lin = BorderedSystem(m.n)
     assert lin.factor(y, Jp, j_mu, 1e-6, m.h / m.G_p, m.pdot) == -1

@@ -216,8 +216,9 @@ def _parser() -> _Parser:
     ft.add_argument("--free", metavar="KEY,KEY,...", help="scene keys to fit")
     ft.add_argument("--bounds", action="append", default=[], metavar="KEY=LO:HI",
                     help="bounds of a free key (default: its physical range; repeatable)")
-    ft.add_argument("--misfit", default="mu", metavar="TERM[=W],...",
-                    help="misfit terms and weights: mu, slip_rate, events (default mu)")
+    ft.add_argument("--misfit", metavar="TERM[=W],...",
+                    help="misfit terms and weights: mu, slip_rate, events (default mu, or "
+                    "events for an event table)")
     ft.add_argument("--starts", type=int, default=1, help="number of starts (default 1: the "
                     "scene's values; more: Sobol points within --spread of them)")
     ft.add_argument("--spread", type=float, default=2.0, help="factor around the scene's "
@@ -531,10 +532,14 @@ def _fit(args) -> int:
     for spec in args.bounds:
         key, _, rng = spec.partition("=")
         lo, _, hi = rng.partition(":")
+        if key.strip() in bounds:
+            raise UsageError(f"--bounds {key.strip()}: given twice")
         try:
             bounds[key.strip()] = (float(lo), float(hi))
         except ValueError:
             raise UsageError(f"--bounds {spec!r}: expected KEY=LO:HI") from None
+    if not 1 <= args.workers <= 256:
+        raise UsageError(f"--workers {args.workers}: expected 1 to 256 (1: in this process)")
     workers = args.workers if args.workers > 1 else 0
     check_options(args.starts, args.spread, workers, args.profile_points)
     free = [k.strip() for k in args.free.split(",") if k.strip()]

@@ -150,6 +150,12 @@ class Problem:
         r[2::3] = (mp - mm - ev["drop"]) / sig
         return r
 
+    def weight_vector(self) -> np.ndarray:
+        """The weight of each residual (its term's)."""
+        n = self.record.t.size if self.record.t is not None else 0
+        size = {"mu": n, "slip_rate": n, "events": 3 * self.events.get("t", np.empty(0)).size}
+        return np.concatenate([np.full(size[k], w) for k, w in self.terms.items()])
+
     @property
     def m(self) -> int:
         n = self.record.t.size if self.record.t is not None else 0
@@ -157,7 +163,7 @@ class Problem:
                     "events": 3 * self.events.get("t", np.empty(0)).size}[k] for k in self.terms)
 
 
-def make_problem(scene: Scene, record: Record, free, bounds=None, terms="mu",
+def make_problem(scene: Scene, record: Record, free, bounds=None, terms=None,
                  rtol=1e-9, sigma_log_rate=0.1) -> Problem:
     """A checked ``Problem`` (SceneError or RecordError, one line, before any run)."""
     free = tuple(k.strip() for k in free.split(",")) if isinstance(free, str) else tuple(free)
@@ -193,8 +199,8 @@ def make_problem(scene: Scene, record: Record, free, bounds=None, terms="mu",
                              f"bounds {a!r}:{b!r}")
         lo.append(a)
         hi.append(b)
-    if record.events is not None and terms in ("mu", {"mu": 1.0}):
-        terms = "events"  # the default misfit of an event table
+    if terms is None:  # the default misfit: μ(t), or the events of an event table
+        terms = "events" if record.events is not None else "mu"
     if isinstance(terms, str):
         terms = parse_terms(terms)
     for name, w in dict(terms).items():
@@ -302,6 +308,11 @@ class Evaluator:
         try:
             with np.load(self.cache, allow_pickle=False) as z:
                 if str(z["key"]) != self.key:
+                    return
+                n, k = self.problem.times.size, z["x"].shape[0]
+                if z["x"].shape != (k, self.problem.n) or z["mu"].shape != (k, n) or \
+                        z["rate"].shape != (k, n) or z["ext"].shape[:2] != (k, 2) or \
+                        z["ok"].shape != (k,):
                     return
                 for x, mu, v, e, ok in zip(z["x"], z["mu"], z["rate"], z["ext"], z["ok"]):
                     e = e[:, np.isfinite(e[0])] if self.problem.record.events is not None \
@@ -565,7 +576,7 @@ def check_options(starts=1, spread=2.0, workers=0, profile_points=8, max_nfev=60
         raise SceneError(f"max_nfev {max_nfev!r}: must be a whole number from 1")
 
 
-def fit(scene: Scene, record: Record, free, bounds=None, terms="mu", starts=1, spread=2.0,
+def fit(scene: Scene, record: Record, free, bounds=None, terms=None, starts=1, spread=2.0,
         workers=0, scheduler=None, rtol=1e-9, profile_points=8, max_nfev=60, seed=0,
         cache=None, progress=None, events_first="auto") -> FitResult:
     """Fit the keys ``free`` of ``scene`` to ``record`` (module docstring). ``workers`` > 1
@@ -633,14 +644,20 @@ def _uncertainty(p: Problem, x, r, J):
     direction without curvature (singular value below 1e-10 of the largest) has infinite
     variance, and every direction whose 1σ exceeds 1 in those units is reported weak."""
     m, n = J.shape
-    chi2_red = float(r @ r / max(m - n, 1))
+    w = p.weight_vector()
+    ru = r / w  # the misfit weights set the balance of terms, not the noise: χ² without them
+    chi2_red = float(ru @ ru / max(m - n, 1))
     s2 = 1.0 if p.record.sigma_mu is not None or p.record.events is not None else chi2_red
     L = _limits(p)
-    U, S, Vt = np.linalg.svd(J * L, full_matrices=False)
+    JL = J * L
+    U, S, Vt = np.linalg.svd(JL, full_matrices=False)
     flat = S <= 1e-10 * max(S.max(), 1e-300)
     inv = np.where(flat, 0.0, 1.0 / np.where(flat, 1.0, S) ** 2)
-    cov_u = s2 * (Vt.T * inv) @ Vt
-    sigma_dir = np.where(flat, np.inf, np.sqrt(s2 * inv))
+    a_inv = (Vt.T * inv) @ Vt
+    # the weighted estimator's covariance A⁻¹ (JᵀW²J) A⁻¹, A = JᵀJ of the weighted J:
+    # (JᵀJ)⁻¹ of the unweighted J when all weights are equal
+    cov_u = s2 * a_inv @ (JL.T * w ** 2) @ JL @ a_inv
+    sigma_dir = np.where(flat, np.inf, np.sqrt(np.abs(np.einsum("ki,ij,kj->k", Vt, cov_u, Vt))))
     cov = cov_u * np.outer(L, L)
     for k in np.flatnonzero(flat):
         hit = np.abs(Vt[k]) > 1e-8
@@ -688,7 +705,9 @@ def _profile_point(p: Problem, j, xj, x_hat, max_nfev, cache_store=None, ev=None
 
 
 def _profiles(p, ev, x, sigma_x, cost, s2, k, max_nfev, say):
-    """Δχ² = 2(cost - cost_min)/s² at k points per parameter, re-minimised over the others."""
+    """Δχ² = 2(cost - cost_min)/(s² w̄²) at k points per parameter, re-minimised over the
+    others (w̄² the mean squared misfit weight: exact for equal weights)."""
+    w2 = float(np.mean(p.weight_vector() ** 2))
     out = {}
     tasks = []
     for j in range(p.n):
@@ -715,7 +734,7 @@ def _profiles(p, ev, x, sigma_x, cost, s2, k, max_nfev, say):
     for (j, g), (c, runs, _) in zip(tasks, results):
         prof = out[p.free[j]]
         i = int(np.flatnonzero(prof["x"] == g)[0])
-        prof["delta_chi2"][i] = 2.0 * (c - cost) / s2
+        prof["delta_chi2"][i] = 2.0 * (c - cost) / (s2 * w2)
     return out
 
 
@@ -802,7 +821,8 @@ def summary(res: FitResult) -> dict:
                         **({"value": p.values(s["x"]).tolist(), "cost": s["cost"],
                             "nfev": s["nfev"]} if s["ok"] else {"error": s["error"]})}
                        for s in res.starts],
-            "runs": res.runs, "failed_runs": res.failed, "wall_time_s": res.wall,
+            "runs": res.runs + res.replayed, "runs_now": res.runs,
+            "runs_from_cache": res.replayed, "failed_runs": res.failed, "wall_time_s": res.wall,
             "run_wall_time_s": res.run_wall}
 
 
@@ -824,13 +844,15 @@ def report_text(res: FitResult) -> str:
     p = res.problem
     noise = "" if res.s2 == 1.0 else (f" (no σ given: the noise is estimated from the fit, "
                                       f"s = {math.sqrt(res.s2):.3g})")
-    replayed = f", {res.replayed} replayed from the cache" if res.replayed else ""
+    runs = (f"{res.runs + res.replayed} runs ({res.runs} run now, {res.replayed} replayed from "
+            f"the cache of an earlier, interrupted call; {res.failed} failed)" if res.replayed
+            else f"{res.runs} runs ({res.failed} failed)")
     terms = ", ".join(f"{k} × {w:g}" for k, w in p.terms.items())
     lines = [f"# Fit of `{p.scene.name}` to `{Path(p.record.path).name}`", "",
              f"{_not_converged(res)}{p.m} residuals ({terms}), {p.n} free keys, cost ½Σr² = "
-             f"{res.cost:.6g}, χ²/(m − n) = {res.chi2_red:.4g}{noise}. {res.runs} runs "
-             f"({res.failed} failed{replayed}), {res.wall:.1f} s wall ({res.run_wall:.1f} s in "
-             f"runs), solver rtol {p.scene['solver.rtol']:g}.", "",
+             f"{res.cost:.6g}, χ²/(m − n) = {res.chi2_red:.4g}{noise}. {runs}, "
+             f"{res.wall:.1f} s wall{' in this call' if res.replayed else ''} "
+             f"({res.run_wall:.1f} s in runs), solver rtol {p.scene['solver.rtol']:g}.", "",
              "| key | fitted | 1σ range | start | true | constrained |", "|---|---|---|---|---|---|"]
     for row in s["free"]:
         true = "" if row["true"] is None else f"{row['true']:.6g}"

@@ -32,7 +32,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import SceneError
+from .errors import OutputError, SceneError
 from .loading import stiffness
 from .scene import Scene
 
@@ -90,6 +90,12 @@ def _run(scene: Scene, over: list, out, progress: bool, overwrite: bool) -> dict
         return read_output(out)
     if action == "resume":
         return read_output(run(resume=out, progress=progress))
+    if action == "fail":
+        raise OutputError(f"{reason.removeprefix('OutputError: ')}; remove it or use another "
+                          "folder (-o)")
+    if action == "force" and not overwrite:
+        raise OutputError(f"'{out}' holds a run of other protocol options or another scene "
+                          f"({reason}); pass --force to replace it, or use another folder (-o)")
     return read_output(run(scene, out, overrides=over, progress=progress,
                            overwrite=overwrite))
 
@@ -108,11 +114,13 @@ def velocity_step(scene: Scene, v1: float, out, t_step=None, duration=None,
         _check_positive(key, x)
     if not v0 > 0:
         raise SceneError(f"scene key 'loading.v' = {v0!r}: a velocity step starts from v > 0")
-    if not t_step < T:
-        raise SceneError(f"t_step (--at) = {t_step!r} s: must be before the end of the run, "
-                         f"loading.duration = {T!r} s")
-    if v1 == v0:
-        raise SceneError(f"v1 (--to) = {v1!r} m/s: must differ from loading.v = {v0!r} m/s")
+    if not (1e-9 * T <= t_step <= T * (1 - 1e-9)):
+        raise SceneError(f"t_step (--at) = {t_step!r} s: the step must lie within the run, at "
+                         f"least 1e-9 × loading.duration = {1e-9 * T:.3g} s from its start and "
+                         f"its end ({T!r} s)")
+    if v1 == v0 or not abs(v1) <= 100:
+        raise SceneError(f"v1 (--to) = {v1!r} m/s: must differ from loading.v = {v0!r} m/s "
+                         "and lie within ±100 m/s")
     over = [*_start(scene, v0), ("loading.schedule", "steps"),
             ("loading.points", [[t_step, v1]]), ("loading.duration", T)]
     d = _run(scene, over, out, progress, overwrite)
@@ -155,6 +163,14 @@ def slide_hold_slide(scene: Scene, holds, out, reshear=None, hold_v=0.0,
     for h in holds:
         pts += [[t0, hold_v], [t0 + h, v]]
         t0 += h + reshear
+    if t0 > 1e6:
+        raise SceneError(f"holds (--holds) and reshear (--reshear): the protocol would last "
+                         f"{t0:.4g} s; at most 1e6 s")
+    short = min([reshear, *holds])
+    if short < 1e-9 * t0:
+        raise SceneError(f"{'reshear (--reshear)' if short == reshear else 'hold time (--holds)'}"
+                         f" = {short!r} s: at least 1e-9 × the protocol's duration "
+                         f"({t0:.4g} s)")
     over = [*_start(scene, v), ("loading.schedule", "steps"), ("loading.points", pts),
             ("loading.duration", t0)]
     d = _run(scene, over, out, progress, overwrite)
@@ -224,10 +240,17 @@ def _write_lab(kind, scene, out, overwrite, **kw):
     else:  # "shs" (write_lab checked the kind)
         res = slide_hold_slide(scene, kw["holds"], out / "slide_hold_slide.h5",
                                kw.get("reshear"), overwrite=overwrite)
-        text = report(res["rows"], {"hold": "hold [s]", "mu_before": "μ before",
-                                    "relaxation": "relaxation Δμ", "delta_chi_hold":
-                                    "Δχ over the hold", "delta_mu_peak": "Δμ peak on re-shear",
-                                    "reshear_long_enough": "μ back to μ before"})
+        noise = 100 * scene["solver.rtol"]  # a Δμ peak below it is the solver's, not a peak
+        rows = [{**r, "delta_mu_peak": f"0 (< {noise:.0e})"} if abs(r["delta_mu_peak"]) < noise
+                else r for r in res["rows"]]
+        text = report(rows, {"hold": "hold [s]", "mu_before": "μ before",
+                             "relaxation": "relaxation Δμ", "delta_chi_hold": "Δχ over the hold",
+                             "delta_mu_peak": "Δμ peak on re-shear",
+                             "reshear_long_enough": "μ back to μ before"})
+        if rows != res["rows"]:
+            text += (f"\nA Δμ peak below {noise:.0e} (100 × solver.rtol) is shown as 0: below "
+                     "that it is the solver's noise, and there is no peak above μ before the "
+                     "hold.\n")
         if not all(r["reshear_long_enough"] for r in res["rows"]):
             text += ("\nWhere μ does not climb back to μ before the hold within the re-shear, "
                      "there is no Δμ peak (nan): give a longer --reshear.\n")

@@ -122,7 +122,7 @@ def existing_run(path: Path, scene: Scene) -> tuple[str, str]:
     try:
         info = file_info(path)
     except OutputError as err:
-        return "fail", f"OutputError: {err}; remove the file to recompute the case"
+        return "fail", f"OutputError: {err}"
     try:
         stored = make_scene(tomllib.loads(info["scene"]), strict=False)
     except (tomllib.TOMLDecodeError, StzfieldError):

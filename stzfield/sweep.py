@@ -285,7 +285,8 @@ def _run_all(rows, remote, n_workers, progress, case_wall_time) -> int | None:
         action, reason = existing_run(row["path"], row["scene"])
         row.update(skipped=action == "reuse", wall_time=0.0, action=action)
         if action == "fail":
-            row.update(status="failed", error=reason)
+            row.update(status="failed", error=reason if "another stzfield process" in reason
+                       else f"{reason}; remove the file to recompute the case")
             continue
         if action == "reuse":
             continue

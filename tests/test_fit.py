@@ -212,6 +212,25 @@ def test_a_byte_order_mark_is_read_and_a_repeated_column_is_refused(tmp_path):
             f"{0.001 * i!r},0.5,0.5\n" for i in range(1, 13))))
 
 
+def test_a_weight_on_every_term_changes_neither_the_fit_nor_its_uncertainty():
+    """Weights balance terms; with σ given, weighting the only term by 3 must leave the
+    values, χ²/(m - n), σ and the verdicts as they are (the covariance is that of the
+    weighted estimator, and χ² is taken without the weights)."""
+    rec = read_record("vibrated")
+    sc = stzfield.load_scene("paper_fig4_vibrated")
+    one = fit(sc, rec, SHIPPED["vibrated"], terms="mu", profile_points=2)
+    three = fit(sc, rec, SHIPPED["vibrated"], terms="mu=3", profile_points=2)
+    np.testing.assert_allclose(three.x, one.x, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(three.sigma_x, one.sigma_x, rtol=1e-4)
+    assert three.chi2_red == pytest.approx(one.chi2_red, rel=1e-6)
+    assert three.constrained == one.constrained
+    for key in one.profiles:
+        np.testing.assert_allclose(three.profiles[key]["delta_chi2"],
+                                   one.profiles[key]["delta_chi2"], rtol=1e-3, atol=1e-3)
+    with pytest.raises(RecordError, match="only misfit is --misfit events"):
+        make_problem(sc, read_record("stick_slip_events"), ["material.A0"], terms="mu")
+
+
 def test_a_model_that_does_not_fit_within_sigma_is_not_called_constrained(tmp_path):
     """The velocity-step record was made with ε1 = 0.25; the scene has 0.3. Fitting ε0 and
     χ̂0 alone cannot explain it: χ²/(m - n) ≈ 16 with the record's σ, so no key is reported

@@ -68,13 +68,29 @@ def test_lab_command_writes_table_and_plot_and_refuses_bad_input(tmp_path):
     assert (out / "steady.png").stat().st_size > 0
     assert len([ln for ln in (out / "steady.md").read_text().splitlines() if ln[:3] in ("| 0", "| 1")]) == 5
     bad = tmp_path / "bad"
-    for args in (["step", SCENE, "--at", "1"], ["step", SCENE, "--to", "0.1"],
-                 ["shs", SCENE, "--holds", "0"], ["step", SCENE, "--to", "-1"]):
+    for args, option in ((["step", SCENE, "--at", "1"], "--at"),
+                         (["step", SCENE, "--at", "1e-12"], "--at"),
+                         (["step", SCENE, "--to", "0.1"], "--to"),
+                         (["step", SCENE, "--to", "1e9"], "--to"),
+                         (["shs", SCENE, "--holds", "0"], "--holds"),
+                         (["shs", SCENE, "--holds", "1e-20"], "--holds"),
+                         (["shs", SCENE, "--holds", "1e9"], "--holds"),
+                         (["shs", SCENE, "--reshear", "1e9"], "--reshear"),
+                         (["step", SCENE, "--to", "-1"], "")):
         p = subprocess.run([sys.executable, "-m", "stzfield", "lab", *args, "-o", str(bad)],
                            capture_output=True, text=True)
         assert p.returncode == 2, args
         assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
+        assert option in p.stderr and "loading.points" not in p.stderr, p.stderr
         assert not bad.exists()
+    foreign = tmp_path / "foreign"
+    foreign.mkdir()
+    (foreign / "velocity_step.h5").write_text("precious")
+    for extra in ([], ["--force"]):
+        p = subprocess.run([sys.executable, "-m", "stzfield", "lab", "step", SCENE, "-o",
+                            str(foreign), *extra], capture_output=True, text=True)
+        assert p.returncode == 2 and "use another folder (-o)" in p.stderr, p.stderr
+    assert (foreign / "velocity_step.h5").read_text() == "precious"
     with pytest.raises(SceneError, match="hold_v"):
         slide_hold_slide(stzfield.load_scene(SCENE), [1e-3], tmp_path / "x.h5", hold_v=0.2)
     assert not (tmp_path / "x.h5").exists()

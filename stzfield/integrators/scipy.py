@@ -41,7 +41,11 @@ class ScipyIntegrator(Integrator):
     def step(self):
         s = self._s
         t_prev, y_prev = s.t, s.y.copy()
-        msg = s.step()
+        # scipy's own arithmetic may meet inf on a trial it then rejects (BDF's difference
+        # table: inf - inf); that is its business, not a warning or an error for the user.
+        # What it accepts is checked below (``check``: finite, χ > 0).
+        with np.errstate(all="ignore"):
+            msg = s.step()
         if s.status == "failed":
             raise SolverError(f"scipy {self.name} failed at t = {s.t:.9g} s: {msg}; last state "
                               f"at {where(self.model, y_prev)}")

@@ -125,7 +125,9 @@ def _parser() -> _Parser:
                         help="run a scene for every combination of varied keys")
     sw.add_argument("scene", help="base scene TOML file")
     sw.add_argument("--vary", action="append", default=[], metavar="SECTION.KEY=V1,V2,...",
-                    required=True, help="a varied key and its values (repeatable)")
+                    required=True, help="a varied key and its values (repeatable); for a key whose "
+                    "values are lists, one TOML array of them: 'loading.points=[[[0.01, 1.0]], "
+                    "[[0.02, 1.0]]]'")
     sw.add_argument("--zip", action="store_true",
                     help="listed combinations (i-th values together) instead of the grid")
     sw.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",

@@ -33,6 +33,7 @@ import re
 import signal
 import subprocess
 import sys
+import tomllib
 import uuid
 from pathlib import Path
 
@@ -53,11 +54,20 @@ KILL_GRACE = 60.0  # s after a case's wall-time limit before its process is kill
 
 
 def parse_vary(spec: str) -> tuple[str, list]:
-    """'section.key=v1,v2,...' → (key, [v1, v2, ...]) with TOML-parsed values."""
+    """'section.key=v1,v2,...' → (key, [v1, v2, ...]) with TOML-parsed values; or
+    'section.key=[v1, v2, ...]', one TOML array of the values, for keys whose values are
+    lists themselves (``loading.points=[[[0.01, 1.0]], [[0.02, 1.0]]]``: two cases)."""
     if not isinstance(spec, str) or "=" not in spec:
         raise SceneError(f"--vary {spec!r}: expected section.key=v1,v2,...")
     key, values = spec.split("=", 1)
-    parsed = [parse_set(f"{key}={v}")[1] for v in values.split(",") if v.strip()]
+    if values.strip().startswith("["):
+        try:
+            parsed = tomllib.loads(f"x = {values.strip()}")["x"]
+        except (tomllib.TOMLDecodeError, ValueError, RecursionError):
+            raise SceneError(f"--vary {spec!r}: a value list in brackets must be one TOML "
+                             "array of the values, e.g. [[[0.01, 1.0]], [[0.02, 1.0]]]") from None
+    else:
+        parsed = [parse_set(f"{key}={v}")[1] for v in values.split(",") if v.strip()]
     if not key.strip() or not parsed:
         raise SceneError(f"--vary {spec!r}: expected section.key=v1,v2,... with at least one value")
     return key.strip(), parsed

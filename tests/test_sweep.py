@@ -65,6 +65,22 @@ def test_vary_parsing_and_case_expansion():
         [("a.x", 1), ("b.y", 3)], [("a.x", 2), ("b.y", 4)]]
     with pytest.raises(stzfield.SceneError, match="zip"):
         expand_cases({"a.x": [1, 2], "b.y": [3]}, zip_values=True)
+    # list-valued keys: the values as one TOML array
+    key, values = parse_vary("loading.points=[[[0.01, 1.0]], [[0.02, 1.0], [0.03, 0.0]]]")
+    assert key == "loading.points" and values == [[[0.01, 1.0]], [[0.02, 1.0], [0.03, 0.0]]]
+    assert parse_vary("solver.rtol=[1e-6, 1e-8]") == ("solver.rtol", [1e-6, 1e-8])
+    with pytest.raises(stzfield.SceneError, match="one TOML array"):
+        parse_vary("loading.points=[[0.01, 1.0]")
+
+
+def test_a_sweep_over_a_list_valued_key_plans_its_cases(tmp_path):
+    from stzfield.sweep import plan_cases
+
+    scene = stzfield.make_scene({"loading": {"schedule": "steps", "points": [[0.01, 1.0]]}})
+    key, values = parse_vary("loading.points=[[[0.005, 1.0]], [[0.01, 2.0]]]")
+    rows = plan_cases(scene, {key: values}, tmp_path)
+    assert [r["scene"]["loading.points"] for r in rows] == [[[0.005, 1.0]], [[0.01, 2.0]]]
+    assert rows[0]["case"] != rows[1]["case"]
 
 
 def test_sweep_on_two_dask_workers(tmp_path):

@@ -212,7 +212,9 @@ def _parser() -> _Parser:
                         help="fit scene keys to a measured record (least squares, "
                         "uncertainties, profiles, report)")
     ft.add_argument("record", nargs="?", help="record file (CSV or HDF5: t [s], mu [-], "
-                    "optional slip_rate [m/s], sigma_mu [-]) or a shipped record's name")
+                    "optional slip_rate [m/s], sigma_mu [-]; or an event table: t_peak [s], "
+                    "mu_peak [-], stress_drop [-] with sigma_t, sigma_mu), a stzfield output, "
+                    "or a shipped record's name (--list)")
     ft.add_argument("--scene", help="scene to fit (file or shipped name; default: the "
                     "record's '# scene:' metadata)")
     ft.add_argument("--free", metavar="KEY,KEY,...", help="scene keys to fit")
@@ -527,7 +529,8 @@ def _fit(args) -> int:
     if args.scene or rec.meta.get("scene"):
         scene = load_scene(args.scene or rec.meta["scene"], args.set)
     elif rec.meta.get("scene_toml"):  # a stzfield output as the record: its own scene
-        scene = make_scene(tomllib.loads(rec.meta["scene_toml"]), args.set, name="record_scene")
+        scene = make_scene(tomllib.loads(rec.meta["scene_toml"]), args.set,
+                           name=rec.meta.get("scene_name", "record_scene"))
     else:
         raise UsageError(f"record '{rec.path}' names no scene: give --scene")
     bounds = {}

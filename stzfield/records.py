@@ -153,7 +153,7 @@ def _read_h5(path: Path):
                 continue
             if k == "scene" and "\n" in v:  # a stzfield output: its own scene, as TOML
                 meta["scene_toml"] = v
-            elif k in ("scene", "true", "noise", "sigma_mu", "sigma_t"):
+            elif k in ("scene", "scene_name", "true", "noise", "sigma_mu", "sigma_t"):
                 meta[k] = v
     return cols, meta
 

@@ -63,6 +63,21 @@ def main():
             "is bounded by the fit's serial part: each trial point of the optimiser is one "
             "run, and only the 2n runs of a Jacobian and the profile points run side by "
             "side.\n\n" + head + "\n" + body + "\n")
+    # several starts: one start per worker
+    rec = read_record("velocity_step")
+    sc = stzfield.load_scene(rec.meta["scene"])
+    walls, fits = {}, {}
+    for workers in (0, 2):
+        t0 = time.perf_counter()
+        fits[workers] = fit(sc, rec, FREE["velocity_step"], starts=4, workers=workers,
+                            profile_points=0)
+        walls[workers] = time.perf_counter() - t0
+    assert (fits[2].x == fits[0].x).all(), "parallel and serial fits differ"
+    text += ("\nSeveral starts (`--starts 4`, no profiles) on `velocity_step`: each start is one "
+             "task on a worker, its runs serial there.\n\n| starts | runs | serial wall [s] | "
+             "2 Dask workers wall [s] | speed-up |\n|---|---|---|---|---|\n"
+             f"| 4 | {fits[0].runs} | {walls[0]:.1f} | {walls[2]:.1f} | "
+             f"{walls[0] / walls[2]:.2f} |\n")
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(text)
     print(text)

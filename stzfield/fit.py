@@ -594,24 +594,24 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms=None, starts=1, s
     wall0 = time.perf_counter()
     ev = Evaluator(p, workers, scheduler, cache)
     try:
-        tried = []
         staged = _event_stage(p, events_first)
-        for i, x0 in enumerate(_starts(p, starts, spread, seed)):
-            start = x0
-            if ev([x0])[0][0] is None:  # early rejection of a start that does not run
-                tried.append({"start": p.values(x0), "ok": False, "error": ev([x0])[0][3]})
-                say(f"start {i + 1}: the run fails; dropped")
-                continue
-            nfev = 0
-            if staged is not None:
-                first = _minimise(Objective(staged, ev), x0, max_nfev)
-                x0, nfev = first.x, first.nfev
-            res = _minimise(Objective(p, ev), x0, max_nfev)
-            tried.append({"start": p.values(start), "ok": True, "x": res.x,
-                          "cost": float(res.cost), "nfev": int(res.nfev + nfev),
-                          "status": res.message, "converged": bool(res.status > 0)})
-            say(f"start {i + 1}/{starts}: cost {res.cost:.6g} after {res.nfev + nfev} "
-                f"evaluations ({ev.runs} runs)")
+        xs = _starts(p, starts, spread, seed)
+        if ev.client is not None and len(xs) > 1:  # one start per worker, its runs serial
+            store = ev.client.scatter([dict(ev.store)], broadcast=True)[0]
+            results = ev.client.gather([ev.client.submit(
+                _run_start, p, staged, x0, max_nfev, store, pure=False) for x0 in xs])
+            for _, runs, failed, new in results:
+                ev.store.update(new)
+                ev.runs += runs
+                ev.failed += failed
+            ev.save()
+        else:
+            results = [_run_start(p, staged, x0, max_nfev, ev=ev) for x0 in xs]
+        tried = [entry for entry, *_ in results]
+        for i, st in enumerate(tried):
+            say(f"start {i + 1}/{len(xs)}: " + (
+                f"cost {st['cost']:.6g} after {st['nfev']} evaluations" if st["ok"] else
+                f"the run fails; dropped ({st['error']})"))
         good = [s for s in tried if s["ok"]]
         if not good:
             raise SolverError("no start runs: " + "; ".join(s["error"] for s in tried))
@@ -631,6 +631,30 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms=None, starts=1, s
                      out["corr"], out["s2"], out["chi2_red"], out["weak"], constrained,
                      reasons, tried, profiles, ev.runs, ev.failed, time.perf_counter() - wall0,
                      ev.run_wall, mu, rate, best["converged"], ev.replayed_runs)
+
+
+def _run_start(p: Problem, staged, x0, max_nfev, cache_store=None, ev=None):
+    """One start (a Dask task with its own Evaluator primed with ``cache_store``, or on the
+    fit's ``ev``): (its entry of ``tried``, runs, failed runs, the new runs by key). A start
+    whose run fails is dropped (early rejection)."""
+    if ev is None:
+        ev = Evaluator(p)
+        ev.store.update(cache_store or {})
+    known, runs0, failed0 = set(ev.store), ev.runs, ev.failed
+    start, first = x0, ev([x0])[0]
+    if first[0] is None:
+        entry = {"start": p.values(start), "ok": False, "error": first[3]}
+    else:
+        nfev = 0
+        if staged is not None:
+            pre = _minimise(Objective(staged, ev), x0, max_nfev)
+            x0, nfev = pre.x, pre.nfev
+        res = _minimise(Objective(p, ev), x0, max_nfev)
+        entry = {"start": p.values(start), "ok": True, "x": res.x, "cost": float(res.cost),
+                 "nfev": int(res.nfev + nfev), "status": res.message,
+                 "converged": bool(res.status > 0)}
+    new = {k: v for k, v in ev.store.items() if k not in known}
+    return entry, ev.runs - runs0, ev.failed - failed0, new
 
 
 def _limits(p: Problem) -> np.ndarray:

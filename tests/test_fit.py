@@ -318,6 +318,20 @@ def test_parallel_runs_equal_serial_runs():
         np.testing.assert_array_equal(a[0], b[0])
 
 
+def test_starts_on_dask_workers_give_the_serial_result():
+    """With workers, each start is one task (its runs serial on a worker): the starts, their
+    results and the best fit are those of the serial fit."""
+    rec = read_record("vibrated")
+    sc = stzfield.load_scene("paper_fig4_vibrated")
+    serial = fit(sc, rec, SHIPPED["vibrated"], starts=3, profile_points=0)
+    par = fit(sc, rec, SHIPPED["vibrated"], starts=3, profile_points=0, workers=2)
+    np.testing.assert_array_equal(par.x, serial.x)
+    for a, b in zip(serial.starts, par.starts):
+        np.testing.assert_array_equal(a["start"], b["start"])
+        assert a["cost"] == b["cost"]
+    assert par.runs == serial.runs
+
+
 def test_an_interrupted_fit_resumes_from_its_cache(tmp_path, monkeypatch):
     """Ctrl-C after 15 runs: the runs so far are in the cache; the same fit run again replays
     them, goes on, and ends exactly where an uninterrupted fit ends; a third time it runs

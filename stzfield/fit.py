@@ -80,11 +80,11 @@ class Problem:
 
     @property
     def x_lo(self):
-        return np.where(self.log, np.log(np.where(self.log, self.lo, 1.0)), self.lo)
+        return self.to_x(self.lo)
 
     @property
     def x_hi(self):
-        return np.where(self.log, np.log(np.where(self.log, self.hi, 1.0)), self.hi)
+        return self.to_x(self.hi)
 
     def to_x(self, values) -> np.ndarray:
         v = np.asarray(values, dtype=float)
@@ -158,9 +158,7 @@ class Problem:
 
     @property
     def m(self) -> int:
-        n = self.record.t.size if self.record.t is not None else 0
-        return sum({"mu": n, "slip_rate": n,
-                    "events": 3 * self.events.get("t", np.empty(0)).size}[k] for k in self.terms)
+        return self.weight_vector().size
 
 
 def make_problem(scene: Scene, record: Record, free, bounds=None, terms=None,
@@ -210,9 +208,6 @@ def make_problem(scene: Scene, record: Record, free, bounds=None, terms=None,
     if record.events is not None and set(terms) != {"events"}:
         raise RecordError(f"record '{record.path}': an event table has no μ(t); its only "
                           "misfit is --misfit events")
-    for t in terms:
-        if t not in TERMS:
-            raise SceneError(f"--misfit {t}: unknown term; allowed: {', '.join(TERMS)}")
     if "slip_rate" in terms and (record.slip_rate is None or not np.abs(record.slip_rate).max() > 0):
         raise RecordError(f"record '{record.path}': --misfit slip_rate needs a slip_rate "
                           "column that is not all zero")
@@ -596,18 +591,7 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms=None, starts=1, s
     try:
         staged = _event_stage(p, events_first)
         xs = _starts(p, starts, spread, seed)
-        if ev.client is not None and len(xs) > 1:  # one start per worker, its runs serial
-            store = ev.client.scatter([dict(ev.store)], broadcast=True)[0]
-            results = ev.client.gather([ev.client.submit(
-                _run_start, p, staged, x0, max_nfev, store, pure=False) for x0 in xs])
-            for _, runs, failed, new in results:
-                ev.store.update(new)
-                ev.runs += runs
-                ev.failed += failed
-            ev.save()
-        else:
-            results = [_run_start(p, staged, x0, max_nfev, ev=ev) for x0 in xs]
-        tried = [entry for entry, *_ in results]
+        tried = _tasks(ev, _run_start, [(p, staged, x0, max_nfev) for x0 in xs])
         for i, st in enumerate(tried):
             say(f"start {i + 1}/{len(xs)}: " + (
                 f"cost {st['cost']:.6g} after {st['nfev']} evaluations" if st["ok"] else
@@ -633,14 +617,34 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms=None, starts=1, s
                      ev.run_wall, mu, rate, best["converged"], ev.replayed_runs)
 
 
-def _run_start(p: Problem, staged, x0, max_nfev, cache_store=None, ev=None):
-    """One start (a Dask task with its own Evaluator primed with ``cache_store``, or on the
-    fit's ``ev``): (its entry of ``tried``, runs, failed runs, the new runs by key). A start
-    whose run fails is dropped (early rejection)."""
-    if ev is None:
-        ev = Evaluator(p)
-        ev.store.update(cache_store or {})
-    known, runs0, failed0 = set(ev.store), ev.runs, ev.failed
+def _tasks(ev: Evaluator, fn, arglist) -> list:
+    """``fn(*args, ev)`` for each args: on the fit's own Evaluator, or with workers one Dask
+    task each, on an Evaluator of the task primed with the runs so far; their new runs are
+    merged into ``ev`` (and its cache)."""
+    if ev.client is None or len(arglist) < 2:
+        return [fn(*args, ev) for args in arglist]
+    store = ev.client.scatter([dict(ev.store)], broadcast=True)[0]  # one object
+    results = ev.client.gather([ev.client.submit(_task, fn, args, store, pure=False)
+                                for args in arglist])
+    for _, runs, failed, new in results:
+        ev.store.update(new)
+        ev.runs += runs
+        ev.failed += failed
+    ev.save()
+    return [r[0] for r in results]
+
+
+def _task(fn, args, store):
+    """One Dask task of ``_tasks``: (fn's result, runs, failed runs, the new runs by key)."""
+    ev = Evaluator(args[0])
+    ev.store.update(store)
+    out = fn(*args, ev)
+    return out, ev.runs, ev.failed, {k: v for k, v in ev.store.items() if k not in store}
+
+
+def _run_start(p: Problem, staged, x0, max_nfev, ev):
+    """One start: its entry of ``tried``. A start whose run fails is dropped (early
+    rejection)."""
     start, first = x0, ev([x0])[0]
     if first[0] is None:
         entry = {"start": p.values(start), "ok": False, "error": first[3]}
@@ -653,8 +657,7 @@ def _run_start(p: Problem, staged, x0, max_nfev, cache_store=None, ev=None):
         entry = {"start": p.values(start), "ok": True, "x": res.x, "cost": float(res.cost),
                  "nfev": int(res.nfev + nfev), "status": res.message,
                  "converged": bool(res.status > 0)}
-    new = {k: v for k, v in ev.store.items() if k not in known}
-    return entry, ev.runs - runs0, ev.failed - failed0, new
+    return entry
 
 
 def _limits(p: Problem) -> np.ndarray:
@@ -710,22 +713,13 @@ def _combination(p: Problem, v) -> str:
     return text[2:] if text.startswith("+ ") else text
 
 
-def _profile_point(p: Problem, j, xj, x_hat, max_nfev, cache_store=None, ev=None):
-    """The misfit minimised over every key but j, with x_j fixed: (cost, runs, the new
-    runs by key). A Dask task (its own Evaluator, primed with ``cache_store``), or run on
-    the fit's own Evaluator ``ev``."""
-    if ev is None:
-        ev = Evaluator(p)
-        ev.store.update(cache_store or {})
-    known, runs0 = set(ev.store), ev.runs
+def _profile_point(p: Problem, j, xj, x_hat, max_nfev, ev):
+    """The misfit minimised over every key but j, with x_j fixed (its cost)."""
     obj = Objective(p, ev, fixed={j: xj})
     if not obj.active:
         r = obj.fun(np.empty(0))
-        cost = float(0.5 * r @ r)
-    else:
-        cost = float(_minimise(obj, x_hat[obj.active], max_nfev).cost)
-    new = {k: v for k, v in ev.store.items() if k not in known}
-    return cost, ev.runs - runs0, new
+        return float(0.5 * r @ r)
+    return float(_minimise(obj, x_hat[obj.active], max_nfev).cost)
 
 
 def _profiles(p, ev, x, sigma_x, cost, s2, k, max_nfev, say):
@@ -744,18 +738,8 @@ def _profiles(p, ev, x, sigma_x, cost, s2, k, max_nfev, say):
                           "delta_chi2": np.zeros(grid.size)}
         tasks += [(j, g) for g in grid]
     say(f"profiles: {len(tasks)} re-minimisations")
-    if ev.client is not None:
-        store = ev.client.scatter([dict(ev.store)], broadcast=True)[0]  # one object
-        futures = [ev.client.submit(_profile_point, p, j, g, x, max_nfev, store, pure=False)
-                   for j, g in tasks]
-        results = ev.client.gather(futures)
-        for _, runs, new in results:
-            ev.store.update(new)
-            ev.runs += runs
-        ev.save()
-    else:
-        results = [_profile_point(p, j, g, x, max_nfev, ev=ev) for j, g in tasks]
-    for (j, g), (c, runs, _) in zip(tasks, results):
+    costs = _tasks(ev, _profile_point, [(p, j, g, x, max_nfev) for j, g in tasks])
+    for (j, g), c in zip(tasks, costs):
         prof = out[p.free[j]]
         i = int(np.flatnonzero(prof["x"] == g)[0])
         prof["delta_chi2"][i] = 2.0 * (c - cost) / (s2 * w2)

@@ -31,6 +31,13 @@ def stiffness(scene: Scene) -> float:
     return k if k > 0 else scene["material.G"] / scene["loading.h"]
 
 
+def stiffness_h(scene: Scene) -> float:
+    """k h [Pa] of μ̇ = (k h/p)(v/h - ⟨γ̇pl⟩): G itself where loading.stiffness is 0 (not
+    (G/h)·h, which differs from G in the last bit)."""
+    k = scene["loading.stiffness"]
+    return k * scene["loading.h"] if k > 0 else scene["material.G"]
+
+
 class Loading:
     """v(t) and k of one scene."""
 

@@ -32,7 +32,7 @@ from .errors import (OutputError, RunInterrupted, SceneError, SolverError, Stzfi
 from .laws import pack_params
 from .layer import C_P1, LayerModel
 from .layout import Layout
-from .loading import Loading
+from .loading import Loading, stiffness_h
 from .h5safe import checked_path
 from .integrators.base import integrate
 from .output import (FORMAT, LARGE_BYTES, Checkpoint, OutputWriter, estimate_size, file_info,
@@ -41,7 +41,7 @@ from .lock import WriterLock
 from .terms import flags
 from .terms import params as term_params
 from .profiles import initial_chi
-from .sampling import Sampler, _critical_points
+from .sampling import Sampler, critical_points
 from .scene import Scene, as_pairs, load_scene, make_scene, variant_name
 from .integrators.segmented import Segmented
 from .vibration import Vibration
@@ -55,12 +55,6 @@ RESUMABLE_STATUS = ("interrupted", "failed", "killed")
 def params_at(scene: Scene, p: float) -> np.ndarray:
     """The packed parameters P of the kernels at normal stress p [Pa] (τ depends on p)."""
     return np.r_[pack_params(scene.section("material"), p), term_params(scene)]
-
-
-def stiffness_h(scene: Scene) -> float:
-    """k h [Pa] (G, eq. 3, unless loading.stiffness)."""
-    k = scene["loading.stiffness"]
-    return k * scene["loading.h"] if k > 0 else scene["material.G"]
 
 
 def stiffness_ratio(scene: Scene, p: float) -> float:
@@ -465,21 +459,19 @@ def simulate(scene: Scene | str, times, wall_limit: float | None = None,
 
     while k < times.size and times[k] <= 0.0:
         take(0.0, y0)
-    integ = segmented(scene, model, vib, 0.0, y0)
-    start = time.perf_counter()
     ext = []
-    while k < times.size:
-        integ.step()
+
+    def on_step(integ):
         if extrema:
             c0, c1, c2, c3 = integ.mu_cubic()
-            for th in _critical_points(c1, 2.0 * c2, 3.0 * c3):
+            for th in critical_points(c1, 2.0 * c2, 3.0 * c3):
                 ext.append((integ.t_old + th * (integ.t - integ.t_old),
                             c0 + th * (c1 + th * (c2 + th * c3))))
-        if wall_limit and time.perf_counter() - start > wall_limit:
-            raise TimeoutError(f"stopped after {wall_limit:.3g} s of wall time at t = "
-                               f"{integ.t:.6g} s")
         while k < times.size and times[k] <= integ.t:
             take(times[k], integ.interpolate(times[k]) if times[k] < integ.t else integ.y)
+
+    integ = integrate(segmented(scene, model, vib, 0.0, y0), on_step, until=times[-1],
+                      wall_limit=wall_limit)
     lay = model.layout
     return {"t": times, "mu": ys[:, lay.n], "p": ps, "slip": ys[:, lay.n + 1],
             "slip_rate": slip_rate, "chi": ys[:, :lay.n], "stats": dict(integ.stats),

@@ -79,7 +79,7 @@ class Sampler:
                 times.append(tk)
             self.k += 1
         c0, c1, c2, c3 = integ.mu_cubic()
-        for th in _critical_points(c1, 2.0 * c2, 3.0 * c3):
+        for th in critical_points(c1, 2.0 * c2, 3.0 * c3):
             times.append(t0 + th * (t1 - t0))
         if c3 > 0.0:  # μ'' = 2 c2 + 6 c3 θ rises through 0: a minimum of μ'
             th = -c2 / (3.0 * c3)
@@ -114,7 +114,7 @@ def _log10_rate(rate):
     return math.log10(max(abs(rate), 1e-300))
 
 
-def _critical_points(a, b, c):
+def critical_points(a, b, c):
     """Roots in (0, 1) of a + b θ + c θ² (the derivative of the μ cubic)."""
     if c == 0.0:
         return [-a / b] if b != 0.0 and 0.0 < -a / b < 1.0 else []

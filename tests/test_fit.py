@@ -37,6 +37,19 @@ def synthetic(scene, overrides, n, sigma=None, duration=None):
     return check_record(cols, path="synthetic")
 
 
+def test_simulate_reads_a_run_as_stzfield_run_stores_it(tmp_path):
+    """runner.simulate at the stored sample times of a run equals the stored samples bit
+    for bit (the same integration), also on a layer; its wall limit ends a run early."""
+    for name, over in (("lab_velocity_step", []), ("paper_fig4_vibrated", ["grid.n=8"])):
+        sc = stzfield.load_scene(name, over)
+        d = stzfield.read_output(stzfield.run(sc, tmp_path / f"{name}.h5", progress=False))
+        sim = simulate(sc, d["t"])
+        for key in ("mu", "slip", "slip_rate", "chi", "p"):
+            np.testing.assert_array_equal(sim[key], d[key])
+    with pytest.raises(TimeoutError, match="budget"):
+        simulate(stzfield.load_scene("shear_band_seeded"), [0.012], wall_limit=0.01)
+
+
 def test_a_noise_free_record_is_recovered_to_the_solver_tolerance():
     """From the shipped scene's values (25 % and 7 % off), the least-squares fit lands on
     the values that made the record to 1e-6 (the runs are accurate to about rtol)."""

@@ -95,7 +95,7 @@ def integrate(integ, on_step=None, until=None, wall_limit=None):
         if on_step is not None:
             on_step(integ)
         if wall_limit and time.perf_counter() - t_start > wall_limit:
-            raise TimeoutError(f"exceeded the {wall_limit:.0f} s budget at t = {integ.t:.3g} s")
+            raise TimeoutError(f"exceeded the {wall_limit:.3g} s budget at t = {integ.t:.3g} s")
     return integ
 
 

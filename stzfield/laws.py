@@ -71,7 +71,7 @@ def _log_q_ratio(u, P):
     return f, df
 
 
-TAB_N = 1024  # nodes of the first-guess table of w = ln(χ̂ - χ̂0) over s = ln ln(q0/q)
+TAB_N = 4096  # nodes of the first-guess table of w = ln(χ̂ - χ̂0) over s = ln ln(q0/q)
 TAB_S0, TAB_S1 = -18.0, 6.6  # q from q0(1 - 1.5e-8) down to ~1e-320
 I_TAB = len(PARAM_NAMES)  # P[I_TAB:] holds the table: w_k, then dw/ds_k
 
@@ -148,15 +148,52 @@ def build_table(P):
 
 
 @nb.njit(cache=True)
+def _corrected(target, w, P):
+    """(1/χ̂, d ln(q0/q)/du) from the guess w = ln u by one evaluation of f = ln(q0/q) and
+    its first three u-derivatives f1, f2, f3; (nan, nan) if w is not close enough.
+
+    With g = f - target and e = -g/f1 the Newton step, the root is u + δ with
+    δ = e - (f2/2f1) δ² - (f3/6f1) δ³ (the Taylor series of g, inverted); two
+    substitutions from δ = e leave an error O(e⁴), and f1(u + δ) = f1 + f2 δ + f3 δ²/2
+    + O(δ³). Accepted for |e| ≤ 1e-6 u and 3|e|/(χ̂A - χ̂0) ≤ 1e-6 (or α_eff = 0), where
+    both errors are below round-off.
+    """
+    ch0 = P[I_CH0]
+    k = 3.0 / (P[I_CHA] - ch0)
+    u = math.exp(w)
+    y = 1.0 / u
+    x = 1.0 / (ch0 + u)
+    Ax = P[I_A] * x
+    alpha = P[I_CH1] * y * math.exp(-k * u)
+    yk = y + k
+    f1 = -(Ax * x + alpha * yk)
+    r1 = 1.0 / f1
+    e = (target - Ax - alpha) * r1
+    if not (abs(e) <= 1e-6 * u and (abs(e) * k <= 1e-6 or alpha == 0.0)):
+        return math.nan, math.nan
+    s2 = yk * yk + y * y
+    f2 = 2.0 * Ax * x * x + alpha * s2
+    f3 = -6.0 * Ax * x * x * x - alpha * (yk * s2 + 2.0 * y * y * (2.0 * y + k))
+    a = 0.5 * f2 * r1
+    b = f3 * r1 / 6.0
+    d = e - (a + b * e) * e * e
+    d = e - (a + b * d) * d * d
+    dx = d * x  # 1/(χ̂0 + u + δ) = x (1 - dx + dx²) to O(dx³), |dx| < 1e-6
+    return x * (1.0 - dx * (1.0 - dx)), f1 + (f2 + 0.5 * f3 * d) * d
+
+
+@nb.njit(cache=True)
 def inv_chi_hat(q, P):
     """1/χ̂(q) and d(1/χ̂)/d(ln q) for q = τ|γ̇pl| ≥ 0 (C1, C2).
 
     The derivative is taken with respect to ln q because d(1/χ̂)/dq diverges like
     1/(q ln² q) as q → 0 while the products the Jacobian needs stay finite.
 
-    ln(q0/q) = A/χ̂ + α_eff(χ̂) is decreasing in u = χ̂ - χ̂0 > 0; it is solved for
-    w = ln u by Newton's method from a tabulated first guess (``build_table``), which
-    needs one or two iterations. For q ≥ q0 χ̂ is infinite: 1/χ̂ = 0.
+    ln(q0/q) = A/χ̂ + α_eff(χ̂) is decreasing in u = χ̂ - χ̂0 > 0. From the tabulated
+    first guess of w = ln u (``build_table``) one fourth-order correction gives the root
+    to round-off (``_corrected``); where the guess is poorer (beyond the table, or
+    χ̂A - χ̂0 tiny) a bracketed Newton iteration in w does (``_solve_w``). For q ≥ q0 χ̂
+    is infinite: 1/χ̂ = 0.
     """
     q0 = P[I_Q0]
     if q <= 0.0:
@@ -164,12 +201,14 @@ def inv_chi_hat(q, P):
     if q >= q0:
         return 0.0, 0.0
     target = math.log(q0) - math.log(q)  # finite also for subnormal q
-    w = _solve_w(target, _first_guess(target, P), P)
-    u = math.exp(w)
-    chi_hat = P[I_CH0] + u
-    f, df = _log_q_ratio(u, P)
+    w = _first_guess(target, P)
+    inv, df = _corrected(target, w, P)
+    if not math.isfinite(df):
+        w = _solve_w(target, w, P)
+        u = math.exp(w)
+        inv = 1.0 / (P[I_CH0] + u)
+        df = _log_q_ratio(u, P)[1]
     # d ln q / dχ̂ = -d ln(q0/q)/du
-    inv = 1.0 / chi_hat
     return inv, inv * inv / df
 
 
@@ -187,9 +226,12 @@ def plastic_rate(mu, chi, rho, P):
 
     Returns (γ̇pl, ∂γ̇pl/∂μ, ∂γ̇pl/∂χ, E, dE/dχ) with E = e^{-1/χ}.
     """
-    if chi <= 0.0:
-        return 0.0, 0.0, 0.0, 0.0, 0.0
-    E = math.exp(-1.0 / chi)
+    return plastic_rate_e(mu, chi, math.exp(-1.0 / chi) if chi > 0.0 else 0.0, rho, P)
+
+
+@nb.njit(cache=True)
+def plastic_rate_e(mu, chi, E, rho, P):
+    """``plastic_rate`` with E = e^{-1/χ} given (0 for χ ≤ 0), for callers that have it."""
     if E == 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0
     dE = E / (chi * chi)

@@ -24,7 +24,8 @@ import numpy as np
 
 from . import _cache
 from .laws import (I_A0, I_EPS0, I_EPS1, I_EPSZ, I_MU1, I_MU2, I_R0, I_TAB, I_TAU, I_TAUF,
-                   I_XI0, TAB_N, inv_chi_hat, numpy_inv_chi_hat, plastic_rate)
+                   I_XI0, TAB_N, inv_chi_hat, numpy_inv_chi_hat, plastic_rate,
+                   plastic_rate_e)
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
@@ -133,16 +134,16 @@ def local_rate(mu, chi, rho, inv_chi_tilde, P, effects):
 
     A jammed cell (γ̇pl = 0 with zero derivatives, at ρ = 0) returns zeros at once when
     every enabled term is in ``FLOW_ONLY``: each of those vanishes there exactly, so the
-    result is the same. Below μ0 the test costs one exp (about 23 ns a cell, against 90-100
-    ns for the full evaluation: ``benchmarks/kernel_cells.py``).
+    result is the same. Below μ0 the test costs one exp (about 22 ns a cell, against 175
+    ns for a flowing cell: ``benchmarks/kernel_cells.py``); E = e^{-1/χ} is computed once.
     """
     shortcut = rho <= 0.0 and (effects & ~FLOW_ONLY) == 0
+    E = math.exp(-1.0 / chi) if chi > 0.0 else 0.0
     # |μ| below μ0 = μ1 + μ2 e^{1/χ} (with a margin far above round-off) gives
     # (μ/μ0) tanh(...) < 1 in floating point too: jammed without the tanh and the divisions
-    if shortcut and (chi <= 0.0 or math.exp(-1.0 / chi) * (abs(mu) - P[I_MU1])
-                     < P[I_MU2] * (1.0 - 1e-12)):
+    if shortcut and E * (abs(mu) - P[I_MU1]) < P[I_MU2] * (1.0 - 1e-12):
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    pr = plastic_rate(mu, chi, rho, P)
+    pr = plastic_rate_e(mu, chi, E, rho, P)
     if shortcut and pr[0] == 0.0 and pr[1] == 0.0 and pr[2] == 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     c = cell_of(mu, chi, pr, P)

@@ -157,6 +157,25 @@ def test_inv_chi_hat_inverts_c1_and_limits():
         assert np.isfinite(L.inv_chi_hat(q, P)[1])
 
 
+def test_inv_chi_hat_one_correction_is_newton_to_round_off():
+    """The fourth-order correction from the tabulated guess is taken everywhere inside the
+    table (q from 1e-300 to q0 (1 - 2e-8)) and agrees with Newton's iteration run to convergence: 1/χ̂
+    to a few ulps, d ln(q0/q)/du to round-off of its own evaluation."""
+    q0 = 2.0
+    for q in np.geomspace(1e-300, q0 * (1 - 2e-8), 20000):
+        target = math.log(q0) - math.log(q)
+        w = L._first_guess(target, P)
+        inv, df = L._corrected(target, w, P)
+        assert math.isfinite(df), q
+        w = L._solve_w(target, L._solve_w(target, w, P), P)
+        u = math.exp(w)
+        assert inv == pytest.approx(1 / (P[L.I_CH0] + u), rel=2e-15, abs=0)
+        assert df == pytest.approx(L._log_q_ratio(u, P)[1], rel=2e-14, abs=0)
+    # a guess that is not close is refused, and inv_chi_hat falls back on Newton
+    target = math.log(q0) - math.log(0.1)
+    assert math.isnan(L._corrected(target, L._first_guess(target, P) + 1e-3, P)[1])
+
+
 @pytest.mark.parametrize("gap", [1e-11, 1e-15])
 def test_inv_chi_hat_where_chi_hat_a_nearly_equals_chi_hat_0(gap):
     """χ̂A - χ̂0 → 0 (a fit's profile reaches the bound χ̂0 < χ̂A): α_eff = χ̂1/u e^{-3u/δ}

@@ -64,15 +64,57 @@ def localization(gpl: np.ndarray, h: float, dz=None) -> tuple[float, float, floa
 
 
 def localization_series(gamma_pl: np.ndarray, h: float, dz=None) -> dict[str, np.ndarray]:
-    """The four diagnostics for every row (time sample) of gamma_pl [nt × nz]."""
+    """The four diagnostics of ``localization`` for every row (time sample) of gamma_pl
+    [nt × nz], vectorised over the rows (the writer calls it on every flush)."""
     G = np.atleast_2d(gamma_pl)
-    if G.shape[1] == 1:  # one cell: uniform by definition
+    nt, n = G.shape
+    if n == 1:  # one cell: uniform by definition
         flows = np.abs(G[:, 0]) > 0
         one = np.where(flows, 1.0, np.nan)
         return {"band_center": 0.5 * h * one, "band_width": h * one,
                 "localization_index": 0.9 * one, "peak_to_mean": one}
-    rows = np.array([localization(g, h, dz) for g in G]).reshape(-1, 4)
-    return {name: rows[:, k] for k, name in enumerate(NAMES)}
+    R = np.abs(G.astype(float))
+    dz = np.full(n, h / n) if dz is None else np.asarray(dz, dtype=float)
+    edges = np.r_[0.0, np.cumsum(dz)]
+    z = 0.5 * (edges[1:] + edges[:-1])
+    rows = np.arange(nt)
+    i = np.argmax(R, axis=1)
+    peak = R[rows, i]
+    flows = peak > 0
+    W = R * dz
+    wsum = W.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        center = (W @ z) / wsum
+        half = 0.5 * peak
+        col = np.arange(n)
+        below = R <= half[:, None]
+        # the half-maximum run around the peak ends before the first cell at or below half
+        # on either side (or at a wall); its edges are interpolated between cell centres
+        first = np.where(below & (col > i[:, None]), col, n).min(axis=1)
+        j = np.minimum(first - 1, n - 2)
+        frac = (R[rows, j] - half) / (R[rows, j] - R[rows, j + 1])
+        right = np.where(first < n, z[j] + frac * (z[j + 1] - z[j]), edges[n])
+        last = np.where(below & (col < i[:, None]), col, -1).max(axis=1)
+        j = np.maximum(last + 1, 1)
+        frac = (R[rows, j] - half) / (R[rows, j] - R[rows, j - 1])
+        left = np.where(last >= 0, z[j] + frac * (z[j - 1] - z[j]), edges[0])
+        order = np.argsort(R, axis=1)[:, ::-1]
+        cum = np.cumsum(np.take_along_axis(W, order, axis=1), axis=1)
+        target = 0.9 * cum[:, -1]
+        k = np.minimum((cum < target[:, None]).sum(axis=1) + 1, n)
+        prev = np.where(k >= 2, cum[rows, np.maximum(k - 2, 0)], 0.0)
+        lastcell = order[rows, k - 1]
+        wl = W[rows, lastcell]
+        frac = np.where(wl > 0, (target - prev) / wl, 1.0)
+        dz_before = np.cumsum(dz[order], axis=1)
+        taken = np.where(k >= 2, dz_before[rows, np.maximum(k - 2, 0)], 0.0)
+        index = (taken + frac * dz[lastcell]) / h
+        p2m = peak / (wsum / h)
+    nan = np.full(nt, np.nan)
+    return {"band_center": np.where(flows, center, nan),
+            "band_width": np.where(flows, right - left, nan),
+            "localization_index": np.where(flows, index, nan),
+            "peak_to_mean": np.where(flows, p2m, nan)}
 
 
 # ---------------------------------------------------------------------------------

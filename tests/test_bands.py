@@ -189,6 +189,30 @@ def test_localization_diagnostics_on_known_profiles():
     assert li == pytest.approx(2 * 1.6449 * 0.05, rel=2e-2)  # 90 % of a Gaussian: ±1.645σ
 
 
+@pytest.mark.parametrize("graded", [False, True])
+def test_localization_series_is_localization_row_by_row(graded):
+    """The writer's vectorised diagnostics equal ``localization`` of each row to round-off,
+    on profiles that reach either wall, ties, a one-cell band, jammed rows and a band
+    wider than half the layer; on uniform and on graded cells."""
+    from stzfield.diagnostics import NAMES, localization_series
+
+    rng = np.random.default_rng(3)
+    h, n = 0.01, 48
+    dz = h * np.linspace(1, 3, n) / np.linspace(1, 3, n).sum() if graded else None
+    z = (np.arange(n) + 0.5) / n
+    rows = [np.zeros(n), np.ones(n), np.exp(-((z - 0.5) / 0.1) ** 2), np.exp(-z / 0.05),
+            np.exp(-(1 - z) / 0.05), np.where(np.arange(n) == 17, 2.0, 0.0),
+            np.where(np.abs(z - 0.5) < 0.3, 1.0, 0.0), -np.abs(rng.normal(size=n)),
+            np.round(rng.random(n), 1), np.r_[np.zeros(n - 1), 1e-300]]
+    G = np.array(rows + [rng.random(n) * (rng.random(n) < 0.3) for _ in range(40)])
+    got = localization_series(G, h, dz)
+    want = np.array([localization(g, h, dz) for g in G])
+    for k, name in enumerate(NAMES):
+        assert np.array_equal(np.isnan(got[name]), np.isnan(want[:, k])), name
+        ok = ~np.isnan(want[:, k])
+        assert got[name][ok] == pytest.approx(want[ok, k], rel=1e-13, abs=0), name
+
+
 def test_grid_convergence_on_coarse_levels(tmp_path):
     """Seeded band (scenarios/shear_band_seeded.toml) at N = 32, 64, 128: successive
     differences of the first-peak time and stress and of the band width during the event

@@ -84,7 +84,7 @@ def localization_series(gamma_pl: np.ndarray, h: float, dz=None) -> dict[str, np
     W = R * dz
     wsum = W.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
-        center = (W @ z) / wsum
+        center = (W * z).sum(axis=1) / wsum  # row by row, the same in any batch (not BLAS)
         half = 0.5 * peak
         col = np.arange(n)
         below = R <= half[:, None]

@@ -193,7 +193,8 @@ def test_localization_diagnostics_on_known_profiles():
 def test_localization_series_is_localization_row_by_row(graded):
     """The writer's vectorised diagnostics equal ``localization`` of each row to round-off,
     on profiles that reach either wall, ties, a one-cell band, jammed rows and a band
-    wider than half the layer; on uniform and on graded cells."""
+    wider than half the layer; on uniform and on graded cells; and bit for bit the same
+    whatever rows are computed together."""
     from stzfield.diagnostics import NAMES, localization_series
 
     rng = np.random.default_rng(3)
@@ -211,6 +212,12 @@ def test_localization_series_is_localization_row_by_row(graded):
         assert np.array_equal(np.isnan(got[name]), np.isnan(want[:, k])), name
         ok = ~np.isnan(want[:, k])
         assert got[name][ok] == pytest.approx(want[ok, k], rel=1e-13, abs=0), name
+    # bit for bit the same in any batch of rows (the writer's flushes split a run anywhere,
+    # and a resumed run must store what the uninterrupted one does)
+    parts = [localization_series(G[a:b], h, dz) for a, b in ((0, 1), (1, 13), (13, len(G)))]
+    for name in NAMES:
+        assert np.array_equal(np.concatenate([q[name] for q in parts]), got[name],
+                              equal_nan=True), name
 
 
 def test_grid_convergence_on_coarse_levels(tmp_path):

@@ -72,9 +72,19 @@ def error_norm(err, y, y_new, rtol, atol, h):
 
 
 @nb.njit(cache=True)
-def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, LU, ipiv, scal, gpl, k, kd, f0, u, ft,
-            y_new):
-    """One RODAS4 step of size dt from (t, y). Fills y_new and kd (dense coefficients).
+def jacobian(t, y, P, C, prof, X, geo, J, fy, gy, jac):
+    """What every attempted step from (t, y) shares: the Jacobian rows J, fy = f(t, y),
+    gy = γ̇pl(z) at (t, y) and jac = (∂μ̇/∂μ, h/(G/p), ṗ/p) at t."""
+    jac[0] = layer_jacobian(t, y, P, C, prof, X, geo, fy, gy, J)
+    jac[1] = C[C_H] / C[C_GP]
+    jac[2] = C[C_PDOT]
+
+
+@nb.njit(cache=True)
+def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, jac, fy, LU, ipiv, scal, gpl, k, kd,
+            f0, u, ft, y_new):
+    """One RODAS4 step of size dt from (t, y), with J, jac and fy from ``jacobian`` at (t, y).
+    Fills y_new and kd (dense coefficients).
 
     Stages are evaluated at t + c_i dt; where the forcing varies within the segment
     (a ramp of ρ, v or p, a sinusoid on v) the γ_i dt ∂f/∂t terms are added, ∂f/∂t by a forward
@@ -84,16 +94,17 @@ def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, LU, ipiv, scal, gpl, k,
     m = y.size
     n = m - 2
     h = C[C_H]
-    j_mu = layer_jacobian(t, y, P, C, prof, X, geo, f0, gpl, J)
+    for j in range(m):
+        f0[j] = fy[j]
+    j_mu, h_over_Gp, pdot = jac[0], jac[1], jac[2]  # at t (the stages below move C)
     td = C[C_G1] != 0.0 or C[C_V1] != 0.0 or C[C_VA] != 0.0 or C[C_P1] != 0.0
-    h_over_Gp, pdot = h / C[C_GP], C[C_PDOT]  # at t (the stages below move them)
     if td:
         dtf = (t + 1e-7 * max(dt, 1e-12)) - t  # the increment t + dtf really has
         if dtf == 0.0:  # t so large that 1e-7 dt is below its last bit
             dtf = np.nextafter(t, math.inf) - t
         layer_rhs(t + dtf, y, P, C, prof, X, geo, ft, gpl)
         for j in range(m):
-            ft[j] = (ft[j] - f0[j]) / dtf
+            ft[j] = (ft[j] - fy[j]) / dtf
             f0[j] += dt * D[0] * ft[j]
     if _factor(y, J, j_mu, GAMMA * dt, h_over_Gp, pdot, LU, ipiv, scal) >= 0:
         return SINGULAR

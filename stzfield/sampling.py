@@ -95,9 +95,12 @@ class Sampler:
         if abs(self.model.layout.mu(y) - self.last_mu) >= self.mu_step:
             self.store(t1, y)
             return
-        gpl = self.plastic_rate(t1, y)
+        gpl = integ.plastic_rate_now() if hasattr(integ, "plastic_rate_now") else None
+        ours = gpl is None  # rodas4 has γ̇pl(t1) from its next Jacobian, at the segment's ρ
+        if ours:
+            gpl = self.plastic_rate(t1, y)
         if abs(_log10_rate(self.model.h * self.model.mean(gpl)) - self.last_lr) >= self.log_rate_step:
-            self.store(t1, y, gpl)
+            self.store(t1, y, gpl if ours else None)
 
 
 def _next_regular(t, dt):

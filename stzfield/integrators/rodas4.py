@@ -3,9 +3,10 @@ O(N) bordered solves (``stzfield.linalg``), the shared step-size controller.
 
 The L-stable, stiffly accurate Rosenbrock method of Hairer & Wanner (Solving ODEs II,
 §IV.7; coefficients of their rodas.f), order 4 with an embedded order-3 error estimate and
-a continuous extension. Each step uses one analytic Jacobian and one O(N) factorisation,
-about six right-side evaluations and six O(N) solves; no Newton iteration can fail to
-converge. A one-step method: (t, y, next step size) is its whole state (exact resume).
+a continuous extension. Each step uses one analytic Jacobian (evaluated once per step, so
+a rejected attempt does not repeat it), and per attempt one O(N) factorisation, five
+right-side evaluations and six O(N) solves; no Newton iteration can fail to converge. A
+one-step method: (t, y, next step size) is its whole state (exact resume).
 """
 
 from __future__ import annotations
@@ -31,7 +32,9 @@ class Rodas4(Integrator):
         self.lin = BorderedSystem(n)
         self.k = np.zeros((6, n + 2))
         self.kd = np.zeros((2, n + 2))
-        self.f0, self.fu, self.ft = (np.empty(n + 2) for _ in range(3))
+        self.f0, self.fu, self.ft, self.fy = (np.empty(n + 2) for _ in range(4))
+        self.gy, self.jac = np.empty(n), np.empty(3)
+        self.fresh = False  # J, fy, gy, jac hold the values at (t, y)
         self.control = StepSizeController(order=4)
         self.h = first_step if first_step else self._initial_step()
 
@@ -48,24 +51,39 @@ class Rodas4(Integrator):
         h = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
         return min(h, self.t_bound - self.t, self.max_step) if self.t_bound > self.t else h
 
+    def _jacobian(self):
+        """J, f and γ̇pl at (t, y), shared by every attempt from there."""
+        m = self.model
+        rodas.jacobian(self.t, self.y, *m.args, m.J, self.fy, self.gy, self.jac)
+        self.stats["njev"] += 1
+        self.stats["nfev"] += 1
+        self.fresh = True
+
     def _attempt(self, h):
         """One compiled step of size h: (y_new, error norm) or None if it failed."""
         m, lin = self.model, self.lin
         y_new = np.empty_like(self.y)
-        e = rodas.attempt(self.t, self.y, h, *m.args, self.rtol, self.atol, m.J, lin.LU,
-                          lin.ipiv, lin.scal, m.gpl, self.k, self.kd, self.f0, self.fu,
-                          self.ft, y_new)
+        e = rodas.attempt(self.t, self.y, h, *m.args, self.rtol, self.atol, m.J, self.jac,
+                          self.fy, lin.LU, lin.ipiv, lin.scal, m.gpl, self.k, self.kd, self.f0,
+                          self.fu, self.ft, y_new)
         st = self.stats
-        st["njev"] += 1
         st["nlu"] += 1
-        st["nfev"] += 7 if m.time_dependent else 6
+        st["nfev"] += 6 if m.time_dependent else 5
         st["nsolve"] += 6
         return None if e < 0 else (y_new, e)
+
+    def plastic_rate_now(self):
+        """γ̇pl(z) [1/s] at (t, y) if the step has already evaluated it, else None. After
+        each accepted step but the last of its segment the next step's Jacobian is
+        evaluated at once (it is needed anyway), and with it γ̇pl."""
+        return self.gy if self.fresh else None
 
     def step(self):
         h = min(self.h, self.max_step)
         rejected = False
         control = self.control
+        if not self.fresh:
+            self._jacobian()
         while True:
             last = self.t + h >= self.t_bound or self.t_bound - (self.t + h) < 1e-3 * h
             if last:
@@ -93,6 +111,9 @@ class Rodas4(Integrator):
         self.h = control.after_accept(h, e, rejected)
         self.stats["steps"] += 1
         self.last_step = h
+        self.fresh = False
+        if not last:
+            self._jacobian()
 
     @property
     def next_step(self) -> float:

@@ -222,6 +222,7 @@ def make_problem(scene: Scene, record: Record, free, bounds=None, terms=None,
     if not (math.isfinite(sigma_log_rate) and sigma_log_rate > 0):
         raise SceneError(f"--sigma-log-rate {sigma_log_rate!r}: must be a number > 0")
     lo, hi = np.array(lo), np.array(hi)
+    _order_bounds(scene, free, lo, hi)
     prob = Problem(scene.derive([("solver.rtol", rtol), ("solver.atol", rtol * 1e-3)]),
                    record, free, lo, hi, lo > 0, dict(terms), sigma_log_rate)
     if "events" in terms:
@@ -233,6 +234,19 @@ def make_problem(scene: Scene, record: Record, free, bounds=None, terms=None,
         raise RecordError(f"record '{record.path}': {prob.m} residuals for {prob.n} free "
                           "parameters; a fit needs more residuals than parameters")
     return prob
+
+
+def _order_bounds(scene, free, lo, hi):
+    """The scene's one ordering of two keys, χ̂0 < χ̂A, as a bound of the free one when the
+    other is fixed (within 1e-6 of it): a trial point past it would be an invalid scene, a
+    cliff of failed-run residuals in the misfit that the optimiser cannot see coming."""
+    a, b = "material.chi_hat0", "material.chi_hatA"
+    if a in free and b not in free:
+        j = free.index(a)
+        hi[j] = min(hi[j], max(scene[b] * (1 - 1e-6), scene[a]))
+    elif b in free and a not in free:
+        j = free.index(b)
+        lo[j] = max(lo[j], min(scene[a] * (1 + 1e-6), scene[b]))
 
 
 def parse_terms(text: str) -> dict:

@@ -62,6 +62,21 @@ def test_a_noise_free_record_is_recovered_to_the_solver_tolerance():
     assert math.sqrt(res.s2) < 1e-7  # the residual noise level: the solver's, not data's
 
 
+def test_chi_hat0_is_bounded_by_a_fixed_chi_hat_a():
+    """χ̂0 < χ̂A is a bound of whichever of the two is free, so no trial point is an invalid
+    scene. Before, the velocity-step fit ran into χ̂0 ≥ χ̂A from its shipped start at some
+    tolerances (25 failed runs, stuck at χ²/(m - n) = 6 instead of 1)."""
+    rec = read_record("velocity_step")
+    sc = stzfield.load_scene(rec.meta["scene"])
+    p = make_problem(sc, rec, ["material.eps0", "material.chi_hat0"])
+    assert p.hi[1] == pytest.approx(sc["material.chi_hatA"] * (1 - 1e-6))
+    p = make_problem(sc, rec, ["material.chi_hatA"])
+    assert p.lo[0] == pytest.approx(sc["material.chi_hat0"] * (1 + 1e-6))
+    res = fit(sc, rec, SHIPPED["velocity_step"], profile_points=0, rtol=9e-10)
+    assert res.failed == 0
+    assert 0.85 < res.chi2_red < 1.15
+
+
 @pytest.mark.parametrize("name", SHIPPED)
 def test_each_shipped_record_is_recovered_within_two_sigma(name):
     """The shipped noisy records (σ = 1e-3 on μ): fitted from their shipped scene's values,

@@ -8,7 +8,7 @@ import pytest
 
 import stzfield
 from stzfield import integrators
-from stzfield.bench import cost_floor, kernel_costs, run_method
+from stzfield.bench import floor_wall, run_method
 from stzfield.diagnostics import first_event
 from stzfield.scene import PRESETS
 
@@ -49,15 +49,16 @@ def test_event_metrics_of_a_sampled_parabola():
     assert m["stress_drop"] == pytest.approx(par[400] - 0.5, abs=1e-12)
 
 
-def test_cost_floor_counts(scene):
-    from stzfield.runner import initial_vector
-
-    y0 = initial_vector(scene, stzfield.build_model(scene))
-    model_costs = kernel_costs(scene, [y0], repeat=10)
-    stats = {"nfev": 12, "njev": 2, "nlu": 2, "nsolve": 12}
-    expect = 10 * model_costs["rhs"] + 2 * model_costs["jac"] + 2 * model_costs["factor"] \
-        + 12 * model_costs["solve"]
-    assert cost_floor(stats, model_costs) == pytest.approx(expect)
+def test_floor_is_fewest_steps_at_the_target_times_one_right_side():
+    rows = [{"status": "ok", "method": "a", "steps": 50, "e": 1e-4},
+            {"status": "ok", "method": "a", "steps": 80, "e": 1e-6},
+            {"status": "ok", "method": "b", "steps": 60, "e": 1e-6},
+            {"status": "failed", "method": "b"},
+            {"status": "ok", "method": "c", "steps": 10, "e": 1e-2}]
+    costs = {"rhs": 2e-6}
+    assert floor_wall(rows, "e", 1e-5, costs) == (pytest.approx(60 * 2e-6), 60)
+    assert floor_wall(rows, "e", 1e-3, costs) == (pytest.approx(50 * 2e-6), 50)
+    assert floor_wall(rows, "e", 1e-8, costs) is None
 
 
 def test_presets_set_tolerances_unless_given():

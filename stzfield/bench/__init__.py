@@ -13,19 +13,21 @@ Three measurements, written as a markdown report and PNG plots to ``output/bench
    point, and the reason is in the table.
 2. Space: error and wall time against N for the seeded shear band, errors against the
    finest grid, with the observed order of convergence.
-3. Cost floor: the measured cost of one right-side evaluation, one Jacobian, one
-   factorisation and one linear solve per grid point. Each run's wall time is divided by
-   (its counts × those costs): how far each method is from the compiled limit.
+3. Floor: the measured cost of one right-side evaluation, one Jacobian, one
+   factorisation and one linear solve; at each error target, the fewest accepted steps
+   any method needed × one right-side evaluation is a time no method of the comparison
+   can beat (``report.floor_wall``), and each method's distance from it is shown.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .measure import (METHODS, RTOLS, bench_scenes, cost_floor, kernel_costs,  # noqa: F401
+from .measure import (METHODS, RTOLS, bench_scenes, kernel_costs,  # noqa: F401
                       run_method, scene_accuracy, space_convergence, startup_time,
                       time_integration)
-from .report import (plot_report, rewrite_report, scene_accuracy_report,  # noqa: F401  (cli)
+from .report import (floor_wall, plot_report, rewrite_report,  # noqa: F401  (cli)
+                     scene_accuracy_report,
                      write_report)
 
 

@@ -45,7 +45,9 @@ def bench_scenes():
 
 def run_method(scene, method, rtol, grid=None, budget=60.0, snapshots=None):
     """Integrate the scene with one registered method. Returns (wall, stats, y_final, μ on
-    grid); with ``snapshots`` (times) the full states there are appended to that list."""
+    grid); with ``snapshots`` (times) the full states there are appended to that list.
+    ``wall`` leaves out the time spent reading μ on the grid (20001 interpolations took
+    as long as a whole loose rodas4 run of the band and hid the methods' differences)."""
     model = build_model(scene)
     y0 = initial_vector(scene, model)
     T = scene["loading.duration"]
@@ -54,19 +56,22 @@ def run_method(scene, method, rtol, grid=None, budget=60.0, snapshots=None):
     out, snaps = [], []
     snap_t = list(snapshots or [])
     k = 0
+    spent = 0.0  # in collect: measuring the run is not part of its cost
 
     def collect(integ):
-        nonlocal k
+        nonlocal k, spent
+        c0 = time.perf_counter()
         while snap_t and snap_t[0] <= integ.t:
             snaps.append(integ.interpolate(snap_t.pop(0)))
         if grid is not None:
             while k < len(grid) and grid[k] <= integ.t:
                 out.append(lay.mu(integ.interpolate(grid[k]) if grid[k] < integ.t else integ.y))
                 k += 1
+        spent += time.perf_counter() - c0
 
     t0 = time.perf_counter()
     integrate(integ, collect, wall_limit=budget)
-    wall = time.perf_counter() - t0
+    wall = time.perf_counter() - t0 - spent
     if snapshots is not None:
         snapshots[:] = snaps
     return wall, dict(integ.stats), integ.y, (np.array(out) if grid is not None else None)
@@ -129,14 +134,6 @@ def kernel_costs(scene, states, repeat=None):
             "states": len(states)}
 
 
-def cost_floor(stats, costs):
-    """Wall time the run's counts would take with the compiled kernels alone."""
-    nsolve = stats.get("nsolve") or stats["nfev"]
-    n_rhs = max(stats["nfev"] - stats["njev"], 0)
-    return (n_rhs * costs["rhs"] + stats["njev"] * costs["jac"] + stats["nlu"] * costs["factor"]
-            + nsolve * costs["solve"])
-
-
 # ---------------------------------------------------------------------------------
 # the three benchmarks
 # ---------------------------------------------------------------------------------
@@ -158,9 +155,6 @@ def time_integration(scenes, methods=METHODS, rtols=RTOLS, budget=60.0, npts=200
                 try:
                     res = _solve_for_errors(scene, method, rtol, grid, budget)
                     row.update(status="ok", wall=res["wall"], **res["stats"], **_errors(res, ref))
-                    fl = cost_floor(res["stats"], costs)
-                    row["cost_floor"] = fl
-                    row["floor_ratio"] = res["wall"] / fl if fl > 0 else math.nan
                 except (SolverError, TimeoutError, RuntimeError, ValueError) as err:
                     row.update(status="failed", reason=f"{type(err).__name__}: {err}"[:120])
                 rows.append(row)

@@ -36,11 +36,22 @@ def equal_error_walls(rows, key, target):
     return best
 
 
+def floor_wall(rows, key, target, costs):
+    """A wall time no method of the comparison can beat at error ≤ target: the fewest
+    accepted steps any of its runs needed to reach the target × one evaluation of the
+    compiled right side (the cheapest kernel call a step can make). Returns (seconds,
+    steps) or None if no run reached the target."""
+    steps = [r["steps"] for r in rows if r["status"] == "ok" and r[key] <= target]
+    return (min(steps) * costs["rhs"], min(steps)) if steps else None
+
+
 def speedup_lines(res, keys=("series_mu", "final_mu", "t_event"), targets=(1e-3, 1e-5, 1e-7)):
-    """Markdown rows: wall time of each method at equal error, relative to rodas4."""
+    """Markdown rows: wall time of each method at equal error, relative to rodas4, and the
+    floor (``floor_wall``) with rodas4's distance from it."""
     methods = list(dict.fromkeys(r["method"] for r in res["rows"]))
-    lines = ["| error measure ≤ target | " + " | ".join(methods) + " |",
-             "|---|" + "---|" * len(methods)]
+    lines = ["| error measure ≤ target | " + " | ".join(methods)
+             + " | floor: fewest steps × one right side | rodas4 / floor |",
+             "|---|" + "---|" * (len(methods) + 2)]
     for key in keys:
         for target in targets:
             best = equal_error_walls(res["rows"], key, target)
@@ -53,6 +64,9 @@ def speedup_lines(res, keys=("series_mu", "final_mu", "t_event"), targets=(1e-3,
                     cells.append(f"{best[m]:.3g} s (×{best[m] / ref:.1f})")
                 else:
                     cells.append(f"{best[m]:.3g} s")
+            fl = floor_wall(res["rows"], key, target, res["costs"])
+            cells.append(f"{fl[0]:.3g} s ({fl[1]} steps)" if fl else "—")
+            cells.append(f"×{ref / fl[0]:.0f}" if fl and ref else "—")
             lines.append(f"| {key} ≤ {target:.0e} | " + " | ".join(cells) + " |")
     return lines
 
@@ -77,16 +91,18 @@ def write_report(out, ti, space, startup, argv):
                   "", "Reference disagreement (radau vs rodas4 at rtol 1e-11, the floor): "
                   + ", ".join(f"{k} {res['floor'][k]:.1e}" for k in ERR_KEYS), "",
                   "Least wall time at equal error (a method's fastest run whose error is at or "
-                  "below the target; ×: relative to rodas4; —: no run reached it):", "",
+                  "below the target; ×: relative to rodas4; —: no run reached it). The floor "
+                  "is a time no method here can beat: the fewest accepted steps any run "
+                  "needed for the target, at the cost of one right-side call each (no "
+                  "Jacobian, no solve, no rejected step, no Python):", "",
                   *speedup_lines(res), "",
-                  "| method | rtol | wall [s] | steps | nfev | njev | " + " | ".join(ERR_KEYS)
-                  + " | wall / cost floor |", "|" + "---|" * (7 + len(ERR_KEYS))]
+                  "| method | rtol | wall [s] | steps | rejected | nfev | njev | "
+                  + " | ".join(ERR_KEYS) + " |", "|" + "---|" * (7 + len(ERR_KEYS))]
         for r in res["rows"]:
             if r["status"] == "ok":
                 lines.append(f"| {r['method']} | {r['rtol']:.0e} | {r['wall']:.4f} | {r['steps']} | "
-                             f"{r['nfev']} | {r['njev']} | "
-                             + " | ".join(f"{r[k]:.1e}" for k in ERR_KEYS)
-                             + f" | {r['floor_ratio']:.1f} |")
+                             f"{r.get('rejected', '')} | {r['nfev']} | {r['njev']} | "
+                             + " | ".join(f"{r[k]:.1e}" for k in ERR_KEYS) + " |")
             else:
                 lines.append(f"| {r['method']} | {r['rtol']:.0e} | failed: {r['reason']} |"
                              + " |" * (4 + len(ERR_KEYS)))

@@ -229,7 +229,7 @@ def plastic_rate(mu, chi, rho, P):
     return plastic_rate_e(mu, chi, math.exp(-1.0 / chi) if chi > 0.0 else 0.0, rho, P)
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, inline="always")
 def plastic_rate_e(mu, chi, E, rho, P):
     """``plastic_rate`` with E = e^{-1/χ} given (0 for χ ≤ 0), for callers that have it."""
     if E == 0.0:

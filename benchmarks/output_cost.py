@@ -55,7 +55,7 @@ def main():
             scene = stzfield.load_scene(name, overrides=over)
             best = None
             for r in range(args.repeat + 1):  # the first warms the kernel cache
-                path = Path(tmp) / f"{r}.h5"
+                path = Path(tmp) / f"{name}-{scene['grid.n']}-{r}.h5"
                 for k in acc:
                     acc[k] = 0.0
                 stzfield.run(scene, path, progress=False)

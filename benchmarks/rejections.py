@@ -30,8 +30,8 @@ def main():
                    rtol=args.rtol, atol=args.rtol * 1e-3)
     attempt, log = integ._attempt, []
 
-    def logged(h):
-        res = attempt(h)
+    def logged(h, *args):
+        res = attempt(h, *args)
         if res is not None:
             before = model.plastic_rate(integ.y) != 0
             after = model.plastic_rate(res[0]) != 0

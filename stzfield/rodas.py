@@ -74,23 +74,31 @@ def error_norm(err, y, y_new, rtol, atol, h):
 @nb.njit(cache=True)
 def jacobian(t, y, P, C, prof, X, geo, J, fy, gy, jac):
     """What every attempted step from (t, y) shares: the Jacobian rows J, fy = f(t, y),
-    gy = γ̇pl(z) at (t, y) and jac = (∂μ̇/∂μ, h/(G/p), ṗ/p) at t."""
+    gy = γ̇pl(z) at (t, y) and jac = (∂μ̇/∂μ, h/(G/p), ṗ/p) at t; jac[3] = 1 marks them
+    as evaluated."""
     jac[0] = layer_jacobian(t, y, P, C, prof, X, geo, fy, gy, J)
     jac[1] = C[C_H] / C[C_GP]
     jac[2] = C[C_PDOT]
+    jac[3] = 1.0
 
 
 @nb.njit(cache=True)
-def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, jac, fy, LU, ipiv, scal, gpl, k, kd,
-            f0, u, ft, y_new):
-    """One RODAS4 step of size dt from (t, y), with J, jac and fy from ``jacobian`` at (t, y).
-    Fills y_new and kd (dense coefficients).
+def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, jac, fy, gy, LU, ipiv, scal, gpl, k,
+            kd, f0, u, ft, y_new, t_new, eager):
+    """One RODAS4 step of size dt from (t, y). Fills y_new and kd (dense coefficients).
+
+    J, jac, fy, gy hold ``jacobian`` at (t, y) if jac[3] = 1, else it is evaluated first
+    (a rejected attempt leaves them for the next one). With ``eager``, an accepted attempt
+    (error norm ≤ 1) evaluates them at (t_new, y_new), for the next step (one compiled
+    call per attempt: at N = 1 a second call cost as much as the step).
 
     Stages are evaluated at t + c_i dt; where the forcing varies within the segment
     (a ramp of ρ, v or p, a sinusoid on v) the γ_i dt ∂f/∂t terms are added, ∂f/∂t by a forward
     difference in t. Returns the error norm (``error_norm`` of k_6), or SINGULAR if the
     step matrix is singular, or INVALID if y_new is not finite or has χ ≤ 0.
     """
+    if jac[3] != 1.0:
+        jacobian(t, y, P, C, prof, X, geo, J, fy, gy, jac)
     m = y.size
     n = m - 2
     h = C[C_H]
@@ -137,7 +145,12 @@ def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, jac, fy, LU, ipiv, scal
             for s in range(5):
                 acc += H[r, s] * k[s, j]
             kd[r, j] = acc
-    return error_norm(k[5], y, y_new, rtol, atol, h)
+    e = error_norm(k[5], y, y_new, rtol, atol, h)
+    if e <= 1.0:
+        jac[3] = 0.0
+        if eager:
+            jacobian(t_new, y_new, P, C, prof, X, geo, J, fy, gy, jac)
+    return e
 
 
 _cache.end()

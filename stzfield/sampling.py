@@ -92,15 +92,16 @@ class Sampler:
             self.store(t1, y)  # the final state and each switching time are stored
         if self.last_t >= t1:
             return
+        # rodas4 has γ̇pl(t1) from its next Jacobian; at ρ = 0 it is this sampler's bit for
+        # bit, with vibration it takes ρ from the segment, not right-continuous as stored
+        now = integ.plastic_rate_now() if hasattr(integ, "plastic_rate_now") else None
+        same = None if self.model.vibrated else now
         if abs(self.model.layout.mu(y) - self.last_mu) >= self.mu_step:
-            self.store(t1, y)
+            self.store(t1, y, same)
             return
-        gpl = integ.plastic_rate_now() if hasattr(integ, "plastic_rate_now") else None
-        ours = gpl is None  # rodas4 has γ̇pl(t1) from its next Jacobian, at the segment's ρ
-        if ours:
-            gpl = self.plastic_rate(t1, y)
+        gpl = self.plastic_rate(t1, y) if now is None else now
         if abs(_log10_rate(self.model.h * self.model.mean(gpl)) - self.last_lr) >= self.log_rate_step:
-            self.store(t1, y, gpl if ours else None)
+            self.store(t1, y, gpl if now is None else same)
 
 
 def _next_regular(t, dt):

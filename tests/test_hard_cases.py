@@ -78,7 +78,7 @@ def test_failure_is_reported_with_time_and_place(tmp_path, monkeypatch):
     """A collapsing step size stops the run with a message naming t, the cell and z."""
     from stzfield.integrators import rodas4
 
-    monkeypatch.setattr(rodas4.Rodas4, "_attempt", lambda self, h: None)
+    monkeypatch.setattr(rodas4.Rodas4, "_attempt", lambda self, h, *args: None)
     with pytest.raises(SolverError, match=r"t = .* s.*cell \d+ \(z = .* m\).*resume"):
         stzfield.run(stzfield.make_scene({"grid": {"n": 4}}), tmp_path / "f.h5", progress=False)
     d = read_output(tmp_path / "f.h5")

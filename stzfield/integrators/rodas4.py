@@ -33,8 +33,7 @@ class Rodas4(Integrator):
         self.k = np.zeros((6, n + 2))
         self.kd = np.zeros((2, n + 2))
         self.f0, self.fu, self.ft, self.fy = (np.empty(n + 2) for _ in range(4))
-        self.gy, self.jac = np.empty(n), np.empty(3)
-        self.fresh = False  # J, fy, gy, jac hold the values at (t, y)
+        self.gy, self.jac = np.empty(n), np.zeros(4)  # jac[3] = 1: they hold (t, y)'s
         self.control = StepSizeController(order=4)
         self.h = first_step if first_step else self._initial_step()
 
@@ -51,24 +50,20 @@ class Rodas4(Integrator):
         h = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
         return min(h, self.t_bound - self.t, self.max_step) if self.t_bound > self.t else h
 
-    def _jacobian(self):
-        """J, f and γ̇pl at (t, y), shared by every attempt from there."""
-        m = self.model
-        rodas.jacobian(self.t, self.y, *m.args, m.J, self.fy, self.gy, self.jac)
-        self.stats["njev"] += 1
-        self.stats["nfev"] += 1
-        self.fresh = True
-
-    def _attempt(self, h):
-        """One compiled step of size h: (y_new, error norm) or None if it failed."""
+    def _attempt(self, h, t_new, eager):
+        """One compiled step of size h: (y_new, error norm) or None if it failed; with
+        ``eager`` an accepted one also evaluates the next Jacobian at (t_new, y_new)."""
         m, lin = self.model, self.lin
         y_new = np.empty_like(self.y)
+        fresh = self.jac[3] == 1.0
         e = rodas.attempt(self.t, self.y, h, *m.args, self.rtol, self.atol, m.J, self.jac,
-                          self.fy, lin.LU, lin.ipiv, lin.scal, m.gpl, self.k, self.kd, self.f0,
-                          self.fu, self.ft, y_new)
+                          self.fy, self.gy, lin.LU, lin.ipiv, lin.scal, m.gpl, self.k, self.kd,
+                          self.f0, self.fu, self.ft, y_new, t_new, eager)
         st = self.stats
+        jacs = (not fresh) + (eager and 0.0 <= e <= 1.0)
+        st["njev"] += jacs
         st["nlu"] += 1
-        st["nfev"] += 6 if m.time_dependent else 5
+        st["nfev"] += (6 if m.time_dependent else 5) + jacs
         st["nsolve"] += 6
         return None if e < 0 else (y_new, e)
 
@@ -76,14 +71,12 @@ class Rodas4(Integrator):
         """γ̇pl(z) [1/s] at (t, y) if the step has already evaluated it, else None. After
         each accepted step but the last of its segment the next step's Jacobian is
         evaluated at once (it is needed anyway), and with it γ̇pl."""
-        return self.gy if self.fresh else None
+        return self.gy if self.jac[3] == 1.0 else None
 
     def step(self):
         h = min(self.h, self.max_step)
         rejected = False
         control = self.control
-        if not self.fresh:
-            self._jacobian()
         while True:
             last = self.t + h >= self.t_bound or self.t_bound - (self.t + h) < 1e-3 * h
             if last:
@@ -93,7 +86,7 @@ class Rodas4(Integrator):
                     f"step size collapsed to {h:.3g} s at t = {self.t:.9g} s; last state at "
                     f"{where(self.model, self.y)}. Try a smaller solver.rtol or another "
                     "solver.method.")
-            res = self._attempt(h)
+            res = self._attempt(h, self.t_bound if last else self.t + h, not last)
             if res is None or not math.isfinite(res[1]):  # a failed or non-finite attempt
                 self.stats["rejected"] += 1
                 h = control.after_failure(h)
@@ -111,9 +104,6 @@ class Rodas4(Integrator):
         self.h = control.after_accept(h, e, rejected)
         self.stats["steps"] += 1
         self.last_step = h
-        self.fresh = False
-        if not last:
-            self._jacobian()
 
     @property
     def next_step(self) -> float:

@@ -22,14 +22,13 @@ from stzfield.integrators import rodas4
 
 CASES = [("paper_fig4_unvibrated", []), ("shear_band_h1mm", []),
          ("shear_band_h1mm", ["grid.n=1024"])]
-PARTS = {"step": (rodas4.Rodas4, "step"), "sampler": (sampling.Sampler, "__call__"),
-         "writer": [(output.OutputWriter, "append"), (output.OutputWriter, "flush"),
-                    (output.OutputWriter, "finish")]}
+PARTS = {"step": [(rodas4.Rodas4, "step")], "sampler": [(sampling.Sampler, "__call__")],
+         "writer": [(output.OutputWriter, name) for name in ("append", "flush", "finish")]}
 
 
 def _instrument(acc):
     for key, where in PARTS.items():
-        for cls, name in (where if isinstance(where, list) else [where]):
+        for cls, name in where:
             f = getattr(cls, name)
 
             def timed(self, *a, _f=f, _key=key, **k):

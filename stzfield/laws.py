@@ -217,6 +217,12 @@ def inv_chi_hat(q, P):
 # ---------------------------------------------------------------------------------
 
 
+@nb.njit(cache=True, inline="always")
+def stz_density(chi):
+    """E = e^{-1/χ}, and 0 for χ ≤ 0 (the limit χ → 0⁺)."""
+    return math.exp(-1.0 / chi) if chi > 0.0 else 0.0
+
+
 @nb.njit(cache=True)
 def plastic_rate(mu, chi, rho, P):
     """γ̇pl [1/s] of eq. (1) and its derivatives.
@@ -226,7 +232,8 @@ def plastic_rate(mu, chi, rho, P):
 
     Returns (γ̇pl, ∂γ̇pl/∂μ, ∂γ̇pl/∂χ, E, dE/dχ) with E = e^{-1/χ}.
     """
-    return plastic_rate_e(mu, chi, math.exp(-1.0 / chi) if chi > 0.0 else 0.0, rho, P)
+    return plastic_rate_e(mu, chi, stz_density(chi), rho, P)
+
 
 
 @nb.njit(cache=True, inline="always")

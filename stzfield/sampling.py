@@ -94,7 +94,7 @@ class Sampler:
             return
         # rodas4 has γ̇pl(t1) from its next Jacobian; at ρ = 0 it is this sampler's bit for
         # bit, with vibration it takes ρ from the segment, not right-continuous as stored
-        now = integ.plastic_rate_now() if hasattr(integ, "plastic_rate_now") else None
+        now = integ.plastic_rate_now()
         same = None if self.model.vibrated else now
         if abs(self.model.layout.mu(y) - self.last_mu) >= self.mu_step:
             self.store(t1, y, same)

@@ -25,7 +25,7 @@ import numpy as np
 from . import _cache
 from .laws import (I_A0, I_EPS0, I_EPS1, I_EPSZ, I_MU1, I_MU2, I_R0, I_TAB, I_TAU, I_TAUF,
                    I_XI0, TAB_N, inv_chi_hat, numpy_inv_chi_hat, plastic_rate,
-                   plastic_rate_e)
+                   plastic_rate_e, stz_density)
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
@@ -138,7 +138,7 @@ def local_rate(mu, chi, rho, inv_chi_tilde, P, effects):
     ns for a flowing cell: ``benchmarks/kernel_cells.py``); E = e^{-1/χ} is computed once.
     """
     shortcut = rho <= 0.0 and (effects & ~FLOW_ONLY) == 0
-    E = math.exp(-1.0 / chi) if chi > 0.0 else 0.0
+    E = stz_density(chi)
     # |μ| below μ0 = μ1 + μ2 e^{1/χ} (with a margin far above round-off) gives
     # (μ/μ0) tanh(...) < 1 in floating point too: jammed without the tanh and the divisions
     if shortcut and E * (abs(mu) - P[I_MU1]) < P[I_MU2] * (1.0 - 1e-12):

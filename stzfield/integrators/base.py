@@ -42,7 +42,8 @@ class Integrator(ABC):
     continues bit for bit). Methods: ``step()`` (one accepted step, never past t_bound;
     SolverError if it cannot continue), ``interpolate(t)`` (the state within the last
     step), ``mu_cubic()`` (μ on the last step as a cubic in θ ∈ [0, 1], for locating
-    stress peaks).
+    stress peaks), ``plastic_rate_now()`` (γ̇pl(z) at (t, y) if the method has it already,
+    else None).
     """
 
     name = ""
@@ -69,6 +70,10 @@ class Integrator(ABC):
     @property
     def next_step(self) -> float:
         return self.last_step
+
+    def plastic_rate_now(self):
+        """γ̇pl(z) [1/s] at (t, y) if the method evaluated it there already, else None."""
+        return None
 
     def mu_cubic(self) -> tuple:
         """μ(θ) = c0 + c1 θ + c2 θ² + c3 θ³ on the last step: the cubic through the

@@ -61,7 +61,7 @@ class Segmented:
     def exact_resume(self) -> bool:
         return self.cur.exact_resume
 
-    def __getattr__(self, name):  # t, y, t_old, y_old, t_bound of the segment, interpolate, mu_cubic
+    def __getattr__(self, name):  # the segment's t, y, t_old, y_old, t_bound and methods
         return getattr(self.cur, name)
 
     @property

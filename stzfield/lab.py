@@ -85,6 +85,7 @@ def _run(scene: Scene, over: list, out, progress: bool, overwrite: bool) -> dict
     from .runner import existing_run, run
 
     out = Path(out)
+    over = [*over, ("output.profile_dt", 0.0)]  # the protocols read χ(t) of every sample
     action, reason = existing_run(out, scene.derive(over))
     if action == "reuse":
         return read_output(out)

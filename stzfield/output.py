@@ -9,7 +9,8 @@ Layout (SI units; each dataset carries a ``units`` attribute):
     z          [m]        (nz,)      cell centres across the layer
     dz         [m]        (nz,)      cell widths (h/N on a uniform grid; ``layout``)
     chi        [-]        (nt, nz)   compactivity χ(z, t)         (chi and gamma_pl: chunked,
-    gamma_pl   [1/s]      (nt, nz)   plastic strain rate γ̇pl(z, t)  shuffle + gzip 4)
+    gamma_pl   [1/s]      (nt, nz)   plastic strain rate γ̇pl(z, t)  shuffle + gzip 4; rows
+                                     of NaN where output.profile_dt kept the scalars only)
     rho_profile [-]       (nz,)      ρ_w f(z);  rho_factor [-] (nt,): g(t);
                                      ρ(z, t) = rho_profile · rho_factor
     p          [Pa]       (nt,)      normal stress p(t) (shear stress μp; at a step the
@@ -254,10 +255,11 @@ class OutputWriter:
         """Samples stored so far, buffered ones included."""
         return self.count + len(self.buf)
 
-    def append(self, t, y, gpl, g, p):
+    def append(self, t, y, gpl, g, p, profile=True):
         """Buffer the sample (t, y) with its γ̇pl(z) [1/s], schedule value g(t) and normal
-        stress p [Pa]."""
-        self.buf.append((t, y.copy(), gpl.copy(), g, p))
+        stress p [Pa]; ``profile=False`` stores NaN rows for its χ(z) and γ̇pl(z) (their
+        localization diagnostics are still computed)."""
+        self.buf.append((t, y.copy(), gpl.copy(), g, p, profile))
         if len(self.buf) >= self.max_rows:
             self._write_samples()
 
@@ -274,9 +276,12 @@ class OutputWriter:
         lay = self.layout
         cols = {"mu": lay.mu(Y), "slip_rate": self.h * lay.mean(G), "slip": lay.slip(Y),
                 "rho_factor": np.array([b[3] for b in self.buf]),
-                "p": np.array([b[4] for b in self.buf]), "chi": lay.chi(Y),
-                "gamma_pl": G, **diagnostics.localization_series(
-                    G, self.h, None if lay.uniform else lay.dz), "t": t}
+                "p": np.array([b[4] for b in self.buf]), **diagnostics.localization_series(
+                    G, self.h, None if lay.uniform else lay.dz)}
+        skip = ~np.array([b[5] for b in self.buf])
+        chi = lay.chi(Y)
+        chi[skip] = G[skip] = np.nan
+        cols.update(chi=chi, gamma_pl=G, t=t)
         try:
             for name, data in cols.items():  # "t" last
                 ds = self.f[name]
@@ -648,13 +653,21 @@ def to_xarray(d):
                                                   else str(v) for k, v in d["attrs"].items()})
 
 
+def profile_rows(d) -> np.ndarray:
+    """Which samples of an output dict (``read_output``) hold profiles χ(z), γ̇pl(z): all
+    unless the scene set output.profile_dt, which leaves the others' rows NaN."""
+    return ~np.isnan(d["chi"][:, 0])
+
+
 def _check_values(path, d):
     """OutputError unless the samples are what a run writes: t increasing, finite μ and
-    slip, finite χ > 0 (random damage to raw data is otherwise not detected)."""
+    slip, rows of χ either finite > 0 or (no profile kept) all NaN (random damage to raw data is otherwise not detected)."""
     t, chi = d["t"], d["chi"]
+    kept = profile_rows(d)
     with np.errstate(invalid="ignore"):
         ok = (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0) and np.all(np.isfinite(d["mu"]))
-              and np.all(np.isfinite(d["slip"])) and np.all(np.isfinite(chi)) and np.all(chi > 0))
+              and np.all(np.isfinite(d["slip"])) and np.all(np.isfinite(chi[kept]))
+              and np.all(chi[kept] > 0) and np.all(np.isnan(chi[~kept])))
     if not ok:
         raise OutputError(f"'{path}' is damaged: its samples are not valid (times not "
                           "increasing, or a non-finite value, or χ <= 0)")
@@ -663,8 +676,9 @@ def _check_values(path, d):
 def estimate_size(scene) -> tuple[int, float]:
     """(samples, bytes) a run of ``scene`` is expected to write: the regular grid plus the
     samples at slip events, bounded by the total variation of μ (about twice the loading,
-    2 (k/p) max|v| T with k at most G/h) over output.dmu, doubled for the slip-rate samples.
-    An estimate, not a bound, for machines stiffer than G/h."""
+    2 (k/p) max|v| T with k at most G/h) over output.dmu, doubled for the slip-rate samples;
+    profiles only on T/output.profile_dt of them if it is set. Uncompressed bytes; an
+    estimate, not a bound, for machines stiffer than G/h."""
     T, n = scene["loading.duration"], scene["grid.n"]
     dt = scene["output.dt"] or T / 1000
     regular = T / dt + 1
@@ -677,7 +691,9 @@ def estimate_size(scene) -> tuple[int, float]:
     loading = 2 * k * load.max_speed() / min([scene["loading.p"], *load.pp]) * T
     events = 2 * loading / scene["output.dmu"]
     rows = regular + events
-    return int(min(rows, 1e18)), rows * 8.0 * (2 * n + len(SERIES))
+    pdt = scene["output.profile_dt"]
+    profiles = min(rows, T / max(pdt, dt) + 1) if pdt > 0 else rows
+    return int(min(rows, 1e18)), rows * 8.0 * len(SERIES) + profiles * 8.0 * 2 * n
 
 
 def _number(x):

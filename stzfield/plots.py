@@ -12,7 +12,7 @@ from matplotlib.colors import LogNorm  # noqa: E402
 import numpy as np  # noqa: E402
 
 from .errors import OutputError  # noqa: E402
-from .output import read_output, stored_scene  # noqa: E402
+from .output import profile_rows, read_output, stored_scene  # noqa: E402
 
 
 def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
@@ -70,13 +70,14 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     written.append(_save(fig, path, "slip_rate"))
 
     z_mm = d["z"] * 1e3
-    chi = d["chi"][keep]
+    rows = keep & profile_rows(d)  # output.profile_dt may leave rows NaN
+    tp, chi = d["t"][rows] * 1e3, d["chi"][rows]
     fig, ax = plt.subplots(figsize=(7, 3.5))
     if z_mm.size == 1:
-        ax.plot(t, chi[:, 0], lw=1)
+        ax.plot(tp, chi[:, 0], lw=1)
         ax.set(ylabel="χ (uniform layer)", title=title)
     else:
-        mesh = ax.pcolormesh(t, z_mm, chi.T, shading="nearest", cmap="viridis",
+        mesh = ax.pcolormesh(tp, z_mm, chi.T, shading="nearest", cmap="viridis",
                              norm=LogNorm() if chi.max() > 10 * chi.min() else None)
         fig.colorbar(mesh, ax=ax, label="compactivity χ")
         ax.set(ylabel="z [mm]", title=title)
@@ -85,10 +86,10 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     if z_mm.size == 1:
         return written
 
-    g = np.abs(d["gamma_pl"][keep])
+    g = np.abs(d["gamma_pl"][rows])
     top = g.max() if g.max() > 0 else 1.0
     fig, ax = plt.subplots(figsize=(7, 3.5))
-    mesh = ax.pcolormesh(t, z_mm, np.maximum(g, top * 1e-8).T, shading="nearest",
+    mesh = ax.pcolormesh(tp, z_mm, np.maximum(g, top * 1e-8).T, shading="nearest",
                          cmap="magma", norm=LogNorm(vmin=top * 1e-8, vmax=top))
     fig.colorbar(mesh, ax=ax, label="|γ̇pl| [1/s] (floor 1e-8 × max)")
     ax.set(ylabel="z [mm]", title=title)
@@ -112,8 +113,9 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
         profile_times = sorted({d["t"][j], *np.quantile(d["t"], [0.25, 0.75, 1.0])})
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharey=True)
     g_floor = 1e-8 * top
-    for tp in profile_times:
-        i = int(np.argmin(np.abs(d["t"] - tp)))
+    kept = np.flatnonzero(profile_rows(d))
+    for when in profile_times:
+        i = kept[int(np.argmin(np.abs(d["t"][kept] - when)))]
         g = np.abs(d["gamma_pl"][i])
         label = f"t = {d['t'][i] * 1e3:.4g} ms" + (" (jammed: γ̇pl = 0, at the floor)"
                                                     if not np.any(g > 0) else "")

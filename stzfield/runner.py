@@ -47,7 +47,7 @@ from .integrators.segmented import Segmented
 from .vibration import Vibration
 
 RESUMABLE = ("solver.method", "solver.rtol", "solver.atol", "output.dt", "output.dmu",
-             "output.dlog_rate")
+             "output.dlog_rate", "output.profile_dt")
 NOTICE_BYTES = 1e8
 RESUMABLE_STATUS = ("interrupted", "failed", "killed")
 
@@ -175,7 +175,7 @@ def check_size(scene: Scene, allow_large=False, notice=True) -> float:
             f"{scene['loading.duration']!r} s, grid.n = {scene['grid.n']})")
     if size > LARGE_BYTES and not allow_large:
         raise SceneError(f"this run would write {what}, above the limit of "
-                         f"{_bytes(LARGE_BYTES)}: raise output.dt or output.dmu, lower grid.n "
+                         f"{_bytes(LARGE_BYTES)}: raise output.dt or output.dmu, set output.profile_dt, lower grid.n "
                          "or loading.duration, or pass --allow-large (allow_large=True)")
     if size > NOTICE_BYTES and notice:
         print(f"stzfield: this run will write {what}", file=sys.stderr)
@@ -486,7 +486,8 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
                           attrs={"tables": tables}, resume=path if ck else None)
     dt = scene["output.dt"] or T / 1000
     sampler = Sampler(writer, model, vib, dt, scene["output.dmu"], scene["output.dlog_rate"],
-                      state=ck.sampler if ck else None, t0=t0)
+                      state=ck.sampler if ck else None, t0=t0,
+                      profile_dt=scene["output.profile_dt"])
     prev = dict(ck.stats) if ck else {}
     wall0 = time.perf_counter()
 

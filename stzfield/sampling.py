@@ -6,6 +6,11 @@ each extremum of μ inside a step (stress peaks and minima) and each minimum of 
 μ falls (the peaks of the slip rate: μ̇ = (G/p)(v/h - ⟨γ̇pl⟩), so the largest
 ⟨γ̇pl⟩ is the smallest μ̇), both located on the integrator's continuous extension, every
 switching time of the forcing, and the final state. γ̇pl of a sample is evaluated at ρ(z, t) of the sample's own time.
+
+With ``output.profile_dt`` = P > 0 only some samples keep their profiles χ(z), γ̇pl(z):
+the first regular sample at or after each multiple of P, the initial state, the switching
+times and the final state. The others keep their scalars (and the localization diagnostics
+of their γ̇pl(z)); the writer stores their profile rows as NaN.
 """
 
 from __future__ import annotations
@@ -19,9 +24,10 @@ class Sampler:
     checkpoint must carry for a resumed run to store exactly the same samples."""
 
     def __init__(self, writer, model, vibration, dt, mu_step, log_rate_step, state=None,
-                 t0=0.0):
+                 t0=0.0, profile_dt=0.0):
         self.w, self.model, self.vib = writer, model, vibration
         self.dt, self.mu_step, self.log_rate_step = dt, mu_step, log_rate_step
+        self.ratio = dt / profile_dt if profile_dt > 0 else math.inf
         k, last_t, last_mu, last_lr = state or (1, -math.inf, math.nan, math.nan)
         self.k, self.last_t, self.last_mu, self.last_lr = int(k), last_t, last_mu, last_lr
         if state is not None:  # the next regular time after t0 on this run's grid (a resume
@@ -60,11 +66,17 @@ class Sampler:
         best = 0.5 * (a + b)
         return best if rate(best) >= rate(guess) else guess
 
-    def store(self, t, y, gpl=None):
+    def profile_at(self, k) -> bool:
+        """Whether the regular sample k keeps its profiles: the first at or after a
+        multiple of output.profile_dt (every one if it is 0)."""
+        r = self.ratio * (1 + 1e-12)
+        return math.isinf(r) or math.floor(k * r) > math.floor((k - 1) * r)
+
+    def store(self, t, y, gpl=None, profile=True):
         if t <= self.last_t:
             return
         gpl = self.plastic_rate(t, y) if gpl is None else gpl
-        self.w.append(t, y, gpl, self.vib.g(t), self.model.pressure(t))
+        self.w.append(t, y, gpl, self.vib.g(t), self.model.pressure(t), profile)
         self.last_t = t
         self.last_rate = self.model.h * self.model.mean(gpl)
         self.last_lr = _log10_rate(self.last_rate)
@@ -72,23 +84,28 @@ class Sampler:
 
     def __call__(self, integ):
         t0, t1 = integ.t_old, integ.t
+        every = math.isinf(self.ratio)
         times = []
         while self.k * self.dt <= t1 * (1 + 1e-12):
             tk = min(self.k * self.dt, t1)
             if tk > t0:
-                times.append(tk)
+                times.append((tk, self.profile_at(self.k)))
             self.k += 1
         c0, c1, c2, c3 = integ.mu_cubic()
         for th in critical_points(c1, 2.0 * c2, 3.0 * c3):
-            times.append(t0 + th * (t1 - t0))
+            times.append((t0 + th * (t1 - t0), every))
         if c3 > 0.0:  # μ'' = 2 c2 + 6 c3 θ rises through 0: a minimum of μ'
             th = -c2 / (3.0 * c3)
             if 0.0 < th < 1.0 and c1 + 2.0 * c2 * th + 3.0 * c3 * th * th < 0.0:
-                times.append(self._rate_peak(integ, t0, t1, t0 + th * (t1 - t0)))
-        for t in sorted(times):
-            self.store(t, integ.interpolate(t) if t < t1 else integ.y)
+                times.append((self._rate_peak(integ, t0, t1, t0 + th * (t1 - t0)), every))
         y = integ.y
-        if t1 >= integ.t_bound or getattr(integ, "at_break", False):
+        final = t1 >= integ.t_bound or getattr(integ, "at_break", False)
+        for t, profile in sorted(times, key=lambda x: (x[0], not x[1])):  # a tie keeps profiles
+            if t < t1:
+                self.store(t, integ.interpolate(t), profile=profile)
+            else:
+                self.store(t, y, profile=profile or final)
+        if final:
             self.store(t1, y)  # the final state and each switching time are stored
         if self.last_t >= t1:
             return
@@ -97,11 +114,11 @@ class Sampler:
         now = integ.plastic_rate_now()
         same = None if self.model.vibrated else now
         if abs(self.model.layout.mu(y) - self.last_mu) >= self.mu_step:
-            self.store(t1, y, same)
+            self.store(t1, y, same, every)
             return
         gpl = self.plastic_rate(t1, y) if now is None else now
         if abs(_log10_rate(self.model.h * self.model.mean(gpl)) - self.last_lr) >= self.log_rate_step:
-            self.store(t1, y, gpl if now is None else same)
+            self.store(t1, y, gpl if now is None else same, every)
 
 
 def _next_regular(t, dt):

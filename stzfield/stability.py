@@ -289,7 +289,8 @@ def perturbed_scene(scene: Scene, rho: float, point: dict, b: Branch, amplitude:
     layer = scene["grid.n"] > 1
     base = [("loading.schedule", "constant"), ("loading.p_schedule", "constant"),
             ("loading.oscillation_amplitude", 0.0), ("accuracy.estimate", False),
-            ("accuracy.target", 0.0), ("solver.rtol", 1e-11), ("solver.atol", 1e-14)]
+            ("accuracy.target", 0.0), ("solver.rtol", 1e-11), ("solver.atol", 1e-14),
+            ("output.profile_dt", 0.0)]
     if scene["effects.vibration.enabled"]:
         base += [("effects.vibration.schedule", "always"), ("effects.vibration.rho", rho)]
     base += ([("initial.profile", "cosine"), ("initial.mode", 1)] if layer

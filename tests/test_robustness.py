@@ -17,6 +17,7 @@ import pytest
 
 import stzfield
 from stzfield.cli import main
+from stzfield.output import profile_rows
 
 SMALL = "[loading]\nduration = 0.002\n[grid]\nn = 2\n"
 
@@ -358,7 +359,9 @@ def test_every_number_at_the_ends_of_its_range(tmp_path):
             continue
         d = stzfield.read_output(path)
         assert d["attrs"]["status"] == "complete", (key, value)
-        assert np.all(np.isfinite(d["mu"])) and np.all(d["chi"] > 0) and np.all(np.isfinite(d["chi"]))
+        chi = d["chi"][profile_rows(d)]  # all rows unless output.profile_dt dropped some
+        assert profile_rows(d)[[0, -1]].all() and chi.shape[0] >= 2, (key, value)
+        assert np.all(np.isfinite(d["mu"])) and np.all(chi > 0) and np.all(np.isfinite(chi))
         ran += 1
     assert ran > 50
 

@@ -1,0 +1,96 @@
+"""output.profile_dt: fewer stored profiles, the same scalars, exact resume, honest readers."""
+
+import h5py
+import numpy as np
+import pytest
+
+import stzfield
+from stzfield.errors import OutputError
+from stzfield.output import estimate_size, profile_rows, read_output
+
+BAND = ["grid.n=48", "loading.duration=0.012"]  # shear_band_h1mm through its first events
+SCALARS = ("t", "mu", "slip", "slip_rate", "p", "rho_factor", "band_center", "band_width",
+           "localization_index", "peak_to_mean")
+
+
+def band(tmp_path, name, *over):
+    scene = stzfield.load_scene("shear_band_h1mm", [*BAND, *over])
+    return read_output(stzfield.run(scene, tmp_path / f"{name}.h5", progress=False))
+
+
+@pytest.fixture(scope="module")
+def full(tmp_path_factory):
+    return band(tmp_path_factory.mktemp("full"), "full")
+
+
+@pytest.mark.parametrize("pdt", [1e-3, 0.75e-3])
+def test_scalars_unchanged_and_profiles_only_where_promised(tmp_path, full, pdt):
+    d = band(tmp_path, "dec", f"output.profile_dt={pdt}")
+    for k in SCALARS:
+        np.testing.assert_array_equal(d[k], full[k], err_msg=k)
+    kept = profile_rows(d)
+    assert np.all(profile_rows(full)) and 0 < kept.sum() < 0.2 * kept.size
+    for k in ("chi", "gamma_pl"):
+        np.testing.assert_array_equal(d[k][kept], full[k][kept], err_msg=k)
+        assert np.all(np.isnan(d[k][~kept]))
+    # the regular grid is 12 µs (duration/1000); kept: t = 0, the first grid time at or
+    # after each multiple of pdt, and the final state
+    dt, T = 0.012 / 1000, 0.012
+    want = {0.0, T} | {dt * np.ceil(j * pdt / dt - 1e-9) for j in range(1, int(T / pdt) + 1)}
+    got = d["t"][kept]
+    assert got.size == len(want)
+    np.testing.assert_allclose(np.sort(got), np.sort(list(want)), rtol=0, atol=1e-15)
+
+
+def test_file_is_smaller_and_the_estimate_follows(tmp_path, full):
+    band(tmp_path, "dec", "output.profile_dt=1e-3")
+    band(tmp_path, "again")
+    small, big = (tmp_path / "dec.h5").stat().st_size, (tmp_path / "again.h5").stat().st_size
+    assert small < 0.6 * big
+    scene = stzfield.load_scene("shear_band_h1mm", BAND)
+    assert (estimate_size(scene.derive(["output.profile_dt=1e-3"]))[1]
+            < 0.5 * estimate_size(scene)[1])
+
+
+def test_switching_times_keep_their_profiles(tmp_path):
+    d = band(tmp_path, "vib", "output.profile_dt=0.005", "effects.vibration.enabled=true",
+             "effects.vibration.rho=1e-4", "effects.vibration.schedule='windows'",
+             "effects.vibration.windows=[[0.0031, 0.0047]]")
+    got = d["t"][profile_rows(d)]
+    dt = 0.012 / 1000  # the first grid time at or after 5 and 10 ms: 417 and 834 dt
+    for t in (0.0, 0.0031, 0.0047, 417 * dt, 834 * dt, 0.012):
+        assert np.min(np.abs(got - t)) < 1e-15, t
+
+
+def test_resume_is_exact_with_decimated_profiles(tmp_path, monkeypatch):
+    from interrupts import sigterm_run
+
+    ref = band(tmp_path, "ref", "output.profile_dt=1e-3")
+    scene = stzfield.load_scene("shear_band_h1mm", [*BAND, "output.profile_dt=1e-3"])
+    out = tmp_path / "cut.h5"
+    sigterm_run(monkeypatch, scene, out, lambda k, integ: k == ref["attrs"]["solver_steps"] // 2)
+    assert read_output(out)["attrs"]["status"] == "interrupted"
+    stzfield.run(resume=out, progress=False)
+    d = read_output(out)
+    for k in (*SCALARS, "chi", "gamma_pl"):
+        np.testing.assert_array_equal(d[k], ref[k], err_msg=k)
+
+
+def test_a_partly_nan_profile_row_is_damage(tmp_path):
+    band(tmp_path, "dec", "output.profile_dt=1e-3")
+    with h5py.File(tmp_path / "dec.h5", "r+") as f:
+        row = int(np.flatnonzero(np.isnan(f["chi"][:, 0]))[0])
+        f["chi"][row, 0] = 0.5
+    with pytest.raises(OutputError, match="not valid"):
+        read_output(tmp_path / "dec.h5")
+
+
+def test_plots_and_xarray_read_decimated_files(tmp_path):
+    from stzfield.plots import plot_run
+
+    band(tmp_path, "dec", "output.profile_dt=2e-3")
+    written = plot_run(tmp_path / "dec.h5")
+    assert {p.name for p in written} >= {"dec_chi.png", "dec_gamma_pl.png", "dec_profiles.png"}
+    pytest.importorskip("xarray")
+    ds = read_output(tmp_path / "dec.h5", as_xarray=True)
+    assert ds.chi.dropna("t").sizes["t"] == 7  # 0, 2, ..., 12 ms

@@ -61,7 +61,7 @@ def main():
                 continue
             best = None
             for r in range(args.repeat + 1):  # the first warms the kernel cache
-                path = Path(tmp) / f"{name}-{scene['grid.n']}-{r}.h5"
+                path = Path(tmp) / f"{name}-{len(over)}-{scene['grid.n']}-{r}.h5"
                 for k in acc:
                     acc[k] = 0.0
                 stzfield.run(scene, path, progress=False)

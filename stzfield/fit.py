@@ -875,13 +875,15 @@ def report_text(res: FitResult) -> str:
              f"{res.cost:.6g}, χ²/(m − n) = {res.chi2_red:.4g}{noise}. {runs}, "
              f"{res.wall:.1f} s wall{' in this call' if res.replayed else ''} "
              f"({res.run_wall:.1f} s in runs), solver rtol {p.scene['solver.rtol']:g}.", "",
-             "| key | fitted | 1σ range | start | true | constrained |", "|---|---|---|---|---|---|"]
+             "| key | fitted | 1σ range | start | bounds (searched) | true | constrained |",
+             "|---|---|---|---|---|---|---|"]
     for row in s["free"]:
         true = "" if row["true"] is None else f"{row['true']:.6g}"
         ok = "yes" if row["constrained"] else f"**no**: {row['why_not']}"
         lines.append(f"| `{row['key']}` [{row['unit']}] | {row['value']:.6g} | "
                      f"{row['one_sigma'][0]:.4g} … {row['one_sigma'][1]:.4g} | "
-                     f"{row['start']:.4g} | {true} | {ok} |")
+                     f"{row['start']:.4g} | {row['bounds'][0]:.4g} … {row['bounds'][1]:.4g} | "
+                     f"{true} | {ok} |")
     lines += ["", "Correlation of the fitted coordinates:", "",
               "| | " + " | ".join(f"`{k}`" for k in p.free) + " |",
               "|---|" + "---|" * p.n]

@@ -93,8 +93,9 @@ PROFILES = ("rho_profile", "dz")  # one value per cell, fixed in time
 # any HDF5 reader (h5py, xarray, netCDF): 4-5 times smaller on band runs (docs/output.md)
 COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 STATS = ("steps", "rejected", "nfev", "njev", "nlu", "nsolve", "wall_time")
-SLOTS = ("seq", "crc", "n_samples", "t", "h_next", "sample_k", "sample_last_t",
-         "sample_last_mu", "sample_last_lr", "status", *STATS)
+SAMPLER_SLOTS = ("sample_k", "sample_last_t", "sample_last_mu", "sample_last_lr",
+                 "sample_end_slope", "sample_end_curvature")
+SLOTS = ("seq", "crc", "n_samples", "t", "h_next", *SAMPLER_SLOTS, "status", *STATS)
 STATUS_CODES = {"running": 0, "complete": 1, "failed": 2, "interrupted": 3}
 LARGE_BYTES = 2e9  # refuse runs whose output is estimated above this unless allowed
 
@@ -118,14 +119,15 @@ class Checkpoint:
     """Everything a run needs to continue exactly where it stopped.
 
     t [s], y = [χ, μ, slip]; h_next [s]: the integrator's next step size (NaN: choose
-    one); sampler = (next regular index, time, μ and log10 slip rate of the last
-    sample); n_samples: samples stored up to this state; stats: solver counters.
+    one); sampler = ``sampling.Sampler.state`` (next regular index; time, μ and log10 slip
+    rate of the last sample; μ' and μ'' at the end of the last step); n_samples: samples
+    stored up to this state; stats: solver counters.
     """
 
     t: float
     y: np.ndarray
     h_next: float = math.nan
-    sampler: tuple = (1, 0.0, math.nan, math.nan)
+    sampler: tuple = (1, 0.0, math.nan, math.nan, math.nan, math.nan)
     n_samples: int = 0
     stats: dict = field(default_factory=dict)
     status: str = "running"
@@ -138,8 +140,10 @@ class Checkpoint:
         return row
 
     @classmethod
-    def from_rows(cls, rows: np.ndarray) -> tuple["Checkpoint", int] | None:
-        """The valid slot with the highest sequence number, or None."""
+    def from_rows(cls, rows: np.ndarray, slots=SLOTS) -> tuple["Checkpoint", int] | None:
+        """The valid slot with the highest sequence number, or None; ``slots``: the names of
+        the row's leading entries as the file lists them (files of 0.3.0 and before lack
+        the last two sampler entries: they read as NaN)."""
         best = None
         for row in rows:
             check = row.copy()
@@ -149,11 +153,10 @@ class Checkpoint:
                     best = row
         if best is None:
             return None
-        s = dict(zip(SLOTS, best[: len(SLOTS)]))
+        s = dict(zip(slots, best[: len(slots)]))
         status = {v: k for k, v in STATUS_CODES.items()}[int(s["status"])]
-        ck = cls(t=s["t"], y=best[len(SLOTS):].copy(), h_next=s["h_next"],
-                 sampler=(int(s["sample_k"]), s["sample_last_t"], s["sample_last_mu"],
-                          s["sample_last_lr"]),
+        ck = cls(t=s["t"], y=best[len(slots):].copy(), h_next=s["h_next"],
+                 sampler=(int(s["sample_k"]), *(s.get(k, math.nan) for k in SAMPLER_SLOTS[1:])),
                  n_samples=int(s["n_samples"]), status=status,
                  stats={k: s[k] if k == "wall_time" else int(s[k]) for k in STATS})
         return ck, int(s["seq"])
@@ -233,7 +236,7 @@ class OutputWriter:
     def _copy(self, old: Path, block=4096):
         src, _ = open_read(old)
         try:
-            found = Checkpoint.from_rows(src["checkpoint"][()])
+            found = Checkpoint.from_rows(src["checkpoint"][()], _slots(src["checkpoint"]))
             ck, self.seq = found
             k = ck.n_samples
             for name in (*SERIES, *FIELDS):
@@ -358,6 +361,12 @@ class OutputWriter:
                 self.f["checkpoint"].flush()
         except Exception:  # noqa: BLE001  the file is already in trouble; its last checkpoint stands
             pass
+
+
+def _slots(ds) -> tuple:
+    """The names of a checkpoint dataset's leading entries (its ``slots`` attribute)."""
+    names = ds.attrs.get("slots", ",".join(SLOTS))
+    return tuple((names.decode() if isinstance(names, bytes) else str(names)).split(","))
 
 
 def _failed():
@@ -514,7 +523,8 @@ def _check_extent(path, f):
 
 def _state(path, f, attrs) -> tuple[str, Checkpoint | None]:
     """(effective status, best checkpoint) of an open output file."""
-    found = Checkpoint.from_rows(f["checkpoint"][()]) if "checkpoint" in f else None
+    found = (Checkpoint.from_rows(f["checkpoint"][()], _slots(f["checkpoint"]))
+             if "checkpoint" in f else None)
     ck = found[0] if found else None
     status = attrs.get("status", "running")
     if status == "running" and ck is not None and ck.status != "running":

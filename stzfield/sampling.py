@@ -4,7 +4,9 @@ Samples are a regular grid in time (``output.dt``), every step where μ moved by
 ``output.dmu`` or log10 of the slip rate by ``output.dlog_rate`` since the last sample,
 each extremum of μ inside a step (stress peaks and minima) and each minimum of μ̇ while
 μ falls (the peaks of the slip rate: μ̇ = (G/p)(v/h - ⟨γ̇pl⟩), so the largest
-⟨γ̇pl⟩ is the smallest μ̇), both located on the integrator's continuous extension, every
+⟨γ̇pl⟩ is the smallest μ̇), both located on the integrator's continuous extension (one
+that falls on a step boundary, where μ̇ or μ̈ changes sign from one step's extension to the
+next, is the boundary itself), every
 switching time of the forcing, and the final state. γ̇pl of a sample is evaluated at ρ(z, t) of the sample's own time.
 
 With ``output.profile_dt`` = P > 0 only some samples keep their profiles χ(z), γ̇pl(z):
@@ -28,15 +30,17 @@ class Sampler:
         self.w, self.model, self.vib = writer, model, vibration
         self.dt, self.mu_step, self.log_rate_step = dt, mu_step, log_rate_step
         self.ratio = dt / profile_dt if profile_dt > 0 else math.inf
-        k, last_t, last_mu, last_lr = state or (1, -math.inf, math.nan, math.nan)
+        k, last_t, last_mu, last_lr, d1, d2 = state or (1, -math.inf, math.nan, math.nan,
+                                                         math.nan, math.nan)
         self.k, self.last_t, self.last_mu, self.last_lr = int(k), last_t, last_mu, last_lr
+        self.end_d1, self.end_d2 = d1, d2  # μ', μ'' (per unit θ) at the last step's end
         if state is not None:  # the next regular time after t0 on this run's grid (a resume
             self.k = _next_regular(t0, dt)  # may change output.dt; unchanged: the same k)
         self.last_rate = 10.0**last_lr if math.isfinite(last_lr) else 0.0  # slip rate [m/s]
 
     @property
     def state(self) -> tuple:
-        return (self.k, self.last_t, self.last_mu, self.last_lr)
+        return (self.k, self.last_t, self.last_mu, self.last_lr, self.end_d1, self.end_d2)
 
     def plastic_rate(self, t, y):
         """γ̇pl(z) [1/s] of state y at time t (ρ right-continuous at a switch, as g(t))."""
@@ -92,6 +96,11 @@ class Sampler:
                 times.append((tk, self.profile_at(self.k)))
             self.k += 1
         c0, c1, c2, c3 = integ.mu_cubic()
+        if c1 * self.end_d1 < 0.0:  # μ' changes sign at t0: the extremum is the boundary
+            times.append((t0, every))
+        elif c1 < 0.0 and self.end_d2 < 0.0 < c2:  # μ' falls into t0, rises after it
+            times.append((t0, every))
+        self.end_d1, self.end_d2 = c1 + 2.0 * c2 + 3.0 * c3, 2.0 * c2 + 6.0 * c3
         for th in critical_points(c1, 2.0 * c2, 3.0 * c3):
             times.append((t0 + th * (t1 - t0), every))
         if c3 > 0.0:  # μ'' = 2 c2 + 6 c3 θ rises through 0: a minimum of μ'
@@ -101,7 +110,9 @@ class Sampler:
         y = integ.y
         final = t1 >= integ.t_bound or getattr(integ, "at_break", False)
         for t, profile in sorted(times, key=lambda x: (x[0], not x[1])):  # a tie keeps profiles
-            if t < t1:
+            if t == t0:
+                self.store(t, integ.y_old, profile=profile)
+            elif t < t1:
                 self.store(t, integ.interpolate(t), profile=profile)
             else:
                 self.store(t, y, profile=profile or final)

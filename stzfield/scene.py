@@ -266,9 +266,10 @@ KEYS: tuple[Key, ...] = (
        1e-9, 10.0),
     _r("output.dlog_rate", 0.1, "-",
        "also sample when log10 of the slip rate changed by this much", 1e-6, 100.0),
-    _r("output.profile_dt", 0.0, "s", "0: χ(z) and γ̇pl(z) at every sample; > 0: about once "
-       "per this interval (and at switching times and the end), other samples keep only their "
-       "scalars (NaN profile rows; docs/output.md)", 0.0, 1e6),
+    _r("output.profile_dt", 0.0, "s", "0: χ(z) and γ̇pl(z) at every sample; > 0: only at the "
+       "first regular sample (output.dt) at or after each multiple of it, at switching times "
+       "and at the end; other samples keep their scalars (NaN profile rows; docs/output.md)",
+       0.0, 1e6),
     Key("accuracy.estimate", False, "-", "estimate the time and space error of every event "
         "measure, μ(t) and the final χ(z) from companion runs (stzfield.accuracy; costs "
         "about 2 (N = 1) to 6 times the run)", bool, None, "true or false"),

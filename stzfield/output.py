@@ -120,7 +120,7 @@ class Checkpoint:
 
     t [s], y = [χ, μ, slip]; h_next [s]: the integrator's next step size (NaN: choose
     one); sampler = ``sampling.Sampler.state`` (next regular index; time, μ and log10 slip
-    rate of the last sample; μ' and μ'' at the end of the last step); n_samples: samples
+    rate of the last sample; how μ' of the last step ends); n_samples: samples
     stored up to this state; stats: solver counters.
     """
 
@@ -671,13 +671,14 @@ def profile_rows(d) -> np.ndarray:
 
 def _check_values(path, d):
     """OutputError unless the samples are what a run writes: t increasing, finite μ and
-    slip, rows of χ either finite > 0 or (no profile kept) all NaN (random damage to raw data is otherwise not detected)."""
-    t, chi = d["t"], d["chi"]
+    slip, rows of χ either finite > 0 with finite γ̇pl or (no profile kept) both all NaN (random damage to raw data is otherwise not detected)."""
+    t, chi, g = d["t"], d["chi"], d["gamma_pl"]
     kept = profile_rows(d)
     with np.errstate(invalid="ignore"):
         ok = (np.all(np.isfinite(t)) and np.all(np.diff(t) > 0) and np.all(np.isfinite(d["mu"]))
               and np.all(np.isfinite(d["slip"])) and np.all(np.isfinite(chi[kept]))
-              and np.all(chi[kept] > 0) and np.all(np.isnan(chi[~kept])))
+              and np.all(chi[kept] > 0) and np.all(np.isnan(chi[~kept]))
+              and np.all(np.isfinite(g[kept])) and np.all(np.isnan(g[~kept])))
     if not ok:
         raise OutputError(f"'{path}' is damaged: its samples are not valid (times not "
                           "increasing, or a non-finite value, or χ <= 0)")

@@ -18,8 +18,9 @@ from .output import profile_rows, read_output, stored_scene  # noqa: E402
 def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     """Write the PNGs of one run next to its file and return their paths.
 
-    Always: <stem>_stress.png, <stem>_slip_rate.png, <stem>_chi.png (kymograph of χ(z, t)).
-    For N > 1 also: <stem>_gamma_pl.png (kymograph of γ̇pl, log colour scale),
+    Always: <stem>_stress.png, <stem>_slip_rate.png, <stem>_chi.png (kymograph of χ(z, t);
+    it and the γ̇pl kymograph need two stored profiles on the time axis, see
+    output.profile_dt). For N > 1 also: <stem>_gamma_pl.png (kymograph of γ̇pl, log colour scale),
     <stem>_localization.png (localization index and band width over time) and
     <stem>_profiles.png (χ(z) and γ̇pl(z) at ``profile_times`` [s]; default: the time of
     peak slip rate and three others). ``log_time`` draws time on a log axis.
@@ -71,30 +72,34 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
 
     z_mm = d["z"] * 1e3
     rows = keep & profile_rows(d)  # output.profile_dt may leave rows NaN
+    wide = rows.sum() >= 2  # a kymograph needs two profiles on its time axis (a log axis drops t = 0)
     tp, chi = d["t"][rows] * 1e3, d["chi"][rows]
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    if z_mm.size == 1:
-        ax.plot(tp, chi[:, 0], lw=1)
-        ax.set(ylabel="χ (uniform layer)", title=title)
-    else:
-        mesh = ax.pcolormesh(tp, z_mm, chi.T, shading="nearest", cmap="viridis",
-                             norm=LogNorm() if chi.max() > 10 * chi.min() else None)
-        fig.colorbar(mesh, ax=ax, label="compactivity χ")
-        ax.set(ylabel="z [mm]", title=title)
-    time_axis(ax)
-    written.append(_save(fig, path, "chi"))
+    if wide:
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        if z_mm.size == 1:
+            ax.plot(tp, chi[:, 0], lw=1)
+            ax.set(ylabel="χ (uniform layer)", title=title)
+        else:
+            mesh = ax.pcolormesh(tp, z_mm, chi.T, shading="nearest", cmap="viridis",
+                                 norm=LogNorm() if chi.max() > 10 * chi.min() else None)
+            fig.colorbar(mesh, ax=ax, label="compactivity χ")
+            ax.set(ylabel="z [mm]", title=title)
+        time_axis(ax)
+        written.append(_save(fig, path, "chi"))
     if z_mm.size == 1:
         return written
 
-    g = np.abs(d["gamma_pl"][rows])
-    top = g.max() if g.max() > 0 else 1.0
-    fig, ax = plt.subplots(figsize=(7, 3.5))
-    mesh = ax.pcolormesh(tp, z_mm, np.maximum(g, top * 1e-8).T, shading="nearest",
-                         cmap="magma", norm=LogNorm(vmin=top * 1e-8, vmax=top))
-    fig.colorbar(mesh, ax=ax, label="|γ̇pl| [1/s] (floor 1e-8 × max)")
-    ax.set(ylabel="z [mm]", title=title)
-    time_axis(ax)
-    written.append(_save(fig, path, "gamma_pl"))
+    g_all = np.abs(d["gamma_pl"][profile_rows(d)])
+    top = g_all.max() if g_all.max() > 0 else 1.0
+    if wide:
+        g = np.abs(d["gamma_pl"][rows])
+        fig, ax = plt.subplots(figsize=(7, 3.5))
+        mesh = ax.pcolormesh(tp, z_mm, np.maximum(g, top * 1e-8).T, shading="nearest",
+                             cmap="magma", norm=LogNorm(vmin=top * 1e-8, vmax=top))
+        fig.colorbar(mesh, ax=ax, label="|γ̇pl| [1/s] (floor 1e-8 × max)")
+        ax.set(ylabel="z [mm]", title=title)
+        time_axis(ax)
+        written.append(_save(fig, path, "gamma_pl"))
 
     fig, ax = plt.subplots(figsize=(9.5, 3.5))
     ax.plot(t, d["localization_index"][keep], lw=1, label="localization index")
@@ -114,8 +119,7 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharey=True)
     g_floor = 1e-8 * top
     kept = np.flatnonzero(profile_rows(d))
-    for when in profile_times:
-        i = kept[int(np.argmin(np.abs(d["t"][kept] - when)))]
+    for i in sorted({int(kept[np.argmin(np.abs(d["t"][kept] - when))]) for when in profile_times}):
         g = np.abs(d["gamma_pl"][i])
         label = f"t = {d['t'][i] * 1e3:.4g} ms" + (" (jammed: γ̇pl = 0, at the floor)"
                                                     if not np.any(g > 0) else "")

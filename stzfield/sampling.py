@@ -33,7 +33,7 @@ class Sampler:
         k, last_t, last_mu, last_lr, d1, d2 = state or (1, -math.inf, math.nan, math.nan,
                                                          math.nan, math.nan)
         self.k, self.last_t, self.last_mu, self.last_lr = int(k), last_t, last_mu, last_lr
-        self.end_d1, self.end_d2 = d1, d2  # μ', μ'' (per unit θ) at the last step's end
+        self.end_d1, self.end_d2 = d1, d2  # μ'(1) and _trend_at_end of the last step's cubic
         if state is not None:  # the next regular time after t0 on this run's grid (a resume
             self.k = _next_regular(t0, dt)  # may change output.dt; unchanged: the same k)
         self.last_rate = 10.0**last_lr if math.isfinite(last_lr) else 0.0  # slip rate [m/s]
@@ -70,6 +70,15 @@ class Sampler:
         best = 0.5 * (a + b)
         return best if rate(best) >= rate(guess) else guess
 
+    def _rate_peak_at(self, integ, t0, t1) -> bool:
+        """A candidate slip-rate peak at the step's start t0 is one if h⟨γ̇pl⟩ there is at
+        least that of the last sample and of the state a twentieth of the step later (μ̇ of
+        the extension near a sharp peak is not accurate enough alone)."""
+        rate = self.model.h * self.model.mean(self.plastic_rate(t0, integ.y_old))
+        t = t0 + 0.05 * (t1 - t0)
+        after = self.model.h * self.model.mean(self.plastic_rate(t, integ.interpolate(t)))
+        return not _log10_rate(rate) < self.last_lr and rate >= after  # (none yet: NaN)
+
     def profile_at(self, k) -> bool:
         """Whether the regular sample k keeps its profiles: the first at or after a
         multiple of output.profile_dt (every one if it is 0)."""
@@ -96,11 +105,10 @@ class Sampler:
                 times.append((tk, self.profile_at(self.k)))
             self.k += 1
         c0, c1, c2, c3 = integ.mu_cubic()
-        if c1 * self.end_d1 < 0.0:  # μ' changes sign at t0: the extremum is the boundary
+        kind = _peak_at_start(c1, c2, c3, self.end_d1, self.end_d2)
+        if kind == 1 or (kind == 2 and self._rate_peak_at(integ, t0, t1)):
             times.append((t0, every))
-        elif c1 < 0.0 and self.end_d2 < 0.0 < c2:  # μ' falls into t0, rises after it
-            times.append((t0, every))
-        self.end_d1, self.end_d2 = c1 + 2.0 * c2 + 3.0 * c3, 2.0 * c2 + 6.0 * c3
+        self.end_d1, self.end_d2 = c1 + 2.0 * c2 + 3.0 * c3, _trend_at_end(c2, c3)
         for th in critical_points(c1, 2.0 * c2, 3.0 * c3):
             times.append((t0 + th * (t1 - t0), every))
         if c3 > 0.0:  # μ'' = 2 c2 + 6 c3 θ rises through 0: a minimum of μ'
@@ -130,6 +138,24 @@ class Sampler:
         gpl = self.plastic_rate(t1, y) if now is None else now
         if abs(_log10_rate(self.model.h * self.model.mean(gpl)) - self.last_lr) >= self.log_rate_step:
             self.store(t1, y, gpl if now is None else same, every)
+
+
+def _peak_at_start(c1, c2, c3, end_d1, end_d2) -> int:
+    """What the boundary between the last step (μ'(1) = end_d1, ``_trend_at_end`` =
+    end_d2) and this one (the cubic c) is by the extensions: 1 a stress extremum (μ'
+    changes sign), 2 a candidate slip-rate peak (μ' < 0 falls into it and rises after it,
+    by μ'' and by the secant μ'(1/2) − μ'(0) alike), else 0."""
+    if c1 * end_d1 < 0.0:
+        return 1
+    return 2 if c1 < 0.0 and end_d2 < 0.0 < c2 and c2 + 0.75 * c3 > 0.0 else 0
+
+
+def _trend_at_end(c2, c3):
+    """How μ' of the cubic ends: μ'(1) − μ'(1/2) where μ''(1) has its sign, else 0. The
+    continuous extension is only continuous across steps, so μ'' at a step's end alone is
+    not trusted: both must say μ' falls (or rises) into the boundary."""
+    secant, curvature = c2 + 2.25 * c3, 2.0 * c2 + 6.0 * c3
+    return secant if secant * curvature > 0.0 else 0.0
 
 
 def _next_regular(t, dt):

@@ -486,6 +486,9 @@ def _cross_checks(v: dict, explicit: set):
         if pts[-1][0] >= T:
             raise SceneError(f"scene key 'loading.p_points' = {pts!r}: the last point, t = "
                              f"{pts[-1][0]!r} s, is not before loading.duration = {T!r} s")
+    if v["output.profile_dt"] > T:
+        raise SceneError(f"scene key 'output.profile_dt' = {v['output.profile_dt']!r} s: must be "
+                         f"<= loading.duration = {T!r} s (0: every sample keeps its profiles)")
     if v["output.dt"] > T:
         raise SceneError(f"scene key 'output.dt' = {v['output.dt']!r} s: must be <= "
                          f"loading.duration = {T!r} s (0: duration/1000)")

@@ -94,3 +94,32 @@ def test_plots_and_xarray_read_decimated_files(tmp_path):
     pytest.importorskip("xarray")
     ds = read_output(tmp_path / "dec.h5", as_xarray=True)
     assert ds.chi.dropna("t").sizes["t"] == 7  # 0, 2, ..., 12 ms
+
+
+def test_profile_dt_beyond_the_duration_is_refused():
+    with pytest.raises(stzfield.SceneError, match="output.profile_dt.*loading.duration"):
+        stzfield.load_scene("shear_band_h1mm", [*BAND, "output.profile_dt=1"])
+
+
+def test_a_finite_gamma_row_beside_a_nan_chi_row_is_damage(tmp_path):
+    band(tmp_path, "dec", "output.profile_dt=1e-3")
+    with h5py.File(tmp_path / "dec.h5", "r+") as f:
+        row = int(np.flatnonzero(np.isnan(f["chi"][:, 0]))[0])
+        f["gamma_pl"][row] = 1.0
+    with pytest.raises(OutputError, match="not valid"):
+        read_output(tmp_path / "dec.h5")
+
+
+def test_plots_of_an_interrupted_file_with_only_the_initial_profile(tmp_path, monkeypatch):
+    """Interrupted before its first kept profile after t = 0: one profile (none on a log
+    time axis) is too few for the kymographs, which are skipped; the others are drawn."""
+    from interrupts import sigterm_run
+
+    from stzfield.plots import plot_run
+
+    scene = stzfield.load_scene("shear_band_h1mm", [*BAND, "output.profile_dt=0.012"])
+    sigterm_run(monkeypatch, scene, tmp_path / "cut.h5", lambda k, integ: k == 200)
+    for log_time in (True, False):
+        names = {p.name for p in plot_run(tmp_path / "cut.h5", log_time=log_time)}
+        assert {"cut_stress.png", "cut_localization.png", "cut_profiles.png"} <= names
+        assert not names & {"cut_chi.png", "cut_gamma_pl.png"}

@@ -5,6 +5,7 @@ outside its own interval)."""
 import math
 
 import numpy as np
+import pytest
 
 import stzfield
 from stzfield.accuracy import measures
@@ -21,8 +22,8 @@ class Writer:
 
 
 class Model:
-    """One 'cell'; y = [χ, μ, slip], μ read from y[1], γ̇pl = 1 - μ (so h⟨γ̇pl⟩ peaks where μ
-    is smallest, and the sampler's own rate thresholds stay quiet)."""
+    """One 'cell'; y = [μ', μ, slip] (μ' where χ would be), γ̇pl = -μ' (as in the model,
+    where μ̇ = (G/p)(v/h - ⟨γ̇pl⟩): the slip rate peaks where μ' is smallest)."""
 
     h, vibrated = 1.0, False
 
@@ -33,7 +34,7 @@ class Model:
         return float(np.mean(g))
 
     def plastic_rate(self, y, rho=None, t=None):
-        return np.array([1.0 - y[1]])
+        return np.array([-y[0]])
 
     def pressure(self, t):
         return 1.0
@@ -53,7 +54,8 @@ class Steps:
 
     def _y(self, i, th):
         c = self.cubics[min(i, len(self.cubics) - 1)]
-        return np.array([1.0, c[0] + c[1] * th + c[2] * th**2 + c[3] * th**3, 0.0])
+        return np.array([c[1] + 2 * c[2] * th + 3 * c[3] * th**2,
+                         c[0] + c[1] * th + c[2] * th**2 + c[3] * th**3, 0.0])
 
     def advance(self, i):
         self.i, self.t_old, self.t = i, float(i), float(i + 1)
@@ -143,3 +145,48 @@ def test_a_checkpoint_without_the_boundary_state_still_resumes(tmp_path, monkeyp
     assert d["attrs"]["status"] == "complete"
     np.testing.assert_array_equal(d["t"][-1], ref["t"][-1])
     np.testing.assert_allclose(d["mu"][-1], ref["mu"][-1], rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("name,over,least", [
+    ("paper_fig3_p45", ["solver.rtol=1e-9", "solver.atol=1e-12"], 1),
+    ("shear_band_h1mm", ["grid.n=32", "loading.duration=0.006"], 0)])
+def test_every_boundary_sample_is_an_extremum_of_its_neighbours(tmp_path, monkeypatch, name,
+                                                                 over, least):
+    """Each sample the boundary rule adds is a local extremum of μ or a local maximum of
+    the slip rate among the stored samples beside it (the extensions are only continuous
+    across steps: their μ'' alone had added samples where the rate fell straight through,
+    on the band scene)."""
+    from stzfield import sampling
+
+    added, now = [], {}
+    rule, check, call = (sampling._peak_at_start, sampling.Sampler._rate_peak_at,
+                         sampling.Sampler.__call__)
+
+    def spy_rule(*args):
+        kind = rule(*args)
+        if kind == 1:
+            added.append(now["t0"])
+        return kind
+
+    def spy_check(self, integ, t0, t1):
+        ok = check(self, integ, t0, t1)
+        if ok:
+            added.append(t0)
+        return ok
+
+    def tracked(self, integ):
+        now["t0"] = integ.t_old
+        call(self, integ)
+
+    monkeypatch.setattr(sampling, "_peak_at_start", spy_rule)
+    monkeypatch.setattr(sampling.Sampler, "_rate_peak_at", spy_check)
+    monkeypatch.setattr(sampling.Sampler, "__call__", tracked)
+    scene = stzfield.load_scene(name, over)
+    d = read_output(stzfield.run(scene, tmp_path / "b.h5", progress=False))
+    t, mu, rate = d["t"], d["mu"], d["slip_rate"]
+    assert len(added) >= least
+    for t0 in added:
+        i = int(np.flatnonzero(t == t0)[0])
+        extremum = (mu[i] - mu[i - 1]) * (mu[i] - mu[i + 1]) > 0
+        rate_peak = rate[i] >= rate[i - 1] and rate[i] >= rate[i + 1]
+        assert extremum or rate_peak, (t0, mu[i - 1:i + 2], rate[i - 1:i + 2])

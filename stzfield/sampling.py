@@ -6,7 +6,7 @@ each extremum of μ inside a step (stress peaks and minima) and each minimum of 
 μ falls (the peaks of the slip rate: μ̇ = (G/p)(v/h - ⟨γ̇pl⟩), so the largest
 ⟨γ̇pl⟩ is the smallest μ̇), both located on the integrator's continuous extension (one
 that falls on a step boundary, where μ̇ or μ̈ changes sign from one step's extension to the
-next, is the boundary itself), every
+next, is the boundary itself; a slip-rate peak only if the slip rate says so too), every
 switching time of the forcing, and the final state. γ̇pl of a sample is evaluated at ρ(z, t) of the sample's own time.
 
 With ``output.profile_dt`` = P > 0 only some samples keep their profiles χ(z), γ̇pl(z):

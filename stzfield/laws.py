@@ -235,7 +235,6 @@ def plastic_rate(mu, chi, rho, P):
     return plastic_rate_e(mu, chi, stz_density(chi), rho, P)
 
 
-
 @nb.njit(cache=True, inline="always")
 def plastic_rate_e(mu, chi, E, rho, P):
     """``plastic_rate`` with E = e^{-1/χ} given (0 for χ ≤ 0), for callers that have it."""

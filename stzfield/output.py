@@ -94,7 +94,7 @@ PROFILES = ("rho_profile", "dz")  # one value per cell, fixed in time
 COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
 STATS = ("steps", "rejected", "nfev", "njev", "nlu", "nsolve", "wall_time")
 SAMPLER_SLOTS = ("sample_k", "sample_last_t", "sample_last_mu", "sample_last_lr",
-                 "sample_end_slope", "sample_end_curvature")
+                 "sample_end_slope", "sample_end_trend")
 SLOTS = ("seq", "crc", "n_samples", "t", "h_next", *SAMPLER_SLOTS, "status", *STATS)
 STATUS_CODES = {"running": 0, "complete": 1, "failed": 2, "interrupted": 3}
 LARGE_BYTES = 2e9  # refuse runs whose output is estimated above this unless allowed
@@ -671,7 +671,8 @@ def profile_rows(d) -> np.ndarray:
 
 def _check_values(path, d):
     """OutputError unless the samples are what a run writes: t increasing, finite μ and
-    slip, rows of χ either finite > 0 with finite γ̇pl or (no profile kept) both all NaN (random damage to raw data is otherwise not detected)."""
+    slip, rows of χ either finite > 0 with finite γ̇pl or (no profile kept) both all NaN
+    (random damage to raw data is otherwise not detected)."""
     t, chi, g = d["t"], d["chi"], d["gamma_pl"]
     kept = profile_rows(d)
     with np.errstate(invalid="ignore"):

@@ -71,7 +71,8 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     written.append(_save(fig, path, "slip_rate"))
 
     z_mm = d["z"] * 1e3
-    rows = keep & profile_rows(d)  # output.profile_dt may leave rows NaN
+    kept = profile_rows(d)  # output.profile_dt may leave rows NaN
+    rows = keep & kept
     wide = rows.sum() >= 2  # a kymograph needs two profiles on its time axis (a log axis drops t = 0)
     tp, chi = d["t"][rows] * 1e3, d["chi"][rows]
     if wide:
@@ -89,7 +90,7 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     if z_mm.size == 1:
         return written
 
-    g_all = np.abs(d["gamma_pl"][profile_rows(d)])
+    g_all = np.abs(d["gamma_pl"][kept])
     top = g_all.max() if g_all.max() > 0 else 1.0
     if wide:
         g = np.abs(d["gamma_pl"][rows])
@@ -118,8 +119,8 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
         profile_times = sorted({d["t"][j], *np.quantile(d["t"], [0.25, 0.75, 1.0])})
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharey=True)
     g_floor = 1e-8 * top
-    kept = np.flatnonzero(profile_rows(d))
-    for i in sorted({int(kept[np.argmin(np.abs(d["t"][kept] - when))]) for when in profile_times}):
+    at = np.flatnonzero(kept)
+    for i in sorted({int(at[np.argmin(np.abs(d["t"][at] - when))]) for when in profile_times}):
         g = np.abs(d["gamma_pl"][i])
         label = f"t = {d['t'][i] * 1e3:.4g} ms" + (" (jammed: γ̇pl = 0, at the floor)"
                                                     if not np.any(g > 0) else "")

@@ -175,8 +175,9 @@ def check_size(scene: Scene, allow_large=False, notice=True) -> float:
             f"{scene['loading.duration']!r} s, grid.n = {scene['grid.n']})")
     if size > LARGE_BYTES and not allow_large:
         raise SceneError(f"this run would write {what}, above the limit of "
-                         f"{_bytes(LARGE_BYTES)}: raise output.dt or output.dmu, set output.profile_dt, lower grid.n "
-                         "or loading.duration, or pass --allow-large (allow_large=True)")
+                         f"{_bytes(LARGE_BYTES)}: raise output.dt or output.dmu, set "
+                         "output.profile_dt, lower grid.n or loading.duration, or pass "
+                         "--allow-large (allow_large=True)")
     if size > NOTICE_BYTES and notice:
         print(f"stzfield: this run will write {what}", file=sys.stderr)
     return size

@@ -128,7 +128,7 @@ def test_a_checkpoint_without_the_boundary_state_still_resumes(tmp_path, monkeyp
     ref = read_output(stzfield.run(scene, tmp_path / "ref.h5", progress=False))
     out = tmp_path / "cut.h5"
     sigterm_run(monkeypatch, scene, out, lambda k, integ: k == 400)
-    old = [s for s in SLOTS if s not in ("sample_end_slope", "sample_end_curvature")]
+    old = [s for s in SLOTS if s not in ("sample_end_slope", "sample_end_trend")]
     with h5py.File(out, "r+") as f:
         rows, names = f["checkpoint"][()], f["checkpoint"].attrs["slots"].split(",")
         keep = [names.index(s) for s in old] + list(range(len(names), rows.shape[1]))

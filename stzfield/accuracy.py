@@ -102,36 +102,64 @@ def _companion_scene(scene, rtol_factor=1.0, n_factor=1):
     return make_scene(scene.to_dict(), pairs, name=scene.name + "_companion", strict=False)
 
 
-def _run(scene, folder, tag):
+def _run(scene, folder, tag, deadline=math.inf):
+    import time
+
     from .runner import run
 
-    return read_output(run(scene, Path(folder) / f"{tag}.h5", progress=False, accuracy=False))
+    left = deadline - time.monotonic()
+    if left <= 0:
+        raise RunInterrupted("the wall-time limit was reached", None)
+    return read_output(run(scene, Path(folder) / f"{tag}.h5", progress=False, accuracy=False,
+                           wall_limit=left if math.isfinite(left) else None))
 
 
-def estimate(path, write=True) -> dict:
+def estimate(path, write=True, wall_limit=None) -> dict:
     """Error estimates of the complete run in ``path`` (its own scene) from companion runs;
     stored in the file's ``error_estimate`` attribute (JSON) unless ``write=False``.
+    Holds the file's writer lock throughout (a run or estimate of the same file at the
+    same time is refused); OutputError if the file is not complete or a table it read has
+    changed; RunInterrupted (resumable: run it again) on a signal or after ``wall_limit``
+    seconds.
 
     Returns {"rows": [{quantity, unit, value, time_error, space_error, estimate,
     relative}], "companions": [...], "wall_time": s}.
     """
     import time
 
+    from .errors import OutputError
+    from .lock import WriterLock
     from .output import stored_scene
+    from .runner import check_tables
 
     path = Path(path)
-    main = read_output(path)
-    if main["attrs"]["status"] != "complete":
-        raise ValueError(f"'{path}': error estimates need a complete run, not "
-                         f"{main['attrs']['status']}")
-    scene = stored_scene(path, main["attrs"]["scene"])
+    deadline = time.monotonic() + wall_limit if wall_limit is not None else math.inf
+    with WriterLock(path):
+        main = read_output(path)
+        if main["attrs"]["status"] != "complete":
+            raise OutputError(f"'{path}': error estimates need a complete run (this one is "
+                              f"{main['attrs']['status']})")
+        scene = stored_scene(path, main["attrs"]["scene"])
+        check_tables(path, main["attrs"], scene)
+        result = _estimate(path, main, scene, deadline)
+        if write:
+            import h5py
+
+            with h5py.File(path, "r+") as f:
+                f.attrs["error_estimate"] = json.dumps(result)
+    return result
+
+
+def _estimate(path, main, scene, deadline):
+    import time
+
     n = scene["grid.n"]
     t0 = time.perf_counter()
     try:
         with tempfile.TemporaryDirectory(prefix="stzfield-companions-") as folder:
-            tight = _run(_companion_scene(scene, TIGHTEN), folder, "tight")
-            fine = (_run(_companion_scene(scene, TIGHTEN, n_factor=0.5), folder, "fine")
-                    if n > 1 else None)
+            tight = _run(_companion_scene(scene, TIGHTEN), folder, "tight", deadline)
+            fine = (_run(_companion_scene(scene, TIGHTEN, n_factor=0.5), folder, "fine",
+                         deadline) if n > 1 else None)
     except RunInterrupted as err:
         raise RunInterrupted(f"'{path}' is complete; its error estimate was interrupted "
                              f"({signal_name(err.signum)}); continue with: stzfield estimate "
@@ -153,15 +181,9 @@ def estimate(path, write=True) -> dict:
         rows.append({"quantity": q, "unit": unit, "value": value, "time_error": et,
                      "space_error": es, "estimate": est,
                      "relative": est / abs(value) if value else None})
-    result = {"rows": rows, "wall_time": time.perf_counter() - t0,
-              "companions": [f"rtol/{TIGHTEN:g}"] + ([f"N = {2 * n}, rtol/{TIGHTEN:g}"]
-                                                     if fine is not None else [])}
-    if write:
-        import h5py
-
-        with h5py.File(path, "r+") as f:
-            f.attrs["error_estimate"] = json.dumps(result)
-    return result
+    return {"rows": rows, "wall_time": time.perf_counter() - t0,
+            "companions": [f"rtol/{TIGHTEN:g}"] + ([f"N = {2 * n}, rtol/{TIGHTEN:g}"]
+                                                   if fine is not None else [])}
 
 
 TARGET_KINDS = ("time", "peak_mu", "stress_drop", "peak_slip_rate", "duration", "band_width")
@@ -177,27 +199,58 @@ def worst(result) -> dict:
     return max(rows, key=lambda r: r["relative"] if math.isfinite(r["estimate"]) else math.inf)
 
 
-def after_run(path, scene):
+def after_run(path, scene=None, wall_limit=None):
     """What ``run`` does after a complete run whose scene sets accuracy.estimate or
-    accuracy.target: estimate; while the worst event measure is above the target, rerun
-    with rtol/10 (where the time error dominates) or 2N (where the space error does), at
-    most accuracy.max_refinements times. The file holds the last run, its estimate and
-    the history (``accuracy_history``); AccuracyError if the target is still not met."""
-    import h5py
+    accuracy.target (and ``stzfield estimate`` on a file of such a scene): estimate; while
+    the worst event measure is above the target, rerun with rtol/10 (where the time error
+    dominates) or 2N (where the space error does), at most accuracy.max_refinements times.
+
+    Each refinement runs into a hidden file beside ``path`` that replaces it only once it
+    is complete and estimated, so an interrupted refinement leaves the last complete run
+    and its estimate in place; the file's ``accuracy_history`` (JSON) lists the settings
+    tried and ``accuracy_state`` says "met", "unmet", "interrupted" or "estimated" (no
+    target). ``scene`` defaults to the file's own. AccuracyError if the target is not met;
+    RunInterrupted on a signal or after ``wall_limit`` seconds (run it again to continue).
+    """
+    import os
+    import time
 
     from .errors import AccuracyError
+    from .lock import WriterLock
+    from .output import file_info, stored_scene
     from .runner import run
     from .scene import make_scene
 
+    path = Path(path)
+    attrs = file_info(path)["attrs"]
+    if scene is None:
+        scene = stored_scene(path, attrs["scene"])
+    deadline = time.monotonic() + wall_limit if wall_limit is not None else math.inf
+    left = lambda: deadline - time.monotonic() if math.isfinite(deadline) else None  # noqa: E731
     target = scene["accuracy.target"]
-    result = estimate(path)
-    history = []
+    history = json.loads(attrs.get("accuracy_history") or "[]")[:-1]
+
+    def record(state, result=None):
+        w = worst(result) if result else {}
+        entry = {"rtol": scene["solver.rtol"], "n": scene["grid.n"],
+                 "worst": w.get("quantity"), "relative": w.get("relative", 0.0)}
+        with WriterLock(path):
+            import h5py
+
+            with h5py.File(path, "r+") as f:
+                f.attrs["accuracy_history"] = json.dumps(history + [entry])
+                f.attrs["accuracy_state"] = state
+
+    try:
+        result = estimate(path, wall_limit=left())
+    except RunInterrupted:
+        if target > 0:
+            record("interrupted")
+        raise
     for _ in range(scene["accuracy.max_refinements"] if target > 0 else 0):
         w = worst(result)
         if not w or w["relative"] <= target:
             break
-        history.append({"rtol": scene["solver.rtol"], "n": scene["grid.n"],
-                        "worst": w.get("quantity"), "relative": w.get("relative", 0.0)})
         space = w["space_error"] > w["time_error"]
         if space:
             pairs = [("grid.n", 2 * scene["grid.n"])]
@@ -205,21 +258,35 @@ def after_run(path, scene):
             pairs = [("solver.rtol", scene["solver.rtol"] / TIGHTEN),
                      ("solver.atol", scene["solver.atol"] / TIGHTEN)]
         try:
-            scene = make_scene(scene.to_dict(), pairs, name=scene.name, strict=False)
+            finer = make_scene(scene.to_dict(), pairs, name=scene.name, strict=False)
         except Exception:  # noqa: BLE001  no finer setting allowed: stop refining
             break
-        run(scene, path, progress=False, overwrite=True, accuracy=False)
-        result = estimate(path)
+        trial = path.with_name(f".{path.stem}.refining{path.suffix}")
+        try:
+            run(finer, trial, progress=False, overwrite=True, accuracy=False, wall_limit=left())
+            trial_result = estimate(trial, wall_limit=left())
+        except BaseException as err:
+            trial.unlink(missing_ok=True)
+            if isinstance(err, RunInterrupted):
+                record("interrupted", result)
+                raise RunInterrupted(f"'{path}' is complete; refining it towards accuracy.target "
+                                     f"was interrupted ({signal_name(err.signum)}); continue "
+                                     f"with: stzfield estimate {path}", err.signum) from None
+            raise
+        w = worst(result)
+        history.append({"rtol": scene["solver.rtol"], "n": scene["grid.n"],
+                        "worst": w.get("quantity"), "relative": w.get("relative", 0.0)})
+        with WriterLock(path):
+            os.replace(trial, path)
+        scene, result = finer, trial_result
     w = worst(result)
-    history.append({"rtol": scene["solver.rtol"], "n": scene["grid.n"],
-                    "worst": w.get("quantity"), "relative": w.get("relative", 0.0)})
-    with h5py.File(path, "r+") as f:
-        f.attrs["accuracy_history"] = json.dumps(history)
-    if target > 0 and w and not w["relative"] <= target:
+    met = not (target > 0 and w and not w["relative"] <= target)
+    record("estimated" if target <= 0 else "met" if met else "unmet", result)
+    if not met:
         raise AccuracyError(
             f"'{path}' is complete, but its worst event measure ({w['quantity']}) is estimated "
             f"within {w['relative']:.2g} (relative), above accuracy.target = {target:g}, after "
-            f"{len(history) - 1} refinements (solver.rtol = {scene['solver.rtol']:g}, grid.n = "
+            f"{len(history)} refinements (solver.rtol = {scene['solver.rtol']:g}, grid.n = "
             f"{scene['grid.n']}); raise accuracy.max_refinements or the target")
     return result
 

@@ -119,7 +119,8 @@ def _parser() -> _Parser:
     sub.add_parser("scenes", parents=[common], help="list the scenes shipped with stzfield "
                    "(run one by its name: stzfield run NAME)")
     es = sub.add_parser("estimate", parents=[common], help="estimate the time and space "
-                        "error of complete runs from companion runs, stored in each file")
+                        "error of complete runs from companion runs, stored in each file "
+                        "(a file whose scene sets accuracy.target goes on refining towards it)")
     es.add_argument("files", nargs="+")
     sw = sub.add_parser("sweep", parents=[common], epilog=EPILOG,
                         help="run a scene for every combination of varied keys")
@@ -344,15 +345,19 @@ def _main(argv) -> int:
             print(f"{path.stem:30s} N = {s['grid.n']:4d}, {s['loading.duration'] * 1e3:g} ms: {first}")
         return 0
     if args.cmd == "estimate":
-        from .accuracy import estimate, summary
-        from .output import file_info
+        from .accuracy import after_run, estimate, summary
+        from .output import file_info, stored_scene
 
+        scenes = {}
         for f in args.files:
-            if file_info(f)["status"] != "complete":
+            info = file_info(f)
+            if info["status"] != "complete":
                 raise UsageError(f"'{f}': error estimates need a complete run")
-        for f in args.files:
+            scenes[f] = stored_scene(f, info["scene"])
+        for f in args.files:  # a scene with accuracy.target goes on refining towards it
+            result = after_run(f, scenes[f]) if scenes[f]["accuracy.target"] > 0 else estimate(f)
             print(f)
-            print(summary(estimate(f)))
+            print(summary(result))
         return 0
     if args.cmd == "sweep":
         from .scene import load_scene, parse_set

@@ -741,4 +741,10 @@ def describe(path) -> str:
             w = None
         if w:
             line += f"; estimated error of event measures <= {w['relative']:.2g} (relative, {w['quantity']})"
+    state = a.get("accuracy_state", "")
+    if state in ("unmet", "interrupted"):
+        target = stored_scene(path, info["scene"])["accuracy.target"]
+        line += (f"; accuracy.target = {target:g} NOT met" + (
+            f" (its refinement was interrupted; continue with: stzfield estimate {path})"
+            if state == "interrupted" else ""))
     return line

@@ -161,7 +161,12 @@ def table_record(scene: Scene) -> str:
                       ("effects.vibration.profile_table", scene["effects.vibration.enabled"]
                        and scene["effects.vibration.profile"] == "table")):
         if used:
-            data = Path(scene[key]).read_bytes()
+            try:
+                data = Path(scene[key]).read_bytes()
+            except OSError as err:
+                raise OutputError(f"scene key '{key}' = {scene[key]!r}: cannot read the table "
+                                  f"({err.strerror}); a stored run keeps its text in the "
+                                  "file's 'tables' attribute") from None
             out[key] = {"path": scene[key], "sha256": hashlib.sha256(data).hexdigest(),
                         "text": data.decode(errors="replace")}
     return json.dumps(out)
@@ -250,13 +255,19 @@ def _resume_source(resume, overrides):
     scene = make_scene(tomllib.loads(info["scene"]), pairs, name=info["scene_name"] or path.stem,
                        strict=False)
     del stored
-    before = json.loads(info["attrs"].get("tables", "{}") or "{}")
+    check_tables(path, info["attrs"], scene)
+    return path, scene, info["checkpoint"]
+
+
+def check_tables(path, attrs, scene):
+    """OutputError unless every table the scene reads is the one the run in ``path`` read
+    (its sha256 in the file's 'tables' attribute)."""
+    before = json.loads(attrs.get("tables", "{}") or "{}")
     for key, now in json.loads(table_record(scene)).items():
         if before.get(key, {}).get("sha256") != now["sha256"]:
             raise OutputError(f"'{path}': the table of {key} ({now['path']}) changed since the "
-                              "run started; restore it (its text is stored in the file's "
+                              "run was made; restore it (its text is stored in the file's "
                               "'tables' attribute) or run the scene again")
-    return path, scene, info["checkpoint"]
 
 
 class _Stop:
@@ -337,8 +348,9 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
     and only if it is a stzfield output file. ``trackers`` are extra py-pde trackers
     (they see the state [χ, μ] at their times). Runs estimated to write more than 2 GB
     need ``allow_large=True``. ``wall_limit`` [s] stops the run (resumably) after that
-    much wall time. A scene with accuracy.estimate or accuracy.target gets its error
-    estimate (``accuracy.after_run``) once complete; ``accuracy=False`` skips that.
+    much wall time (its error estimate included). A scene with accuracy.estimate or
+    accuracy.target gets its error estimate (``accuracy.after_run``) once complete;
+    ``accuracy=False`` skips that.
 
     ``resume=FILE`` continues an interrupted, failed or killed run from its checkpoint,
     with the scene stored in FILE; only solver tolerances and method and the sampling
@@ -364,6 +376,7 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise OutputError(f"cannot create the folder of '{path}': {err.strerror}") from None
+    started = time.monotonic()
     with _Stop(wall_limit) as stop, WriterLock(path):
         if resume is None:
             _check_target(path, scene, overwrite)
@@ -375,7 +388,8 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
 
         if progress:
             print("stzfield: estimating errors from companion runs ...", file=sys.stderr)
-        result = acc.after_run(path, scene)
+        result = acc.after_run(path, scene, wall_limit=None if not wall_limit else
+                               wall_limit - (time.monotonic() - started))
         if progress:
             print(acc.summary(result), file=sys.stderr)
     return path

@@ -1,6 +1,7 @@
 """Per-run error estimates (stzfield.accuracy): validated against fine references on three
 kinds of scene, the target loop, the sweep's error columns, located slip-rate peaks."""
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -82,3 +83,56 @@ def test_the_slip_rate_peak_is_located_between_steps(tmp_path):
     dense = stzfield.read_output(stzfield.run(scene, tmp_path / "b.h5", progress=False,
                                               overrides=["output.dlog_rate=0.001", "output.dmu=1e-4"]))
     assert d["slip_rate"].max() == pytest.approx(dense["slip_rate"].max(), rel=1e-6)
+
+
+def test_the_accuracy_stage_keeps_to_the_wall_limit_and_the_complete_run(tmp_path):
+    """A target too tight to meet, under a wall-time limit: the run stops resumably within
+    the limit, the file stays the last complete run with its estimate, says that the target
+    is not met, and ``stzfield estimate`` (after_run) goes on from there."""
+    import time
+
+    from stzfield.errors import RunInterrupted
+    from stzfield.output import describe, file_info
+
+    scene = stzfield.load_scene(SCENARIOS / "shear_band_seeded.toml", [
+        "grid.n=32", "loading.duration=0.006", "accuracy.target=1e-9"])
+    path = tmp_path / "a.h5"
+    t0 = time.monotonic()
+    with pytest.raises(RunInterrupted) as err:
+        stzfield.run(scene, path, progress=False, wall_limit=2.0)
+    assert time.monotonic() - t0 < 2.0 + 1.5 and err.value.exit_code == 124
+    assert "stzfield estimate" in str(err.value)
+    info = file_info(path)
+    assert info["status"] == "complete" and info["attrs"]["accuracy_state"] == "interrupted"
+    assert "NOT met" in describe(path)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.h5"]  # no trial file left
+    history = json.loads(info["attrs"]["accuracy_history"])
+    stored = stzfield.output.stored_scene(path, info["scene"])
+    assert (history[-1]["n"], history[-1]["rtol"]) == (stored["grid.n"], stored["solver.rtol"])
+    rows = accuracy.read_estimate(stzfield.read_output(path))["rows"]
+    with pytest.raises(RunInterrupted):
+        accuracy.after_run(path, wall_limit=0.0)
+    assert accuracy.read_estimate(stzfield.read_output(path))["rows"] == rows
+    assert file_info(path)["status"] == "complete"
+
+
+def test_an_estimate_holds_the_writer_lock_and_checks_tables(tmp_path):
+    from stzfield.errors import OutputError
+    from stzfield.lock import WriterLock
+
+    (tmp_path / "t.txt").write_text("0 0.18\n0.005 0.182\n0.01 0.18\n")
+    scene = stzfield.load_scene(SCENARIOS / "shear_band_seeded.toml", [
+        "grid.n=16", "loading.duration=0.002", "initial.profile=table",
+        f"initial.table={tmp_path / 't.txt'}"])
+    path = stzfield.run(scene, tmp_path / "b.h5", progress=False)
+    before = path.read_bytes()
+    with WriterLock(path), pytest.raises(OutputError, match="being written"):
+        accuracy.estimate(path)
+    (tmp_path / "t.txt").write_text("0 0.18\n0.005 0.25\n0.01 0.18\n")
+    with pytest.raises(OutputError, match="changed since the run was made"):
+        accuracy.estimate(path)
+    assert path.read_bytes() == before
+    with __import__("h5py").File(path, "r+") as f:
+        f.attrs["status"] = "interrupted"
+    with pytest.raises(OutputError, match="need a complete run"):
+        accuracy.estimate(path)

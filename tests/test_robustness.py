@@ -245,7 +245,16 @@ def test_resume_refuses_a_changed_table(cli, tmp_path):
     assert rc == 124
     (tmp_path / "t.txt").write_text("0 0.17\n0.001 0.25\n")
     rc, err = cli("run", "--resume", "t.h5")
-    assert rc == 2 and "changed since the run started" in err
+    assert rc == 2 and "changed since the run was made" in err
+    before = tree(tmp_path)
+    (tmp_path / "t.txt").unlink()  # gone, or a folder in its place: one line, no traceback
+    rc, err = cli("run", "--resume", "t.h5")
+    assert rc == 2 and "cannot read the table" in err and len(err.splitlines()) == 1, err
+    (tmp_path / "t.txt").mkdir()
+    rc, err = cli("run", "--resume", "t.h5")
+    assert rc == 2 and "cannot read the table" in err and len(err.splitlines()) == 1, err
+    before.pop("t.txt")
+    assert tree(tmp_path) == before
 
 
 def test_plot_argument_errors(cli, files):

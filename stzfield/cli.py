@@ -23,6 +23,9 @@ class UsageError(StzfieldError):
 
 
 class _Parser(argparse.ArgumentParser):
+    def __init__(self, *a, **k):  # no abbreviated options: what is given is what is named
+        super().__init__(*a, **{"allow_abbrev": False, **k})
+
     def error(self, message):
         raise UsageError(f"{message} (see {self.prog} --help)")
 
@@ -76,6 +79,10 @@ def _values(text):
     if not all(math.isfinite(v) and v > 0 for v in values):
         raise argparse.ArgumentTypeError(f"{text!r}: values must be finite and > 0")
     return values
+
+
+LAB_OPTIONS = {"--v": "steady", "--to": "step", "--at": "step", "--holds": "shs",
+               "--reshear": "shs"}  # the protocol each option of ``stzfield lab`` is for
 
 
 def _parser() -> _Parser:
@@ -271,6 +278,12 @@ def main(argv=None) -> int:
         return 130
     except BrokenPipeError:
         return 0
+    except OSError as err:  # a file the system refused (permissions, a folder in the way, ...)
+        if debug:
+            raise
+        where = f"'{err.filename}': " if err.filename else ""
+        print(f"stzfield: error: {where}{err.strerror or err}", file=sys.stderr)
+        return 2
     except Exception as err:  # noqa: BLE001  a bug: one line, the traceback behind --debug
         if debug:
             raise
@@ -329,8 +342,15 @@ def _main(argv) -> int:
             return 0
         if not args.out.endswith(".toml"):
             raise UsageError(f"--out {args.out!r}: the name must end in .toml")
+        if os.path.isdir(args.out):
+            raise UsageError(f"--out {args.out!r} is a folder")
         if os.path.exists(args.out) and not args.force:
             raise UsageError(f"--out {args.out!r} exists; pass --force to replace it")
+        if not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
+            raise UsageError(f"--out {args.out!r}: its folder does not exist")
+        from .output import probe_writable
+
+        probe_writable(os.path.dirname(os.path.abspath(args.out)))
         with open(args.out, "w") as fh:
             fh.write(text)
         print(args.out)
@@ -424,10 +444,15 @@ def _main(argv) -> int:
         print(run_bench(args.out, methods, rtols, space_ns=ns, budget=args.budget,
                         argv=["stzfield", *argv]))
         return 0
+    given = {a.split("=", 1)[0] for a in argv if a.startswith("--")}
     if args.cmd == "lab":
         from .lab import write_lab
         from .scene import load_scene
 
+        for opt, kind in LAB_OPTIONS.items():
+            if opt in given and kind != args.protocol:
+                raise UsageError(f"{opt} does not apply to 'lab {args.protocol}' (it is an option "
+                                 f"of 'lab {kind}')")
         scene = load_scene(args.scene, args.set)
         if args.to is not None and len(args.to) != 1:
             raise UsageError(f"--to: one velocity, not {len(args.to)}")
@@ -438,7 +463,7 @@ def _main(argv) -> int:
             print(p)
         return 0
     if args.cmd == "fit":
-        return _fit(args)
+        return _fit(args, given)
     if args.cmd == "stability":
         from .scene import load_scene
         from .stability import check_map, stability_map, write_report
@@ -447,6 +472,17 @@ def _main(argv) -> int:
         if args.rho is not None and not (math.isfinite(args.rho) and args.rho >= 0):
             raise UsageError(f"--rho {args.rho!r}: must be a finite number >= 0")
         _check_resources(args.workers, args.scheduler, None)
+        if not args.check and given & {"--workers", "--scheduler"}:
+            raise UsageError("--workers and --scheduler run the simulations of --check: give "
+                             "--check or leave them out")
+        replaced = {"loading.v": "--v", "effects.vibration.rho": "--rho" if args.rho is not None
+                    else None, "loading.p" if args.p else "loading.stiffness": "--p" if args.p
+                    else "--k"}
+        for spec in args.set:
+            key = spec.split("=", 1)[0].strip()
+            if replaced.get(key):
+                raise UsageError(f"--set {key}: the map sets it from {replaced[key]}; leave "
+                                 "it out")
         scene = load_scene(args.scene, args.set)
         out = args.out or os.path.join("output", f"stability_{scene.name}")
         from .stability import check_report_target
@@ -486,6 +522,11 @@ def _main(argv) -> int:
             raise UsageError(f"--compare {args.compare!r}: the name must end in .png")
         if args.compare and not os.path.isdir(os.path.dirname(os.path.abspath(args.compare))):
             raise UsageError(f"--compare {args.compare!r}: its folder does not exist")
+        from .output import probe_writable
+
+        for folder in {os.path.dirname(os.path.abspath(f)) for f in args.files} | (
+                {os.path.dirname(os.path.abspath(args.compare))} if args.compare else set()):
+            probe_writable(folder)
         for f in args.files:
             for p in plot_run(f, log_time=args.log_time, profile_times=args.times):
                 print(p)
@@ -513,7 +554,7 @@ def _main(argv) -> int:
     return 0
 
 
-def _fit(args) -> int:
+def _fit(args, given) -> int:
     import signal
     import tomllib
 
@@ -550,6 +591,9 @@ def _fit(args) -> int:
             raise UsageError(f"--bounds {spec!r}: expected KEY=LO:HI") from None
     if not 1 <= args.workers <= 256:
         raise UsageError(f"--workers {args.workers}: expected 1 to 256 (1: in this process)")
+    if args.starts == 1 and "--spread" in given:
+        raise UsageError("--spread spreads the starts of --starts N > 1; with one start it has "
+                         "no effect")
     workers = args.workers if args.workers > 1 else 0
     check_options(args.starts, args.spread, workers, args.profile_points)
     free = [k.strip() for k in args.free.split(",") if k.strip()]
@@ -557,6 +601,8 @@ def _fit(args) -> int:
     out = args.out or os.path.join("output", f"fit_{os.path.splitext(os.path.basename(rec.path))[0]}")
     check_result_folder(out, NAMES, args.force)
     cache = os.path.join(out, CACHE)
+    if os.path.isdir(cache):
+        raise UsageError(f"'{cache}' is a folder; the fit keeps its runs in that file")
     got = {}
 
     def on_signal(signum, frame):

@@ -233,6 +233,9 @@ def make_problem(scene: Scene, record: Record, free, bounds=None, terms=None,
     if prob.m <= prob.n:
         raise RecordError(f"record '{record.path}': {prob.m} residuals for {prob.n} free "
                           "parameters; a fit needs more residuals than parameters")
+    from .runner import prepare
+
+    prepare(prob.scene, allow_large=True)  # the checks a run of the start makes
     return prob
 
 

@@ -431,6 +431,37 @@ def check_result_folder(out, names, overwrite=False):
     if old and not overwrite:
         raise OutputError(f"'{out}' already holds {', '.join(old)}; pass --force "
                           "(overwrite=True) to replace them")
+    folders = [f for f in old if (out / f).is_dir()]
+    if folders:
+        raise OutputError(f"'{out / folders[0]}' is a folder, not a file it can replace")
+    probe_writable(out)
+
+
+def probe_writable(folder):
+    """OutputError unless a file can be created in ``folder`` (tried: the folders the probe
+    had to create are removed again)."""
+    import os
+    import tempfile
+
+    folder = Path(folder)
+    missing = []
+    p = folder.absolute()
+    while not p.exists() and p != p.parent:
+        missing.append(p)
+        p = p.parent
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".stzfield-probe-")
+        os.close(fd)
+        os.unlink(tmp)
+    except OSError as err:
+        raise OutputError(f"cannot write into '{folder}': {err.strerror}") from None
+    finally:
+        for m in missing:
+            try:
+                m.rmdir()
+            except OSError:
+                pass
 
 
 def ck_slot(seq: int) -> int:

@@ -729,3 +729,48 @@ def test_plot_refuses_what_it_cannot_draw_before_writing(cli, tmp_path, files):
     rc, err = cli("plot", files / "complete.h5", "--compare", tmp_path / "nowhere" / "x.png")
     assert rc == 2 and "folder does not exist" in err
     assert tree(tmp_path) == before
+
+
+UNWRITABLE = "/proc/stzfield-test"  # no process may create anything there, root included
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["scene", "paper_fig4_unvibrated", "-o", "nodir/x.toml"], "folder does not exist"),
+    (["scene", "paper_fig4_unvibrated", "-o", "d.toml", "--force"], "is a folder"),
+    (["lab", "steady", "paper_fig4_unvibrated", "--v", "1", "-o", UNWRITABLE], "cannot write"),
+    (["stability", "paper_fig4_unvibrated", "--v", "1", "--k", "1e12", "-o", UNWRITABLE],
+     "cannot write"),
+    (["lab", "step", "paper_fig4_unvibrated", "--v", "1"], "does not apply to 'lab step'"),
+    (["lab", "steady", "paper_fig4_unvibrated", "--to", "1"], "does not apply"),
+    (["lab", "steady", "paper_fig4_unvibrated", "--holds", "1"], "does not apply"),
+    (["lab", "shs", "paper_fig4_unvibrated", "--at", "0.001"], "does not apply"),
+    (["lab", "steady", "paper_fig4_unvibrated", "--hol", "1"], "unrecognized"),
+    (["stability", "paper_fig4_unvibrated", "--v", "1", "--workers", "1"], "--check"),
+    (["stability", "paper_fig4_unvibrated", "--v", "1", "--set", "loading.v=5"], "from --v"),
+    (["stability", "paper_fig4_unvibrated", "--v", "1", "--k", "1e12", "--set",
+      "loading.stiffness=5e12"], "from --k"),
+    (["stability", "paper_fig4_unvibrated", "--v", "1", "--rho", "0.1", "--set",
+      "effects.vibration.rho=0.2"], "from --rho"),
+    (["fit", "velocity_step", "--free", "material.eps0", "--spread", "3"], "--spread"),
+    (["fit", "velocity_step", "--free", "material.eps0", "-o", "fk"], "is a folder"),
+    (["fit", "velocity_step", "--free", "material.eps0", "--workers", "1", "--set",
+      "initial.profile=gaussian", "--set", "initial.amplitude=0.01", "--set", "grid.n=4",
+      "--set", "initial.width=1e-5"], "between cell centres"),
+])
+def test_options_and_outputs_refused_before_compute(cli, tmp_path, argv, words):
+    """What a command cannot honour (an output it cannot write, an option that does not
+    apply to it, a --set its own options replace, a scene a run would refuse) is one line,
+    exit 2, before anything is computed or written."""
+    (tmp_path / "d.toml").mkdir()
+    (tmp_path / "fk" / "fit_runs.npz").mkdir(parents=True)
+    before = sorted(str(p) for p in tmp_path.rglob("*"))
+    rc, err = cli(*argv)
+    assert rc == 2 and words in err, err
+    assert sorted(str(p) for p in tmp_path.rglob("*")) == before
+
+
+def test_plot_into_an_unwritable_folder_is_refused_before_any_plot(cli, files, tmp_path):
+    before = tree(files)
+    rc, err = cli("plot", files / "complete.h5", "--compare", f"{UNWRITABLE}/x.png")
+    assert rc == 2, err
+    assert tree(files) == before

@@ -148,6 +148,8 @@ def _parser() -> _Parser:
                     help="stop a case (resumably) after this much wall time")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.add_argument("-o", "--out", help="output folder (default output/sweep_<scene>)")
+    sw.add_argument("--force", action="store_true", help="replace case files there that hold "
+                    "other runs (another base scene or stzfield version)")
     pp = sub.add_parser("paper", parents=[common],
                         help="regenerate the paper's Figs. 1, 3, 4, 5 in output/paper")
     pp.add_argument("-o", "--out", default="output/paper")
@@ -397,7 +399,7 @@ def _main(argv) -> int:
         try:
             summary = sweep(scene, vary, args.out, zip_values=args.zip, scheduler=args.scheduler,
                             n_workers=args.workers, baseline=baseline, progress=not args.quiet,
-                            case_wall_time=args.case_wall_time)
+                            case_wall_time=args.case_wall_time, overwrite=args.force)
         except SweepError as err:
             if err.summary is not None:
                 print(format_summary(err.summary, list(vary)))

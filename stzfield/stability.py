@@ -330,7 +330,7 @@ def check_map(smap: StabilityMap, out_dir, *, amplitude=1e-6, e_folds=40.0, n_wo
     if scene is None:
         raise SceneError("the stability map has no steady state to check")
     summary = sweep(scene, vary, out_dir, zip_values=True, n_workers=n_workers,
-                    scheduler=scheduler, progress=progress)
+                    scheduler=scheduler, progress=progress, overwrite=True)  # its own folder
     rows = []
     for (j, i, lam, T), case in zip(pts, read_summary(summary)):
         d = read_output(case["path"])

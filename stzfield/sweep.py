@@ -11,7 +11,9 @@ Everything is checked before any case runs: the keys and every value of every ca
 two identical cases, the baseline, the number of workers and the scheduler. A case file
 already on disk is reused only if it is complete and holds the same case (the same
 scene, tables and stzfield version); an interrupted or killed one of the same case is
-resumed from its checkpoint; anything else is recomputed.
+resumed from its checkpoint; a case file holding another run (another base scene or
+stzfield version) is replaced only with ``overwrite=True`` (``--force``): refused before
+any case runs otherwise.
 
 Cases run on a Dask cluster: a local one (2 workers by default) or an existing one given
 by its scheduler address. Each case is its own ``stzfield run`` process, in its own
@@ -241,7 +243,7 @@ def _check_resources(n_workers, scheduler, case_wall_time):
 def sweep(scene: Scene, vary: dict, out_dir: str | Path | None = None, *, zip_values=False,
           scheduler: str | None = None, n_workers: int = 2, baseline: dict | None = None,
           progress: bool = True, case_wall_time: float | None = None,
-          allow_failures: bool = False) -> Path:
+          allow_failures: bool = False, overwrite: bool = False) -> Path:
     """Run every case of ``vary`` through Dask; returns the path of summary.csv.
 
     ``baseline`` (key → value) picks the case that clock advance is measured against;
@@ -249,13 +251,18 @@ def sweep(scene: Scene, vary: dict, out_dir: str | Path | None = None, *, zip_va
     ``case_wall_time`` [s] stops a case (resumably) after that much wall time. Raises
     SceneError before any computation for bad input, SweepError after writing the
     summary if a case did not complete (unless ``allow_failures``), RunInterrupted if
-    the sweep was interrupted (every case file then says how far it got).
+    the sweep was interrupted (every case file then says how far it got). A case file of
+    the same case is reused (complete) or resumed (interrupted, failed, killed); one that
+    holds another run (another base scene, another stzfield version) is replaced only
+    with ``overwrite``, else OutputError before any computation.
     """
     out = Path(out_dir or Path("output") / f"sweep_{scene.name}")
     _check_resources(n_workers, scheduler, case_wall_time)
     rows = plan_cases(scene, vary, out, zip_values)
     keys = list(vary)
     baseline = _baseline(baseline, rows, keys)
+    if not overwrite:
+        _check_replacements(rows, out)
     # an existing scheduler must be reachable before any file is made; a local cluster
     # is started only if a case needs to run
     remote = dask_client(scheduler, n_workers)[0] if scheduler else None
@@ -282,6 +289,21 @@ def sweep(scene: Scene, vary: dict, out_dir: str | Path | None = None, *, zip_va
                          f"{summary}): " + "; ".join(f"{r['case']}: {r['status']}: {r['error']}"
                                                      for r in failed), summary)
     return summary
+
+
+def _check_replacements(rows, out):
+    """OutputError if a case file holds another run that the sweep would replace."""
+    from .runner import existing_run
+
+    other = []
+    for row in rows:
+        action, reason = existing_run(row["path"], row["scene"])
+        if action == "force":
+            other.append(f"{row['path'].name} ({reason})")
+    if other:
+        raise OutputError(f"{len(other)} case file(s) in '{out / 'cases'}' hold other runs, e.g. "
+                          f"{other[0]}; pass --force (overwrite=True) to replace them, or "
+                          "choose another folder")
 
 
 def _run_all(rows, remote, n_workers, progress, case_wall_time) -> int | None:

@@ -460,7 +460,7 @@ def test_unreachable_scheduler(cli, tmp_path):
     assert tree(tmp_path) == before and not (tmp_path / "sw").exists()
 
 
-def test_stale_cases_are_recomputed_and_interrupted_ones_resumed(cli, tmp_path):
+def test_stale_cases_are_recomputed_with_force_and_interrupted_ones_resumed(cli, tmp_path):
     from stzfield.sweep import read_summary
 
     (tmp_path / "s.toml").write_text(SMALL)
@@ -471,7 +471,11 @@ def test_stale_cases_are_recomputed_and_interrupted_ones_resumed(cli, tmp_path):
     assert [r["skipped"] for r in rows] == [False, False]
     assert cli(*args)[0] == 0  # the same sweep again: reused
     assert all(r["skipped"] for r in read_summary(tmp_path / "sw" / "summary.csv"))
-    assert cli(*args, "--set", "loading.duration=0.003")[0] == 0  # a changed base scene
+    before = tree(tmp_path / "sw")
+    rc, err = cli(*args, "--set", "loading.duration=0.003")  # a changed base scene: not
+    assert rc == 2 and "hold other runs" in err and "--force" in err  # without --force
+    assert tree(tmp_path / "sw") == before
+    assert cli(*args, "--set", "loading.duration=0.003", "--force")[0] == 0
     rows = read_summary(tmp_path / "sw" / "summary.csv")
     assert not any(r["skipped"] for r in rows)
     for r in rows:

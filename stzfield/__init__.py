@@ -14,15 +14,21 @@ __all__ = ["Scene", "SceneError", "OutputError", "SolverError", "SweepError", "R
            "load_scene", "make_scene", "build_model", "run", "read_output", "file_info"]
 
 
-def __getattr__(name):
-    if name in _LAZY:
-        import importlib
+MODULES = ("accuracy", "diagnostics", "fit", "lab", "output", "paper", "plots", "records",
+           "runner", "scene", "stability", "sweep")  # stzfield.sweep.sweep(...) without an import
 
+
+def __getattr__(name):
+    import importlib
+
+    if name in _LAZY:
         value = getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
         globals()[name] = value
         return value
+    if name in MODULES:
+        return importlib.import_module(f".{name}", __name__)
     raise AttributeError(f"module 'stzfield' has no attribute {name!r}")
 
 
 def __dir__():
-    return sorted(set(globals()) | set(_LAZY))
+    return sorted(set(globals()) | set(_LAZY) | set(MODULES))

@@ -226,7 +226,13 @@ def after_run(path, scene=None, wall_limit=None):
     if scene is None:
         scene = stored_scene(path, attrs["scene"])
     deadline = time.monotonic() + wall_limit if wall_limit is not None else math.inf
-    left = lambda: deadline - time.monotonic() if math.isfinite(deadline) else None  # noqa: E731
+    def left():
+        if not math.isfinite(deadline):
+            return None
+        if deadline - time.monotonic() <= 0:
+            raise RunInterrupted("the wall-time limit was reached", None)
+        return deadline - time.monotonic()
+
     target = scene["accuracy.target"]
     history = json.loads(attrs.get("accuracy_history") or "[]")[:-1]
 
@@ -242,7 +248,8 @@ def after_run(path, scene=None, wall_limit=None):
                 f.attrs["accuracy_state"] = state
 
     try:
-        result = estimate(path, wall_limit=left())
+        result = estimate(path, wall_limit=None if wall_limit is None else
+                          deadline - time.monotonic())
     except RunInterrupted:
         if target > 0:
             record("interrupted")

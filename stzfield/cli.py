@@ -322,9 +322,14 @@ def _main(argv) -> int:
     if args.cmd == "info":
         from .output import describe
 
-        for f in args.files:
-            print(describe(f))
-        return 0
+        bad = 0
+        for f in args.files:  # every file gets its line; a bad one does not hide the rest
+            try:
+                print(describe(f))
+            except StzfieldError as err:
+                print(f"stzfield: error: {err}", file=sys.stderr)
+                bad += 1
+        return 2 if bad else 0
     if args.cmd == "scene":
         from .output import file_info, stored_scene
         from .scene import shipped_scenes

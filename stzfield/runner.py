@@ -357,6 +357,9 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
     keys may be overridden. Errors: SceneError, OutputError (before any computation),
     SolverError, RunInterrupted; each leaves the file truthful and resumable.
     """
+    if wall_limit is not None and not (isinstance(wall_limit, (int, float))
+                                       and math.isfinite(wall_limit) and wall_limit > 0):
+        raise SceneError(f"wall_limit = {wall_limit!r}: a number of seconds > 0, or None")
     checkpoint = None
     if resume is not None:
         path, scene, checkpoint = _resume_source(resume, overrides)

@@ -778,3 +778,30 @@ def test_plot_into_an_unwritable_folder_is_refused_before_any_plot(cli, files, t
     rc, err = cli("plot", files / "complete.h5", "--compare", f"{UNWRITABLE}/x.png")
     assert rc == 2, err
     assert tree(files) == before
+
+
+def test_info_reports_every_file_and_a_bad_one_does_not_hide_the_rest(cli, files, capsys):
+    from stzfield.cli import main
+
+    capsys.readouterr()
+    rc = main(["info", str(files / "complete.h5"), str(files / "empty.h5"),
+               str(files / "complete.h5")])
+    out, err = capsys.readouterr()
+    assert rc == 2 and out.count("complete.h5: complete") == 2
+    assert err.count("\n") == 1 and "empty.h5" in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize("limit", [float("nan"), -1.0, 0.0, "5", float("inf")])
+def test_run_refuses_a_wall_limit_that_is_not_a_time(tmp_path, limit):
+    with pytest.raises(stzfield.SceneError, match="wall_limit"):
+        stzfield.run("paper_fig4_unvibrated", tmp_path / "w.h5", progress=False, wall_limit=limit)
+    assert not any(tmp_path.iterdir())
+
+
+def test_the_modules_of_the_python_calls_load_on_first_use():
+    import subprocess
+
+    code = ("import stzfield; print(stzfield.sweep.sweep.__name__, stzfield.accuracy.estimate"
+            ".__name__, stzfield.lab.write_lab.__name__)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.split() == ["sweep", "estimate", "write_lab"]

@@ -341,9 +341,11 @@ def _main(argv) -> int:
         else:
             info = file_info(args.file)
             stored_scene(args.file, info["scene"])  # it is a valid scene
+            from .output import resume_note
+
             text = (f"# the scene of {args.file} (stzfield {info['attrs'].get('version', '?')}, "
                     f"status {info['status']}); run it with: stzfield run THIS.toml\n"
-                    f"{info['scene']}")
+                    f"{resume_note(info['attrs'])}{info['scene']}")
         if args.out is None:
             print(text, end="")
             return 0

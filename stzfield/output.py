@@ -162,6 +162,34 @@ class Checkpoint:
         return ck, int(s["seq"])
 
 
+def _changed_settings(old_toml, new_toml) -> dict:
+    """{key: [old, new]} of the resumable keys (solver, sampling) a resume changed."""
+    import tomllib
+
+    from .runner import RESUMABLE
+
+    def value(text, key):
+        section, name = key.split(".")
+        return tomllib.loads(text).get(section, {}).get(name)
+
+    return {k: [value(old_toml, k), value(new_toml, k)] for k in RESUMABLE
+            if value(old_toml, k) != value(new_toml, k)}
+
+
+def resume_note(attrs) -> str:
+    """Comment lines for a scene's TOML: where a resume changed a setting of the run."""
+    try:
+        resumes = json.loads(attrs.get("resumes", "[]") or "[]")
+    except ValueError:
+        return ""
+    lines = [f"# resumed at t = {r['t']:.9g} s with " + ", ".join(
+        f"{k} {a!r} -> {b!r}" for k, (a, b) in r["changed"].items())
+        for r in resumes if r.get("changed")]
+    if lines:
+        lines.append("# (the scene below holds the settings after the last change)")
+    return "".join(line + "\n" for line in lines)
+
+
 class OutputWriter:
     """Appends samples to the HDF5 file of one run and keeps its checkpoint current.
 
@@ -250,6 +278,10 @@ class OutputWriter:
             self.count = k
             ck.status = "running"  # killed before its first flush, the resumed run is 'killed'
             self.f["checkpoint"][ck_slot(self.seq)] = ck.row(self.seq)
+            self.f.attrs["resumes"] = json.dumps(
+                json.loads(src.attrs.get("resumes", "[]") or "[]")
+                + [{"t": ck.t, "version": __version__,
+                    "changed": _changed_settings(src.attrs["scene"], self.f.attrs["scene"])}])
         finally:
             src.close()
 

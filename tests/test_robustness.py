@@ -375,7 +375,7 @@ def test_every_number_at_the_ends_of_its_range(tmp_path):
     assert ran > 50
 
 
-def test_solver_failure_is_one_line_and_resumable(cli, tmp_path, monkeypatch):
+def test_solver_failure_is_one_line_and_resumable(cli, tmp_path, monkeypatch, capsys):
     from stzfield import errors
     from stzfield.integrators import rodas4
 
@@ -394,6 +394,10 @@ def test_solver_failure_is_one_line_and_resumable(cli, tmp_path, monkeypatch):
     assert stzfield.read_output(tmp_path / "f.h5")["attrs"]["status"] == "failed"
     rc, _ = cli("run", "--quiet", "--resume", "f.h5", "--set", "solver.rtol=1e-7")
     assert rc == 0 and stzfield.read_output(tmp_path / "f.h5")["attrs"]["status"] == "complete"
+    capsys.readouterr()
+    assert main(["scene", "f.h5"]) == 0  # the stored scene says where a setting changed
+    text = capsys.readouterr().out
+    assert "# resumed at t = " in text and "solver.rtol 1e-06 -> 1e-07" in text
 
 
 def test_a_nan_right_side_is_a_solver_error_not_a_loop(tmp_path, monkeypatch):

@@ -73,7 +73,7 @@ def interpolate_table(path, key, z, quantity, nonneg=False, h=None):
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")  # an empty file: reported below, not warned
-            data = np.loadtxt(path, ndmin=2)
+            data = np.loadtxt(path, ndmin=2, encoding="utf-8-sig")  # a BOM is not data
     except (OSError, ValueError) as err:
         raise SceneError(f"scene key '{key}' = {str(path)!r}: cannot read a two-column table "
                          f"of z [m], {quantity} ({err})") from None

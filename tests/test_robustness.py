@@ -809,3 +809,13 @@ def test_the_modules_of_the_python_calls_load_on_first_use():
             ".__name__, stzfield.lab.write_lab.__name__)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.split() == ["sweep", "estimate", "write_lab"]
+
+
+def test_a_table_with_a_byte_order_mark_reads_as_without(tmp_path):
+    from stzfield.profiles import interpolate_table
+
+    z = np.array([0.001, 0.009])
+    (tmp_path / "plain.txt").write_text("0 0.18\n0.01 0.2\n")
+    (tmp_path / "bom.txt").write_bytes(b"\xef\xbb\xbf0 0.18\n0.01 0.2\n")
+    np.testing.assert_array_equal(interpolate_table(tmp_path / "bom.txt", "initial.table", z, "chi"),
+                                  interpolate_table(tmp_path / "plain.txt", "initial.table", z, "chi"))

@@ -121,8 +121,9 @@ def existing_run(path: Path, scene: Scene) -> tuple[str, str]:
         stored = make_scene(tomllib.loads(info["scene"]), strict=False)
     except (tomllib.TOMLDecodeError, StzfieldError):
         return "force", "stored scene unreadable"
-    same = ({k: v for k, v in stored.items() if k != "output.path"}
-            == {k: v for k, v in scene.items() if k != "output.path"}
+    refined = _refined_from(info["attrs"], scene)
+    same = ({k: v for k, v in stored.items() if k != "output.path" and k not in refined}
+            == {k: v for k, v in scene.items() if k != "output.path" and k not in refined}
             and info["attrs"].get("version") == __version__
             and _table_hashes(info["attrs"].get("tables", "{}"))
             == _table_hashes(table_record(scene)))
@@ -133,6 +134,20 @@ def existing_run(path: Path, scene: Scene) -> tuple[str, str]:
     if same and info["status"] in RESUMABLE_STATUS and info["checkpoint"] is not None:
         return "resume", info["status"]
     return "force", "a different case" if not same else info["status"]
+
+
+def _refined_from(attrs, scene) -> tuple:
+    """The keys an ``accuracy.target`` refinement changed, if the file is such a run's
+    final state that started from ``scene``'s settings (its accuracy_history says so)."""
+    try:
+        history = json.loads(attrs.get("accuracy_history") or "[]")
+    except ValueError:
+        return ()
+    if scene["accuracy.target"] > 0 and attrs.get("accuracy_state") in ("met", "unmet") \
+            and history and history[0].get("rtol") == scene["solver.rtol"] \
+            and history[0].get("n") == scene["grid.n"]:
+        return ("solver.rtol", "solver.atol", "grid.n")
+    return ()
 
 
 def _table_hashes(text):

@@ -136,3 +136,17 @@ def test_an_estimate_holds_the_writer_lock_and_checks_tables(tmp_path):
         f.attrs["status"] = "interrupted"
     with pytest.raises(OutputError, match="need a complete run"):
         accuracy.estimate(path)
+
+
+def test_a_sweep_reuses_cases_that_refined_towards_their_target(tmp_path):
+    """A case whose accuracy.target made it tighten its tolerance is the same case when the
+    sweep runs again: reused, not refused as another run nor recomputed."""
+    scene = stzfield.make_scene({"loading": {"duration": 0.006}, "grid": {"n": 1},
+                                 "accuracy": {"target": 1e-5}}, name="e")
+    for reused in (False, True):
+        rows = read_summary(sweep(scene, {"initial.chi": [0.18, 0.2]}, tmp_path, n_workers=1,
+                                  progress=False))
+        assert [(r["status"], r["skipped"]) for r in rows] == [("complete", reused)] * 2
+    d = stzfield.read_output(rows[0]["path"])
+    assert stzfield.output.stored_scene(rows[0]["path"], d["attrs"]["scene"])["solver.rtol"] < \
+        scene["solver.rtol"]  # it did refine

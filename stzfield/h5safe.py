@@ -76,7 +76,10 @@ def checked_path(path) -> Path:
         raise OutputError(f"file name {text!r}: contains a NUL character")
     if any(len(part.encode()) > 255 for part in Path(text).parts) or len(text.encode()) > 4000:
         raise OutputError(f"file name '{text[:60]}...': too long for the file system")
-    return real_path(text)
+    real = real_path(text)
+    if real != Path(text) and not real.parent.is_dir():  # a link into a folder that is not there
+        raise OutputError(f"'{text}' is a symlink to '{real}', whose folder does not exist")
+    return real
 
 
 def open_read(path) -> tuple[h5py.File, bool]:

@@ -667,6 +667,14 @@ def test_symlinks_share_the_file_and_its_lock(cli, tmp_path):
     assert stzfield.read_output(out)["attrs"]["status"] == "complete"
 
 
+def test_a_symlink_into_a_missing_folder_is_refused_and_creates_nothing(cli, tmp_path):
+    target = tmp_path / "gone" / "deeper" / "x.h5"
+    (tmp_path / "dl.h5").symlink_to(target)
+    rc, err = cli("run", "--quiet", "-o", "dl.h5")
+    assert rc == 2 and "whose folder does not exist" in err
+    assert not (tmp_path / "gone").exists()
+
+
 @pytest.mark.parametrize("argv,words", [
     (["run", "-o", ""], "empty file name"),
     (["run", "--resume", ""], "empty file name"),

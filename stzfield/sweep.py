@@ -69,7 +69,10 @@ def parse_vary(spec: str) -> tuple[str, list]:
             raise SceneError(f"--vary {spec!r}: a value list in brackets must be one TOML "
                              "array of the values, e.g. [[[0.01, 1.0]], [[0.02, 1.0]]]") from None
     else:
-        parsed = [parse_set(f"{key}={v}")[1] for v in values.split(",") if v.strip()]
+        items = values.split(",")
+        if any(not v.strip() for v in items[:-1]):  # (a trailing comma is harmless)
+            raise SceneError(f"--vary {spec!r}: an empty value between commas")
+        parsed = [parse_set(f"{key}={v}")[1] for v in items if v.strip()]
     if not key.strip() or not parsed:
         raise SceneError(f"--vary {spec!r}: expected section.key=v1,v2,... with at least one value")
     return key.strip(), parsed

@@ -71,6 +71,9 @@ def test_vary_parsing_and_case_expansion():
     assert parse_vary("solver.rtol=[1e-6, 1e-8]") == ("solver.rtol", [1e-6, 1e-8])
     with pytest.raises(stzfield.SceneError, match="one TOML array"):
         parse_vary("loading.points=[[0.01, 1.0]")
+    with pytest.raises(stzfield.SceneError, match="empty value"):  # a typo, not two values
+        parse_vary("loading.v=0.1,,0.2")
+    assert parse_vary("loading.v=0.1,0.2,") == ("loading.v", [0.1, 0.2])
 
 
 def test_a_sweep_over_a_list_valued_key_plans_its_cases(tmp_path):

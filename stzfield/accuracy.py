@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import json
 import math
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -155,11 +154,16 @@ def _estimate(path, main, scene, deadline):
 
     n = scene["grid.n"]
     t0 = time.perf_counter()
+    import shutil
+
+    # beside the file, under its lock: what a killed estimate left there is removed here
+    folder = path.with_name(f".{path.name}.companions")
+    shutil.rmtree(folder, ignore_errors=True)
     try:
-        with tempfile.TemporaryDirectory(prefix="stzfield-companions-") as folder:
-            tight = _run(_companion_scene(scene, TIGHTEN), folder, "tight", deadline)
-            fine = (_run(_companion_scene(scene, TIGHTEN, n_factor=0.5), folder, "fine",
-                         deadline) if n > 1 else None)
+        folder.mkdir()
+        tight = _run(_companion_scene(scene, TIGHTEN), folder, "tight", deadline)
+        fine = (_run(_companion_scene(scene, TIGHTEN, n_factor=0.5), folder, "fine",
+                     deadline) if n > 1 else None)
     except RunInterrupted as err:
         raise RunInterrupted(f"'{path}' is complete; its error estimate was interrupted "
                              f"({signal_name(err.signum)}); continue with: stzfield estimate "
@@ -167,6 +171,8 @@ def _estimate(path, main, scene, deadline):
     except SolverError as err:
         raise SolverError(f"'{path}' is complete, but a companion run of its error estimate "
                           f"failed: {err}") from None
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
     e_time = _differences(main, tight)
     d_space = _differences(tight, fine) if fine is not None else None
     factor = 2.0**P_SPACE / (2.0**P_SPACE - 1.0)

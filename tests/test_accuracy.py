@@ -110,8 +110,11 @@ def test_the_accuracy_stage_keeps_to_the_wall_limit_and_the_complete_run(tmp_pat
     stored = stzfield.output.stored_scene(path, info["scene"])
     assert (history[-1]["n"], history[-1]["rtol"]) == (stored["grid.n"], stored["solver.rtol"])
     rows = accuracy.read_estimate(stzfield.read_output(path))["rows"]
+    (tmp_path / ".a.h5.companions").mkdir()  # as a killed estimate leaves it
+    (tmp_path / ".a.h5.companions" / "tight.h5").write_bytes(b"x")
     with pytest.raises(RunInterrupted):
         accuracy.after_run(path, wall_limit=0.0)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.h5"]
     assert accuracy.read_estimate(stzfield.read_output(path))["rows"] == rows
     assert file_info(path)["status"] == "complete"
 

@@ -526,7 +526,11 @@ def _main(argv) -> int:
         from .plots import read_plottable
 
         for f in args.files:  # every file is checked before any plot is written
-            read_plottable(f)
+            d = read_plottable(f)
+            late = [x for x in args.times or () if x > d["t"][-1] * (1 + 1e-9)]
+            if late:
+                raise UsageError(f"--times {late[0]!r}: after the last sample of '{f}' "
+                                 f"(t = {d['t'][-1]:.6g} s)")
         if args.compare and not args.compare.lower().endswith(".png"):
             raise UsageError(f"--compare {args.compare!r}: the name must end in .png")
         if args.compare and not os.path.isdir(os.path.dirname(os.path.abspath(args.compare))):

@@ -260,6 +260,7 @@ def test_resume_refuses_a_changed_table(cli, tmp_path):
 def test_plot_argument_errors(cli, files):
     before = tree(files)
     for argv, words in [(["--times", "abc"], "--times"), (["--times", "-1"], ">= 0"),
+                        (["--times", "1e9"], "after the last sample"),
                         (["--compare", "x.txt"], ".png")]:
         rc, err = cli("plot", files / "complete.h5", *argv)
         assert rc == 2 and words in err, err

@@ -41,10 +41,10 @@ def steady_curve(scene: Scene, v, rho=None) -> dict:
     """μ_ss and χ_ss [-] at each v [m/s]: ``branches`` (v, χ_ss, μ_ss) rows of every branch;
     ``v``, ``chi``, ``mu`` of the most stable branch and its ``a_minus_b`` (centred
     differences in ln v)."""
-    from .stability import Analysis, first_branch
+    from .stability import Analysis, first_branch, positive_values
 
+    v = positive_values(v, "v [m/s]")
     an = Analysis(scene)
-    v = np.unique(np.asarray(v, dtype=float))
     rows, best = [], []
     for x in v:
         bs = an.branches(v=x, rho=rho)

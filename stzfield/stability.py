@@ -174,12 +174,25 @@ class StabilityMap:
         return {"loading.v": float(self.v[i]), key: float(self.y[j])}
 
 
+def positive_values(x, what) -> np.ndarray:
+    """The sorted distinct values of ``x``: SceneError unless it is a non-empty list of
+    finite numbers > 0."""
+    try:
+        arr = np.unique(np.asarray(x, dtype=float).ravel())
+    except (TypeError, ValueError):
+        arr = np.array([np.nan])
+    if isinstance(x, str) or arr.size == 0 or not np.all(np.isfinite(arr) & (arr > 0)):
+        raise SceneError(f"{what} = {x!r}: needs a non-empty list of finite numbers > 0")
+    return arr
+
+
 def stability_map(scene: Scene, v, y, axis="stiffness", rho=None) -> StabilityMap:
     """Linear stability of steady sliding on the plane v × y (``StabilityMap``)."""
     if axis not in ("stiffness", "p"):
-        raise ValueError(f"axis {axis!r}: allowed 'stiffness' or 'p'")
+        raise SceneError(f"axis {axis!r}: allowed 'stiffness' or 'p'")
+    v = positive_values(v, "v [m/s]")
+    y = positive_values(y, "k [Pa/m]" if axis == "stiffness" else "p [Pa]")
     an = Analysis(scene)
-    v, y = np.unique(np.asarray(v, dtype=float)), np.unique(np.asarray(y, dtype=float))
     shape = (y.size, v.size)
     kind = np.full(shape, "", dtype=object)
     rate, banding, chi, mu, k_c = (np.full(shape, np.nan) for _ in range(5))

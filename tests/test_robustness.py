@@ -828,3 +828,16 @@ def test_a_table_with_a_byte_order_mark_reads_as_without(tmp_path):
     (tmp_path / "bom.txt").write_bytes(b"\xef\xbb\xbf0 0.18\n0.01 0.2\n")
     np.testing.assert_array_equal(interpolate_table(tmp_path / "bom.txt", "initial.table", z, "chi"),
                                   interpolate_table(tmp_path / "plain.txt", "initial.table", z, "chi"))
+
+
+def test_python_calls_of_lab_and_stability_check_their_values():
+    from stzfield.lab import steady_curve
+    from stzfield.stability import stability_map
+
+    scene = stzfield.load_scene("paper_fig4_unvibrated")
+    for call in (lambda: stability_map(scene, [], [1e12]), lambda: stability_map(scene, [1.0], [-1.0]),
+                 lambda: stability_map(scene, [1.0], [1e12], axis="foo"),
+                 lambda: steady_curve(scene, []), lambda: steady_curve(scene, "1"),
+                 lambda: steady_curve(scene, [np.nan])):
+        with pytest.raises(stzfield.SceneError):
+            call()

@@ -342,8 +342,14 @@ def check_map(smap: StabilityMap, out_dir, *, amplitude=1e-6, e_folds=40.0, n_wo
             pts.append((j, i, lam, T))
     if scene is None:
         raise SceneError("the stability map has no steady state to check")
-    summary = sweep(scene, vary, out_dir, zip_values=True, n_workers=n_workers,
-                    scheduler=scheduler, progress=progress, overwrite=True)  # its own folder
+    from .errors import RunInterrupted
+
+    try:
+        summary = sweep(scene, vary, out_dir, zip_values=True, n_workers=n_workers,
+                        scheduler=scheduler, progress=progress, overwrite=True)  # its own folder
+    except RunInterrupted as err:
+        raise RunInterrupted(str(err).replace("run the same sweep again", "run the same "
+                                              "stability command again"), err.signum) from None
     rows = []
     for (j, i, lam, T), case in zip(pts, read_summary(summary)):
         d = read_output(case["path"])

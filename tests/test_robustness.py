@@ -841,3 +841,15 @@ def test_python_calls_of_lab_and_stability_check_their_values():
                  lambda: steady_curve(scene, [np.nan])):
         with pytest.raises(stzfield.SceneError):
             call()
+
+
+def test_a_killed_output_file_is_a_record_of_what_it_vouches_for(tmp_path):
+    from stzfield.records import read_record
+
+    out = killed_run(tmp_path, "k.h5", samples=50)
+    rec = read_record(out)  # no read_output first: the record reader repairs it as info does
+    d = stzfield.read_output(out)
+    assert d["attrs"]["status"] == "killed" and len(d["t"]) > 50
+    np.testing.assert_array_equal(rec.t, d["t"])
+    np.testing.assert_array_equal(rec.mu, d["mu"])
+    assert "[loading]" in rec.meta["scene_toml"]

@@ -108,6 +108,9 @@ def plan_cases(scene: Scene, vary: dict, out: Path, zip_values=False) -> list[di
     for an invalid value, two identical cases or colliding names."""
     from .runner import prepare
 
+    if "output.path" in vary:
+        raise SceneError("--vary output.path: a sweep names its case files itself "
+                         "(OUT/cases/<case>.h5); choose the folder with -o")
     rows, seen, names = [], {}, set()
     for overrides in expand_cases(vary, zip_values):
         name = variant_name(scene.name, overrides)

@@ -1,12 +1,14 @@
 """Event metrics on signals with known answers; sweeps on a 2-worker Dask cluster."""
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
 import stzfield
 from stzfield.diagnostics import event_summary, slip_events
 from stzfield.output import read_output
-from stzfield.sweep import expand_cases, parse_vary, read_summary, sweep
+from stzfield.sweep import expand_cases, parse_vary, plan_cases, read_summary, sweep
 
 
 def sawtooth(t_first, n=4, period=1.0, drop_time=0.1, v=2.0):
@@ -74,6 +76,8 @@ def test_vary_parsing_and_case_expansion():
     with pytest.raises(stzfield.SceneError, match="empty value"):  # a typo, not two values
         parse_vary("loading.v=0.1,,0.2")
     assert parse_vary("loading.v=0.1,0.2,") == ("loading.v", [0.1, 0.2])
+    with pytest.raises(stzfield.SceneError, match="names its case files itself"):
+        plan_cases(stzfield.make_scene({}), {"output.path": ["a.h5", "b.h5"]}, Path("x"))
 
 
 def test_a_sweep_over_a_list_valued_key_plans_its_cases(tmp_path):

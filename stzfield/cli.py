@@ -314,6 +314,9 @@ def _exit_with_parent():
 
 def _main(argv) -> int:
     args = _parser().parse_args(argv)
+    given = {a.split("=", 1)[0] for a in argv if a.startswith("--")}
+    if getattr(args, "out", None) == "" and args.cmd != "run":  # (run names the file: its error)
+        raise UsageError("-o '': an empty name (leave -o out for the default)")
     if args.cmd == "keys":
         from .scene import schema_table
 
@@ -453,7 +456,6 @@ def _main(argv) -> int:
         print(run_bench(args.out, methods, rtols, space_ns=ns, budget=args.budget,
                         argv=["stzfield", *argv]))
         return 0
-    given = {a.split("=", 1)[0] for a in argv if a.startswith("--")}
     if args.cmd == "lab":
         from .lab import write_lab
         from .scene import load_scene

@@ -769,6 +769,8 @@ UNWRITABLE = "/proc/stzfield-test"  # no process may create anything there, root
     (["stability", "paper_fig4_unvibrated", "--v", "1", "--rho", "0.1", "--set",
       "effects.vibration.rho=0.2"], "from --rho"),
     (["fit", "velocity_step", "--free", "material.eps0", "--spread", "3"], "--spread"),
+    (["lab", "steady", "paper_fig4_unvibrated", "--v", "1", "-o", ""], "empty name"),
+    (["sweep", "paper_fig4_unvibrated", "--vary", "loading.v=0.1", "-o", ""], "empty name"),
     (["fit", "velocity_step", "--free", "material.eps0", "-o", "fk"], "is a folder"),
     (["fit", "velocity_step", "--free", "material.eps0", "--workers", "1", "--set",
       "initial.profile=gaussian", "--set", "initial.amplitude=0.01", "--set", "grid.n=4",

@@ -209,29 +209,33 @@ def after_run(path, scene=None, wall_limit=None):
     """What ``run`` does after a complete run whose scene sets accuracy.estimate or
     accuracy.target (and ``stzfield estimate`` on a file of such a scene): estimate; while
     the worst event measure is above the target, rerun with rtol/10 (where the time error
-    dominates) or 2N (where the space error does), at most accuracy.max_refinements times.
+    dominates) or 2N (where the space error does), at most accuracy.max_refinements times
+    in all (a continued stage counts the refinements already made).
 
-    Each refinement runs into a hidden file beside ``path`` that replaces it only once it
-    is complete and estimated, so an interrupted refinement leaves the last complete run
-    and its estimate in place; the file's ``accuracy_history`` (JSON) lists the settings
-    tried and ``accuracy_state`` says "met", "unmet", "interrupted" or "estimated" (no
-    target). ``scene`` defaults to the file's own. AccuracyError if the target is not met;
-    RunInterrupted on a signal or after ``wall_limit`` seconds (run it again to continue).
+    The file's writer lock is held throughout. Each refinement runs into a hidden file
+    beside ``path`` that replaces it only once it is complete and estimated, so an
+    interrupted refinement leaves the last complete run and its estimate in place. The
+    file's ``accuracy_history`` (JSON) lists the settings tried, and ``accuracy_state`` says
+    "met", "unmet", "estimated" (no target) or, until the stage ends (also after a kill),
+    "interrupted". ``scene`` defaults to the file's own. AccuracyError if the target is not
+    met; RunInterrupted on a signal or after ``wall_limit`` seconds (continue with
+    ``stzfield estimate``).
     """
     import os
+    import signal
     import time
 
+    import h5py
+
     from .errors import AccuracyError
-    from .lock import WriterLock
+    from .lock import WriterLock, real_path
     from .output import file_info, stored_scene
     from .runner import run
     from .scene import make_scene
 
-    path = Path(path)
-    attrs = file_info(path)["attrs"]
-    if scene is None:
-        scene = stored_scene(path, attrs["scene"])
+    path = real_path(Path(path))  # a symlink: the file it names is refined, the link kept
     deadline = time.monotonic() + wall_limit if wall_limit is not None else math.inf
+
     def left():
         if not math.isfinite(deadline):
             return None
@@ -239,62 +243,68 @@ def after_run(path, scene=None, wall_limit=None):
             raise RunInterrupted("the wall-time limit was reached", None)
         return deadline - time.monotonic()
 
-    target = scene["accuracy.target"]
-    history = json.loads(attrs.get("accuracy_history") or "[]")[:-1]
+    with WriterLock(path):
+        attrs = file_info(path)["attrs"]
+        if scene is None:
+            scene = stored_scene(path, attrs["scene"])
+        name = attrs.get("scene_name") or scene.name
+        target = scene["accuracy.target"]
+        history = json.loads(attrs.get("accuracy_history") or "[]")[:-1]
+        trial = path.with_name(f".{path.stem}.refining{path.suffix}")
+        trial.unlink(missing_ok=True)  # under the lock: left by a killed refinement
 
-    def record(state, result=None):
-        w = worst(result) if result else {}
-        entry = {"rtol": scene["solver.rtol"], "n": scene["grid.n"],
-                 "worst": w.get("quantity"), "relative": w.get("relative", 0.0)}
-        with WriterLock(path):
-            import h5py
+        def entry(sc, result):
+            w = worst(result) if result else {}
+            return {"rtol": sc["solver.rtol"], "atol": sc["solver.atol"], "n": sc["grid.n"],
+                    "worst": w.get("quantity"), "relative": w.get("relative")}
 
-            with h5py.File(path, "r+") as f:
-                f.attrs["accuracy_history"] = json.dumps(history + [entry])
+        def record(file, state, entries):
+            with h5py.File(file, "r+") as f:
+                f.attrs["accuracy_history"] = json.dumps(entries)
                 f.attrs["accuracy_state"] = state
 
-    try:
-        result = estimate(path, wall_limit=None if wall_limit is None else
-                          deadline - time.monotonic())
-    except RunInterrupted:
-        if target > 0:
-            record("interrupted")
-        raise
-    for _ in range(scene["accuracy.max_refinements"] if target > 0 else 0):
-        w = worst(result)
-        if not w or w["relative"] <= target:
-            break
-        space = w["space_error"] > w["time_error"]
-        if space:
-            pairs = [("grid.n", 2 * scene["grid.n"])]
-        else:
-            pairs = [("solver.rtol", scene["solver.rtol"] / TIGHTEN),
-                     ("solver.atol", scene["solver.atol"] / TIGHTEN)]
+        result = None
         try:
-            finer = make_scene(scene.to_dict(), pairs, name=scene.name, strict=False)
-        except Exception:  # noqa: BLE001  no finer setting allowed: stop refining
-            break
-        trial = path.with_name(f".{path.stem}.refining{path.suffix}")
-        try:
-            run(finer, trial, progress=False, overwrite=True, accuracy=False, wall_limit=left())
-            trial_result = estimate(trial, wall_limit=left())
-        except BaseException as err:
-            trial.unlink(missing_ok=True)
-            if isinstance(err, RunInterrupted):
-                record("interrupted", result)
-                raise RunInterrupted(f"'{path}' is complete; refining it towards accuracy.target "
-                                     f"was interrupted ({signal_name(err.signum)}); continue "
-                                     f"with: stzfield estimate {path}", err.signum) from None
-            raise
+            if target > 0:
+                record(path, "interrupted", history + [entry(scene, None)])  # until it ends
+            result = estimate(path, wall_limit=None if wall_limit is None else
+                              deadline - time.monotonic())
+            for _ in range(max(0, scene["accuracy.max_refinements"] - len(history))
+                           if target > 0 else 0):
+                w = worst(result)
+                if not w or w["relative"] <= target:
+                    break
+                space = w["space_error"] > w["time_error"]
+                pairs = ([("grid.n", 2 * scene["grid.n"])] if space else
+                         [("solver.rtol", scene["solver.rtol"] / TIGHTEN),
+                          ("solver.atol", scene["solver.atol"] / TIGHTEN)])
+                try:
+                    finer = make_scene(scene.to_dict(), pairs, name=name, strict=False)
+                except Exception:  # noqa: BLE001  no finer setting allowed: stop refining
+                    break
+                try:
+                    run(finer, trial, progress=False, overwrite=True, accuracy=False,
+                        wall_limit=left())
+                    trial_result = estimate(trial, wall_limit=left())
+                except BaseException:
+                    trial.unlink(missing_ok=True)
+                    raise
+                history.append(entry(scene, result))
+                record(trial, "interrupted", history + [entry(finer, trial_result)])
+                os.replace(trial, path)
+                scene, result = finer, trial_result
+        except (RunInterrupted, KeyboardInterrupt) as err:
+            if target > 0:
+                record(path, "interrupted", history + [entry(scene, result)])
+            signum = err.signum if isinstance(err, RunInterrupted) else signal.SIGINT
+            raise RunInterrupted(f"'{path}' is complete; its error estimate"
+                                 + (" or refinement towards accuracy.target" if target > 0 else "")
+                                 + f" was interrupted ({signal_name(signum)}); continue with: "
+                                 f"stzfield estimate {path}", signum) from None
         w = worst(result)
-        history.append({"rtol": scene["solver.rtol"], "n": scene["grid.n"],
-                        "worst": w.get("quantity"), "relative": w.get("relative", 0.0)})
-        with WriterLock(path):
-            os.replace(trial, path)
-        scene, result = finer, trial_result
-    w = worst(result)
-    met = not (target > 0 and w and not w["relative"] <= target)
-    record("estimated" if target <= 0 else "met" if met else "unmet", result)
+        met = not (target > 0 and w and not w["relative"] <= target)
+        record(path, "estimated" if target <= 0 else "met" if met else "unmet",
+               history + [entry(scene, result)])
     if not met:
         raise AccuracyError(
             f"'{path}' is complete, but its worst event measure ({w['quantity']}) is estimated "

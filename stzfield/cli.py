@@ -129,6 +129,9 @@ def _parser() -> _Parser:
                         "error of complete runs from companion runs, stored in each file "
                         "(a file whose scene sets accuracy.target goes on refining towards it)")
     es.add_argument("files", nargs="+")
+    es.add_argument("--wall-limit", type=_seconds, metavar="SECONDS",
+                    help="stop (resumably: run the same command again) after this much wall time")
+    es.add_argument("--quiet", action="store_true", help="print nothing but errors")
     sw = sub.add_parser("sweep", parents=[common], epilog=EPILOG,
                         help="run a scene for every combination of varied keys")
     sw.add_argument("scene", help="base scene TOML file")
@@ -386,11 +389,25 @@ def _main(argv) -> int:
             if info["status"] != "complete":
                 raise UsageError(f"'{f}': error estimates need a complete run")
             scenes[f] = stored_scene(f, info["scene"])
+        import time
+
+        from .errors import AccuracyError
+
+        end = time.monotonic() + args.wall_limit if args.wall_limit else None
+        unmet = 0
         for f in args.files:  # a scene with accuracy.target goes on refining towards it
-            result = after_run(f, scenes[f]) if scenes[f]["accuracy.target"] > 0 else estimate(f)
-            print(f)
-            print(summary(result))
-        return 0
+            left = None if end is None else end - time.monotonic()
+            try:
+                result = (after_run(f, scenes[f], wall_limit=left)
+                          if scenes[f]["accuracy.target"] > 0 else estimate(f, wall_limit=left))
+            except AccuracyError as err:
+                print(f"stzfield: {err}", file=sys.stderr)
+                unmet += 1
+                continue
+            if not args.quiet:
+                print(f)
+                print(summary(result))
+        return 5 if unmet else 0
     if args.cmd == "sweep":
         from .scene import load_scene, parse_set
         from .sweep import parse_vary, sweep

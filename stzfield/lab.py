@@ -89,6 +89,11 @@ def _run(scene: Scene, over: list, out, progress: bool, overwrite: bool) -> dict
     action, reason = existing_run(out, scene.derive(over))
     if action == "reuse":
         return read_output(out)
+    if action == "estimate":
+        from .accuracy import after_run
+
+        after_run(out)
+        return read_output(out)
     if action == "resume":
         return read_output(run(resume=out, progress=progress))
     if action == "fail":

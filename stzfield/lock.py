@@ -12,13 +12,14 @@ from __future__ import annotations
 
 import fcntl
 import os
+import threading
 import time
 from pathlib import Path
 
 from .errors import OutputError
 
 
-_HELD: set[str] = set()  # lock files this process holds
+_HELD: dict[str, int] = {}  # lock files this process holds: the holding thread
 
 
 def lock_path(target: Path) -> Path:
@@ -36,7 +37,8 @@ def real_path(path) -> Path:
 
 
 class WriterLock:
-    """``with WriterLock(path):`` holds the lock of ``path`` or raises ``OutputError``."""
+    """``with WriterLock(path):`` holds the lock of ``path`` or raises ``OutputError``; a
+    lock this process already holds is entered again without waiting (and kept)."""
 
     def __init__(self, target):
         self.target = Path(target)
@@ -44,6 +46,10 @@ class WriterLock:
         self.fd: int | None = None
 
     def acquire(self) -> "WriterLock":
+        # this thread holds it already (after_run around its estimates): reentrant
+        self.nested = _HELD.get(str(self.path)) == threading.get_ident()
+        if self.nested:
+            return self
         for _ in range(100):
             try:
                 fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
@@ -63,14 +69,16 @@ class WriterLock:
                 os.ftruncate(fd, 0)
                 os.pwrite(fd, str(os.getpid()).encode(), 0)
                 self.fd = fd
-                _HELD.add(str(self.path))
+                _HELD[str(self.path)] = threading.get_ident()
                 return self
             os.close(fd)  # locked a file its last holder had just removed: try again
         raise OutputError(f"could not lock '{self.target}'")
 
     def release(self):
+        if getattr(self, "nested", False):
+            return
         if self.fd is not None:
-            _HELD.discard(str(self.path))
+            _HELD.pop(str(self.path), None)
             try:
                 os.unlink(self.path)
             except OSError:

@@ -108,9 +108,10 @@ def initial_vector(scene: Scene, model: LayerModel) -> np.ndarray:
 
 def existing_run(path: Path, scene: Scene) -> tuple[str, str]:
     """What to do with the file at ``path`` for a run of ``scene``: ('reuse' | 'resume' |
-    'run' | 'force' | 'fail', reason). Reuse a complete file of the same scene, tables and
-    version; resume an interrupted, failed or killed one; 'force' replaces anything else
-    (``sweep`` cases, ``lab`` runs)."""
+    'estimate' | 'run' | 'force' | 'fail', reason). Reuse a complete file of the same
+    scene, tables and version ('estimate': its accuracy stage is to be finished,
+    ``accuracy.after_run``); resume an interrupted, failed or killed one; 'force' replaces
+    anything else (``sweep`` cases, ``lab`` runs)."""
     if not path.exists():
         return "run", ""
     try:
@@ -130,7 +131,10 @@ def existing_run(path: Path, scene: Scene) -> tuple[str, str]:
     if info["status"] == "running":
         return "fail", f"OutputError: '{path}' is being written by another stzfield process"
     if same and info["status"] == "complete":
-        return "reuse", ""
+        a = info["attrs"]
+        unfinished = (a.get("accuracy_state") == "interrupted" if scene["accuracy.target"] > 0
+                      else scene["accuracy.estimate"] and not a.get("error_estimate"))
+        return ("estimate", "its error estimate was not finished") if unfinished else ("reuse", "")
     if same and info["status"] in RESUMABLE_STATUS and info["checkpoint"] is not None:
         return "resume", info["status"]
     return "force", "a different case" if not same else info["status"]
@@ -143,8 +147,10 @@ def _refined_from(attrs, scene) -> tuple:
         history = json.loads(attrs.get("accuracy_history") or "[]")
     except ValueError:
         return ()
-    if scene["accuracy.target"] > 0 and attrs.get("accuracy_state") in ("met", "unmet") \
+    if scene["accuracy.target"] > 0 and attrs.get("accuracy_state") in ("met", "unmet",
+                                                                      "interrupted") \
             and history and history[0].get("rtol") == scene["solver.rtol"] \
+            and history[0].get("atol") == scene["solver.atol"] \
             and history[0].get("n") == scene["grid.n"]:
         return ("solver.rtol", "solver.atol", "grid.n")
     return ()
@@ -375,6 +381,7 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
     if wall_limit is not None and not (isinstance(wall_limit, (int, float))
                                        and math.isfinite(wall_limit) and wall_limit > 0):
         raise SceneError(f"wall_limit = {wall_limit!r}: a number of seconds > 0, or None")
+    started = time.monotonic()
     checkpoint = None
     if resume is not None:
         path, scene, checkpoint = _resume_source(resume, overrides)
@@ -394,8 +401,8 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as err:
         raise OutputError(f"cannot create the folder of '{path}': {err.strerror}") from None
-    started = time.monotonic()
-    with _Stop(wall_limit) as stop, WriterLock(path):
+    budget = max(1e-9, wall_limit - (time.monotonic() - started)) if wall_limit else None
+    with _Stop(budget) as stop, WriterLock(path):
         if resume is None:
             _check_target(path, scene, overwrite)
         else:

@@ -330,9 +330,12 @@ def _run_all(rows, remote, n_workers, progress, case_wall_time) -> int | None:
             continue
         toml_path = row["path"].with_suffix(".toml")
         toml_path.write_text(_case_scene_text(row["scene"]))
-        argv = ["run", "--quiet"] + (["--resume", str(row["path"])] if action == "resume" else
-                                     [str(toml_path), "-o", str(row["path"])]
-                                     + (["--force"] if action == "force" else []))
+        if action == "estimate":  # complete, its accuracy stage unfinished: go on with it
+            argv = ["estimate", "--quiet", str(row["path"])]
+        else:
+            argv = ["run", "--quiet"] + (["--resume", str(row["path"])] if action == "resume"
+                                         else [str(toml_path), "-o", str(row["path"])]
+                                         + (["--force"] if action == "force" else []))
         if case_wall_time:
             argv += ["--wall-limit", repr(float(case_wall_time))]
         jobs.append((row, argv))
@@ -364,6 +367,12 @@ def _run_all(rows, remote, n_workers, progress, case_wall_time) -> int | None:
             row["status"] = info["status"]
             if info["status"] != "complete":
                 row["error"] = info["error"] or row.get("error", "")
+            elif info["attrs"].get("accuracy_state") == "interrupted":
+                row["status"] = "interrupted"  # the run is complete, its error estimate is not
+                row["error"] = ("its error estimate or refinement towards accuracy.target was "
+                                "interrupted")
+            elif info["attrs"].get("accuracy_state") == "unmet":
+                row["error"] = "complete, but its accuracy.target is not met"
             else:
                 row["error"] = ""
     return signum

@@ -129,8 +129,24 @@ def test_an_estimate_holds_the_writer_lock_and_checks_tables(tmp_path):
         f"initial.table={tmp_path / 't.txt'}"])
     path = stzfield.run(scene, tmp_path / "b.h5", progress=False)
     before = path.read_bytes()
-    with WriterLock(path), pytest.raises(OutputError, match="being written"):
-        accuracy.estimate(path)
+    import threading
+
+    held, done = threading.Event(), threading.Event()
+
+    def hold():  # another writer (a thread's lock is not this thread's to re-enter)
+        with WriterLock(path):
+            held.set()
+            done.wait(30)
+
+    other = threading.Thread(target=hold)
+    other.start()
+    held.wait(30)
+    try:
+        with pytest.raises(OutputError, match="being written"):
+            accuracy.estimate(path)
+    finally:
+        done.set()
+        other.join()
     (tmp_path / "t.txt").write_text("0 0.18\n0.005 0.25\n0.01 0.18\n")
     with pytest.raises(OutputError, match="changed since the run was made"):
         accuracy.estimate(path)
@@ -153,3 +169,51 @@ def test_a_sweep_reuses_cases_that_refined_towards_their_target(tmp_path):
     d = stzfield.read_output(rows[0]["path"])
     assert stzfield.output.stored_scene(rows[0]["path"], d["attrs"]["scene"])["solver.rtol"] < \
         scene["solver.rtol"]  # it did refine
+
+
+def test_a_refinement_holds_the_file_and_a_kill_leaves_it_truthful(tmp_path):
+    """While the accuracy stage refines, the file's lock is held (a --force run of it is
+    refused); a SIGKILL then leaves the last complete run marked 'interrupted' (info: NOT
+    met), which sweeps treat as unfinished and ``stzfield estimate`` finishes, within
+    accuracy.max_refinements in all and under the scene's own name."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from stzfield.output import describe, file_info
+    from stzfield.runner import existing_run
+
+    out = tmp_path / "r.h5"
+    argv = [sys.executable, "-m", "stzfield", "run", "paper_fig4_unvibrated", "-o", str(out),
+            "--quiet", "--set", "loading.duration=0.03", "--set", "accuracy.target=1e-9",
+            "--set", "accuracy.max_refinements=3"]
+    proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    trial = tmp_path / ".r.refining.h5"
+    deadline = time.monotonic() + 120
+    while not trial.exists() and time.monotonic() < deadline and proc.poll() is None:
+        time.sleep(0.02)
+    assert trial.exists(), proc.stderr.read()
+    force = subprocess.run(argv[:4] + ["-o", str(out), "--force", "--quiet", "--set",
+                                       "loading.duration=0.003"], capture_output=True, text=True)
+    assert force.returncode == 2 and "being written" in force.stderr
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    info = file_info(out)
+    assert info["status"] == "complete" and info["attrs"]["accuracy_state"] == "interrupted"
+    assert "NOT met" in describe(out)
+    scene = stzfield.load_scene("paper_fig4_unvibrated", ["loading.duration=0.03",
+                                                          "accuracy.target=1e-9",
+                                                          "accuracy.max_refinements=3"])
+    assert existing_run(out, scene)[0] == "estimate"
+    with pytest.raises(stzfield.errors.AccuracyError):
+        accuracy.after_run(out)
+    info = file_info(out)
+    history = json.loads(info["attrs"]["accuracy_history"])
+    assert len(history) == 4 and info["attrs"]["accuracy_state"] == "unmet"  # 3 refinements
+    assert info["scene_name"] == "paper_fig4_unvibrated"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["r.h5"]
+    with pytest.raises(stzfield.errors.AccuracyError):  # continued again: nothing more to do
+        accuracy.after_run(out)
+    assert len(json.loads(file_info(out)["attrs"]["accuracy_history"])) == 4
+    assert existing_run(out, scene)[0] == "reuse"

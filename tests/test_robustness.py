@@ -855,3 +855,13 @@ def test_a_killed_output_file_is_a_record_of_what_it_vouches_for(tmp_path):
     np.testing.assert_array_equal(rec.t, d["t"])
     np.testing.assert_array_equal(rec.mu, d["mu"])
     assert "[loading]" in rec.meta["scene_toml"]
+
+
+def test_estimate_goes_through_every_file_and_says_which_missed_its_target(cli, tmp_path):
+    for name, sets in (("u.h5", ["accuracy.target=1e-9", "accuracy.max_refinements=0"]),
+                       ("b.h5", [])):
+        stzfield.run("paper_fig4_unvibrated", tmp_path / name, progress=False,
+                     overrides=["loading.duration=0.006", *sets], accuracy=False)
+    rc, err = cli("estimate", "--quiet", "u.h5", "b.h5")
+    assert rc == 5 and "u.h5" in err and "above accuracy.target" in err
+    assert stzfield.read_output(tmp_path / "b.h5")["attrs"].get("error_estimate")

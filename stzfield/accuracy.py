@@ -150,12 +150,11 @@ def estimate(path, write=True, wall_limit=None) -> dict:
 
 
 def _estimate(path, main, scene, deadline):
+    import shutil
     import time
 
     n = scene["grid.n"]
     t0 = time.perf_counter()
-    import shutil
-
     # beside the file, under its lock: what a killed estimate left there is removed here
     folder = path.with_name(f".{path.name}.companions")
     shutil.rmtree(folder, ignore_errors=True)

@@ -380,7 +380,10 @@ def _main(argv) -> int:
             print(f"{path.stem:30s} N = {s['grid.n']:4d}, {s['loading.duration'] * 1e3:g} ms: {first}")
         return 0
     if args.cmd == "estimate":
+        import time
+
         from .accuracy import after_run, estimate, summary
+        from .errors import AccuracyError
         from .output import file_info, stored_scene
 
         scenes = {}
@@ -389,10 +392,6 @@ def _main(argv) -> int:
             if info["status"] != "complete":
                 raise UsageError(f"'{f}': error estimates need a complete run")
             scenes[f] = stored_scene(f, info["scene"])
-        import time
-
-        from .errors import AccuracyError
-
         end = time.monotonic() + args.wall_limit if args.wall_limit else None
         unmet = 0
         for f in args.files:  # a scene with accuracy.target goes on refining towards it
@@ -503,9 +502,13 @@ def _main(argv) -> int:
         if not args.check and given & {"--workers", "--scheduler"}:
             raise UsageError("--workers and --scheduler run the simulations of --check: give "
                              "--check or leave them out")
-        replaced = {"loading.v": "--v", "effects.vibration.rho": "--rho" if args.rho is not None
-                    else None, "loading.p" if args.p else "loading.stiffness": "--p" if args.p
-                    else "--k"}
+        replaced = {"loading.v": "--v"}  # scene keys the map's own options set
+        if args.p:
+            replaced["loading.p"] = "--p"
+        else:
+            replaced["loading.stiffness"] = "--k"
+        if args.rho is not None:
+            replaced["effects.vibration.rho"] = "--rho"
         for spec in args.set:
             key = spec.split("=", 1)[0].strip()
             if replaced.get(key):

@@ -168,12 +168,14 @@ def _changed_settings(old_toml, new_toml) -> dict:
 
     from .runner import RESUMABLE
 
-    def value(text, key):
-        section, name = key.split(".")
-        return tomllib.loads(text).get(section, {}).get(name)
+    old, new = tomllib.loads(old_toml), tomllib.loads(new_toml)
 
-    return {k: [value(old_toml, k), value(new_toml, k)] for k in RESUMABLE
-            if value(old_toml, k) != value(new_toml, k)}
+    def value(scene, key):
+        section, name = key.split(".")
+        return scene.get(section, {}).get(name)
+
+    return {k: [value(old, k), value(new, k)] for k in RESUMABLE
+            if value(old, k) != value(new, k)}
 
 
 def resume_note(attrs) -> str:

@@ -65,13 +65,15 @@ def figure3(out: Path, scenarios=SCENARIOS, **kw) -> Path:
 
 def figure4(out: Path, scenarios=SCENARIOS, rhos=FIG4_RHO, **kw) -> Path:
     scene = load_scene(scenarios / "paper_fig4_vibrated.toml")
-    summary = sweep(scene, {"effects.vibration.rho": list(rhos)}, out / "fig4_sweep", overwrite=True, **kw)
+    summary = sweep(scene, {"effects.vibration.rho": list(rhos)}, out / "fig4_sweep",
+                    overwrite=True, **kw)
     return plot_compare([r["path"] for r in _cases(summary)], out / "fig4.png")
 
 
 def figure5(out: Path, scenarios=SCENARIOS, rhos=FIG5_RHO, **kw) -> tuple[Path, Path]:
     scene = load_scene(scenarios / "paper_fig4_vibrated.toml")
-    summary = sweep(scene, {"effects.vibration.rho": list(rhos)}, out / "fig5_sweep", overwrite=True, **kw)
+    summary = sweep(scene, {"effects.vibration.rho": list(rhos)}, out / "fig5_sweep",
+                    overwrite=True, **kw)
     rows = sorted(_cases(summary), key=lambda r: r["effects.vibration.rho"])
     rho = np.array([r["effects.vibration.rho"] for r in rows])
     get = lambda k: np.array([r[k] for r in rows], dtype=float)  # noqa: E731

@@ -134,11 +134,15 @@ def _read_csv(path: Path):
 def _read_h5(path: Path):
     import h5py
 
-    cols, meta = {}, {}
-    if _is_stzfield_output(path):  # its samples as the checkpoint vouches for them (a killed
-        from .output import UNITS, read_output  # file is repaired first, as by info)
+    from .errors import OutputError
+    from .output import UNITS, read_output
 
-        d = read_output(path)
+    cols, meta = {}, {}
+    try:  # a stzfield output: its samples as the checkpoint vouches for them (a killed file
+        d = read_output(path)  # is repaired first, as by info)
+    except OutputError:
+        d = None  # any other HDF5 file: its datasets, below
+    if d is not None:
         cols = {name: (np.asarray(d[name], dtype=float), UNITS[name])
                 for name in ("t", "mu", "slip_rate")}
         meta = {"scene_toml": d["attrs"]["scene"],
@@ -165,17 +169,6 @@ def _read_h5(path: Path):
             elif k in ("scene", "scene_name", "true", "noise", "sigma_mu", "sigma_t"):
                 meta[k] = v
     return cols, meta
-
-
-def _is_stzfield_output(path) -> bool:
-    from .errors import OutputError
-    from .output import file_info
-
-    try:
-        file_info(path)
-    except OutputError:
-        return False
-    return True
 
 
 def check_record(cols: dict, meta: dict | None = None, path: str = "record") -> Record:

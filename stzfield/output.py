@@ -210,7 +210,9 @@ class OutputWriter:
         self.h = model.h
         self.flush_seconds = flush_seconds
         self.max_rows = max(1, int(max_buffer_bytes // (8 * (2 * n + 12))))
-        self.buf: list = []
+        self.buf: list = []  # sampled rows not yet in a block
+        self.blocks: list = []  # (t, Y, G, g, p, profile) arrays, in order
+        self.nblock = 0  # rows in blocks
         self.last_flush = time.monotonic()
         self.seq = 0
         self.t_reached = 0.0
@@ -290,32 +292,61 @@ class OutputWriter:
     @property
     def total(self) -> int:
         """Samples stored so far, buffered ones included."""
-        return self.count + len(self.buf)
+        return self.count + self.nblock + len(self.buf)
 
     def append(self, t, y, gpl, g, p, profile=True):
         """Buffer the sample (t, y) with its γ̇pl(z) [1/s], schedule value g(t) and normal
         stress p [Pa]; ``profile=False`` stores NaN rows for its χ(z) and γ̇pl(z) (their
         localization diagnostics are still computed)."""
         self.buf.append((t, y.copy(), gpl.copy(), g, p, profile))
-        if len(self.buf) >= self.max_rows:
+        if self.total - self.count >= self.max_rows:
             self._write_samples()
+
+    def append_rows(self, t, Y, G, g, p, profile):
+        """``append`` for k samples at once: arrays of k rows (copied)."""
+        self._seal()
+        block = tuple(np.array(a) for a in (t, Y, G, g, p, profile))
+        self.blocks.append(block)
+        self.nblock += len(block[0])
+        if self.total - self.count >= self.max_rows:
+            self._write_samples()
+
+    def _seal(self):
+        """The single rows buffered so far as one block."""
+        if self.buf:
+            b = self.buf
+            self.blocks.append((np.array([r[0] for r in b]), np.array([r[1] for r in b]),
+                                np.array([r[2] for r in b]), np.array([r[3] for r in b]),
+                                np.array([r[4] for r in b]), np.array([r[5] for r in b])))
+            self.nblock += len(b)
+            self.buf = []
+
+    def _truncate(self, rows):
+        """Keep the first ``rows`` buffered samples."""
+        self._seal()
+        kept, left = [], rows
+        for block in self.blocks:
+            if left <= 0:
+                break
+            kept.append(tuple(a[:left] for a in block))
+            left -= len(block[0])
+        self.blocks = kept
+        self.nblock = sum(len(b[0]) for b in kept)
 
     def flush_due(self) -> bool:
         return time.monotonic() - self.last_flush >= self.flush_seconds
 
     def _write_samples(self):
-        if not self.buf:
+        self._seal()
+        if not self.blocks:
             return
-        k = len(self.buf)
-        t = np.array([b[0] for b in self.buf])
-        Y = np.array([b[1] for b in self.buf])
-        G = np.array([b[2] for b in self.buf])
+        t, Y, G, g, p, keep = (np.concatenate(c) for c in zip(*self.blocks))
+        k = len(t)
         lay = self.layout
         cols = {"mu": lay.mu(Y), "slip_rate": self.h * lay.mean(G), "slip": lay.slip(Y),
-                "rho_factor": np.array([b[3] for b in self.buf]),
-                "p": np.array([b[4] for b in self.buf]), **diagnostics.localization_series(
+                "rho_factor": g, "p": p, **diagnostics.localization_series(
                     G, self.h, None if lay.uniform else lay.dz)}
-        skip = ~np.array([b[5] for b in self.buf])
+        skip = ~keep.astype(bool)
         chi = lay.chi(Y)
         chi[skip] = G[skip] = np.nan
         cols.update(chi=chi, gamma_pl=G, t=t)
@@ -332,7 +363,7 @@ class OutputWriter:
                               f"every sample up to t = {self.t_reached:.9g} s") from None
         self._check_freed()
         self.count += k
-        self.buf.clear()
+        self.blocks, self.nblock = [], 0
 
     def _check_freed(self):
         if len(H5PY_ERRORS) > self.errors_seen:
@@ -347,7 +378,7 @@ class OutputWriter:
         only the first ``checkpoint.n_samples`` samples (later ones are dropped)."""
         self.last_flush = time.monotonic()
         if checkpoint is not None:
-            del self.buf[max(0, checkpoint.n_samples - self.count):]
+            self._truncate(max(0, checkpoint.n_samples - self.count))
         self._write_samples()
         if checkpoint is None:
             return

@@ -42,6 +42,7 @@ from .terms import flags
 from .terms import params as term_params
 from .profiles import initial_chi
 from .sampling import Sampler, critical_points
+from .stepper import Stepper
 from .scene import Scene, as_pairs, load_scene, make_scene, variant_name
 from .integrators.segmented import Segmented
 from .vibration import Vibration
@@ -549,6 +550,9 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
         state["in_sampler"] = True
         sampler(integ)
         state["in_sampler"] = False
+        after_step(integ)
+
+    def after_step(integ):
         bar.update(integ.t, sampler.last_rate)
         if writer.flush_due():
             ck = checkpoint()
@@ -575,7 +579,17 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
             state["last"] = first
         if trackers:
             _under_py_pde(model, integ, on_step, y_start, t0, T, trackers, stop)
-        integrate(integ, on_step)  # (py-pde stops within its time tolerance of the end)
+        # (py-pde stops within its time tolerance of the end)
+        fast = Stepper(integ, sampler, writer) if scene["solver.method"] == "rodas4" else None
+        while integ.t < T:
+            state["in_sampler"] = True  # a chunk samples as it steps
+            steps = fast.chunk() if fast is not None and fast.usable() else 0
+            state["in_sampler"] = False
+            if steps:
+                after_step(integ)
+            else:
+                integ.step()
+                on_step(integ)
     except _Stopped:
         final = checkpoint("interrupted")
         msg = (f"interrupted by {stop.reason or signal_name(stop.signum)} at t = {final.t:.9g} s of {T:g} s; "

@@ -82,10 +82,7 @@ class Rodas4(Integrator):
             if last:
                 h = self.t_bound - self.t
             if not h >= self.min_step * max(1.0, abs(self.t)):  # also catches NaN
-                raise SolverError(
-                    f"step size collapsed to {h:.3g} s at t = {self.t:.9g} s; last state at "
-                    f"{where(self.model, self.y)}. Try a smaller solver.rtol or another "
-                    "solver.method.")
+                self.collapsed(h)
             res = self._attempt(h, self.t_bound if last else self.t + h, not last)
             if res is None or not math.isfinite(res[1]):  # a failed or non-finite attempt
                 self.stats["rejected"] += 1
@@ -104,6 +101,12 @@ class Rodas4(Integrator):
         self.h = control.after_accept(h, e, rejected)
         self.stats["steps"] += 1
         self.last_step = h
+
+    def collapsed(self, h):
+        """SolverError: the step size h fell below ``min_step`` at (t, y)."""
+        raise SolverError(f"step size collapsed to {h:.3g} s at t = {self.t:.9g} s; last state "
+                          f"at {where(self.model, self.y)}. Try a smaller solver.rtol or "
+                          "another solver.method.")
 
     @property
     def next_step(self) -> float:

@@ -1,0 +1,435 @@
+"""Many RODAS4 steps and their sampling in one compiled call: ``advance``, driven by
+``Stepper``.
+
+At N = 1 the Python around a step (``Rodas4.step``, ``sampling.Sampler.__call__``, the
+writer's buffer) cost about five times the step's own arithmetic. ``advance`` takes
+accepted steps of the default integrator and makes the sampler's choices after each one
+with the same arithmetic in the same order as ``Rodas4.step`` followed by
+``Sampler.__call__`` (layer averages by numpy's pairwise sum, ``pairwise_sum``), so a run
+stores bit for bit the same samples and checkpoints either way (tests/test_stepper.py).
+The samples go into row buffers that ``Stepper`` hands to the writer in blocks.
+
+``advance`` returns to Python after ``max_steps`` steps and before any step it does not
+take: one that may end the forcing segment (the sample at a switch takes the next
+segment's ρ and is final there), one whose samples might overflow the buffer, and a
+collapsing step size (Python raises the error). Segments where g(t) is not constant stay
+in Python entirely (a ρ ramp: g(t) of the schedule is not the segment's linear form to
+the last bit; a schedule without vibration, whose g(t) has no breaks). No library runs a
+caller's Rosenbrock method and event logic inside compiled code, so it is written here.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numba as nb
+import numpy as np
+
+from . import _cache
+from .laws import plastic_rate
+from .layer import C_G0, C_G1, C_P0, C_P1, C_PREF, pressure_at
+from .rodas import attempt
+
+_cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
+
+STEPS_DONE, PYTHON_STEP, FULL, COLLAPSED = range(4)
+# sampler state s: k, last_t, last_mu, last_lr, end_d1, end_d2, last_rate (Sampler.state)
+# sampler parameters sp: dt, mu_step, log_rate_step, ratio, vibrated, h, uniform
+# integrator state ist: t, t_old, next step size, last step size; stats: base.STATS
+
+
+@nb.njit(cache=True)
+def _block_sum(a, lo, n):
+    """numpy's pairwise sum of at most 128 numbers: eight accumulators."""
+    if n < 8:
+        res = 0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    while i < n - n % 8:
+        j = lo + i
+        r0 += a[j]
+        r1 += a[j + 1]
+        r2 += a[j + 2]
+        r3 += a[j + 3]
+        r4 += a[j + 4]
+        r5 += a[j + 5]
+        r6 += a[j + 6]
+        r7 += a[j + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@nb.njit(cache=True)
+def pairwise_sum(a, n):
+    """Σ a[:n] exactly as numpy's add.reduce sums a contiguous float64 array: blocks of
+    at most 128 (``_block_sum``) added pairwise, each half split at a multiple of 8.
+    numpy recurses; this walks the same tree with a stack (numba's cache cannot load
+    recursive functions reliably)."""
+    if n <= 128:
+        return 0.0 + _block_sum(a, 0, n)
+    los, ns, stage = np.empty(64, np.int64), np.empty(64, np.int64), np.empty(64, np.int64)
+    vals = np.empty(64)
+    top, nv = 0, 0
+    los[0], ns[0], stage[0] = 0, n, 0
+    while top >= 0:
+        lo, m = los[top], ns[top]
+        if m <= 128:
+            vals[nv] = _block_sum(a, lo, m)
+            nv += 1
+            top -= 1
+            continue
+        m2 = m // 2
+        m2 -= m2 % 8
+        if stage[top] == 0:
+            stage[top] = 1
+            top += 1
+            los[top], ns[top], stage[top] = lo, m2, 0
+        elif stage[top] == 1:
+            stage[top] = 2
+            top += 1
+            los[top], ns[top], stage[top] = lo + m2, m - m2, 0
+        else:
+            nv -= 1
+            vals[nv - 1] = vals[nv - 1] + vals[nv]
+            top -= 1
+    return 0.0 + vals[0]
+
+
+@nb.njit(cache=True)
+def _slip_rate(gpl, sp, dz, tmp):
+    """h⟨γ̇pl⟩ [m/s] as ``Sampler.slip_rate`` computes it (``layout.Layout.mean``)."""
+    n = gpl.size
+    if sp[6] != 0.0:
+        return sp[5] * (pairwise_sum(gpl, n) / n)
+    for i in range(n):
+        tmp[i] = gpl[i] * dz[i]
+    return sp[5] * (pairwise_sum(tmp, n) / sp[5])
+
+
+@nb.njit(cache=True)
+def _log10_rate(rate):
+    return math.log10(max(abs(rate), 1e-300))
+
+
+@nb.njit(cache=True)
+def _plastic_rate(t, y, P, C, prof, out):
+    """γ̇pl(z) of state y at time t (``Sampler.plastic_rate`` where g is constant)."""
+    pressure_at(t, P, C)
+    n = out.size
+    mu, g = y[n], C[C_G0]
+    for i in range(n):
+        out[i] = plastic_rate(mu, y[i], prof[i] * g, P)[0]
+
+
+@nb.njit(cache=True)
+def _interpolate(t, t_old, t_new, y_old, y, kd, out):
+    """``Rodas4.interpolate``."""
+    dt = t_new - t_old
+    if dt == 0.0:
+        out[:] = y
+        return
+    th = (t - t_old) / dt
+    th1 = 1.0 - th
+    for j in range(y.size):
+        out[j] = th1 * y_old[j] + th * (y[j] + th1 * (kd[0, j] + th * kd[1, j]))
+
+
+@nb.njit(cache=True)
+def _rate_at(t, t_old, t_new, y_old, y, kd, P, C, prof, sp, dz, u, g, tmp):
+    _interpolate(t, t_old, t_new, y_old, y, kd, u)
+    _plastic_rate(t, u, P, C, prof, g)
+    return _slip_rate(g, sp, dz, tmp)
+
+
+@nb.njit(cache=True)
+def _rate_peak(t0, t1, guess, y_old, y, kd, P, C, prof, sp, dz, u, g, tmp):
+    """``Sampler._rate_peak``."""
+    w = 0.25 * (t1 - t0)
+    a, b = max(t0, guess - w), min(t1, guess + w)
+    gr = 0.5 * (math.sqrt(5.0) - 1.0)
+    c, d = b - gr * (b - a), a + gr * (b - a)
+    fc = _rate_at(c, t0, t1, y_old, y, kd, P, C, prof, sp, dz, u, g, tmp)
+    fd = _rate_at(d, t0, t1, y_old, y, kd, P, C, prof, sp, dz, u, g, tmp)
+    for _ in range(12):
+        if fc > fd:
+            b, d, fd = d, c, fc
+            c = b - gr * (b - a)
+            fc = _rate_at(c, t0, t1, y_old, y, kd, P, C, prof, sp, dz, u, g, tmp)
+        else:
+            a, c, fc = c, d, fd
+            d = a + gr * (b - a)
+            fd = _rate_at(d, t0, t1, y_old, y, kd, P, C, prof, sp, dz, u, g, tmp)
+    best = 0.5 * (a + b)
+    if _rate_at(best, t0, t1, y_old, y, kd, P, C, prof, sp, dz, u, g, tmp) >= \
+            _rate_at(guess, t0, t1, y_old, y, kd, P, C, prof, sp, dz, u, g, tmp):
+        return best
+    return guess
+
+
+@nb.njit(cache=True)
+def _store(t, y, gpl, have, profile, s, sp, P, C, prof, dz, out_t, out_y, out_g, out_prof,
+           out_rho, out_p, row, g, tmp):
+    """``Sampler.store`` into row ``row`` of the buffers; the next free row."""
+    if t <= s[1]:
+        return row
+    n = y.size - 2
+    if not have:
+        _plastic_rate(t, y, P, C, prof, g)
+        gpl = g
+    out_t[row] = t
+    out_y[row, :] = y
+    out_g[row, :] = gpl
+    out_prof[row] = profile
+    out_rho[row] = C[C_G0]
+    out_p[row] = C[C_P0] + C[C_P1] * (t - C[C_PREF]) if C[C_P1] != 0.0 else C[C_P0]
+    s[1] = t
+    s[6] = _slip_rate(gpl, sp, dz, tmp)
+    s[3] = _log10_rate(s[6])
+    s[2] = y[n]
+    return row + 1
+
+
+@nb.njit(cache=True)
+def _profile_at(k, ratio):
+    r = ratio * (1 + 1e-12)
+    return math.isinf(r) or math.floor(k * r) > math.floor((k - 1) * r)
+
+
+@nb.njit(cache=True)
+def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step, ctl, td,
+            P, C, prof, X, geo, J, jac, fy, gy, LU, ipiv, scal, gpl, k, kd, f0, fu, ft,
+            s, sp, dz, out_t, out_y, out_g, out_prof, out_rho, out_p, wt, wf, u, g, tmp,
+            max_steps):
+    """Up to ``max_steps`` steps of ``Rodas4.step`` (eager Jacobians: never the last of
+    the segment ending at ``t_bound``), each followed by ``Sampler.__call__``. ``ctl`` =
+    (safety, exponent, fmin, fmax) of the step-size controller. Returns (code, rows
+    stored): STEPS_DONE, PYTHON_STEP (the next step is left to Python), FULL (its
+    samples might not fit the buffer) or COLLAPSED (ist[2] the collapsed step size)."""
+    n = y.size - 2
+    row = 0
+    dt_s, mu_step, lr_step, ratio = sp[0], sp[1], sp[2], sp[3]
+    vibrated = sp[4] != 0.0
+    every = math.isinf(ratio)
+    safety, expo, fmin, fmax = ctl[0], ctl[1], ctl[2], ctl[3]
+    cap = out_t.size
+    for _ in range(max_steps):
+        t = ist[0]
+        h = min(ist[2], max_step)
+        if t + h >= t_bound or t_bound - (t + h) < 1e-3 * h:
+            return PYTHON_STEP, row
+        if row + ((t + h) * (1 + 1e-12) / dt_s - s[0] + 2.0) + 6.0 > cap:
+            return FULL, row
+        rejected = False
+        while True:
+            if not h >= min_step * max(1.0, abs(t)):
+                ist[2] = h
+                return COLLAPSED, row
+            fresh = jac[3] == 1.0
+            e = attempt(t, y, h, P, C, prof, X, geo, rtol, atol, J, jac, fy, gy, LU, ipiv,
+                        scal, gpl, k, kd, f0, fu, ft, y_new, t + h, True)
+            jacs = (0 if fresh else 1) + (1 if 0.0 <= e <= 1.0 else 0)
+            stats[3] += jacs
+            stats[4] += 1
+            stats[2] += (6 if td else 5) + jacs
+            stats[5] += 6
+            if e < 0.0 or not math.isfinite(e):
+                stats[1] += 1
+                h = 0.25 * h
+                rejected = True
+                continue
+            if e <= 1.0:
+                break
+            stats[1] += 1
+            fac = safety * e ** expo if e > 0 else fmax
+            h = h * min(1.0, max(fmin, fac))
+            rejected = True
+        t0, t1 = t, t + h
+        for j in range(n + 2):
+            y_old[j] = y[j]
+            y[j] = y_new[j]
+        fac = safety * e ** expo if e > 0 else fmax
+        ist[0] = t1
+        ist[1] = t0
+        ist[3] = h
+        ist[2] = h * (min(1.0, fac) if rejected else min(fmax, max(fmin, fac)))
+        stats[0] += 1
+
+        nt = 0  # the sampler's candidate times (wt) and whether they keep profiles (wf)
+        while s[0] * dt_s <= t1 * (1 + 1e-12):
+            tk = min(s[0] * dt_s, t1)
+            if tk > t0:
+                wt[nt] = tk
+                wf[nt] = _profile_at(s[0], ratio)
+                nt += 1
+            s[0] += 1
+        c1, c2, c3 = (y[n] - y_old[n]) + kd[0, n], kd[1, n] - kd[0, n], -kd[1, n]
+        kind = 0
+        if c1 * s[4] < 0.0:
+            kind = 1
+        elif c1 < 0.0 and s[5] < 0.0 < c2 and c2 + 0.75 * c3 > 0.0:
+            _plastic_rate(t0, y_old, P, C, prof, g)
+            r0 = _slip_rate(g, sp, dz, tmp)
+            after = _rate_at(t0 + 0.05 * (t1 - t0), t0, t1, y_old, y, kd, P, C, prof, sp, dz,
+                             u, g, tmp)
+            if not _log10_rate(r0) < s[3] and r0 >= after:
+                kind = 1
+        if kind == 1:
+            wt[nt] = t0
+            wf[nt] = every
+            nt += 1
+        s[4] = c1 + 2.0 * c2 + 3.0 * c3
+        secant, curvature = c2 + 2.25 * c3, 2.0 * c2 + 6.0 * c3
+        s[5] = secant if secant * curvature > 0.0 else 0.0
+        nc, r_a, r_b = critical_points(c1, 2.0 * c2, 3.0 * c3)
+        for i in range(nc):
+            wt[nt] = t0 + (r_a if i == 0 else r_b) * (t1 - t0)
+            wf[nt] = every
+            nt += 1
+        if c3 > 0.0:
+            th = -c2 / (3.0 * c3)
+            if 0.0 < th < 1.0 and c1 + 2.0 * c2 * th + 3.0 * c3 * th * th < 0.0:
+                wt[nt] = _rate_peak(t0, t1, t0 + th * (t1 - t0), y_old, y, kd, P, C, prof,
+                                    sp, dz, u, g, tmp)
+                wf[nt] = every
+                nt += 1
+        for i in range(1, nt):  # stable insertion sort by (t, not profile)
+            ti, fi = wt[i], wf[i]
+            j = i - 1
+            while j >= 0 and (wt[j] > ti or (wt[j] == ti and not wf[j] and fi)):
+                wt[j + 1], wf[j + 1] = wt[j], wf[j]
+                j -= 1
+            wt[j + 1], wf[j + 1] = ti, fi
+        for i in range(nt):
+            ti = wt[i]
+            if ti == t0:
+                row = _store(ti, y_old, g, False, wf[i], s, sp, P, C, prof, dz, out_t, out_y,
+                             out_g, out_prof, out_rho, out_p, row, g, tmp)
+            elif ti < t1:
+                _interpolate(ti, t0, t1, y_old, y, kd, u)
+                row = _store(ti, u, g, False, wf[i], s, sp, P, C, prof, dz, out_t, out_y,
+                             out_g, out_prof, out_rho, out_p, row, g, tmp)
+            else:
+                row = _store(ti, y, g, False, wf[i], s, sp, P, C, prof, dz, out_t, out_y,
+                             out_g, out_prof, out_rho, out_p, row, g, tmp)
+        if s[1] >= t1:
+            continue
+        if abs(y[n] - s[2]) >= mu_step:
+            row = _store(t1, y, gy, not vibrated, every, s, sp, P, C, prof, dz, out_t, out_y,
+                         out_g, out_prof, out_rho, out_p, row, g, tmp)
+            continue
+        if abs(_log10_rate(_slip_rate(gy, sp, dz, tmp)) - s[3]) >= lr_step:
+            row = _store(t1, y, gy, not vibrated, every, s, sp, P, C, prof, dz, out_t, out_y,
+                         out_g, out_prof, out_rho, out_p, row, g, tmp)
+    return STEPS_DONE, row
+
+
+@nb.njit(cache=True)
+def critical_points(a, b, c):
+    """(count, first, second): the roots in (0, 1) of a + b θ + c θ², ascending (the
+    derivative of the μ cubic; ``sampling.critical_points``)."""
+    if c == 0.0:
+        if b != 0.0 and 0.0 < -a / b < 1.0:
+            return 1, -a / b, 0.0
+        return 0, 0.0, 0.0
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return 0, 0.0, 0.0
+    sq = math.sqrt(disc)
+    q = -0.5 * (b + math.copysign(sq, b))
+    r1 = q / c
+    r2 = a / q if q != 0.0 else math.nan
+    lo, hi = (r1, r2) if r1 <= r2 or r2 != r2 else (r2, r1)
+    nc = 0
+    first = second = 0.0
+    for r in (lo, hi):
+        if 0.0 < r < 1.0:
+            if nc == 0:
+                first = r
+            else:
+                second = r
+            nc += 1
+    return nc, first, second
+
+
+_cache.end()
+
+
+class Stepper:
+    """Runs a run's steps through ``advance`` where it can (``usable``): ``chunk()`` takes
+    them, then brings the integrator and the sampler up to date and hands the samples
+    to the writer, so Python code after a chunk sees what it would after a step."""
+
+    def __init__(self, integ, sampler, writer, rows=512):
+        self.integ, self.sampler, self.writer = integ, sampler, writer
+        model = sampler.model
+        self.model, self.vib = model, sampler.vib
+        n, m = model.n, model.n + 2
+        lay = model.layout
+        self.sp = np.array([sampler.dt, sampler.mu_step, sampler.log_rate_step, sampler.ratio,
+                            float(model.vibrated), model.h, float(lay.uniform)])
+        self.dz = np.ascontiguousarray(lay.dz, dtype=float)
+        self.out = (np.empty(rows), np.empty((rows, m)), np.empty((rows, n)),
+                    np.empty(rows, dtype=np.bool_), np.empty(rows), np.empty(rows))
+        self.work = (np.empty(rows + 8), np.empty(rows + 8, dtype=np.bool_), np.empty(m),
+                     np.empty(n), np.empty(n))
+        self.y, self.y_old, self.y_new = np.empty(m), np.empty(m), np.empty(m)
+        self.ist, self.stats = np.empty(4), np.zeros(6, dtype=np.int64)
+        self.max_steps, self.per_step = 16, None
+
+    def usable(self) -> bool:
+        from .integrators.rodas4 import Rodas4
+
+        cur = getattr(self.integ, "cur", self.integ)
+        C = self.model.C
+        return (type(cur) is Rodas4 and cur.t < cur.t_bound and C[C_G1] == 0.0
+                and (self.vib.schedule == "always" or self.vib.rho_w != 0.0))
+
+    def chunk(self, budget=0.02) -> int:
+        """Steps taken (0: the next one is Python's, ``integ.step()``); about ``budget``
+        seconds of them."""
+        integ, smp, m = self.integ, self.sampler, self.model
+        cur = getattr(integ, "cur", integ)
+        s = np.array([smp.k, smp.last_t, smp.last_mu, smp.last_lr, smp.end_d1, smp.end_d2,
+                      smp.last_rate])
+        ist, stats = self.ist, self.stats
+        ist[:] = cur.t, cur.t_old, cur.h, cur.last_step
+        stats[:] = 0
+        self.y[:] = cur.y
+        self.y_old[:] = cur.y_old
+        ctl = cur.control
+        ctl_v = np.array([ctl.safety, ctl.exponent, ctl.fmin, ctl.fmax])
+        t_wall = time.perf_counter()
+        code, rows = advance(ist, stats, self.y, self.y_old, self.y_new, cur.t_bound, cur.rtol,
+                             cur.atol, cur.max_step, cur.min_step, ctl_v, m.time_dependent,
+                             *m.args, m.J, cur.jac, cur.fy, cur.gy, cur.lin.LU, cur.lin.ipiv,
+                             cur.lin.scal, m.gpl, cur.k, cur.kd, cur.f0, cur.fu, cur.ft, s,
+                             self.sp, self.dz, *self.out, *self.work, self.max_steps)
+        steps = int(stats[0])
+        for key, v in zip(cur.stats, stats):
+            cur.stats[key] += int(v)
+        cur.h = ist[2]
+        if steps:
+            cur.t, cur.t_old, cur.last_step = ist[0], ist[1], ist[3]
+            cur.y, cur.y_old = self.y.copy(), self.y_old.copy()
+            integ.at_break = False
+            per = (time.perf_counter() - t_wall) / steps
+            self.max_steps = max(1, min(100_000, int(budget / per)))
+        smp.k, smp.last_t, smp.last_mu, smp.last_lr = int(s[0]), s[1], s[2], s[3]
+        smp.end_d1, smp.end_d2, smp.last_rate = s[4], s[5], s[6]
+        if rows:
+            t, Y, G, prof, g, p = (a[:rows] for a in self.out)
+            self.writer.append_rows(t, Y, G, g, p, prof)
+        if code == COLLAPSED:
+            cur.collapsed(ist[2])
+        if code == FULL and rows == 0:
+            return 0
+        return steps

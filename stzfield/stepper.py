@@ -69,50 +69,48 @@ def _block_sum(a, lo, n):
 
 
 @nb.njit(cache=True)
-def pairwise_sum(a, n):
+def pairwise_sum(a, n, ws, o):
     """Σ a[:n] exactly as numpy's add.reduce sums a contiguous float64 array: blocks of
     at most 128 (``_block_sum``) added pairwise, each half split at a multiple of 8.
-    numpy recurses; this walks the same tree with a stack (numba's cache cannot load
-    recursive functions reliably)."""
+    numpy recurses; this walks the same tree with a stack in ``ws[o:o+256]`` (numba's
+    cache cannot load recursive functions reliably)."""
     if n <= 128:
         return 0.0 + _block_sum(a, 0, n)
-    los, ns, stage = np.empty(64, np.int64), np.empty(64, np.int64), np.empty(64, np.int64)
-    vals = np.empty(64)
-    top, nv = 0, 0
-    los[0], ns[0], stage[0] = 0, n, 0
+    top, nv = 0, 0  # frames (lo, size, stage) at ws[o + 3i:]; partial sums at ws[o + 192:]
+    ws[o], ws[o + 1], ws[o + 2] = 0.0, n, 0.0
     while top >= 0:
-        lo, m = los[top], ns[top]
+        lo, m = int(ws[o + 3 * top]), int(ws[o + 3 * top + 1])
         if m <= 128:
-            vals[nv] = _block_sum(a, lo, m)
+            ws[o + 192 + nv] = _block_sum(a, lo, m)
             nv += 1
             top -= 1
             continue
         m2 = m // 2
         m2 -= m2 % 8
-        if stage[top] == 0:
-            stage[top] = 1
-            top += 1
-            los[top], ns[top], stage[top] = lo, m2, 0
-        elif stage[top] == 1:
-            stage[top] = 2
-            top += 1
-            los[top], ns[top], stage[top] = lo + m2, m - m2, 0
-        else:
+        stage = ws[o + 3 * top + 2]
+        if stage == 2.0:
             nv -= 1
-            vals[nv - 1] = vals[nv - 1] + vals[nv]
+            ws[o + 192 + nv - 1] = ws[o + 192 + nv - 1] + ws[o + 192 + nv]
             top -= 1
-    return 0.0 + vals[0]
+            continue
+        ws[o + 3 * top + 2] = stage + 1.0  # 0: sum the left half first, 1: the right
+        top += 1
+        ws[o + 3 * top] = lo if stage == 0.0 else lo + m2
+        ws[o + 3 * top + 1] = m2 if stage == 0.0 else m - m2
+        ws[o + 3 * top + 2] = 0.0
+    return 0.0 + ws[o + 192]
 
 
 @nb.njit(cache=True)
 def _slip_rate(gpl, sp, dz, tmp):
-    """h⟨γ̇pl⟩ [m/s] as ``Sampler.slip_rate`` computes it (``layout.Layout.mean``)."""
+    """h⟨γ̇pl⟩ [m/s] as ``Sampler.slip_rate`` computes it (``layout.Layout.mean``); tmp:
+    n + 256 floats of work space."""
     n = gpl.size
     if sp[6] != 0.0:
-        return sp[5] * (pairwise_sum(gpl, n) / n)
+        return sp[5] * (pairwise_sum(gpl, n, tmp, n) / n)
     for i in range(n):
         tmp[i] = gpl[i] * dz[i]
-    return sp[5] * (pairwise_sum(tmp, n) / sp[5])
+    return sp[5] * (pairwise_sum(tmp, n, tmp, n) / sp[5])
 
 
 @nb.njit(cache=True)
@@ -135,7 +133,8 @@ def _interpolate(t, t_old, t_new, y_old, y, kd, out):
     """``Rodas4.interpolate``."""
     dt = t_new - t_old
     if dt == 0.0:
-        out[:] = y
+        for j in range(y.size):
+            out[j] = y[j]
         return
     th = (t - t_old) / dt
     th1 = 1.0 - th
@@ -186,8 +185,10 @@ def _store(t, y, gpl, have, profile, s, sp, P, C, prof, dz, out_t, out_y, out_g,
         _plastic_rate(t, y, P, C, prof, g)
         gpl = g
     out_t[row] = t
-    out_y[row, :] = y
-    out_g[row, :] = gpl
+    for j in range(y.size):
+        out_y[row, j] = y[j]
+    for j in range(n):
+        out_g[row, j] = gpl[j]
     out_prof[row] = profile
     out_rho[row] = C[C_G0]
     out_p[row] = C[C_P0] + C[C_P1] * (t - C[C_PREF]) if C[C_P1] != 0.0 else C[C_P0]
@@ -221,6 +222,7 @@ def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step
     every = math.isinf(ratio)
     safety, expo, fmin, fmax = ctl[0], ctl[1], ctl[2], ctl[3]
     cap = out_t.size
+    eager = cap >= 0  # True, but typed bool: a literal would compile attempt a second time
     for _ in range(max_steps):
         t = ist[0]
         h = min(ist[2], max_step)
@@ -235,7 +237,7 @@ def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step
                 return COLLAPSED, row
             fresh = jac[3] == 1.0
             e = attempt(t, y, h, P, C, prof, X, geo, rtol, atol, J, jac, fy, gy, LU, ipiv,
-                        scal, gpl, k, kd, f0, fu, ft, y_new, t + h, True)
+                        scal, gpl, k, kd, f0, fu, ft, y_new, t + h, eager)
             jacs = (0 if fresh else 1) + (1 if 0.0 <= e <= 1.0 else 0)
             stats[3] += jacs
             stats[4] += 1
@@ -380,7 +382,7 @@ class Stepper:
         self.out = (np.empty(rows), np.empty((rows, m)), np.empty((rows, n)),
                     np.empty(rows, dtype=np.bool_), np.empty(rows), np.empty(rows))
         self.work = (np.empty(rows + 8), np.empty(rows + 8, dtype=np.bool_), np.empty(m),
-                     np.empty(n), np.empty(n))
+                     np.empty(n), np.empty(n + 256))
         self.y, self.y_old, self.y_new = np.empty(m), np.empty(m), np.empty(m)
         self.ist, self.stats = np.empty(4), np.zeros(6, dtype=np.int64)
         self.max_steps, self.per_step = 16, None

@@ -1,0 +1,133 @@
+"""The compiled stepper (``stepper.advance``) stores exactly what the Python path stores.
+
+Every run of the default integrator goes through ``advance`` where it can; these tests
+run the same scenes with it switched off (``Stepper.usable`` False: ``Rodas4.step`` and
+``Sampler.__call__`` for every step) and require the two files to be equal bit for bit:
+every dataset, the solver statistics and the final checkpoint.
+"""
+
+import h5py
+import numpy as np
+import pytest
+
+import stzfield
+from stzfield import stepper
+from stzfield.errors import SolverError
+from stzfield.integrators import rodas4
+from stzfield.output import SLOTS
+
+SCENES = {
+    "homogeneous": ("paper_fig3_p45", ["loading.duration=0.01"]),
+    "vibrated, depth-varying": ("vibration_bottom_L0.2mm", ["grid.n=24", "loading.duration=0.008"]),
+    "band": ("shear_band_h1mm", ["grid.n=48", "loading.duration=0.012"]),
+    "band, refined grid": ("shear_band_h1mm", ["grid.n=40", "loading.duration=0.012",
+                                               "grid.spacing='refined'"]),
+    "band, profiles every ms": ("shear_band_h1mm", ["grid.n=32", "loading.duration=0.012",
+                                                    "output.profile_dt=1e-3"]),
+    "vibration windows": ("shear_band_h1mm", [
+        "grid.n=32", "loading.duration=0.012", "effects.vibration.enabled=true",
+        "effects.vibration.rho=1e-4", "effects.vibration.schedule='windows'",
+        "effects.vibration.windows=[[0.0031, 0.0047]]"]),
+    "normal-stress step": ("lab_normal_stress_step", []),
+    "oscillating load point": ("lab_oscillation", ["loading.duration=0.1"]),
+    "vibration ramp (Python)": ("paper_fig4_vibrated", [
+        "effects.vibration.schedule='ramp'", "effects.vibration.points=[[0.002, 0], [0.01, 1]]"]),
+}
+CHECKPOINT = [i for i, name in enumerate(SLOTS) if name not in ("seq", "crc", "wall_time")]
+
+
+def _run(path, scene, fast, monkeypatch, rows=None, codes=None):
+    """Run the scene; ``codes`` collects what each ``advance`` call returned and the steps
+    it took."""
+    with monkeypatch.context() as mp:
+        advance = stepper.advance
+
+        def counted(*a):
+            code, n_rows = advance(*a)
+            if codes is not None:
+                codes.append((code, int(a[1][0])))
+            return code, n_rows
+
+        mp.setattr(stepper, "advance", counted)
+        if not fast:
+            mp.setattr(stepper.Stepper, "usable", lambda self: False)
+        if rows:
+            init = stepper.Stepper.__init__
+            mp.setattr(stepper.Stepper, "__init__",
+                       lambda self, *a, **k: init(self, *a, **{**k, "rows": rows}))
+        stzfield.run(scene, path, progress=False)
+    return path
+
+
+def assert_same_files(a, b):
+    with h5py.File(a) as fa, h5py.File(b) as fb:
+        assert set(fa) == set(fb)
+        for key in fa:
+            x, y = fa[key][()], fb[key][()]
+            if key == "checkpoint":  # the last one written (flush times differ)
+                x, y = x[np.argmax(x[:, 0])][CHECKPOINT], y[np.argmax(y[:, 0])][CHECKPOINT]
+            assert x.shape == y.shape and np.array_equal(x, y, equal_nan=True), key
+        for key in fa.attrs:
+            if key.startswith("solver_") and key != "solver_wall_time":
+                assert fa.attrs[key] == fb.attrs[key], key
+        assert fa.attrs["status"] == fb.attrs["status"] == "complete"
+
+
+@pytest.mark.parametrize("case", SCENES)
+def test_compiled_steps_store_what_python_stores(tmp_path, monkeypatch, case):
+    name, over = SCENES[case]
+    scene = stzfield.load_scene(name, over)
+    codes = []
+    fast = _run(tmp_path / "fast.h5", scene, True, monkeypatch, codes=codes)
+    slow = _run(tmp_path / "slow.h5", scene, False, monkeypatch)
+    assert_same_files(fast, slow)
+    d = stzfield.read_output(fast)
+    assert d["t"].size > 100
+    compiled, steps = sum(n for _, n in codes), d["attrs"]["solver_steps"]
+    if "Python" in case:  # the ramp's segment in Python, the others compiled
+        assert 0 < compiled < 0.5 * steps
+    else:
+        assert compiled > 0.9 * steps
+
+
+def test_a_full_buffer_hands_back_and_goes_on(tmp_path, monkeypatch):
+    """A buffer of 8 rows: chunks end early (FULL) and a step with more candidate samples
+    than fit (regular samples every 2 µs) is taken in Python; the file is the same."""
+    scene = stzfield.load_scene("paper_fig4_unvibrated", ["loading.duration=0.004",
+                                                   "output.dt=2e-6"])
+    codes = []
+    small = _run(tmp_path / "small.h5", scene, True, monkeypatch, rows=8, codes=codes)
+    slow = _run(tmp_path / "slow.h5", scene, False, monkeypatch)
+    assert_same_files(small, slow)
+    assert (stepper.FULL, 0) in codes and any(c == stepper.FULL and n for c, n in codes)
+
+
+def test_a_collapsing_step_size_fails_the_same_way(tmp_path, monkeypatch):
+    init = rodas4.Rodas4.__init__
+
+    def floor(self, *a, **k):
+        init(self, *a, **k)
+        self.min_step = 1e-7  # above the steps of the first slip event
+
+    monkeypatch.setattr(rodas4.Rodas4, "__init__", floor)
+    scene = stzfield.load_scene("paper_fig3_p45", ["loading.duration=0.01"])
+    errors, codes = [], []
+    for fast in (True, False):
+        path = tmp_path / f"{fast}.h5"
+        with pytest.raises(SolverError, match="step size collapsed") as err:
+            _run(path, scene, fast, monkeypatch, codes=codes)
+        errors.append(str(err.value).replace(str(path), "FILE"))
+        d = stzfield.read_output(path)
+        assert d["attrs"]["status"] == "failed" and d["t"][-1] < 0.01
+    assert codes[-1][0] == stepper.COLLAPSED and errors[0] == errors[1]
+    with h5py.File(tmp_path / "True.h5") as fa, h5py.File(tmp_path / "False.h5") as fb:
+        for key in ("t", "mu", "chi"):
+            assert np.array_equal(fa[key][()], fb[key][()]), key
+
+
+@pytest.mark.parametrize("n", [*range(1, 140), 255, 256, 257, 1000, 1024, 4097])
+def test_pairwise_sum_is_numpys_to_the_last_bit(n):
+    rng = np.random.default_rng(n)
+    for _ in range(5):
+        a = rng.standard_normal(n) * np.exp(rng.uniform(-20, 20, n))
+        assert stepper.pairwise_sum(a, n, np.empty(300), 44) == np.add.reduce(a)

@@ -209,12 +209,13 @@ def _profile_at(k, ratio):
 def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step, ctl, td,
             P, C, prof, X, geo, J, jac, fy, gy, LU, ipiv, scal, gpl, k, kd, f0, fu, ft,
             s, sp, dz, out_t, out_y, out_g, out_prof, out_rho, out_p, wt, wf, u, g, tmp,
-            max_steps):
+            max_steps, sample):
     """Up to ``max_steps`` steps of ``Rodas4.step`` (eager Jacobians: never the last of
     the segment ending at ``t_bound``), each followed by ``Sampler.__call__``. ``ctl`` =
     (safety, exponent, fmin, fmax) of the step-size controller. Returns (code, rows
     stored): STEPS_DONE, PYTHON_STEP (the next step is left to Python), FULL (its
-    samples might not fit the buffer) or COLLAPSED (ist[2] the collapsed step size)."""
+    samples might not fit the buffer) or COLLAPSED (ist[2] the collapsed step size).
+    ``sample`` False takes the steps alone (``benchmarks/output_cost.py``)."""
     n = y.size - 2
     row = 0
     dt_s, mu_step, lr_step, ratio = sp[0], sp[1], sp[2], sp[3]
@@ -228,7 +229,7 @@ def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step
         h = min(ist[2], max_step)
         if t + h >= t_bound or t_bound - (t + h) < 1e-3 * h:
             return PYTHON_STEP, row
-        if row + ((t + h) * (1 + 1e-12) / dt_s - s[0] + 2.0) + 6.0 > cap:
+        if sample and row + ((t + h) * (1 + 1e-12) / dt_s - s[0] + 2.0) + 6.0 > cap:
             return FULL, row
         rejected = False
         while True:
@@ -264,6 +265,8 @@ def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step
         ist[3] = h
         ist[2] = h * (min(1.0, fac) if rejected else min(fmax, max(fmin, fac)))
         stats[0] += 1
+        if not sample:
+            continue
 
         nt = 0  # the sampler's candidate times (wt) and whether they keep profiles (wf)
         while s[0] * dt_s <= t1 * (1 + 1e-12):
@@ -370,8 +373,8 @@ class Stepper:
     them, then brings the integrator and the sampler up to date and hands the samples
     to the writer, so Python code after a chunk sees what it would after a step."""
 
-    def __init__(self, integ, sampler, writer, rows=512):
-        self.integ, self.sampler, self.writer = integ, sampler, writer
+    def __init__(self, integ, sampler, writer, rows=512, sample=True):
+        self.integ, self.sampler, self.writer, self.sample = integ, sampler, writer, sample
         model = sampler.model
         self.model, self.vib = model, sampler.vib
         n, m = model.n, model.n + 2
@@ -414,7 +417,8 @@ class Stepper:
                              cur.atol, cur.max_step, cur.min_step, ctl_v, m.time_dependent,
                              *m.args, m.J, cur.jac, cur.fy, cur.gy, cur.lin.LU, cur.lin.ipiv,
                              cur.lin.scal, m.gpl, cur.k, cur.kd, cur.f0, cur.fu, cur.ft, s,
-                             self.sp, self.dz, *self.out, *self.work, self.max_steps)
+                             self.sp, self.dz, *self.out, *self.work, self.max_steps,
+                             self.sample)
         steps = int(stats[0])
         for key, v in zip(cur.stats, stats):
             cur.stats[key] += int(v)

@@ -186,7 +186,7 @@ def test_a_refinement_holds_the_file_and_a_kill_leaves_it_truthful(tmp_path):
 
     out = tmp_path / "r.h5"
     argv = [sys.executable, "-m", "stzfield", "run", "paper_fig4_unvibrated", "-o", str(out),
-            "--quiet", "--set", "loading.duration=0.03", "--set", "accuracy.target=1e-9",
+            "--quiet", "--set", "loading.duration=0.1", "--set", "accuracy.target=1e-9",
             "--set", "accuracy.max_refinements=3"]
     proc = subprocess.Popen(argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     trial = tmp_path / ".r.refining.h5"
@@ -194,6 +194,7 @@ def test_a_refinement_holds_the_file_and_a_kill_leaves_it_truthful(tmp_path):
     while not trial.exists() and time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.02)
     assert trial.exists(), proc.stderr.read()
+    proc.send_signal(signal.SIGSTOP)  # frozen while it refines (its runs take a second or less)
     force = subprocess.run(argv[:4] + ["-o", str(out), "--force", "--quiet", "--set",
                                        "loading.duration=0.003"], capture_output=True, text=True)
     assert force.returncode == 2 and "being written" in force.stderr
@@ -202,7 +203,7 @@ def test_a_refinement_holds_the_file_and_a_kill_leaves_it_truthful(tmp_path):
     info = file_info(out)
     assert info["status"] == "complete" and info["attrs"]["accuracy_state"] == "interrupted"
     assert "NOT met" in describe(out)
-    scene = stzfield.load_scene("paper_fig4_unvibrated", ["loading.duration=0.03",
+    scene = stzfield.load_scene("paper_fig4_unvibrated", ["loading.duration=0.1",
                                                           "accuracy.target=1e-9",
                                                           "accuracy.max_refinements=3"])
     assert existing_run(out, scene)[0] == "estimate"

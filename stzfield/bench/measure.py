@@ -217,12 +217,17 @@ def startup_time():
     cache = tempfile.mkdtemp(prefix="stzfield-cache-")
     env = dict(os.environ, STZFIELD_CACHE_DIR=cache)
     code = ("import json, time; t0 = time.perf_counter(); import stzfield; "
-            "t_import = time.perf_counter() - t0; from stzfield import sampling; first = []; "
-            "orig = sampling.Sampler.__call__\n"
+            "t_import = time.perf_counter() - t0; from stzfield import sampling, stepper; "
+            "first = []; orig, chunk = sampling.Sampler.__call__, stepper.Stepper.chunk\n"
             "def call(self, integ):\n"
             "    first or first.append(time.perf_counter() - t0)\n"
             "    return orig(self, integ)\n"
-            "sampling.Sampler.__call__ = call; p = stzfield.run(None, '{out}', progress=False); "
+            "def chunked(self, *a):\n"
+            "    n = chunk(self, *a)\n"
+            "    n and not first and first.append(time.perf_counter() - t0)\n"
+            "    return n\n"
+            "sampling.Sampler.__call__, stepper.Stepper.chunk = call, chunked\n"
+            "p = stzfield.run(None, '{out}', progress=False); "
             "d = stzfield.read_output(p); print(json.dumps([t_import, first[0], "
             "time.perf_counter() - t0 - d['attrs']['solver_wall_time']]))")
     res = []

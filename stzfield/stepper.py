@@ -388,7 +388,7 @@ class Stepper:
                      np.empty(n), np.empty(n + 256))
         self.y, self.y_old, self.y_new = np.empty(m), np.empty(m), np.empty(m)
         self.ist, self.stats = np.empty(4), np.zeros(6, dtype=np.int64)
-        self.max_steps, self.per_step = 16, None
+        self.max_steps = 1  # the first chunk one step: a stop request is seen at once
 
     def usable(self) -> bool:
         from .integrators.rodas4 import Rodas4

@@ -377,21 +377,17 @@ def test_every_number_at_the_ends_of_its_range(tmp_path):
 
 
 def test_solver_failure_is_one_line_and_resumable(cli, tmp_path, monkeypatch, capsys):
+    from interrupts import after_each_step
     from stzfield import errors
-    from stzfield.integrators import rodas4
 
-    orig, calls = rodas4.Rodas4.step, {"n": 0}
-
-    def failing(self):
-        calls["n"] += 1
-        if calls["n"] > 30:
+    def failing(k, integ):
+        if k > 30:
             raise errors.SolverError("injected")
-        orig(self)
 
-    monkeypatch.setattr(rodas4.Rodas4, "step", failing)
-    rc, err = cli("run", "--quiet", "-o", "f.h5")
+    with monkeypatch.context() as mp:
+        after_each_step(mp, failing)
+        rc, err = cli("run", "--quiet", "-o", "f.h5")
     assert rc == 3 and "injected" in err and "--resume f.h5" in err
-    monkeypatch.setattr(rodas4.Rodas4, "step", orig)
     assert stzfield.read_output(tmp_path / "f.h5")["attrs"]["status"] == "failed"
     rc, _ = cli("run", "--quiet", "--resume", "f.h5", "--set", "solver.rtol=1e-7")
     assert rc == 0 and stzfield.read_output(tmp_path / "f.h5")["attrs"]["status"] == "complete"

@@ -100,18 +100,13 @@ def test_hard_scenes_finish_finite_positive_and_consistent(tmp_path, case):
 
 
 def test_failure_keeps_file_readable(tmp_path, monkeypatch):
-    from stzfield.integrators import rodas4 as solvers
+    from interrupts import after_each_step
 
-    calls = {"n": 0}
-    orig = solvers.Rodas4.step
-
-    def failing_step(self):
-        calls["n"] += 1
-        if calls["n"] > 50:
+    def failing(k, integ):
+        if k > 50:
             raise SolverError("injected failure")
-        orig(self)
 
-    monkeypatch.setattr(solvers.Rodas4, "step", failing_step)
+    after_each_step(monkeypatch, failing)
     with pytest.raises(SolverError):
         stzfield.run(stzfield.make_scene(), tmp_path / "f.h5", progress=False)
     d = read_output(tmp_path / "f.h5")
@@ -174,18 +169,13 @@ def test_tracker_interrupts_do_not_change_results(tmp_path):
 
 def test_any_exception_marks_the_file_failed(tmp_path, monkeypatch):
     """Not only solver errors: whatever stops a run, the file is not marked complete."""
-    from stzfield import sampling
+    from interrupts import after_each_step
 
-    calls = {"n": 0}
-    orig = sampling.Sampler.__call__
-
-    def boom(self, integ):
-        calls["n"] += 1
-        if calls["n"] > 20:
+    def boom(k, integ):
+        if k > 20:
             raise MemoryError("simulated")
-        orig(self, integ)
 
-    monkeypatch.setattr(sampling.Sampler, "__call__", boom)
+    after_each_step(monkeypatch, boom)
     with pytest.raises(MemoryError):
         stzfield.run(stzfield.make_scene(), tmp_path / "m.h5", progress=False)
     d = read_output(tmp_path / "m.h5")
@@ -224,7 +214,7 @@ def test_outputs_open_with_xarray_with_coordinates_and_units(tmp_path):
     scene = stzfield.make_scene({"grid": {"n": 4}, "loading": {"duration": 0.004}})
     done = stzfield.run(scene, tmp_path / "done.h5", progress=False)
     (tmp_path / "long.toml").write_text(
-        "[loading]\nv = 1.0\nh = 0.01\nduration = 0.03\n[initial]\nprofile = 'gaussian'\n"
+        "[loading]\nv = 1.0\nh = 0.01\nduration = 0.3\n[initial]\nprofile = 'gaussian'\n"
         "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 256\n"
         "[effects.diffusion]\nenabled = true\n")
     killed = tmp_path / "killed.h5"

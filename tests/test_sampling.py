@@ -11,6 +11,7 @@ import stzfield
 from stzfield.accuracy import measures
 from stzfield.output import read_output
 from stzfield.sampling import Sampler
+from stzfield import stepper
 
 
 class Writer:
@@ -181,6 +182,7 @@ def test_every_boundary_sample_is_an_extremum_of_its_neighbours(tmp_path, monkey
     monkeypatch.setattr(sampling, "_peak_at_start", spy_rule)
     monkeypatch.setattr(sampling.Sampler, "_rate_peak_at", spy_check)
     monkeypatch.setattr(sampling.Sampler, "__call__", tracked)
+    monkeypatch.setattr(stepper.Stepper, "usable", lambda self: False)  # spied in Python
     scene = stzfield.load_scene(name, over)
     d = read_output(stzfield.run(scene, tmp_path / "b.h5", progress=False))
     t, mu, rate = d["t"], d["mu"], d["slip_rate"]

@@ -101,7 +101,8 @@ def run(scene, cls, rtol):
             k += 1
         c0, c1, c2, c3 = it.mu_cubic()
         from stzfield.sampling import critical_points
-        for th in critical_points(c1, 2.0 * c2, 3.0 * c3):
+        nc, *roots = critical_points(c1, 2.0 * c2, 3.0 * c3)
+        for th in roots[:nc]:
             ext_t.append(it.t_old + th * (it.t - it.t_old))
             ext_mu.append(c0 + th * (c1 + th * (c2 + th * c3)))
 

@@ -41,18 +41,11 @@ def integration_alone(scene):
     t0 = time.perf_counter()
     integ = runner.segmented(scene, model, vib, 0.0, y0)
     try:
-        from stzfield.sampling import Sampler
-        from stzfield.stepper import Stepper
+        from stzfield.stepper import integrate as compiled
     except ImportError:  # before the compiled stepper
         integrate(integ)
-        return time.perf_counter() - t0, integ.stats["steps"]
-    dt = scene["output.dt"] or scene["loading.duration"] / 1000
-    sampler = Sampler(None, model, vib, dt, scene["output.dmu"], scene["output.dlog_rate"])
-    fast = Stepper(integ, sampler, None, sample=False)
-    T = scene["loading.duration"]
-    while integ.t < T:
-        if not (fast.usable() and fast.chunk()):
-            integ.step()
+    else:
+        compiled(integ, model)
     return time.perf_counter() - t0, integ.stats["steps"]
 
 

@@ -505,7 +505,8 @@ def simulate(scene: Scene | str, times, wall_limit: float | None = None,
     def on_step(integ):
         if extrema:
             c0, c1, c2, c3 = integ.mu_cubic()
-            for th in critical_points(c1, 2.0 * c2, 3.0 * c3):
+            nc, *roots = critical_points(c1, 2.0 * c2, 3.0 * c3)
+            for th in roots[:nc]:
                 ext.append((integ.t_old + th * (integ.t - integ.t_old),
                             c0 + th * (c1 + th * (c2 + th * c3))))
         while k < times.size and times[k] <= integ.t:
@@ -580,7 +581,7 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
         if trackers:
             _under_py_pde(model, integ, on_step, y_start, t0, T, trackers, stop)
         # (py-pde stops within its time tolerance of the end)
-        fast = Stepper(integ, sampler, writer) if scene["solver.method"] == "rodas4" else None
+        fast = Stepper(integ, model, sampler, writer) if scene["solver.method"] == "rodas4" else None
         while integ.t < T:
             state["in_sampler"] = True  # a chunk samples as it steps
             steps = fast.chunk() if fast is not None and fast.usable() else 0

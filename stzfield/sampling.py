@@ -19,6 +19,75 @@ from __future__ import annotations
 
 import math
 
+import numba as nb
+
+from . import _cache
+
+_cache.begin()  # the rules below are compiled: ``stepper.advance`` applies them too
+
+
+@nb.njit(cache=True)
+def peak_at_start(c1, c2, c3, end_d1, end_d2):
+    """What the boundary between the last step (μ'(1) = end_d1, ``trend_at_end`` =
+    end_d2) and this one (the cubic c) is by the extensions: 1 a stress extremum (μ'
+    changes sign), 2 a candidate slip-rate peak (μ' < 0 falls into it and rises after it,
+    by μ'' and by the secant μ'(1/2) − μ'(0) alike), else 0."""
+    if c1 * end_d1 < 0.0:
+        return 1
+    return 2 if c1 < 0.0 and end_d2 < 0.0 < c2 and c2 + 0.75 * c3 > 0.0 else 0
+
+
+@nb.njit(cache=True)
+def trend_at_end(c2, c3):
+    """How μ' of the cubic ends: μ'(1) − μ'(1/2) where μ''(1) has its sign, else 0. The
+    continuous extension is only continuous across steps, so μ'' at a step's end alone is
+    not trusted: both must say μ' falls (or rises) into the boundary."""
+    secant, curvature = c2 + 2.25 * c3, 2.0 * c2 + 6.0 * c3
+    return secant if secant * curvature > 0.0 else 0.0
+
+
+@nb.njit(cache=True)
+def log10_rate(rate):
+    return math.log10(max(abs(rate), 1e-300))
+
+
+@nb.njit(cache=True)
+def profile_at(k, ratio):
+    """Whether the regular sample k keeps its profiles: the first at or after a multiple
+    of output.profile_dt, ``ratio`` = output.dt / output.profile_dt (inf: every one)."""
+    r = ratio * (1 + 1e-12)
+    return math.isinf(r) or math.floor(k * r) > math.floor((k - 1) * r)
+
+
+@nb.njit(cache=True)
+def critical_points(a, b, c):
+    """(count, first, second): the roots in (0, 1) of a + b θ + c θ² (the derivative of
+    the μ cubic), ascending."""
+    if c == 0.0:
+        if b != 0.0 and 0.0 < -a / b < 1.0:
+            return 1, -a / b, 0.0
+        return 0, 0.0, 0.0
+    disc = b * b - 4.0 * a * c
+    if disc < 0.0:
+        return 0, 0.0, 0.0
+    sq = math.sqrt(disc)
+    q = -0.5 * (b + math.copysign(sq, b))  # roots q/c and a/q without cancellation
+    r1 = q / c
+    r2 = a / q if q != 0.0 else math.nan
+    lo, hi = (r2, r1) if r2 < r1 else (r1, r2)
+    nc = 0
+    first = second = 0.0
+    for r in (lo, hi):
+        if 0.0 < r < 1.0:
+            if nc == 0:
+                first = r
+            else:
+                second = r
+            nc += 1
+    return nc, first, second
+
+
+_cache.end()
 
 
 class Sampler:
@@ -33,7 +102,7 @@ class Sampler:
         k, last_t, last_mu, last_lr, d1, d2 = state or (1, -math.inf, math.nan, math.nan,
                                                          math.nan, math.nan)
         self.k, self.last_t, self.last_mu, self.last_lr = int(k), last_t, last_mu, last_lr
-        self.end_d1, self.end_d2 = d1, d2  # μ'(1) and _trend_at_end of the last step's cubic
+        self.end_d1, self.end_d2 = d1, d2  # μ'(1) and trend_at_end of the last step's cubic
         if state is not None:  # the next regular time after t0 on this run's grid (a resume
             self.k = _next_regular(t0, dt)  # may change output.dt; unchanged: the same k)
         self.last_rate = 10.0**last_lr if math.isfinite(last_lr) else 0.0  # slip rate [m/s]
@@ -81,13 +150,7 @@ class Sampler:
         rate = self.slip_rate(self.plastic_rate(t0, integ.y_old))
         t = t0 + 0.05 * (t1 - t0)
         after = self.slip_rate(self.plastic_rate(t, integ.interpolate(t)))
-        return not _log10_rate(rate) < self.last_lr and rate >= after  # (none yet: NaN)
-
-    def profile_at(self, k) -> bool:
-        """Whether the regular sample k keeps its profiles: the first at or after a
-        multiple of output.profile_dt (every one if it is 0)."""
-        r = self.ratio * (1 + 1e-12)
-        return math.isinf(r) or math.floor(k * r) > math.floor((k - 1) * r)
+        return not log10_rate(rate) < self.last_lr and rate >= after  # (none yet: NaN)
 
     def store(self, t, y, gpl=None, profile=True):
         if t <= self.last_t:
@@ -96,7 +159,7 @@ class Sampler:
         self.w.append(t, y, gpl, self.vib.g(t), self.model.pressure(t), profile)
         self.last_t = t
         self.last_rate = self.slip_rate(gpl)
-        self.last_lr = _log10_rate(self.last_rate)
+        self.last_lr = log10_rate(self.last_rate)
         self.last_mu = self.model.layout.mu(y)
 
     def __call__(self, integ):
@@ -106,14 +169,15 @@ class Sampler:
         while self.k * self.dt <= t1 * (1 + 1e-12):
             tk = min(self.k * self.dt, t1)
             if tk > t0:
-                times.append((tk, self.profile_at(self.k)))
+                times.append((tk, profile_at(self.k, self.ratio)))
             self.k += 1
         c0, c1, c2, c3 = integ.mu_cubic()
-        kind = _peak_at_start(c1, c2, c3, self.end_d1, self.end_d2)
+        kind = peak_at_start(c1, c2, c3, self.end_d1, self.end_d2)
         if kind == 1 or (kind == 2 and self._rate_peak_at(integ, t0, t1)):
             times.append((t0, every))
-        self.end_d1, self.end_d2 = c1 + 2.0 * c2 + 3.0 * c3, _trend_at_end(c2, c3)
-        for th in critical_points(c1, 2.0 * c2, 3.0 * c3):
+        self.end_d1, self.end_d2 = c1 + 2.0 * c2 + 3.0 * c3, trend_at_end(c2, c3)
+        nc, *roots = critical_points(c1, 2.0 * c2, 3.0 * c3)
+        for th in roots[:nc]:
             times.append((t0 + th * (t1 - t0), every))
         if c3 > 0.0:  # μ'' = 2 c2 + 6 c3 θ rises through 0: a minimum of μ'
             th = -c2 / (3.0 * c3)
@@ -140,26 +204,8 @@ class Sampler:
             self.store(t1, y, same, every)
             return
         gpl = self.plastic_rate(t1, y) if now is None else now
-        if abs(_log10_rate(self.slip_rate(gpl)) - self.last_lr) >= self.log_rate_step:
+        if abs(log10_rate(self.slip_rate(gpl)) - self.last_lr) >= self.log_rate_step:
             self.store(t1, y, gpl if now is None else same, every)
-
-
-def _peak_at_start(c1, c2, c3, end_d1, end_d2) -> int:
-    """What the boundary between the last step (μ'(1) = end_d1, ``_trend_at_end`` =
-    end_d2) and this one (the cubic c) is by the extensions: 1 a stress extremum (μ'
-    changes sign), 2 a candidate slip-rate peak (μ' < 0 falls into it and rises after it,
-    by μ'' and by the secant μ'(1/2) − μ'(0) alike), else 0."""
-    if c1 * end_d1 < 0.0:
-        return 1
-    return 2 if c1 < 0.0 and end_d2 < 0.0 < c2 and c2 + 0.75 * c3 > 0.0 else 0
-
-
-def _trend_at_end(c2, c3):
-    """How μ' of the cubic ends: μ'(1) − μ'(1/2) where μ''(1) has its sign, else 0. The
-    continuous extension is only continuous across steps, so μ'' at a step's end alone is
-    not trusted: both must say μ' falls (or rises) into the boundary."""
-    secant, curvature = c2 + 2.25 * c3, 2.0 * c2 + 6.0 * c3
-    return secant if secant * curvature > 0.0 else 0.0
 
 
 def _next_regular(t, dt):
@@ -170,20 +216,3 @@ def _next_regular(t, dt):
     while k > 1 and (k - 1) * dt > t * (1 + 1e-12):
         k -= 1
     return k
-
-
-def _log10_rate(rate):
-    return math.log10(max(abs(rate), 1e-300))
-
-
-def critical_points(a, b, c):
-    """Roots in (0, 1) of a + b θ + c θ² (the derivative of the μ cubic)."""
-    if c == 0.0:
-        return [-a / b] if b != 0.0 and 0.0 < -a / b < 1.0 else []
-    disc = b * b - 4.0 * a * c
-    if disc < 0.0:
-        return []
-    sq = math.sqrt(disc)
-    q = -0.5 * (b + math.copysign(sq, b))  # roots q/c and a/q without cancellation
-    roots = [q / c] + ([a / q] if q != 0.0 else [])
-    return sorted(r for r in roots if 0.0 < r < 1.0)

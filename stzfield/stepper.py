@@ -29,7 +29,9 @@ import numpy as np
 from . import _cache
 from .laws import plastic_rate
 from .layer import C_G0, C_G1, C_P0, C_P1, C_PREF, pressure_at
+from .integrators.base import STATS
 from .rodas import attempt
+from .sampling import critical_points, log10_rate, peak_at_start, profile_at, trend_at_end
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
@@ -114,11 +116,6 @@ def _slip_rate(gpl, sp, dz, tmp):
 
 
 @nb.njit(cache=True)
-def _log10_rate(rate):
-    return math.log10(max(abs(rate), 1e-300))
-
-
-@nb.njit(cache=True)
 def _plastic_rate(t, y, P, C, prof, out):
     """γ̇pl(z) of state y at time t (``Sampler.plastic_rate`` where g is constant)."""
     pressure_at(t, P, C)
@@ -194,15 +191,9 @@ def _store(t, y, gpl, have, profile, s, sp, P, C, prof, dz, out_t, out_y, out_g,
     out_p[row] = C[C_P0] + C[C_P1] * (t - C[C_PREF]) if C[C_P1] != 0.0 else C[C_P0]
     s[1] = t
     s[6] = _slip_rate(gpl, sp, dz, tmp)
-    s[3] = _log10_rate(s[6])
+    s[3] = log10_rate(s[6])
     s[2] = y[n]
     return row + 1
-
-
-@nb.njit(cache=True)
-def _profile_at(k, ratio):
-    r = ratio * (1 + 1e-12)
-    return math.isinf(r) or math.floor(k * r) > math.floor((k - 1) * r)
 
 
 @nb.njit(cache=True)
@@ -273,27 +264,23 @@ def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step
             tk = min(s[0] * dt_s, t1)
             if tk > t0:
                 wt[nt] = tk
-                wf[nt] = _profile_at(s[0], ratio)
+                wf[nt] = profile_at(s[0], ratio)
                 nt += 1
             s[0] += 1
         c1, c2, c3 = (y[n] - y_old[n]) + kd[0, n], kd[1, n] - kd[0, n], -kd[1, n]
-        kind = 0
-        if c1 * s[4] < 0.0:
-            kind = 1
-        elif c1 < 0.0 and s[5] < 0.0 < c2 and c2 + 0.75 * c3 > 0.0:
+        kind = peak_at_start(c1, c2, c3, s[4], s[5])
+        if kind == 2:
             _plastic_rate(t0, y_old, P, C, prof, g)
             r0 = _slip_rate(g, sp, dz, tmp)
             after = _rate_at(t0 + 0.05 * (t1 - t0), t0, t1, y_old, y, kd, P, C, prof, sp, dz,
                              u, g, tmp)
-            if not _log10_rate(r0) < s[3] and r0 >= after:
-                kind = 1
+            kind = 1 if not log10_rate(r0) < s[3] and r0 >= after else 0
         if kind == 1:
             wt[nt] = t0
             wf[nt] = every
             nt += 1
         s[4] = c1 + 2.0 * c2 + 3.0 * c3
-        secant, curvature = c2 + 2.25 * c3, 2.0 * c2 + 6.0 * c3
-        s[5] = secant if secant * curvature > 0.0 else 0.0
+        s[5] = trend_at_end(c2, c3)
         nc, r_a, r_b = critical_points(c1, 2.0 * c2, 3.0 * c3)
         for i in range(nc):
             wt[nt] = t0 + (r_a if i == 0 else r_b) * (t1 - t0)
@@ -331,38 +318,10 @@ def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step
             row = _store(t1, y, gy, not vibrated, every, s, sp, P, C, prof, dz, out_t, out_y,
                          out_g, out_prof, out_rho, out_p, row, g, tmp)
             continue
-        if abs(_log10_rate(_slip_rate(gy, sp, dz, tmp)) - s[3]) >= lr_step:
+        if abs(log10_rate(_slip_rate(gy, sp, dz, tmp)) - s[3]) >= lr_step:
             row = _store(t1, y, gy, not vibrated, every, s, sp, P, C, prof, dz, out_t, out_y,
                          out_g, out_prof, out_rho, out_p, row, g, tmp)
     return STEPS_DONE, row
-
-
-@nb.njit(cache=True)
-def critical_points(a, b, c):
-    """(count, first, second): the roots in (0, 1) of a + b θ + c θ², ascending (the
-    derivative of the μ cubic; ``sampling.critical_points``)."""
-    if c == 0.0:
-        if b != 0.0 and 0.0 < -a / b < 1.0:
-            return 1, -a / b, 0.0
-        return 0, 0.0, 0.0
-    disc = b * b - 4.0 * a * c
-    if disc < 0.0:
-        return 0, 0.0, 0.0
-    sq = math.sqrt(disc)
-    q = -0.5 * (b + math.copysign(sq, b))
-    r1 = q / c
-    r2 = a / q if q != 0.0 else math.nan
-    lo, hi = (r1, r2) if r1 <= r2 or r2 != r2 else (r2, r1)
-    nc = 0
-    first = second = 0.0
-    for r in (lo, hi):
-        if 0.0 < r < 1.0:
-            if nc == 0:
-                first = r
-            else:
-                second = r
-            nc += 1
-    return nc, first, second
 
 
 _cache.end()
@@ -371,40 +330,47 @@ _cache.end()
 class Stepper:
     """Runs a run's steps through ``advance`` where it can (``usable``): ``chunk()`` takes
     them, then brings the integrator and the sampler up to date and hands the samples
-    to the writer, so Python code after a chunk sees what it would after a step."""
+    to the writer, so Python code after a chunk sees what it would after a step. Without
+    a sampler it takes the steps alone (``integrate``)."""
 
-    def __init__(self, integ, sampler, writer, rows=512, sample=True):
-        self.integ, self.sampler, self.writer, self.sample = integ, sampler, writer, sample
-        model = sampler.model
-        self.model, self.vib = model, sampler.vib
+    def __init__(self, integ, model, sampler=None, writer=None, rows=512):
+        self.integ, self.model, self.sampler, self.writer = integ, model, sampler, writer
         n, m = model.n, model.n + 2
         lay = model.layout
-        self.sp = np.array([sampler.dt, sampler.mu_step, sampler.log_rate_step, sampler.ratio,
+        smp = sampler
+        self.sp = np.array([smp.dt if smp else 1.0, smp.mu_step if smp else 0.0,
+                            smp.log_rate_step if smp else 0.0, smp.ratio if smp else 0.0,
                             float(model.vibrated), model.h, float(lay.uniform)])
         self.dz = np.ascontiguousarray(lay.dz, dtype=float)
+        rows = rows if smp else 1
         self.out = (np.empty(rows), np.empty((rows, m)), np.empty((rows, n)),
                     np.empty(rows, dtype=np.bool_), np.empty(rows), np.empty(rows))
         self.work = (np.empty(rows + 8), np.empty(rows + 8, dtype=np.bool_), np.empty(m),
                      np.empty(n), np.empty(n + 256))
         self.y, self.y_old, self.y_new = np.empty(m), np.empty(m), np.empty(m)
-        self.ist, self.stats = np.empty(4), np.zeros(6, dtype=np.int64)
+        self.ist, self.stats, self.s = np.empty(4), np.zeros(6, dtype=np.int64), np.zeros(7)
         self.max_steps = 1  # the first chunk one step: a stop request is seen at once
 
     def usable(self) -> bool:
+        """Whether the next step is one for ``advance``: a rodas4 step that does not start
+        at the end of its segment, in a segment where the sampler's g(t) is constant."""
         from .integrators.rodas4 import Rodas4
 
         cur = getattr(self.integ, "cur", self.integ)
-        C = self.model.C
-        return (type(cur) is Rodas4 and cur.t < cur.t_bound and C[C_G1] == 0.0
-                and (self.vib.schedule == "always" or self.vib.rho_w != 0.0))
+        if type(cur) is not Rodas4 or not cur.t < cur.t_bound:
+            return False
+        vib = self.sampler.vib if self.sampler else None
+        return vib is None or (self.model.C[C_G1] == 0.0
+                               and (vib.schedule == "always" or vib.rho_w != 0.0))
 
     def chunk(self, budget=0.02) -> int:
         """Steps taken (0: the next one is Python's, ``integ.step()``); about ``budget``
         seconds of them."""
-        integ, smp, m = self.integ, self.sampler, self.model
+        integ, smp, m, s = self.integ, self.sampler, self.model, self.s
         cur = getattr(integ, "cur", integ)
-        s = np.array([smp.k, smp.last_t, smp.last_mu, smp.last_lr, smp.end_d1, smp.end_d2,
-                      smp.last_rate])
+        if smp:
+            s[:] = (smp.k, smp.last_t, smp.last_mu, smp.last_lr, smp.end_d1, smp.end_d2,
+                    smp.last_rate)
         ist, stats = self.ist, self.stats
         ist[:] = cur.t, cur.t_old, cur.h, cur.last_step
         stats[:] = 0
@@ -418,9 +384,9 @@ class Stepper:
                              *m.args, m.J, cur.jac, cur.fy, cur.gy, cur.lin.LU, cur.lin.ipiv,
                              cur.lin.scal, m.gpl, cur.k, cur.kd, cur.f0, cur.fu, cur.ft, s,
                              self.sp, self.dz, *self.out, *self.work, self.max_steps,
-                             self.sample)
+                             smp is not None)
         steps = int(stats[0])
-        for key, v in zip(cur.stats, stats):
+        for key, v in zip(STATS, stats):
             cur.stats[key] += int(v)
         cur.h = ist[2]
         if steps:
@@ -429,8 +395,9 @@ class Stepper:
             integ.at_break = False
             per = (time.perf_counter() - t_wall) / steps
             self.max_steps = max(1, min(100_000, int(budget / per)))
-        smp.k, smp.last_t, smp.last_mu, smp.last_lr = int(s[0]), s[1], s[2], s[3]
-        smp.end_d1, smp.end_d2, smp.last_rate = s[4], s[5], s[6]
+        if smp:
+            smp.k, smp.last_t, smp.last_mu, smp.last_lr = int(s[0]), s[1], s[2], s[3]
+            smp.end_d1, smp.end_d2, smp.last_rate = s[4], s[5], s[6]
         if rows:
             t, Y, G, prof, g, p = (a[:rows] for a in self.out)
             self.writer.append_rows(t, Y, G, g, p, prof)
@@ -439,3 +406,17 @@ class Stepper:
         if code == FULL and rows == 0:
             return 0
         return steps
+
+
+def integrate(integ, model, wall_limit=None):
+    """``integrators.base.integrate`` to t_bound without a callback: the same steps, those
+    of a rodas4 integrator compiled (``Stepper`` without a sampler: what a run's
+    integration costs); TimeoutError beyond ``wall_limit`` [s]."""
+    fast = Stepper(integ, model)
+    t_start = time.perf_counter()
+    while integ.t < integ.t_bound:
+        if not (fast.usable() and fast.chunk()):
+            integ.step()
+        if wall_limit and time.perf_counter() - t_start > wall_limit:
+            raise TimeoutError(f"exceeded the {wall_limit:.3g} s budget at t = {integ.t:.3g} s")
+    return integ

@@ -160,7 +160,7 @@ def test_every_boundary_sample_is_an_extremum_of_its_neighbours(tmp_path, monkey
     from stzfield import sampling
 
     added, now = [], {}
-    rule, check, call = (sampling._peak_at_start, sampling.Sampler._rate_peak_at,
+    rule, check, call = (sampling.peak_at_start, sampling.Sampler._rate_peak_at,
                          sampling.Sampler.__call__)
 
     def spy_rule(*args):
@@ -179,7 +179,7 @@ def test_every_boundary_sample_is_an_extremum_of_its_neighbours(tmp_path, monkey
         now["t0"] = integ.t_old
         call(self, integ)
 
-    monkeypatch.setattr(sampling, "_peak_at_start", spy_rule)
+    monkeypatch.setattr(sampling, "peak_at_start", spy_rule)
     monkeypatch.setattr(sampling.Sampler, "_rate_peak_at", spy_check)
     monkeypatch.setattr(sampling.Sampler, "__call__", tracked)
     monkeypatch.setattr(stepper.Stepper, "usable", lambda self: False)  # spied in Python

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import integrators
+from .. import integrators, stepper
 from ..diagnostics import first_event, localization
 from ..errors import SolverError
 from ..integrators.base import integrate
@@ -70,7 +70,10 @@ def run_method(scene, method, rtol, grid=None, budget=60.0, snapshots=None):
         spent += time.perf_counter() - c0
 
     t0 = time.perf_counter()
-    integrate(integ, collect, wall_limit=budget)
+    if grid is None and snapshots is None:  # a run's own loop (rodas4: compiled steps)
+        stepper.integrate(integ, model, wall_limit=budget)
+    else:
+        integrate(integ, collect, wall_limit=budget)
     wall = time.perf_counter() - t0 - spent
     if snapshots is not None:
         snapshots[:] = snaps

@@ -224,10 +224,10 @@ def dask_client(scheduler, n_workers, processes=False):
     # user's: the cases' outcomes are reported by the sweep itself.
     import logging
 
-    # Worker processes (``fit``: the kernels hold the GIL, so threads would not run in
-    # parallel): after a Ctrl-C, asyncio reports their cancelled tasks as never retrieved.
-    if processes:
-        logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+    # After a Ctrl-C, asyncio reports the cluster's cancelled tasks as never retrieved: of
+    # worker processes (``fit``: the kernels hold the GIL, so threads would not run in
+    # parallel), and now and then a comm of thread workers that timed out at shutdown.
+    logging.getLogger("asyncio").setLevel(logging.CRITICAL)
     cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
                            dashboard_address=None, silence_logs=logging.CRITICAL)
     return Client(cluster), cluster

@@ -20,7 +20,7 @@ SCENE = """
 [loading]
 v = 1.0
 h = 0.01
-duration = 0.03
+duration = 0.06
 [initial]
 profile = "gaussian"
 chi = 0.18
@@ -39,7 +39,7 @@ DATASETS = ("t", "mu", "slip_rate", "slip", "chi", "gamma_pl", "rho_factor", "ba
             "band_width", "localization_index", "peak_to_mean", "z", "rho_profile")
 EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGKILL: -signal.SIGKILL}
 STATUS = {signal.SIGINT: "interrupted", signal.SIGTERM: "interrupted", signal.SIGKILL: "killed"}
-MOMENTS = np.random.default_rng(20261214).uniform(0.3, 3.2, size=(3, 20))  # s after start (before 0.3 s Python itself starts)
+MOMENTS = np.random.default_rng(20261214).uniform(0.3, 3.2, size=(3, 20))  # s after start (the run ends after about 4 s; before 0.3 s Python itself starts)
 
 
 def cases():
@@ -95,7 +95,7 @@ def test_signal_leaves_a_truthful_file_that_resumes_exactly(tmp_path, ref, sig, 
         assert f"--resume {out}" in err and err.count("\n") == 1
     d = read_output(out)  # repairs a killed file
     assert d["attrs"]["status"] == STATUS[sig]
-    assert d["attrs"]["t_reached"] < 0.03 and "--resume" in d["attrs"]["error"]
+    assert d["attrs"]["t_reached"] < 0.06 and "--resume" in d["attrs"]["error"]
     assert d["t"][-1] <= d["attrs"]["t_reached"]
     assert_prefix(d, r, complete=False)
     with h5py.File(out) as f:  # plain h5py (and so xarray) opens it

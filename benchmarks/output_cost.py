@@ -6,19 +6,22 @@ For the homogeneous paper scene (N = 1) and the h = 1 mm band scene at N = 128 a
 (each also with profiles every millisecond, ``output.profile_dt = 1e-3``) it times, warm
 kernel cache, the best of --repeat:
 
-- the whole ``stzfield.run`` call (model, integration, sampling, writer, file);
+- the whole ``stzfield.run`` call (model, integration, sampling, writer, file), over the
+  scene's duration T and over T/10 (same ``output.dt``): the latter is the run's fixed
+  cost (checks, the file's creation and closing) plus its first steps;
 - the integration alone: the same integrator taking the same steps from the same start,
   with no sampler, no writer and no file (the compiled stepper with its sampling off,
   and the Python steps it leaves, exactly as in the run).
 
-The output is the difference, per accepted step and as a share of the integration; the
-file size is per simulated second. Run it with ``PYTHONPATH=<an older checkout>`` to
-measure that version the same way (before the compiled stepper the integration alone is
-the Python loop of ``integrators.base.integrate``; cases with keys it does not know are
-skipped).
+The output per step is what the run costs beyond its integration, between T/10 and T,
+per accepted step there; its share of the integration is per step too; the file size is
+per simulated second. Run it with ``PYTHONPATH=<an older checkout>`` to measure that
+version the same way (before the compiled stepper the integration alone is the Python
+loop of ``integrators.base.integrate``; cases with keys it does not know are skipped).
 """
 
 import argparse
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -49,14 +52,31 @@ def integration_alone(scene):
     return time.perf_counter() - t0, integ.stats["steps"]
 
 
+def timed(scene, folder, repeat):
+    """(best run wall, best integration-alone wall, steps, file) of ``repeat`` runs."""
+    runs, alone = [], []
+    for r in range(repeat + 1):  # the first warms the kernel cache
+        path = Path(folder) / f"{r}.h5"
+        t0 = time.perf_counter()
+        stzfield.run(scene, path, progress=False)
+        wall = time.perf_counter() - t0
+        a, steps_alone = integration_alone(scene)
+        if r:
+            runs.append(wall)
+            alone.append(a)
+    steps = int(stzfield.read_output(path)["attrs"]["solver_steps"])
+    assert steps == steps_alone, (steps, steps_alone)
+    return min(runs), min(alone), steps, path
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     args = ap.parse_args()
     print(f"stzfield {stzfield.__version__} ({Path(stzfield.__file__).parent})\n")
-    print("| scene | options | N | steps | run [µs/step] | integration alone [µs/step] "
-          "| output [µs/step] | output / integration | file [MB per simulated s] |\n"
-          "|---|---|---|---|---|---|---|---|---|")
+    print("| scene | options | N | steps | fixed: run over T/10 [ms] | run [µs/step] "
+          "| integration alone [µs/step] | output [µs/step] | output / integration "
+          "| file [MB per simulated s] |\n|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for name, over in CASES:
             try:
@@ -64,24 +84,22 @@ def main():
             except stzfield.SceneError as err:
                 print(f"| {name} | {' '.join(over)} | skipped: {err} |")
                 continue
-            runs, alone = [], []
-            for r in range(args.repeat + 1):  # the first warms the kernel cache
-                path = Path(tmp) / f"{name}-{len(over)}-{scene['grid.n']}-{r}.h5"
-                t0 = time.perf_counter()
-                stzfield.run(scene, path, progress=False)
-                wall = time.perf_counter() - t0
-                a, steps_alone = integration_alone(scene)
-                if r:
-                    runs.append(wall)
-                    alone.append(a)
-            d = stzfield.read_output(path)
-            steps = int(d["attrs"]["solver_steps"])
-            assert steps == steps_alone, (steps, steps_alone)
-            run_us, int_us = 1e6 * min(runs) / steps, 1e6 * min(alone) / steps
+            T = scene["loading.duration"]
+            short = scene.derive([f"loading.duration={T / 10!r}",
+                                  f"output.dt={scene['output.dt'] or T / 1000!r}"])
+            folder = Path(tempfile.mkdtemp(dir=tmp))
+            run, alone, steps, path = timed(scene, folder, args.repeat)
+            size = path.stat().st_size
+            shutil.rmtree(folder)
+            folder.mkdir()
+            run_s, alone_s, steps_s, _ = timed(short, folder, args.repeat)
+            shutil.rmtree(folder)
+            k = steps - steps_s
+            run_us, int_us = 1e6 * (run - run_s) / k, 1e6 * (alone - alone_s) / k
             print(f"| {name} | {' '.join(over) or '-'} | {scene['grid.n']} | {steps} | "
-                  f"{run_us:.1f} | {int_us:.1f} | {run_us - int_us:.1f} | "
+                  f"{1e3 * run_s:.1f} | {run_us:.1f} | {int_us:.1f} | {run_us - int_us:.1f} | "
                   f"{(run_us - int_us) / int_us:.2f} | "
-                  f"{path.stat().st_size / 1e6 / scene['loading.duration']:.1f} |", flush=True)
+                  f"{size / 1e6 / T:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

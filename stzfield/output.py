@@ -40,6 +40,7 @@ file opens only as a SWMR reader; ``read_output`` repairs it (a plain copy, stat
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -100,6 +101,7 @@ STATUS_CODES = {"running": 0, "complete": 1, "failed": 2, "interrupted": 3}
 LARGE_BYTES = 2e9  # refuse runs whose output is estimated above this unless allowed
 
 
+@functools.cache  # importlib.metadata took 13 ms per run
 def _dependency_versions() -> str:
     """Versions of the libraries that shape the numbers (JSON), for reproducing a run."""
     import platform

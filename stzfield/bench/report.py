@@ -75,8 +75,9 @@ def write_report(out, ti, space, startup, argv):
     out = Path(out)
     lines = ["# stzfield bench", "", f"Machine: {_machine()}.", "",
              f"Regenerate: `{' '.join(argv)}`", "",
-             "Wall times are integration only (after compilation, no output), through the one "
-             "integration loop of `stzfield.integrators`. `pde-rk` is py-pde's explicit adaptive "
+             "Wall times are integration only (after compilation, no output), through the loop "
+             "a run uses (`stzfield.stepper.integrate`: rodas4's steps compiled, every other "
+             "method's `step()` from Python). `pde-rk` is py-pde's explicit adaptive "
              "Runge–Kutta, driven over fixed intervals of duration/20000 (see "
              "`stzfield/integrators/pde_rk.py`); the space study runs whole `stzfield.run` calls "
              "(with output).", ""]

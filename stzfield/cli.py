@@ -279,7 +279,9 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         if debug:
             raise
-        print("stzfield: interrupted before the run began; nothing was written", file=sys.stderr)
+        print("stzfield: interrupted by SIGINT outside a run's integration (before it began or "
+              "after it ended); every output file says how far it got (stzfield info FILE)",
+              file=sys.stderr)
         return 130
     except BrokenPipeError:
         return 0
@@ -681,8 +683,9 @@ def console():
     import signal
 
     def terminated(signum, frame):  # before a run takes over: a clean exit, no traceback
-        raise RunInterrupted("terminated by SIGTERM before the run began; nothing was written",
-                             signal.SIGTERM)
+        raise RunInterrupted("terminated by SIGTERM outside a run's integration (before it "
+                             "began or after it ended); every output file says how far it got "
+                             "(stzfield info FILE)", signal.SIGTERM)
 
     signal.signal(signal.SIGTERM, terminated)
     code = main()

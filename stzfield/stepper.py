@@ -38,7 +38,8 @@ _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 STEPS_DONE, PYTHON_STEP, FULL, COLLAPSED = range(4)
 # sampler state s: k, last_t, last_mu, last_lr, end_d1, end_d2, last_rate (Sampler.state)
 # sampler parameters sp: dt, mu_step, log_rate_step, ratio, vibrated, h, uniform
-# integrator state ist: t, t_old, next step size, last step size; stats: base.STATS
+# integrator state ist: t, t_old, next step size, last step size, a collapsed step size;
+# stats: base.STATS
 
 
 @nb.njit(cache=True)
@@ -205,7 +206,7 @@ def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step
     the segment ending at ``t_bound``), each followed by ``Sampler.__call__``. ``ctl`` =
     (safety, exponent, fmin, fmax) of the step-size controller. Returns (code, rows
     stored): STEPS_DONE, PYTHON_STEP (the next step is left to Python), FULL (its
-    samples might not fit the buffer) or COLLAPSED (ist[2] the collapsed step size).
+    samples might not fit the buffer) or COLLAPSED (ist[4] the collapsed step size).
     ``sample`` False takes the steps alone (``benchmarks/output_cost.py``)."""
     n = y.size - 2
     row = 0
@@ -225,7 +226,7 @@ def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step
         rejected = False
         while True:
             if not h >= min_step * max(1.0, abs(t)):
-                ist[2] = h
+                ist[4] = h  # (the next step size stays the controller's, as in Rodas4)
                 return COLLAPSED, row
             fresh = jac[3] == 1.0
             e = attempt(t, y, h, P, C, prof, X, geo, rtol, atol, J, jac, fy, gy, LU, ipiv,
@@ -348,7 +349,7 @@ class Stepper:
         self.work = (np.empty(rows + 8), np.empty(rows + 8, dtype=np.bool_), np.empty(m),
                      np.empty(n), np.empty(n + 256))
         self.y, self.y_old, self.y_new = np.empty(m), np.empty(m), np.empty(m)
-        self.ist, self.stats, self.s = np.empty(4), np.zeros(6, dtype=np.int64), np.zeros(7)
+        self.ist, self.stats, self.s = np.empty(5), np.zeros(6, dtype=np.int64), np.zeros(7)
         self.max_steps = 1  # the first chunk one step: a stop request is seen at once
 
     def usable(self) -> bool:
@@ -372,7 +373,7 @@ class Stepper:
             s[:] = (smp.k, smp.last_t, smp.last_mu, smp.last_lr, smp.end_d1, smp.end_d2,
                     smp.last_rate)
         ist, stats = self.ist, self.stats
-        ist[:] = cur.t, cur.t_old, cur.h, cur.last_step
+        ist[:] = cur.t, cur.t_old, cur.h, cur.last_step, math.nan
         stats[:] = 0
         self.y[:] = cur.y
         self.y_old[:] = cur.y_old
@@ -402,7 +403,7 @@ class Stepper:
             t, Y, G, prof, g, p = (a[:rows] for a in self.out)
             self.writer.append_rows(t, Y, G, g, p, prof)
         if code == COLLAPSED:
-            cur.collapsed(ist[2])
+            cur.collapsed(ist[4])
         if code == FULL and rows == 0:
             return 0
         return steps

@@ -162,6 +162,9 @@ def test_cli_fuzz_one_line_no_traceback_nothing_changed(tmp_path_factory, comple
     assert "Traceback" not in err
     assert rc in (0, 2), (argv, rc, err)
     if rc == 2:
-        assert err.strip().count("\n") == 0 and err.startswith("stzfield"), err
+        lines = err.strip().splitlines()  # info: one line per bad file it was given
+        files = [a for a in argv[1:] if not a.startswith("-")] if argv[0] == "info" else []
+        assert 1 <= len(lines) <= max(1, len(files)), err
+        assert all(line.startswith("stzfield") for line in lines), err
         after = {p: (d / p).read_bytes() for p in os.listdir(d) if (d / p).is_file()}
         assert after == before and not (d / "output").exists(), argv

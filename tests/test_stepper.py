@@ -59,7 +59,7 @@ def _run(path, scene, fast, monkeypatch, rows=None, codes=None):
     return path
 
 
-def assert_same_files(a, b):
+def assert_same_files(a, b, status="complete"):
     with h5py.File(a) as fa, h5py.File(b) as fb:
         assert set(fa) == set(fb)
         for key in fa:
@@ -70,7 +70,7 @@ def assert_same_files(a, b):
         for key in fa.attrs:
             if key.startswith("solver_") and key != "solver_wall_time":
                 assert fa.attrs[key] == fb.attrs[key], key
-        assert fa.attrs["status"] == fb.attrs["status"] == "complete"
+        assert fa.attrs["status"] == fb.attrs["status"] == status
 
 
 @pytest.mark.parametrize("case", SCENES)
@@ -103,11 +103,15 @@ def test_a_full_buffer_hands_back_and_goes_on(tmp_path, monkeypatch):
 
 
 def test_a_collapsing_step_size_fails_the_same_way(tmp_path, monkeypatch):
+    """A step size that falls below its floor after rejections, a dozen steps into the
+    run: the same error and the same failed file, its checkpoint's next step size
+    included (the controller's, not the collapsed one: a resume with a looser rtol tries
+    again from there)."""
     init = rodas4.Rodas4.__init__
 
     def floor(self, *a, **k):
         init(self, *a, **k)
-        self.min_step = 1e-7  # above the steps of the first slip event
+        self.min_step = 2.5e-8  # the event's steps reach below it after rejections
 
     monkeypatch.setattr(rodas4.Rodas4, "__init__", floor)
     scene = stzfield.load_scene("paper_fig3_p45", ["loading.duration=0.01"])
@@ -117,12 +121,11 @@ def test_a_collapsing_step_size_fails_the_same_way(tmp_path, monkeypatch):
         with pytest.raises(SolverError, match="step size collapsed") as err:
             _run(path, scene, fast, monkeypatch, codes=codes)
         errors.append(str(err.value).replace(str(path), "FILE"))
-        d = stzfield.read_output(path)
-        assert d["attrs"]["status"] == "failed" and d["t"][-1] < 0.01
+        info = stzfield.file_info(path)
+        assert info["attrs"]["solver_steps"] > 5 and info["attrs"]["solver_rejected"] > 0
+        assert info["checkpoint"].h_next >= 2.5e-8, info["checkpoint"].h_next
     assert codes[-1][0] == stepper.COLLAPSED and errors[0] == errors[1]
-    with h5py.File(tmp_path / "True.h5") as fa, h5py.File(tmp_path / "False.h5") as fb:
-        for key in ("t", "mu", "chi"):
-            assert np.array_equal(fa[key][()], fb[key][()]), key
+    assert_same_files(tmp_path / "True.h5", tmp_path / "False.h5", status="failed")
 
 
 @pytest.mark.parametrize("n", [*range(1, 140), 255, 256, 257, 1000, 1024, 4097])

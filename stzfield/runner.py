@@ -545,6 +545,11 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
 
     state = {"in_sampler": False, "last": ck}
 
+    def on_disk(status):
+        """The last checkpoint on disk (with its statistics: a resume continues them), or
+        the current state if there is none yet."""
+        return replace(state["last"], status=status) if state["last"] else checkpoint(status)
+
     bar = _Progress(progress, t0, T, scene.name)
 
     def on_step(integ):
@@ -598,7 +603,7 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
         finish(final, msg)
         raise RunInterrupted(msg, stop.signum) from None
     except KeyboardInterrupt:
-        final = replace(state["last"] or checkpoint(), status="interrupted", stats=stats())
+        final = on_disk("interrupted")
         msg = (f"interrupted at once by a second SIGINT; the file holds every sample up to its "
                f"last checkpoint, t = {final.t:.9g} s of {T:g} s; {hint}")
         finish(final, msg)
@@ -611,12 +616,10 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
         raise SolverError(msg) from None
     except OutputError as err:
         bar.close()
-        writer.abandon(replace(state["last"] or checkpoint(), status="failed", stats=stats()),
-                       str(err))
+        writer.abandon(on_disk("failed"), str(err))
         raise
     except BaseException as err:  # a bug: say so in the file, keep what is consistent
-        final = replace(state["last"] if state["in_sampler"] and state["last"] else checkpoint(),
-                        status="failed", stats=stats())
+        final = on_disk("failed") if state["in_sampler"] else checkpoint("failed")
         finish(final, f"{type(err).__name__}: {err}")
         raise
     finish(checkpoint("complete"))

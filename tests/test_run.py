@@ -255,3 +255,32 @@ def test_resume_with_another_output_dt_keeps_the_new_regular_grid(tmp_path, monk
     grid = np.arange(1, 11) * 1e-3
     for tk in grid[grid > cut * (1 + 1e-12)]:
         assert np.min(np.abs(t - tk)) <= 1e-15, tk
+
+
+def test_a_second_ctrl_c_resumes_with_the_checkpoints_statistics(tmp_path, monkeypatch):
+    """A KeyboardInterrupt (a second SIGINT) in mid-run falls back on the last checkpoint on
+    disk; the file keeps that checkpoint's solver statistics, so the resumed run counts
+    each step once: its steps and rejections are those of the run without interruption."""
+    from interrupts import after_each_step
+
+    scene = stzfield.load_scene("paper_fig3_p45", ["loading.duration=0.01"])
+    ref = read_output(stzfield.run(scene, tmp_path / "ref.h5", progress=False))
+
+    def second_sigint(k, integ):
+        if k == 300:
+            raise KeyboardInterrupt
+
+    out = tmp_path / "i.h5"
+    with monkeypatch.context() as mp:
+        after_each_step(mp, second_sigint)
+        with pytest.raises(stzfield.RunInterrupted, match="second SIGINT"):
+            stzfield.run(scene, out, progress=False)
+    d = read_output(out)
+    assert d["attrs"]["status"] == "interrupted"
+    assert d["attrs"]["solver_steps"] == stzfield.file_info(out)["checkpoint"].stats["steps"]
+    stzfield.run(resume=out, progress=False)
+    done = read_output(out)
+    for key in ("t", "mu", "chi"):
+        np.testing.assert_array_equal(done[key], ref[key], err_msg=key)
+    for key in ("solver_steps", "solver_rejected"):
+        assert done["attrs"][key] == ref["attrs"][key], key

@@ -343,14 +343,18 @@ class Stepper:
                             smp.log_rate_step if smp else 0.0, smp.ratio if smp else 0.0,
                             float(model.vibrated), model.h, float(lay.uniform)])
         self.dz = np.ascontiguousarray(lay.dz, dtype=float)
-        rows = rows if smp else 1
+        self._buffers(rows if smp else 1)
+        self.max_rows = max(rows, int(32e6 // (8 * (2 * n + 12))))  # as the writer's buffer
+        self.y, self.y_old, self.y_new = np.empty(m), np.empty(m), np.empty(m)
+        self.ist, self.stats, self.s = np.empty(5), np.zeros(6, dtype=np.int64), np.zeros(7)
+        self.max_steps = 1  # the first chunk one step: a stop request is seen at once
+
+    def _buffers(self, rows):
+        n, m = self.model.n, self.model.n + 2
         self.out = (np.empty(rows), np.empty((rows, m)), np.empty((rows, n)),
                     np.empty(rows, dtype=np.bool_), np.empty(rows), np.empty(rows))
         self.work = (np.empty(rows + 8), np.empty(rows + 8, dtype=np.bool_), np.empty(m),
                      np.empty(n), np.empty(n + 256))
-        self.y, self.y_old, self.y_new = np.empty(m), np.empty(m), np.empty(m)
-        self.ist, self.stats, self.s = np.empty(5), np.zeros(6, dtype=np.int64), np.zeros(7)
-        self.max_steps = 1  # the first chunk one step: a stop request is seen at once
 
     def usable(self) -> bool:
         """Whether the next step is one for ``advance``: a rodas4 step that does not start
@@ -404,7 +408,9 @@ class Stepper:
             self.writer.append_rows(t, Y, G, g, p, prof)
         if code == COLLAPSED:
             cur.collapsed(ist[4])
-        if code == FULL and rows == 0:
+        if code == FULL and rows == 0:  # this step is Python's; the next ones fit
+            if len(self.out[0]) < self.max_rows:
+                self._buffers(min(4 * len(self.out[0]), self.max_rows))
             return 0
         return steps
 

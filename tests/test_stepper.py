@@ -92,14 +92,15 @@ def test_compiled_steps_store_what_python_stores(tmp_path, monkeypatch, case):
 
 def test_a_full_buffer_hands_back_and_goes_on(tmp_path, monkeypatch):
     """A buffer of 8 rows: chunks end early (FULL) and a step with more candidate samples
-    than fit (regular samples every 2 µs) is taken in Python; the file is the same."""
-    scene = stzfield.load_scene("paper_fig4_unvibrated", ["loading.duration=0.004",
-                                                   "output.dt=2e-6"])
+    than fit (regular samples every 2 µs) is taken in Python while the buffer grows, so
+    that the later steps are compiled again; the file is the same."""
+    scene = stzfield.load_scene("paper_fig4_unvibrated", ["output.dt=2e-6"])
     codes = []
     small = _run(tmp_path / "small.h5", scene, True, monkeypatch, rows=8, codes=codes)
     slow = _run(tmp_path / "slow.h5", scene, False, monkeypatch)
     assert_same_files(small, slow)
     assert (stepper.FULL, 0) in codes and any(c == stepper.FULL and n for c, n in codes)
+    assert sum(n for _, n in codes) > 0.9 * stzfield.read_output(small)["attrs"]["solver_steps"]
 
 
 def test_a_collapsing_step_size_fails_the_same_way(tmp_path, monkeypatch):

@@ -3,7 +3,8 @@
 Before any computation a run validates the scene (and its tables), estimates the size of
 its output, checks the output path (never over an existing file unless asked, never over
 a file that is not a stzfield output) and takes the file's writer lock. While it runs,
-SIGINT and SIGTERM only raise a flag that is checked after every accepted step: the run
+SIGINT and SIGTERM only raise a flag that is checked after every accepted step (rodas4's
+compiled steps, ``stepper``: after each call of them, within about 20 ms): the run
 then stores a checkpoint of the integrator's exact state, marks the file 'interrupted'
 and raises ``RunInterrupted`` (a second Ctrl-C interrupts at once and falls back on the
 checkpoint of the last flush, at most about a second old). ``run(resume=FILE)``
@@ -293,9 +294,9 @@ def check_tables(path, attrs, scene):
 
 
 class _Stop:
-    """SIGINT / SIGTERM raise a flag (checked after each step) instead of an exception
-    at a random place; a second SIGINT raises KeyboardInterrupt at once. Handlers are
-    installed only in the main thread (signals cannot be caught elsewhere)."""
+    """SIGINT / SIGTERM raise a flag (checked after each step or compiled chunk) instead
+    of an exception at a random place; a second SIGINT raises KeyboardInterrupt at once.
+    Handlers are installed only in the main thread (signals cannot be caught elsewhere)."""
 
     def __init__(self, wall_limit=None):
         self.signum = None

@@ -101,16 +101,24 @@ def _companion_scene(scene, rtol_factor=1.0, n_factor=1):
     return make_scene(scene.to_dict(), pairs, name=scene.name + "_companion", strict=False)
 
 
-def _run(scene, folder, tag, deadline=math.inf):
+def _left(deadline):
+    """Seconds until ``deadline`` (time.monotonic), None if there is none; RunInterrupted
+    once it has passed."""
     import time
 
-    from .runner import run
-
+    if not math.isfinite(deadline):
+        return None
     left = deadline - time.monotonic()
     if left <= 0:
         raise RunInterrupted("the wall-time limit was reached", None)
+    return left
+
+
+def _run(scene, folder, tag, deadline=math.inf):
+    from .runner import run
+
     return read_output(run(scene, Path(folder) / f"{tag}.h5", progress=False, accuracy=False,
-                           wall_limit=left if math.isfinite(left) else None))
+                           wall_limit=_left(deadline)))
 
 
 def estimate(path, write=True, wall_limit=None) -> dict:
@@ -235,13 +243,6 @@ def after_run(path, scene=None, wall_limit=None):
     path = real_path(Path(path))  # a symlink: the file it names is refined, the link kept
     deadline = time.monotonic() + wall_limit if wall_limit is not None else math.inf
 
-    def left():
-        if not math.isfinite(deadline):
-            return None
-        if deadline - time.monotonic() <= 0:
-            raise RunInterrupted("the wall-time limit was reached", None)
-        return deadline - time.monotonic()
-
     with WriterLock(path):
         attrs = file_info(path)["attrs"]
         if scene is None:
@@ -266,6 +267,7 @@ def after_run(path, scene=None, wall_limit=None):
         try:
             if target > 0:
                 record(path, "interrupted", history + [entry(scene, None)])  # until it ends
+            # (past the deadline estimate still clears what a killed one left, then stops)
             result = estimate(path, wall_limit=None if wall_limit is None else
                               deadline - time.monotonic())
             for _ in range(max(0, scene["accuracy.max_refinements"] - len(history))
@@ -283,8 +285,8 @@ def after_run(path, scene=None, wall_limit=None):
                     break
                 try:
                     run(finer, trial, progress=False, overwrite=True, accuracy=False,
-                        wall_limit=left())
-                    trial_result = estimate(trial, wall_limit=left())
+                        wall_limit=_left(deadline))
+                    trial_result = estimate(trial, wall_limit=_left(deadline))
                 except BaseException:
                     trial.unlink(missing_ok=True)
                     raise

@@ -30,6 +30,7 @@ from . import _cache
 from .laws import plastic_rate
 from .layer import C_G0, C_G1, C_P0, C_P1, C_PREF, pressure_at
 from .integrators.base import STATS
+from .integrators.rodas4 import Rodas4
 from .rodas import attempt
 from .sampling import critical_points, log10_rate, peak_at_start, profile_at, trend_at_end
 
@@ -359,8 +360,6 @@ class Stepper:
     def usable(self) -> bool:
         """Whether the next step is one for ``advance``: a rodas4 step that does not start
         at the end of its segment, in a segment where the sampler's g(t) is constant."""
-        from .integrators.rodas4 import Rodas4
-
         cur = getattr(self.integ, "cur", self.integ)
         if type(cur) is not Rodas4 or not cur.t < cur.t_bound:
             return False

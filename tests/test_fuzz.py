@@ -2,6 +2,7 @@
 valid scene or raises SceneError naming the key; the CLI exits non-zero and writes no file."""
 
 import math
+import re
 import tomllib
 
 import tomli_w
@@ -125,6 +126,7 @@ def complete_file(tmp_path_factory):
 
 @settings(max_examples=200, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(argv=st.lists(FRAGMENTS, min_size=1, max_size=7))
+@example(argv=["info", "run", "-1"])  # argparse takes "-1" as a file name
 def test_cli_fuzz_one_line_no_traceback_nothing_changed(tmp_path_factory, complete_file,
                                                          monkeypatch, capsys, argv):
     """Random command lines of run, plot, sweep, info and --resume: either every check
@@ -163,7 +165,9 @@ def test_cli_fuzz_one_line_no_traceback_nothing_changed(tmp_path_factory, comple
     assert rc in (0, 2), (argv, rc, err)
     if rc == 2:
         lines = err.strip().splitlines()  # info: one line per bad file it was given
-        files = [a for a in argv[1:] if not a.startswith("-")] if argv[0] == "info" else []
+        # argparse takes "-1" or "-.5" as a positional (a file name), like any non-option
+        files = ([a for a in argv[1:] if not a.startswith("-") or re.fullmatch(r"-\d+|-\d*\.\d+", a)]
+                 if argv[0] == "info" else [])
         assert 1 <= len(lines) <= max(1, len(files)), err
         assert all(line.startswith("stzfield") for line in lines), err
         after = {p: (d / p).read_bytes() for p in os.listdir(d) if (d / p).is_file()}

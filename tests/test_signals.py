@@ -95,7 +95,8 @@ def test_signal_leaves_a_truthful_file_that_resumes_exactly(tmp_path, ref, sig, 
         assert f"--resume {out}" in err and err.count("\n") == 1
     d = read_output(out)  # repairs a killed file
     assert d["attrs"]["status"] == STATUS[sig]
-    assert d["attrs"]["t_reached"] < 0.06 and "--resume" in d["attrs"]["error"]
+    # t_reached = 0.06: stopped after the last step, while the file was being finished
+    assert d["attrs"]["t_reached"] <= 0.06 and "--resume" in d["attrs"]["error"]
     assert d["t"][-1] <= d["attrs"]["t_reached"]
     assert_prefix(d, r, complete=False)
     with h5py.File(out) as f:  # plain h5py (and so xarray) opens it

@@ -140,15 +140,19 @@ def test_sigkill_after_a_known_number_of_samples(tmp_path, ref):
 
 def test_in_process_interrupts_at_many_steps_resume_exactly(tmp_path, ref, monkeypatch):
     """The signal flag checked after step k, for k spread over the whole run (events
-    included), then resumed: bitwise equal every time."""
+    included) and after the last step (the file is then interrupted at t = duration),
+    then resumed: bitwise equal every time, with the same step count."""
     from interrupts import sigterm_run
 
     scene, r = ref
     steps = r["attrs"]["solver_steps"]
-    for k in np.linspace(1, steps - 1, 4).astype(int):
+    for k in [*np.linspace(1, steps - 1, 4).astype(int), steps]:
         out = tmp_path / f"s{k}.h5"
         err = sigterm_run(monkeypatch, scene, out, lambda n, integ, k=k: n == k)
         assert err.exit_code == 143
-        assert read_output(out)["attrs"]["status"] == "interrupted"
+        attrs = read_output(out)["attrs"]
+        assert attrs["status"] == "interrupted" and (attrs["t_reached"] == 0.06) == (k == steps)
         stzfield.run(resume=out, progress=False)
-        assert_prefix(read_output(out), r, complete=True)
+        done = read_output(out)
+        assert_prefix(done, r, complete=True)
+        assert done["attrs"]["solver_steps"] == steps

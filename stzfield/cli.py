@@ -122,7 +122,8 @@ def _parser() -> _Parser:
                         "as TOML that reproduces the run (or the TOML of a shipped scene)")
     sc.add_argument("file", help="an output .h5 file, or the name of a shipped scene")
     sc.add_argument("-o", "--out", help="write it to this .toml file (default: print it)")
-    sc.add_argument("--force", action="store_true", help="replace an existing --out file")
+    sc.add_argument("--force", action="store_true",
+                    help="replace an existing --out file if it is a stzfield scene")
     sub.add_parser("scenes", parents=[common], help="list the scenes shipped with stzfield "
                    "(run one by its name: stzfield run NAME)")
     es = sub.add_parser("estimate", parents=[common], help="estimate the time and space "
@@ -361,15 +362,30 @@ def _main(argv) -> int:
             raise UsageError(f"--out {args.out!r}: the name must end in .toml")
         if os.path.isdir(args.out):
             raise UsageError(f"--out {args.out!r} is a folder")
-        if os.path.exists(args.out) and not args.force:
-            raise UsageError(f"--out {args.out!r} exists; pass --force to replace it")
-        if not os.path.isdir(os.path.dirname(os.path.abspath(args.out))):
+        if os.path.exists(args.out):
+            if not args.force:
+                raise UsageError(f"--out {args.out!r} exists; pass --force to replace it")
+            from .scene import load_scene
+
+            try:
+                load_scene(args.out)
+            except SceneError:
+                raise UsageError(f"--out {args.out!r} exists and is not a stzfield scene; "
+                                 "--force replaces scene files only") from None
+        folder = os.path.dirname(os.path.abspath(args.out))
+        if not os.path.isdir(folder):
             raise UsageError(f"--out {args.out!r}: its folder does not exist")
         from .output import probe_writable
 
-        probe_writable(os.path.dirname(os.path.abspath(args.out)))
-        with open(args.out, "w") as fh:
-            fh.write(text)
+        probe_writable(folder)
+        tmp = os.path.join(folder, f".{os.path.basename(args.out)}.{os.getpid()}.tmp")
+        try:  # a Ctrl-C or a full disk leaves the old file whole
+            with open(tmp, "w", encoding="utf-8") as fh:
+                fh.write(text)
+            os.replace(tmp, args.out)
+        finally:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
         print(args.out)
         return 0
     if args.cmd == "scenes":

@@ -750,6 +750,7 @@ UNWRITABLE = "/proc/stzfield-test"  # no process may create anything there, root
 @pytest.mark.parametrize("argv, words", [
     (["scene", "paper_fig4_unvibrated", "-o", "nodir/x.toml"], "folder does not exist"),
     (["scene", "paper_fig4_unvibrated", "-o", "d.toml", "--force"], "is a folder"),
+    (["scene", "paper_fig4_unvibrated", "-o", "p.toml", "--force"], "not a stzfield scene"),
     (["lab", "steady", "paper_fig4_unvibrated", "--v", "1", "-o", UNWRITABLE], "cannot write"),
     (["stability", "paper_fig4_unvibrated", "--v", "1", "--k", "1e12", "-o", UNWRITABLE],
      "cannot write"),
@@ -778,10 +779,12 @@ def test_options_and_outputs_refused_before_compute(cli, tmp_path, argv, words):
     exit 2, before anything is computed or written."""
     (tmp_path / "d.toml").mkdir()
     (tmp_path / "fk" / "fit_runs.npz").mkdir(parents=True)
+    (tmp_path / "p.toml").write_text('[project]\nname = "not-a-scene"\n')  # e.g. pyproject.toml
     before = sorted(str(p) for p in tmp_path.rglob("*"))
     rc, err = cli(*argv)
     assert rc == 2 and words in err, err
     assert sorted(str(p) for p in tmp_path.rglob("*")) == before
+    assert (tmp_path / "p.toml").read_text() == '[project]\nname = "not-a-scene"\n'
 
 
 def test_plot_into_an_unwritable_folder_is_refused_before_any_plot(cli, files, tmp_path):

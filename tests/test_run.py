@@ -136,6 +136,9 @@ def test_stzfield_scene_reproduces_the_run(tmp_path, capsys, monkeypatch):
                  "--set", "effects.diffusion.enabled=true"]) == 0
     assert main(["scene", "a.h5", "-o", "s.toml"]) == 0
     assert main(["scene", "a.h5", "-o", "s.toml"]) == 2  # no silent overwrite
+    (tmp_path / "s.toml").write_text("[grid]\nn = 3\n")  # a scene: --force replaces it
+    assert main(["scene", "a.h5", "-o", "s.toml", "--force"]) == 0
+    assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
     assert main(["scene", "a.h5", "-o", "s.txt"]) == 2
     assert main(["run", "--quiet", "s.toml", "-o", "b.h5"]) == 0
     a, b = read_output(tmp_path / "a.h5"), read_output(tmp_path / "b.h5")

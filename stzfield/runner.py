@@ -295,12 +295,15 @@ def check_tables(path, attrs, scene):
 
 class _Stop:
     """SIGINT / SIGTERM raise a flag (checked after each step or compiled chunk) instead
-    of an exception at a random place; a second SIGINT raises KeyboardInterrupt at once.
-    Handlers are installed only in the main thread (signals cannot be caught elsewhere)."""
+    of an exception at a random place; a second SIGINT raises KeyboardInterrupt at once,
+    except while ``shielded`` (the few milliseconds in which the file is finished, so that
+    its attributes are written whole). Handlers are installed only in the main thread
+    (signals cannot be caught elsewhere)."""
 
     def __init__(self, wall_limit=None):
         self.signum = None
         self.reason = None
+        self.shielded = False
         self.deadline = time.monotonic() + wall_limit if wall_limit else math.inf
         self.old = {}
 
@@ -315,7 +318,7 @@ class _Stop:
             signal.signal(sig, handler)
 
     def _handler(self, signum, frame):
-        if self.signum == signal.SIGINT and signum == signal.SIGINT:
+        if self.signum == signal.SIGINT and signum == signal.SIGINT and not self.shielded:
             raise KeyboardInterrupt
         self.signum = signum
 
@@ -571,11 +574,14 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
     def finish(final: Checkpoint, error=""):
         bar.close(final.t, sampler.last_rate)
         st = dict(final.stats, t_reached=final.t, method=scene["solver.method"])
+        stop.shielded = True
         try:
             writer.finish(final, st, error)
         except OutputError as err:
             writer.abandon(replace(final, status="failed"), str(err))
             raise
+        finally:
+            stop.shielded = False
 
     hint = (f"continue with: stzfield run --resume {path}")
     try:

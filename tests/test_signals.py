@@ -156,3 +156,49 @@ def test_in_process_interrupts_at_many_steps_resume_exactly(tmp_path, ref, monke
         done = read_output(out)
         assert_prefix(done, r, complete=True)
         assert done["attrs"]["solver_steps"] == steps
+
+
+@pytest.mark.parametrize("stop_at_step", [None, 3])
+def test_ctrl_c_twice_while_the_file_is_finished_leaves_its_attributes_whole(
+        tmp_path, monkeypatch, stop_at_step):
+    """Two SIGINTs in the middle of writing the final attributes (after the checkpoint,
+    before status and t_reached): they wait until the file is whole. Plain h5py then reads
+    the same status, t_reached and statistics as stzfield; a run stopped by SIGTERM before
+    stays interrupted and resumable."""
+    from interrupts import sigterm_run
+    from stzfield import output
+
+    finish = output.OutputWriter.finish
+
+    def finish_under_ctrl_c(self, checkpoint, stats, error=""):
+        close = self.f.close
+
+        def close_then_ctrl_c():
+            close()
+            os.kill(os.getpid(), signal.SIGINT)
+            os.kill(os.getpid(), signal.SIGINT)
+
+        self.f.close = close_then_ctrl_c
+        return finish(self, checkpoint, stats, error)
+
+    monkeypatch.setattr(output.OutputWriter, "finish", finish_under_ctrl_c)
+    scene = tmp_path / "s.toml"
+    scene.write_text("[loading]\nduration = 0.002\n")
+    out = tmp_path / "s.h5"
+    if stop_at_step is None:
+        stzfield.run(scene, out, progress=False)
+        status = "complete"
+    else:
+        sigterm_run(monkeypatch, scene, out, lambda n, integ: n == stop_at_step)
+        status = "interrupted"
+    with h5py.File(out) as f:
+        attrs = dict(f.attrs)
+    d = read_output(out)
+    assert attrs["status"] == d["attrs"]["status"] == status
+    assert attrs["t_reached"] == d["attrs"]["t_reached"] >= d["t"][-1]
+    assert (attrs["t_reached"] == 0.002) == (status == "complete")
+    assert attrs["solver_steps"] == d["attrs"]["solver_steps"] > 0
+    if stop_at_step is not None:
+        monkeypatch.undo()
+        stzfield.run(resume=out, progress=False)
+        assert read_output(out)["attrs"]["status"] == "complete"

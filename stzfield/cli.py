@@ -437,14 +437,14 @@ def _main(argv) -> int:
                 raise SceneError(f"--vary {key}: given twice; list all its values in one --vary")
             vary[key] = values
         baseline = dict(parse_set(b) for b in args.baseline) or None
-        from .errors import SweepError
+        from .errors import AccuracyError, SweepError
         from .sweep import format_summary
 
         try:
             summary = sweep(scene, vary, args.out, zip_values=args.zip, scheduler=args.scheduler,
                             n_workers=args.workers, baseline=baseline, progress=not args.quiet,
                             case_wall_time=args.case_wall_time, overwrite=args.force)
-        except SweepError as err:
+        except (SweepError, AccuracyError) as err:
             if err.summary is not None:
                 print(format_summary(err.summary, list(vary)))
             raise

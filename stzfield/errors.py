@@ -59,9 +59,13 @@ class SweepError(StzfieldError, RuntimeError):
 
 class AccuracyError(StzfieldError, RuntimeError):
     """A run is complete but its estimated error is above accuracy.target (the file holds
-    the run and its estimate)."""
+    the run and its estimate); from a sweep, ``summary`` is its summary.csv."""
 
     exit_code = 5
+
+    def __init__(self, message: str, summary=None):
+        super().__init__(message)
+        self.summary = summary
 
 
 class RunInterrupted(KeyboardInterrupt):

@@ -42,7 +42,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from .errors import OutputError, RunInterrupted, SceneError, SweepError
+from .errors import AccuracyError, OutputError, RunInterrupted, SceneError, SweepError
 from .lock import WriterLock
 from .scene import Scene, parse_set, variant_name
 
@@ -256,7 +256,8 @@ def sweep(scene: Scene, vary: dict, out_dir: str | Path | None = None, *, zip_va
     by default the case with effects.vibration.rho = 0 if there is one.
     ``case_wall_time`` [s] stops a case (resumably) after that much wall time. Raises
     SceneError before any computation for bad input, SweepError after writing the
-    summary if a case did not complete (unless ``allow_failures``), RunInterrupted if
+    summary if a case did not complete, AccuracyError after writing it if a complete case
+    did not meet its accuracy.target (neither with ``allow_failures``), RunInterrupted if
     the sweep was interrupted (every case file then says how far it got). A case file of
     the same case is reused (complete) or resumed (interrupted, failed, killed); one that
     holds another run (another base scene, another stzfield version) is replaced only
@@ -294,6 +295,11 @@ def sweep(scene: Scene, vary: dict, out_dir: str | Path | None = None, *, zip_va
         raise SweepError(f"{len(failed)} of {len(rows)} cases did not complete (summary: "
                          f"{summary}): " + "; ".join(f"{r['case']}: {r['status']}: {r['error']}"
                                                      for r in failed), summary)
+    unmet = [r["case"] for r in rows if r.get("_unmet")]
+    if unmet and not allow_failures:
+        raise AccuracyError(f"{len(unmet)} of {len(rows)} cases are complete but do not meet "
+                            f"their accuracy.target (summary: {summary}; their error columns say "
+                            f"by how much): " + ", ".join(unmet), summary)
     return summary
 
 
@@ -348,10 +354,8 @@ def _run_all(rows, remote, n_workers, progress, case_wall_time) -> int | None:
             if cluster is not None:
                 client.close()
                 cluster.close()
-    for row in rows:
-        if row["action"] == "reuse" or row.get("status") == "failed":
-            row.setdefault("status", "complete")
-            row.setdefault("error", "")
+    for row in rows:  # a reused case is read too: its file may say its target is not met
+        if row.get("status") == "failed":
             continue
         try:
             info = file_info(row["path"]) if row["path"].exists() else None
@@ -373,6 +377,7 @@ def _run_all(rows, remote, n_workers, progress, case_wall_time) -> int | None:
                                 "interrupted")
             elif info["attrs"].get("accuracy_state") == "unmet":
                 row["error"] = "complete, but its accuracy.target is not met"
+                row["_unmet"] = True
             else:
                 row["error"] = ""
     return signum

@@ -75,6 +75,34 @@ def test_sweep_summaries_get_error_columns(tmp_path):
         assert np.isfinite(r["peak_slip_rate_error"])
 
 
+def test_a_sweep_whose_cases_miss_their_target_says_so_and_exits_5(tmp_path, capsys):
+    """Cases complete but above their accuracy.target: the summary is written (status
+    complete, the error column says the target is not met) and the sweep raises
+    AccuracyError (exit 5, like a single run), also when it runs again and reuses them;
+    ``allow_failures`` accepts them."""
+    from stzfield.cli import main
+    from stzfield.errors import AccuracyError
+
+    scene = stzfield.make_scene({"loading": {"duration": 0.006}, "grid": {"n": 1},
+                                 "accuracy": {"target": 1e-14, "max_refinements": 0}}, name="e")
+    vary = {"initial.chi": [0.18, 0.2]}
+    with pytest.raises(AccuracyError, match="2 of 2 cases .* accuracy.target") as err:
+        sweep(scene, vary, tmp_path, n_workers=1, progress=False)
+    rows = read_summary(err.value.summary)
+    assert [r["status"] for r in rows] == ["complete"] * 2
+    assert all("accuracy.target is not met" in r["error"] for r in rows)
+    again = read_summary(sweep(scene, vary, tmp_path, n_workers=1, progress=False,
+                               allow_failures=True))  # reused cases still say so
+    assert all(r["skipped"] and "accuracy.target is not met" in r["error"] for r in again)
+    (tmp_path / "e.toml").write_text("[loading]\nduration = 0.006\n[grid]\nn = 1\n"
+                                      "[accuracy]\ntarget = 1e-14\nmax_refinements = 0\n")
+    capsys.readouterr()
+    assert main(["sweep", str(tmp_path / "e.toml"), "--vary", "initial.chi=0.18,0.2", "-o",
+                 str(tmp_path), "--workers", "1", "--quiet"]) == 5
+    out, err = capsys.readouterr()
+    assert "complete" in out and err.count("\n") == 1 and "accuracy.target" in err
+
+
 def test_the_slip_rate_peak_is_located_between_steps(tmp_path):
     """The stored peak slip rate of an event equals the peak of a run sampled far more
     densely: the sampler finds it on the continuous extension."""

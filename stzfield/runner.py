@@ -35,7 +35,6 @@ from .layer import C_P1, LayerModel
 from .layout import Layout
 from .loading import Loading, stiffness_h
 from .h5safe import checked_path
-from .integrators.base import integrate
 from .output import (FORMAT, LARGE_BYTES, Checkpoint, OutputWriter, estimate_size, file_info,
                      stored_scene)
 from .lock import WriterLock
@@ -504,24 +503,45 @@ def simulate(scene: Scene | str, times, wall_limit: float | None = None,
 
     while k < times.size and times[k] <= 0.0:
         take(0.0, y0)
-    ext = []
+    ext = np.empty((64, 2 if extrema else 0))
+    pos = np.array([k, 0], dtype=np.int64)  # next time, next extremum (as advance_times)
 
     def on_step(integ):
         if extrema:
             c0, c1, c2, c3 = integ.mu_cubic()
             nc, *roots = critical_points(c1, 2.0 * c2, 3.0 * c3)
             for th in roots[:nc]:
-                ext.append((integ.t_old + th * (integ.t - integ.t_old),
-                            c0 + th * (c1 + th * (c2 + th * c3))))
+                if pos[1] == len(ext):
+                    ext.resize((2 * len(ext), 2), refcheck=False)
+                ext[pos[1]] = (integ.t_old + th * (integ.t - integ.t_old),
+                               c0 + th * (c1 + th * (c2 + th * c3)))
+                pos[1] += 1
         while k < times.size and times[k] <= integ.t:
             take(times[k], integ.interpolate(times[k]) if times[k] < integ.t else integ.y)
+        pos[0] = k
 
-    integ = integrate(segmented(scene, model, vib, 0.0, y0), on_step, until=times[-1],
-                      wall_limit=wall_limit)
+    integ = segmented(scene, model, vib, 0.0, y0)
+    fast = Stepper(integ, model) if scene["solver.method"] == "rodas4" else None
+    t_start = time.perf_counter()
+    while integ.t < times[-1]:  # compiled chunks where rodas4 can (stepper), else a step
+        steps = 0
+        if fast is not None and fast.usable():
+            compiled = rates and fast.g_constant(vib)  # else Python's take() for the rates
+            steps, ext = fast.chunk_times(times, pos, ys, ps, ext, compiled, slip_rate)
+            while k < pos[0]:
+                if rates and not compiled:
+                    take(times[k], ys[k])
+                else:
+                    k += 1
+        if not steps:
+            integ.step()
+            on_step(integ)
+        if wall_limit and time.perf_counter() - t_start > wall_limit:
+            raise TimeoutError(f"exceeded the {wall_limit:.3g} s budget at t = {integ.t:.3g} s")
     lay = model.layout
     return {"t": times, "mu": ys[:, lay.n], "p": ps, "slip": ys[:, lay.n + 1],
             "slip_rate": slip_rate, "chi": ys[:, :lay.n], "stats": dict(integ.stats),
-            **({"extrema": np.array(ext, dtype=float).reshape(-1, 2).T} if extrema else {})}
+            **({"extrema": ext[:pos[1]].T.copy()} if extrema else {})}
 
 
 def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):

@@ -8,6 +8,8 @@ with the same arithmetic in the same order as ``Rodas4.step`` followed by
 ``Sampler.__call__`` (layer averages by numpy's pairwise sum, ``pairwise_sum``), so a run
 stores bit for bit the same samples and checkpoints either way (tests/test_stepper.py).
 The samples go into row buffers that ``Stepper`` hands to the writer in blocks.
+``advance_times`` takes the same steps (``_step``) for ``runner.simulate``: the states at
+given times and the extrema of μ, as its Python loop reads them.
 
 ``advance`` returns to Python after ``max_steps`` steps and before any step it does not
 take: one that may end the forcing segment (the sample at a switch takes the next
@@ -199,10 +201,56 @@ def _store(t, y, gpl, have, profile, s, sp, P, C, prof, dz, out_t, out_y, out_g,
 
 
 @nb.njit(cache=True)
+def _step(ist, stats, y, y_old, y_new, rtol, atol, max_step, min_step, ctl, td, P, C, prof, X,
+          geo, J, jac, fy, gy, LU, ipiv, scal, gpl, k, kd, f0, fu, ft, eager):
+    """One accepted step of ``Rodas4.step`` that is not the last of its segment (the caller
+    checks): y_old, y, kd, ist and stats updated; STEPS_DONE, or COLLAPSED (ist[4] the
+    collapsed step size)."""
+    n = y.size - 2
+    safety, expo, fmin, fmax = ctl[0], ctl[1], ctl[2], ctl[3]
+    t = ist[0]
+    h = min(ist[2], max_step)
+    rejected = False
+    while True:
+        if not h >= min_step * max(1.0, abs(t)):
+            ist[4] = h  # (the next step size stays the controller's, as in Rodas4)
+            return COLLAPSED
+        fresh = jac[3] == 1.0
+        e = attempt(t, y, h, P, C, prof, X, geo, rtol, atol, J, jac, fy, gy, LU, ipiv,
+                    scal, gpl, k, kd, f0, fu, ft, y_new, t + h, eager)
+        jacs = (0 if fresh else 1) + (1 if 0.0 <= e <= 1.0 else 0)
+        stats[3] += jacs
+        stats[4] += 1
+        stats[2] += (6 if td else 5) + jacs
+        stats[5] += 6
+        if e < 0.0 or not math.isfinite(e):
+            stats[1] += 1
+            h = 0.25 * h
+            rejected = True
+            continue
+        if e <= 1.0:
+            break
+        stats[1] += 1
+        fac = safety * e ** expo if e > 0 else fmax
+        h = h * min(1.0, max(fmin, fac))
+        rejected = True
+    for j in range(n + 2):
+        y_old[j] = y[j]
+        y[j] = y_new[j]
+    fac = safety * e ** expo if e > 0 else fmax
+    ist[0] = t + h
+    ist[1] = t
+    ist[3] = h
+    ist[2] = h * (min(1.0, fac) if rejected else min(fmax, max(fmin, fac)))
+    stats[0] += 1
+    return STEPS_DONE
+
+
+@nb.njit(cache=True)
 def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step, ctl, td,
             P, C, prof, X, geo, J, jac, fy, gy, LU, ipiv, scal, gpl, k, kd, f0, fu, ft,
             s, sp, dz, out_t, out_y, out_g, out_prof, out_rho, out_p, wt, wf, u, g, tmp,
-            max_steps, sample):
+            sample, max_steps):
     """Up to ``max_steps`` steps of ``Rodas4.step`` (eager Jacobians: never the last of
     the segment ending at ``t_bound``), each followed by ``Sampler.__call__``. ``ctl`` =
     (safety, exponent, fmin, fmax) of the step-size controller. Returns (code, rows
@@ -214,7 +262,6 @@ def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step
     dt_s, mu_step, lr_step, ratio = sp[0], sp[1], sp[2], sp[3]
     vibrated = sp[4] != 0.0
     every = math.isinf(ratio)
-    safety, expo, fmin, fmax = ctl[0], ctl[1], ctl[2], ctl[3]
     cap = out_t.size
     eager = cap >= 0  # True, but typed bool: a literal would compile attempt a second time
     for _ in range(max_steps):
@@ -224,40 +271,11 @@ def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step
             return PYTHON_STEP, row
         if sample and row + ((t + h) * (1 + 1e-12) / dt_s - s[0] + 2.0) + 6.0 > cap:
             return FULL, row
-        rejected = False
-        while True:
-            if not h >= min_step * max(1.0, abs(t)):
-                ist[4] = h  # (the next step size stays the controller's, as in Rodas4)
-                return COLLAPSED, row
-            fresh = jac[3] == 1.0
-            e = attempt(t, y, h, P, C, prof, X, geo, rtol, atol, J, jac, fy, gy, LU, ipiv,
-                        scal, gpl, k, kd, f0, fu, ft, y_new, t + h, eager)
-            jacs = (0 if fresh else 1) + (1 if 0.0 <= e <= 1.0 else 0)
-            stats[3] += jacs
-            stats[4] += 1
-            stats[2] += (6 if td else 5) + jacs
-            stats[5] += 6
-            if e < 0.0 or not math.isfinite(e):
-                stats[1] += 1
-                h = 0.25 * h
-                rejected = True
-                continue
-            if e <= 1.0:
-                break
-            stats[1] += 1
-            fac = safety * e ** expo if e > 0 else fmax
-            h = h * min(1.0, max(fmin, fac))
-            rejected = True
-        t0, t1 = t, t + h
-        for j in range(n + 2):
-            y_old[j] = y[j]
-            y[j] = y_new[j]
-        fac = safety * e ** expo if e > 0 else fmax
-        ist[0] = t1
-        ist[1] = t0
-        ist[3] = h
-        ist[2] = h * (min(1.0, fac) if rejected else min(fmax, max(fmin, fac)))
-        stats[0] += 1
+        if _step(ist, stats, y, y_old, y_new, rtol, atol, max_step, min_step, ctl, td, P, C,
+                 prof, X, geo, J, jac, fy, gy, LU, ipiv, scal, gpl, k, kd, f0, fu, ft,
+                 eager) == COLLAPSED:
+            return COLLAPSED, row
+        t0, t1 = ist[1], ist[0]
         if not sample:
             continue
 
@@ -326,6 +344,57 @@ def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step
     return STEPS_DONE, row
 
 
+@nb.njit(cache=True)
+def advance_times(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step, ctl,
+                  td, P, C, prof, X, geo, J, jac, fy, gy, LU, ipiv, scal, gpl, k, kd, f0, fu,
+                  ft, times, pos, ys, ps, ext, rates, rate, sp, dz, g, tmp, max_steps):
+    """Up to ``max_steps`` steps as in ``advance``, until times[-1] is reached, each
+    followed by what ``runner.simulate`` does after a step: at every time of ``times``
+    inside the step, the state into ys[pos[0]], ... (the continuous extension, the
+    step's end state at its end), p(t) into ps and, with ``rates`` (where g is constant),
+    h⟨γ̇pl⟩ into ``rate``; with ``ext`` of two columns, every critical point of μ's cubic
+    inside the step (time, μ) into ext[pos[1]], .... Returns STEPS_DONE, PYTHON_STEP,
+    FULL (ext might overflow) or COLLAPSED."""
+    n = y.size - 2
+    eager = ext.size >= 0
+    for _ in range(max_steps):
+        if pos[0] >= times.size:
+            return STEPS_DONE
+        t = ist[0]
+        h = min(ist[2], max_step)
+        if t + h >= t_bound or t_bound - (t + h) < 1e-3 * h:
+            return PYTHON_STEP
+        if pos[1] + 2 > ext.shape[0]:
+            return FULL
+        if _step(ist, stats, y, y_old, y_new, rtol, atol, max_step, min_step, ctl, td, P, C,
+                 prof, X, geo, J, jac, fy, gy, LU, ipiv, scal, gpl, k, kd, f0, fu, ft,
+                 eager) == COLLAPSED:
+            return COLLAPSED
+        t0, t1 = ist[1], ist[0]
+        if ext.shape[1] == 2:  # Rodas4.mu_cubic, then runner.simulate's extrema
+            m0, a, b = y_old[n], kd[0, n], kd[1, n]
+            c1, c2, c3 = (y[n] - m0) + a, b - a, -b
+            nc, r_a, r_b = critical_points(c1, 2.0 * c2, 3.0 * c3)
+            for i in range(nc):
+                th = r_a if i == 0 else r_b
+                ext[pos[1], 0] = t0 + th * (t1 - t0)
+                ext[pos[1], 1] = m0 + th * (c1 + th * (c2 + th * c3))
+                pos[1] += 1
+        while pos[0] < times.size and times[pos[0]] <= t1:
+            i, ti = pos[0], times[pos[0]]
+            if ti < t1:
+                _interpolate(ti, t0, t1, y_old, y, kd, ys[i])
+            else:
+                for j in range(n + 2):
+                    ys[i, j] = y[j]
+            ps[i] = C[C_P0] + C[C_P1] * (ti - C[C_PREF]) if C[C_P1] != 0.0 else C[C_P0]
+            if rates:
+                _plastic_rate(ti, ys[i], P, C, prof, g)
+                rate[i] = _slip_rate(g, sp, dz, tmp)
+            pos[0] += 1
+    return STEPS_DONE
+
+
 _cache.end()
 
 
@@ -363,18 +432,18 @@ class Stepper:
         cur = getattr(self.integ, "cur", self.integ)
         if type(cur) is not Rodas4 or not cur.t < cur.t_bound:
             return False
-        vib = self.sampler.vib if self.sampler else None
-        return vib is None or (self.model.C[C_G1] == 0.0
-                               and (vib.schedule == "always" or vib.rho_w != 0.0))
+        return self.sampler is None or self.g_constant(self.sampler.vib)
 
-    def chunk(self, budget=0.02) -> int:
-        """Steps taken (0: the next one is Python's, ``integ.step()``); about ``budget``
-        seconds of them."""
-        integ, smp, m, s = self.integ, self.sampler, self.model, self.s
+    def g_constant(self, vib) -> bool:
+        """Whether g(t) of ``vib`` is the current segment's constant C[C_G0] to the bit."""
+        return self.model.C[C_G1] == 0.0 and (vib.schedule == "always" or vib.rho_w != 0.0)
+
+    def _call(self, kernel, tail, budget):
+        """``kernel`` (``advance`` or ``advance_times``) on the integrator's state with the
+        trailing arguments ``tail``, then the integrator brought up to date; returns
+        (kernel's result, steps taken)."""
+        integ, m = self.integ, self.model
         cur = getattr(integ, "cur", integ)
-        if smp:
-            s[:] = (smp.k, smp.last_t, smp.last_mu, smp.last_lr, smp.end_d1, smp.end_d2,
-                    smp.last_rate)
         ist, stats = self.ist, self.stats
         ist[:] = cur.t, cur.t_old, cur.h, cur.last_step, math.nan
         stats[:] = 0
@@ -383,12 +452,10 @@ class Stepper:
         ctl = cur.control
         ctl_v = np.array([ctl.safety, ctl.exponent, ctl.fmin, ctl.fmax])
         t_wall = time.perf_counter()
-        code, rows = advance(ist, stats, self.y, self.y_old, self.y_new, cur.t_bound, cur.rtol,
-                             cur.atol, cur.max_step, cur.min_step, ctl_v, m.time_dependent,
-                             *m.args, m.J, cur.jac, cur.fy, cur.gy, cur.lin.LU, cur.lin.ipiv,
-                             cur.lin.scal, m.gpl, cur.k, cur.kd, cur.f0, cur.fu, cur.ft, s,
-                             self.sp, self.dz, *self.out, *self.work, self.max_steps,
-                             smp is not None)
+        res = kernel(ist, stats, self.y, self.y_old, self.y_new, cur.t_bound, cur.rtol,
+                     cur.atol, cur.max_step, cur.min_step, ctl_v, m.time_dependent, *m.args,
+                     m.J, cur.jac, cur.fy, cur.gy, cur.lin.LU, cur.lin.ipiv, cur.lin.scal,
+                     m.gpl, cur.k, cur.kd, cur.f0, cur.fu, cur.ft, *tail, self.max_steps)
         steps = int(stats[0])
         for key, v in zip(STATS, stats):
             cur.stats[key] += int(v)
@@ -399,6 +466,17 @@ class Stepper:
             integ.at_break = False
             per = (time.perf_counter() - t_wall) / steps
             self.max_steps = max(1, min(100_000, int(budget / per)))
+        return res, steps
+
+    def chunk(self, budget=0.02) -> int:
+        """Steps taken (0: the next one is Python's, ``integ.step()``); about ``budget``
+        seconds of them."""
+        smp, s = self.sampler, self.s
+        if smp:
+            s[:] = (smp.k, smp.last_t, smp.last_mu, smp.last_lr, smp.end_d1, smp.end_d2,
+                    smp.last_rate)
+        (code, rows), steps = self._call(
+            advance, (s, self.sp, self.dz, *self.out, *self.work, smp is not None), budget)
         if smp:
             smp.k, smp.last_t, smp.last_mu, smp.last_lr = int(s[0]), s[1], s[2], s[3]
             smp.end_d1, smp.end_d2, smp.last_rate = s[4], s[5], s[6]
@@ -406,12 +484,27 @@ class Stepper:
             t, Y, G, prof, g, p = (a[:rows] for a in self.out)
             self.writer.append_rows(t, Y, G, g, p, prof)
         if code == COLLAPSED:
-            cur.collapsed(ist[4])
+            getattr(self.integ, "cur", self.integ).collapsed(self.ist[4])
         if code == FULL and rows == 0:  # this step is Python's; the next ones fit
             if len(self.out[0]) < self.max_rows:
                 self._buffers(min(4 * len(self.out[0]), self.max_rows))
             return 0
         return steps
+
+    def chunk_times(self, times, pos, ys, ps, ext, rates, rate, budget=0.02):
+        """``runner.simulate``'s steps (``advance_times``): states and p at ``times`` into
+        ys and ps (slip rates into ``rate`` if ``rates``) and μ's critical points into ext,
+        from pos = [next time, next extremum]; returns (steps taken, ext), ext grown when
+        full (0 steps: the next one is Python's)."""
+        tail = (times, pos, ys, ps, ext, rates, rate, self.sp, self.dz, *self.work[3:])
+        code, steps = self._call(advance_times, tail, budget)
+        if code == COLLAPSED:
+            getattr(self.integ, "cur", self.integ).collapsed(self.ist[4])
+        if code == FULL and steps == 0:
+            grown = np.empty((2 * ext.shape[0] + 8, ext.shape[1]))
+            grown[:ext.shape[0]] = ext
+            return self.chunk_times(times, pos, ys, ps, grown, rates, rate, budget)
+        return steps, ext
 
 
 def integrate(integ, model, wall_limit=None):

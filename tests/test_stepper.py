@@ -129,6 +129,52 @@ def test_a_collapsing_step_size_fails_the_same_way(tmp_path, monkeypatch):
     assert_same_files(tmp_path / "True.h5", tmp_path / "False.h5", status="failed")
 
 
+SIMULATE = {  # runner.simulate: the fit's reads of a run
+    "homogeneous, fit tolerance": ("paper_fig4_unvibrated", ["solver.rtol=1e-9"]),
+    "velocity step": ("lab_velocity_step", []),
+    "normal-stress step": ("lab_normal_stress_step", []),
+    "vibrated, depth-varying": ("vibration_bottom_L0.2mm", ["grid.n=16", "loading.duration=0.01"]),
+    "vibration windows": ("paper_fig4_vibrated", ["effects.vibration.schedule='windows'",
+                                                  "effects.vibration.windows=[[0.0031, 0.0047]]"]),
+    "vibration ramp (rates in Python)": ("paper_fig4_vibrated", [
+        "effects.vibration.schedule='ramp'", "effects.vibration.points=[[0.002, 0], [0.01, 1]]"]),
+    "oscillating load point (81 extrema: ext grows)": ("lab_oscillation", ["loading.duration=0.1"]),
+}
+
+
+@pytest.mark.parametrize("case", SIMULATE)
+def test_simulate_compiled_reads_what_python_reads(monkeypatch, case):
+    """``runner.simulate`` through ``advance_times`` and through ``Rodas4.step`` (Stepper
+    off): the same states, pressures, slip rates, extrema and statistics, bit for bit,
+    with rates and without."""
+    from stzfield.runner import simulate
+
+    name, over = SIMULATE[case]
+    scene = stzfield.load_scene(name, over)
+    times = np.linspace(0.0, 0.9 * scene["loading.duration"], 777)
+    calls = []
+    chunk_times = stepper.Stepper.chunk_times
+
+    def counted(self, *a, **k):
+        res = chunk_times(self, *a, **k)
+        calls.append(res[0])
+        return res
+
+    for rates in (True, False):
+        with monkeypatch.context() as mp:
+            mp.setattr(stepper.Stepper, "chunk_times", counted)
+            fast = simulate(scene, times, rates=rates, extrema=True)
+        with monkeypatch.context() as mp:
+            mp.setattr(stepper.Stepper, "usable", lambda self: False)
+            slow = simulate(scene, times, rates=rates, extrema=True)
+        for key in ("mu", "p", "slip", "slip_rate", "chi", "extrema"):
+            assert np.array_equal(fast[key], slow[key], equal_nan=True), key
+        assert fast["stats"] == slow["stats"]
+        assert np.isfinite(fast["slip_rate"]).all() == rates and fast["extrema"].shape[1] > 3
+        assert sum(calls) > 0.9 * fast["stats"]["steps"]
+        calls.clear()
+
+
 @pytest.mark.parametrize("n", [*range(1, 140), 255, 256, 257, 1000, 1024, 4097])
 def test_pairwise_sum_is_numpys_to_the_last_bit(n):
     rng = np.random.default_rng(n)

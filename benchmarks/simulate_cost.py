@@ -1,5 +1,5 @@
 """What ``runner.simulate`` (the runs of a fit) costs, compiled (``stepper.advance_times``)
-and through the Python loop (``Stepper.usable`` off), and that both read the same numbers.
+and through the Python loop (``Stepper.rodas4`` off), and that both read the same numbers.
 
     python benchmarks/simulate_cost.py [--rtol 1e-9] [--times 1001] [--repeat 5]
 
@@ -44,16 +44,16 @@ def main():
           f"(stzfield {stzfield.__version__}; medians of {args.repeat})\n")
     print("| scene | N | steps | compiled [ms] | Python loop [ms] | ratio | same numbers |")
     print("|---|---|---|---|---|---|---|")
-    usable = stepper.Stepper.usable
+    compiled = stepper.Stepper.rodas4
     for name, over in SCENES:
         scene = stzfield.load_scene(name, [*over, f"solver.rtol={args.rtol!r}"])
         times = np.linspace(0.0, scene["loading.duration"], args.times)
         fast, a = clock(scene, times, args.repeat)
-        stepper.Stepper.usable = lambda self: False
+        stepper.Stepper.rodas4 = lambda self: False
         try:
             slow, b = clock(scene, times, args.repeat)
         finally:
-            stepper.Stepper.usable = usable
+            stepper.Stepper.rodas4 = compiled
         same = a["stats"] == b["stats"] and all(
             np.array_equal(a[k], b[k], equal_nan=True)
             for k in ("mu", "p", "slip", "slip_rate", "chi", "extrema"))

@@ -516,9 +516,23 @@ def simulate(scene: Scene | str, times, wall_limit: float | None = None,
                 ext[pos[1]] = (integ.t_old + th * (integ.t - integ.t_old),
                                c0 + th * (c1 + th * (c2 + th * c3)))
                 pos[1] += 1
+        pos[0] = k
+        if fast is not None and fast.rodas4() and (not rates or fast.g_constant(vib)):
+            fast.read_step(times, pos, ys, ps, rates, slip_rate)  # the times inside the step
+            caught_up(True)
         while k < times.size and times[k] <= integ.t:
             take(times[k], integ.interpolate(times[k]) if times[k] < integ.t else integ.y)
         pos[0] = k
+
+    def caught_up(compiled):
+        """k past the times the compiled reads stored (their slip rates Python's unless
+        ``compiled``)."""
+        nonlocal k
+        while k < pos[0]:
+            if compiled:
+                k += 1
+            else:
+                take(times[k], ys[k])
 
     integ = segmented(scene, model, vib, 0.0, y0)
     fast = Stepper(integ, model) if scene["solver.method"] == "rodas4" else None
@@ -528,11 +542,7 @@ def simulate(scene: Scene | str, times, wall_limit: float | None = None,
         if fast is not None and fast.usable():
             compiled = rates and fast.g_constant(vib)  # else Python's take() for the rates
             steps, ext = fast.chunk_times(times, pos, ys, ps, ext, compiled, slip_rate)
-            while k < pos[0]:
-                if rates and not compiled:
-                    take(times[k], ys[k])
-                else:
-                    k += 1
+            caught_up(not rates or compiled)
         if not steps:
             integ.step()
             on_step(integ)

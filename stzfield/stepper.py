@@ -380,19 +380,30 @@ def advance_times(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, mi
                 ext[pos[1], 0] = t0 + th * (t1 - t0)
                 ext[pos[1], 1] = m0 + th * (c1 + th * (c2 + th * c3))
                 pos[1] += 1
-        while pos[0] < times.size and times[pos[0]] <= t1:
-            i, ti = pos[0], times[pos[0]]
-            if ti < t1:
-                _interpolate(ti, t0, t1, y_old, y, kd, ys[i])
-            else:
-                for j in range(n + 2):
-                    ys[i, j] = y[j]
-            ps[i] = C[C_P0] + C[C_P1] * (ti - C[C_PREF]) if C[C_P1] != 0.0 else C[C_P0]
-            if rates:
-                _plastic_rate(ti, ys[i], P, C, prof, g)
-                rate[i] = _slip_rate(g, sp, dz, tmp)
-            pos[0] += 1
+        read_times(t0, t1, y_old, y, kd, times, pos, ys, ps, rates, rate, sp, dz, g, tmp, P, C,
+                   prof, False)
     return STEPS_DONE
+
+
+@nb.njit(cache=True)
+def read_times(t0, t1, y_old, y, kd, times, pos, ys, ps, rates, rate, sp, dz, g, tmp, P, C,
+               prof, inside):
+    """``runner.simulate``'s reads in the step (t0, t1] (``inside``: in (t0, t1) only) from
+    times[pos[0]] on: the state (continuous extension, the end state at t1), p and, with
+    ``rates``, h⟨γ̇pl⟩ at the segment's constant g."""
+    n = y.size - 2
+    while pos[0] < times.size and (times[pos[0]] < t1 or (times[pos[0]] == t1 and not inside)):
+        i, ti = pos[0], times[pos[0]]
+        if ti < t1:
+            _interpolate(ti, t0, t1, y_old, y, kd, ys[i])
+        else:
+            for j in range(n + 2):
+                ys[i, j] = y[j]
+        ps[i] = C[C_P0] + C[C_P1] * (ti - C[C_PREF]) if C[C_P1] != 0.0 else C[C_P0]
+        if rates:
+            _plastic_rate(ti, ys[i], P, C, prof, g)
+            rate[i] = _slip_rate(g, sp, dz, tmp)
+        pos[0] += 1
 
 
 _cache.end()
@@ -430,9 +441,13 @@ class Stepper:
         """Whether the next step is one for ``advance``: a rodas4 step that does not start
         at the end of its segment, in a segment where the sampler's g(t) is constant."""
         cur = getattr(self.integ, "cur", self.integ)
-        if type(cur) is not Rodas4 or not cur.t < cur.t_bound:
+        if not self.rodas4() or not cur.t < cur.t_bound:
             return False
         return self.sampler is None or self.g_constant(self.sampler.vib)
+
+    def rodas4(self) -> bool:
+        """Whether the current segment's integrator is ``Rodas4`` (the compiled one)."""
+        return type(getattr(self.integ, "cur", self.integ)) is Rodas4
 
     def g_constant(self, vib) -> bool:
         """Whether g(t) of ``vib`` is the current segment's constant C[C_G0] to the bit."""
@@ -490,6 +505,13 @@ class Stepper:
                 self._buffers(min(4 * len(self.out[0]), self.max_rows))
             return 0
         return steps
+
+    def read_step(self, times, pos, ys, ps, rates, rate):
+        """After a Python step of rodas4: ``read_times`` inside it (a time at its end stays
+        Python's: there ρ is the next segment's)."""
+        cur, m = getattr(self.integ, "cur", self.integ), self.model
+        read_times(cur.t_old, cur.t, cur.y_old, cur.y, cur.kd, times, pos, ys, ps, rates, rate,
+                   self.sp, self.dz, *self.work[3:], m.P, m.C, m.prof, True)
 
     def chunk_times(self, times, pos, ys, ps, ext, rates, rate, budget=0.02):
         """``runner.simulate``'s steps (``advance_times``): states and p at ``times`` into

@@ -144,14 +144,21 @@ SIMULATE = {  # runner.simulate: the fit's reads of a run
 
 @pytest.mark.parametrize("case", SIMULATE)
 def test_simulate_compiled_reads_what_python_reads(monkeypatch, case):
-    """``runner.simulate`` through ``advance_times`` and through ``Rodas4.step`` (Stepper
-    off): the same states, pressures, slip rates, extrema and statistics, bit for bit,
-    with rates and without."""
+    """``runner.simulate`` through ``advance_times`` (and ``read_times`` after its Python
+    steps) and through ``Rodas4.step`` and its Python reads alone (Stepper off): the same
+    states, pressures, slip rates, extrema and statistics, bit for bit, with rates and
+    without, also at the forcing's switching times."""
     from stzfield.runner import simulate
+
+    from stzfield.runner import build_model
+    from stzfield.vibration import Vibration
 
     name, over = SIMULATE[case]
     scene = stzfield.load_scene(name, over)
-    times = np.linspace(0.0, 0.9 * scene["loading.duration"], 777)
+    T = scene["loading.duration"]
+    vib = Vibration(scene)
+    switches = [*vib.breaks(0.0, T), *build_model(scene, vib).loading.breaks(0.0, T)]
+    times = np.unique([*np.linspace(0.0, 0.9 * T, 777), *switches])  # ρ there: the next segment's
     calls = []
     chunk_times = stepper.Stepper.chunk_times
 
@@ -164,8 +171,8 @@ def test_simulate_compiled_reads_what_python_reads(monkeypatch, case):
         with monkeypatch.context() as mp:
             mp.setattr(stepper.Stepper, "chunk_times", counted)
             fast = simulate(scene, times, rates=rates, extrema=True)
-        with monkeypatch.context() as mp:
-            mp.setattr(stepper.Stepper, "usable", lambda self: False)
+        with monkeypatch.context() as mp:  # no compiled chunks, no compiled reads
+            mp.setattr(stepper.Stepper, "rodas4", lambda self: False)
             slow = simulate(scene, times, rates=rates, extrema=True)
         for key in ("mu", "p", "slip", "slip_rate", "chi", "extrema"):
             assert np.array_equal(fast[key], slow[key], equal_nan=True), key

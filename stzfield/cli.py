@@ -247,10 +247,8 @@ def _parser() -> _Parser:
                     help="points per misfit profile (default 8; 0: no profiles)")
     ft.add_argument("--no-events-first", action="store_true",
                     help="do not fit event metrics first from each start")
-    ft.add_argument("--workers", type=int, default=None,
-                    help="local Dask worker processes (1: run in this process; default: 1 for "
-                         "one start on a homogeneous scene, where a run costs less than "
-                         "handing it to a worker, else 2)")
+    ft.add_argument("--workers", type=int, default=2,
+                    help="local Dask worker processes (default 2; 1: run in this process)")
     ft.add_argument("--scheduler", help="address of an existing Dask scheduler")
     ft.add_argument("--set", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="override a scene key (repeatable)")
@@ -644,8 +642,6 @@ def _fit(args, given) -> int:
             bounds[key.strip()] = (float(lo), float(hi))
         except ValueError:
             raise UsageError(f"--bounds {spec!r}: expected KEY=LO:HI") from None
-    if args.workers is None:
-        args.workers = 1 if scene["grid.n"] == 1 and args.starts == 1 and not args.scheduler else 2
     if not 1 <= args.workers <= 256:
         raise UsageError(f"--workers {args.workers}: expected 1 to 256 (1: in this process)")
     if args.starts == 1 and "--spread" in given:

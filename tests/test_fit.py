@@ -389,23 +389,3 @@ def test_an_interrupted_fit_resumes_from_its_cache(tmp_path, monkeypatch):
     assert again.runs == ref.runs - 15
     third = fit(sc, rec, free, profile_points=0, cache=cache)
     assert third.runs == 0 and np.array_equal(third.x, ref.x)
-
-
-def test_the_command_fits_a_homogeneous_scene_in_its_own_process_by_default(
-        tmp_path, monkeypatch, capsys):
-    """Without --workers, one start on an N = 1 scene runs in this process (its runs cost
-    less than handing them to a Dask worker: docs/fit/cost.md); --workers 2 asks for Dask."""
-    from stzfield import sweep
-    from stzfield.cli import main
-
-    started = []
-
-    def no_dask(*a, **k):
-        started.append(a)
-        raise RuntimeError("no cluster in this test")
-
-    monkeypatch.setattr(sweep, "dask_client", no_dask)
-    argv = ["fit", "velocity_step", "--free", "material.eps0", "--profile-points", "0",
-            "--quiet", "-o", str(tmp_path / "a")]
-    assert main(argv) == 0 and (tmp_path / "a" / "fit.json").exists() and not started
-    assert main([*argv[:-1], str(tmp_path / "b"), "--workers", "2"]) != 0 and started

@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import math
 import os
+import shutil
 import sys
 
 from ._version import __version__
@@ -362,27 +363,30 @@ def _main(argv) -> int:
             raise UsageError(f"--out {args.out!r}: the name must end in .toml")
         if os.path.isdir(args.out):
             raise UsageError(f"--out {args.out!r} is a folder")
-        if os.path.exists(args.out):
-            if not args.force:
-                raise UsageError(f"--out {args.out!r} exists; pass --force to replace it")
+        if os.path.lexists(args.out) and not args.force:  # a dangling link too
+            raise UsageError(f"--out {args.out!r} exists; pass --force to replace it")
+        target = os.path.realpath(args.out)  # through a symbolic link, as a plain write goes
+        if os.path.exists(target):
             from .scene import load_scene
 
             try:
-                load_scene(args.out)
-            except SceneError:
-                raise UsageError(f"--out {args.out!r} exists and is not a stzfield scene; "
-                                 "--force replaces scene files only") from None
-        folder = os.path.dirname(os.path.abspath(args.out))
+                load_scene(target)
+            except SceneError as err:
+                raise UsageError(f"--out {args.out!r} exists and is not a stzfield scene "
+                                 f"({err}); --force replaces scene files only") from None
+        folder = os.path.dirname(target)
         if not os.path.isdir(folder):
             raise UsageError(f"--out {args.out!r}: its folder does not exist")
         from .output import probe_writable
 
         probe_writable(folder)
-        tmp = os.path.join(folder, f".{os.path.basename(args.out)}.{os.getpid()}.tmp")
-        try:  # a Ctrl-C or a full disk leaves the old file whole
+        tmp = os.path.join(folder, f".{os.path.basename(target)}.{os.getpid()}.tmp")
+        try:  # a Ctrl-C or a full disk leaves the old file whole; its permissions are kept
             with open(tmp, "w", encoding="utf-8") as fh:
                 fh.write(text)
-            os.replace(tmp, args.out)
+            if os.path.exists(target):
+                shutil.copymode(target, tmp)
+            os.replace(tmp, target)
         finally:
             if os.path.exists(tmp):
                 os.unlink(tmp)

@@ -295,9 +295,9 @@ def check_tables(path, attrs, scene):
 class _Stop:
     """SIGINT / SIGTERM raise a flag (checked after each step or compiled chunk) instead
     of an exception at a random place; a second SIGINT raises KeyboardInterrupt at once,
-    except while ``shielded`` (the few milliseconds in which the file is finished, so that
-    its attributes are written whole). Handlers are installed only in the main thread
-    (signals cannot be caught elsewhere)."""
+    except while ``shielded`` (once the run stops, or ends, until its file is finished
+    whole: a few milliseconds; ``run`` then reports the signal). Handlers are installed
+    only in the main thread (signals cannot be caught elsewhere)."""
 
     def __init__(self, wall_limit=None):
         self.signum = None
@@ -412,6 +412,11 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         else:
             path, scene, checkpoint = _resume_source(resume, overrides)
         _solve(scene, path, model, vib, y0, checkpoint, tables, progress, trackers, stop)
+        if stop.signum is not None:  # it came after the last step, while the file was finished
+            later = (f"; its error estimate did not start: stzfield estimate {path}" if accuracy
+                     and (scene["accuracy.estimate"] or scene["accuracy.target"] > 0) else "")
+            raise RunInterrupted(f"{signal_name(stop.signum)} came as the run ended; '{path}' "
+                                 f"is complete{later}", stop.signum)
     if accuracy and (scene["accuracy.estimate"] or scene["accuracy.target"] > 0):
         from . import accuracy as acc
 
@@ -483,8 +488,8 @@ def simulate(scene: Scene | str, times, wall_limit: float | None = None,
     scene = load_scene(scene) if isinstance(scene, str) else scene
     times = np.asarray(times, dtype=float)
     T = scene["loading.duration"]
-    if times.ndim != 1 or times.size == 0 or np.any(np.diff(times) < 0) or \
-            times[0] < 0 or times[-1] > T:
+    if times.ndim != 1 or times.size == 0 or not np.all(np.isfinite(times)) or \
+            np.any(np.diff(times) < 0) or times[0] < 0 or times[-1] > T:
         raise SceneError(f"simulate: times must be a sorted 1-D array within [0, "
                          f"loading.duration = {T!r} s]")
     vib = Vibration(scene)
@@ -599,19 +604,18 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
             writer.flush(ck)
             state["last"] = ck  # only once it is on disk
         if stop.requested():
+            stop.shielded = True  # from here a second SIGINT waits until the file is whole
             raise _Stopped
 
     def finish(final: Checkpoint, error=""):
+        stop.shielded = True
         bar.close(final.t, sampler.last_rate)
         st = dict(final.stats, t_reached=final.t, method=scene["solver.method"])
-        stop.shielded = True
         try:
             writer.finish(final, st, error)
         except OutputError as err:
             writer.abandon(replace(final, status="failed"), str(err))
             raise
-        finally:
-            stop.shielded = False
 
     hint = (f"continue with: stzfield run --resume {path}")
     try:
@@ -634,18 +638,21 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
                 integ.step()
                 on_step(integ)
     except _Stopped:
+        stop.shielded = True
         final = checkpoint("interrupted")
         msg = (f"interrupted by {stop.reason or signal_name(stop.signum)} at t = {final.t:.9g} s of {T:g} s; "
                f"every sample up to there is stored; {hint}")
         finish(final, msg)
         raise RunInterrupted(msg, stop.signum) from None
     except KeyboardInterrupt:
+        stop.shielded = True
         final = on_disk("interrupted")
         msg = (f"interrupted at once by a second SIGINT; the file holds every sample up to its "
                f"last checkpoint, t = {final.t:.9g} s of {T:g} s; {hint}")
         finish(final, msg)
         raise RunInterrupted(msg, signal.SIGINT) from None
     except SolverError as err:
+        stop.shielded = True
         final = checkpoint("failed")
         msg = (f"{err}. Every sample up to t = {final.t:.9g} s is stored; {hint} "
                "[--set solver.rtol=... --set solver.method=radau]")
@@ -656,6 +663,7 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
         writer.abandon(on_disk("failed"), str(err))
         raise
     except BaseException as err:  # a bug: say so in the file, keep what is consistent
+        stop.shielded = True
         final = on_disk("failed") if state["in_sampler"] else checkpoint("failed")
         finish(final, f"{type(err).__name__}: {err}")
         raise

@@ -48,6 +48,9 @@ def test_simulate_reads_a_run_as_stzfield_run_stores_it(tmp_path):
             np.testing.assert_array_equal(sim[key], d[key])
     with pytest.raises(TimeoutError, match="budget"):
         simulate(stzfield.load_scene("shear_band_seeded"), [0.012], wall_limit=0.01)
+    for bad in ([0.001, math.nan, 0.002], [math.nan], [0.002, 0.001], [-1e-3], [1.0]):
+        with pytest.raises(stzfield.SceneError, match="sorted 1-D array"):
+            simulate(sc, bad)
 
 
 def test_a_noise_free_record_is_recovered_to_the_solver_tolerance():

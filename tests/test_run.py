@@ -136,8 +136,16 @@ def test_stzfield_scene_reproduces_the_run(tmp_path, capsys, monkeypatch):
                  "--set", "effects.diffusion.enabled=true"]) == 0
     assert main(["scene", "a.h5", "-o", "s.toml"]) == 0
     assert main(["scene", "a.h5", "-o", "s.toml"]) == 2  # no silent overwrite
-    (tmp_path / "s.toml").write_text("[grid]\nn = 3\n")  # a scene: --force replaces it
-    assert main(["scene", "a.h5", "-o", "s.toml", "--force"]) == 0
+    (tmp_path / "s.toml").write_text("[grid]\nn = 3\n")  # a scene: --force replaces it,
+    (tmp_path / "s.toml").chmod(0o600)  # keeping its permissions
+    (tmp_path / "link.toml").symlink_to("s.toml")  # through a link, as a plain write would
+    (tmp_path / "dangling.toml").symlink_to("gone.toml")
+    assert main(["scene", "a.h5", "-o", "dangling.toml"]) == 2  # an existing name
+    assert main(["scene", "a.h5", "-o", "link.toml", "--force"]) == 0
+    assert (tmp_path / "link.toml").is_symlink() and (tmp_path / "s.toml").stat().st_mode & 0o777 == 0o600
+    assert main(["scene", "a.h5", "-o", "dangling.toml", "--force"]) == 0
+    assert (tmp_path / "dangling.toml").is_symlink() and (tmp_path / "gone.toml").is_file()
+    assert (tmp_path / "gone.toml").read_text() == (tmp_path / "s.toml").read_text()
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
     assert main(["scene", "a.h5", "-o", "s.txt"]) == 2
     assert main(["run", "--quiet", "s.toml", "-o", "b.h5"]) == 0

@@ -85,6 +85,10 @@ def test_signal_leaves_a_truthful_file_that_resumes_exactly(tmp_path, ref, sig, 
         assert_prefix(read_output(out), r, complete=True)
         return
     assert rc == EXIT[sig] or (rc == -sig and not out.exists()), (rc, err)
+    if sig != signal.SIGKILL and "came as the run ended" in err:  # after the last step
+        assert err.count("\n") == 1 and "is complete" in err
+        assert_prefix(read_output(out), r, complete=True)
+        return
     if not out.exists():  # stopped before its first checkpoint: no file, nothing claimed
         assert not [p for p in tmp_path.iterdir() if not p.name.startswith(".")]
         again = subprocess.run([sys.executable, "-m", "stzfield", "run", "--quiet", str(scene),
@@ -162,9 +166,10 @@ def test_in_process_interrupts_at_many_steps_resume_exactly(tmp_path, ref, monke
 def test_ctrl_c_twice_while_the_file_is_finished_leaves_its_attributes_whole(
         tmp_path, monkeypatch, stop_at_step):
     """Two SIGINTs in the middle of writing the final attributes (after the checkpoint,
-    before status and t_reached): they wait until the file is whole. Plain h5py then reads
-    the same status, t_reached and statistics as stzfield; a run stopped by SIGTERM before
-    stays interrupted and resumable."""
+    before status and t_reached): they wait until the file is whole, then the run reports
+    them (RunInterrupted: a complete file says so). Plain h5py then reads the same status,
+    t_reached and statistics as stzfield; a run stopped by SIGTERM before stays
+    interrupted and resumable."""
     from interrupts import sigterm_run
     from stzfield import output
 
@@ -186,7 +191,9 @@ def test_ctrl_c_twice_while_the_file_is_finished_leaves_its_attributes_whole(
     scene.write_text("[loading]\nduration = 0.002\n")
     out = tmp_path / "s.h5"
     if stop_at_step is None:
-        stzfield.run(scene, out, progress=False)
+        with pytest.raises(stzfield.RunInterrupted, match="came as the run ended.* is complete") as e:
+            stzfield.run(scene, out, progress=False)
+        assert e.value.exit_code == 130
         status = "complete"
     else:
         sigterm_run(monkeypatch, scene, out, lambda n, integ: n == stop_at_step)
@@ -202,3 +209,31 @@ def test_ctrl_c_twice_while_the_file_is_finished_leaves_its_attributes_whole(
         monkeypatch.undo()
         stzfield.run(resume=out, progress=False)
         assert read_output(out)["attrs"]["status"] == "complete"
+
+
+def test_a_second_ctrl_c_while_a_stopped_run_is_wrapped_up_waits(tmp_path, monkeypatch):
+    """SIGINT after step 3, then a second SIGINT while the stopped run closes its progress
+    bar and writes its last checkpoint: the file is still finished whole (interrupted, with
+    t_reached), and the run raises RunInterrupted, not a bare KeyboardInterrupt."""
+    from interrupts import after_each_step
+    from stzfield import runner
+
+    close = runner._Progress.close
+
+    def close_under_ctrl_c(self, *a, **k):
+        os.kill(os.getpid(), signal.SIGINT)
+        return close(self, *a, **k)
+
+    monkeypatch.setattr(runner._Progress, "close", close_under_ctrl_c)
+    after_each_step(monkeypatch, lambda n, integ: n == 3 and os.kill(os.getpid(), signal.SIGINT))
+    scene = tmp_path / "s.toml"
+    scene.write_text("[loading]\nduration = 0.002\n")
+    out = tmp_path / "s.h5"
+    with pytest.raises(stzfield.RunInterrupted, match="interrupted by SIGINT") as err:
+        stzfield.run(scene, out, progress=False)
+    assert err.value.exit_code == 130
+    with h5py.File(out) as f:
+        assert f.attrs["status"] == "interrupted" and 0 < f.attrs["t_reached"] < 0.002
+    monkeypatch.undo()
+    stzfield.run(resume=out, progress=False)
+    assert read_output(out)["attrs"]["status"] == "complete"

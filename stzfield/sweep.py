@@ -291,11 +291,13 @@ def sweep(scene: Scene, vary: dict, out_dir: str | Path | None = None, *, zip_va
                              f"case file says how far it got; the summary is {summary}; run the "
                              "same sweep again to resume it", interrupted)
     failed = [r for r in rows if r["status"] != "complete"]
+    unmet = [r["case"] for r in rows if r.get("_unmet")]
     if failed and not allow_failures:
         raise SweepError(f"{len(failed)} of {len(rows)} cases did not complete (summary: "
                          f"{summary}): " + "; ".join(f"{r['case']}: {r['status']}: {r['error']}"
-                                                     for r in failed), summary)
-    unmet = [r["case"] for r in rows if r.get("_unmet")]
+                                                     for r in failed)
+                         + (f"; complete but above their accuracy.target: {', '.join(unmet)}"
+                            if unmet else ""), summary)
     if unmet and not allow_failures:
         raise AccuracyError(f"{len(unmet)} of {len(rows)} cases are complete but do not meet "
                             f"their accuracy.target (summary: {summary}; their error columns say "

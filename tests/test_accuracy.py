@@ -94,6 +94,12 @@ def test_a_sweep_whose_cases_miss_their_target_says_so_and_exits_5(tmp_path, cap
     again = read_summary(sweep(scene, vary, tmp_path, n_workers=1, progress=False,
                                allow_failures=True))  # reused cases still say so
     assert all(r["skipped"] and "accuracy.target is not met" in r["error"] for r in again)
+    first = Path(rows[0]["path"])
+    first.write_text("not hdf5")  # one case now fails: exit 4, naming both kinds
+    with pytest.raises(stzfield.errors.SweepError, match="1 of 2 cases did not complete.*"
+                       "above their accuracy.target: e__chi=0.2"):
+        sweep(scene, vary, tmp_path, n_workers=1, progress=False)
+    first.unlink()
     (tmp_path / "e.toml").write_text("[loading]\nduration = 0.006\n[grid]\nn = 1\n"
                                       "[accuracy]\ntarget = 1e-14\nmax_refinements = 0\n")
     capsys.readouterr()

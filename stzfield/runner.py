@@ -42,7 +42,8 @@ from .terms import flags
 from .terms import params as term_params
 from .profiles import initial_chi
 from .sampling import Sampler, critical_points
-from .stepper import Stepper
+from . import stepper
+from .stepper import Stepper, grow
 from .scene import Scene, as_pairs, load_scene, make_scene, variant_name
 from .integrators.segmented import Segmented
 from .vibration import Vibration
@@ -512,17 +513,17 @@ def simulate(scene: Scene | str, times, wall_limit: float | None = None,
     pos = np.array([k, 0], dtype=np.int64)  # next time, next extremum (as advance_times)
 
     def on_step(integ):
+        nonlocal ext
         if extrema:
             c0, c1, c2, c3 = integ.mu_cubic()
             nc, *roots = critical_points(c1, 2.0 * c2, 3.0 * c3)
             for th in roots[:nc]:
                 if pos[1] == len(ext):
-                    ext.resize((2 * len(ext), 2), refcheck=False)
+                    ext = grow(ext)
                 ext[pos[1]] = (integ.t_old + th * (integ.t - integ.t_old),
                                c0 + th * (c1 + th * (c2 + th * c3)))
                 pos[1] += 1
-        pos[0] = k
-        if fast is not None and fast.rodas4() and (not rates or fast.g_constant(vib)):
+        if fast.rodas4() and (not rates or fast.g_constant(vib)):
             fast.read_step(times, pos, ys, ps, rates, slip_rate)  # the times inside the step
             caught_up(True)
         while k < times.size and times[k] <= integ.t:
@@ -539,20 +540,17 @@ def simulate(scene: Scene | str, times, wall_limit: float | None = None,
             else:
                 take(times[k], ys[k])
 
+    def chunk():
+        nonlocal ext
+        compiled = rates and fast.g_constant(vib)  # else Python's take() for the rates
+        steps, ext = fast.chunk_times(times, pos, ys, ps, ext, compiled, slip_rate)
+        caught_up(not rates or compiled)
+        return steps
+
     integ = segmented(scene, model, vib, 0.0, y0)
-    fast = Stepper(integ, model) if scene["solver.method"] == "rodas4" else None
-    t_start = time.perf_counter()
-    while integ.t < times[-1]:  # compiled chunks where rodas4 can (stepper), else a step
-        steps = 0
-        if fast is not None and fast.usable():
-            compiled = rates and fast.g_constant(vib)  # else Python's take() for the rates
-            steps, ext = fast.chunk_times(times, pos, ys, ps, ext, compiled, slip_rate)
-            caught_up(not rates or compiled)
-        if not steps:
-            integ.step()
-            on_step(integ)
-        if wall_limit and time.perf_counter() - t_start > wall_limit:
-            raise TimeoutError(f"exceeded the {wall_limit:.3g} s budget at t = {integ.t:.3g} s")
+    fast = Stepper(integ, model)  # compiled chunks where rodas4 can, else a step and on_step
+    stepper.integrate(integ, model, wall_limit, until=times[-1], fast=fast, chunk=chunk,
+                      on_step=on_step)
     lay = model.layout
     return {"t": times, "mu": ys[:, lay.n], "p": ps, "slip": ys[:, lay.n + 1],
             "slip_rate": slip_rate, "chi": ys[:, :lay.n], "stats": dict(integ.stats),

@@ -437,17 +437,21 @@ class Stepper:
         self.work = (np.empty(rows + 8), np.empty(rows + 8, dtype=np.bool_), np.empty(m),
                      np.empty(n), np.empty(n + 256))
 
+    @property
+    def cur(self):
+        """The integrator of the current forcing segment."""
+        return getattr(self.integ, "cur", self.integ)
+
     def usable(self) -> bool:
         """Whether the next step is one for ``advance``: a rodas4 step that does not start
         at the end of its segment, in a segment where the sampler's g(t) is constant."""
-        cur = getattr(self.integ, "cur", self.integ)
-        if not self.rodas4() or not cur.t < cur.t_bound:
+        if not self.rodas4() or not self.cur.t < self.cur.t_bound:
             return False
         return self.sampler is None or self.g_constant(self.sampler.vib)
 
     def rodas4(self) -> bool:
         """Whether the current segment's integrator is ``Rodas4`` (the compiled one)."""
-        return type(getattr(self.integ, "cur", self.integ)) is Rodas4
+        return type(self.cur) is Rodas4
 
     def g_constant(self, vib) -> bool:
         """Whether g(t) of ``vib`` is the current segment's constant C[C_G0] to the bit."""
@@ -457,8 +461,7 @@ class Stepper:
         """``kernel`` (``advance`` or ``advance_times``) on the integrator's state with the
         trailing arguments ``tail``, then the integrator brought up to date; returns
         (kernel's result, steps taken)."""
-        integ, m = self.integ, self.model
-        cur = getattr(integ, "cur", integ)
+        integ, m, cur = self.integ, self.model, self.cur
         ist, stats = self.ist, self.stats
         ist[:] = cur.t, cur.t_old, cur.h, cur.last_step, math.nan
         stats[:] = 0
@@ -499,7 +502,7 @@ class Stepper:
             t, Y, G, prof, g, p = (a[:rows] for a in self.out)
             self.writer.append_rows(t, Y, G, g, p, prof)
         if code == COLLAPSED:
-            getattr(self.integ, "cur", self.integ).collapsed(self.ist[4])
+            self.cur.collapsed(self.ist[4])
         if code == FULL and rows == 0:  # this step is Python's; the next ones fit
             if len(self.out[0]) < self.max_rows:
                 self._buffers(min(4 * len(self.out[0]), self.max_rows))
@@ -509,7 +512,7 @@ class Stepper:
     def read_step(self, times, pos, ys, ps, rates, rate):
         """After a Python step of rodas4: ``read_times`` inside it (a time at its end stays
         Python's: there ρ is the next segment's)."""
-        cur, m = getattr(self.integ, "cur", self.integ), self.model
+        cur, m = self.cur, self.model
         read_times(cur.t_old, cur.t, cur.y_old, cur.y, cur.kd, times, pos, ys, ps, rates, rate,
                    self.sp, self.dz, *self.work[3:], m.P, m.C, m.prof, True)
 
@@ -521,23 +524,33 @@ class Stepper:
         tail = (times, pos, ys, ps, ext, rates, rate, self.sp, self.dz, *self.work[3:])
         code, steps = self._call(advance_times, tail, budget)
         if code == COLLAPSED:
-            getattr(self.integ, "cur", self.integ).collapsed(self.ist[4])
+            self.cur.collapsed(self.ist[4])
         if code == FULL and steps == 0:
-            grown = np.empty((2 * ext.shape[0] + 8, ext.shape[1]))
-            grown[:ext.shape[0]] = ext
-            return self.chunk_times(times, pos, ys, ps, grown, rates, rate, budget)
+            return self.chunk_times(times, pos, ys, ps, grow(ext), rates, rate, budget)
         return steps, ext
 
 
-def integrate(integ, model, wall_limit=None):
-    """``integrators.base.integrate`` to t_bound without a callback: the same steps, those
-    of a rodas4 integrator compiled (``Stepper`` without a sampler: what a run's
-    integration costs); TimeoutError beyond ``wall_limit`` [s]."""
-    fast = Stepper(integ, model)
+def grow(ext):
+    """A copy of the extrema buffer ``ext`` with more than twice its rows."""
+    out = np.empty((2 * ext.shape[0] + 8, ext.shape[1]))
+    out[:ext.shape[0]] = ext
+    return out
+
+
+def integrate(integ, model, wall_limit=None, until=None, fast=None, chunk=None, on_step=None):
+    """``integrators.base.integrate`` with compiled chunks: steps to ``until`` (default
+    t_bound), by ``chunk()`` where ``fast.usable()`` (default: ``Stepper(integ, model).chunk``,
+    the steps alone: what a run's integration costs), else ``integ.step()`` followed by
+    ``on_step(integ)``; TimeoutError beyond ``wall_limit`` [s]."""
+    fast = Stepper(integ, model) if fast is None else fast
+    chunk = fast.chunk if chunk is None else chunk
+    end = integ.t_bound if until is None else until
     t_start = time.perf_counter()
-    while integ.t < integ.t_bound:
-        if not (fast.usable() and fast.chunk()):
+    while integ.t < end:
+        if not (fast.usable() and chunk()):
             integ.step()
+            if on_step is not None:
+                on_step(integ)
         if wall_limit and time.perf_counter() - t_start > wall_limit:
             raise TimeoutError(f"exceeded the {wall_limit:.3g} s budget at t = {integ.t:.3g} s")
     return integ

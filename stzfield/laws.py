@@ -22,6 +22,7 @@ Hard cases handled on purpose:
 
 from __future__ import annotations
 
+import functools
 import math
 
 import numba as nb
@@ -50,7 +51,16 @@ def pack_params(material: dict, p: float) -> np.ndarray:
     values = dict(material)
     values["tau"] = inertial_time(material["a"], material["rho_g"], p)
     P = np.array([float(values[k]) for k in PARAM_NAMES], dtype=np.float64)
-    return np.concatenate([P, build_table(P)])
+    return np.concatenate([P, _table(*(P[i] for i in TABLE_PARAMS))])
+
+
+@functools.lru_cache(maxsize=32)
+def _table(*values):
+    """``build_table`` for the parameters it depends on (``TABLE_PARAMS``), kept: a fit
+    repacks P for every model run, mostly with the same χ̂ parameters."""
+    P = np.zeros(len(PARAM_NAMES))
+    P[list(TABLE_PARAMS)] = values
+    return build_table(P)
 
 
 # ---------------------------------------------------------------------------------
@@ -71,9 +81,11 @@ def _log_q_ratio(u, P):
     return f, df
 
 
-TAB_N = 4096  # nodes of the first-guess table of w = ln(χ̂ - χ̂0) over s = ln ln(q0/q)
-TAB_S0, TAB_S1 = -18.0, 6.6  # q from q0(1 - 1.5e-8) down to ~1e-320
-I_TAB = len(PARAM_NAMES)  # P[I_TAB:] holds the table: w_k, then dw/ds_k
+TAB_K = 256  # segments per octave of ln(q0/q) in the first-guess table of u = χ̂ - χ̂0
+TAB_E0, TAB_E1 = -27, 10  # octaves: ln(q0/q) from 2^-27 (q within 7e-9 of q0) to 2^10
+TAB_SIZE = 4 * TAB_K * (TAB_E1 - TAB_E0)  # four cubic coefficients per segment
+I_TAB = len(PARAM_NAMES)  # P[I_TAB:I_TAB + TAB_SIZE] holds the table
+TABLE_PARAMS = (I_CH0, I_CH1, I_CHA, I_A)  # what the table depends on
 
 
 @nb.njit(cache=True)
@@ -107,50 +119,68 @@ def _solve_w(target, w, P):
     return w
 
 
-@nb.njit(cache=True)
-def _first_guess(target, P):
-    """Cubic Hermite interpolation of the table in s = ln(target), else the asymptotes
-    α_eff ≈ χ̂1/u (small u) and A/χ̂ (large u)."""
-    if P.size >= I_TAB + 2 * TAB_N and target > 0.0:
-        sv = math.log(target)
-        if TAB_S0 <= sv < TAB_S1:
-            ds = (TAB_S1 - TAB_S0) / (TAB_N - 1)
-            x = (sv - TAB_S0) / ds
-            k = int(x)
-            t = x - k
-            w0, w1 = P[I_TAB + k], P[I_TAB + k + 1]
-            m0, m1 = P[I_TAB + TAB_N + k] * ds, P[I_TAB + TAB_N + k + 1] * ds
-            t2, t3 = t * t, t * t * t
-            return ((2 * t3 - 3 * t2 + 1) * w0 + (t3 - 2 * t2 + t) * m0
-                    + (-2 * t3 + 3 * t2) * w1 + (t3 - t2) * m1)
+@nb.njit(cache=True, inline="always")
+def _asymptotic_guess(target, P):
+    """u from the asymptotes α_eff ≈ χ̂1/u (small u) and A/χ̂ (large u) of ln(q0/q)."""
     u_small = P[I_CH1] / target
     u_large = P[I_A] / target - P[I_CH0]
-    return math.log(u_large if u_large > u_small else u_small)
+    return u_large if u_large > u_small else u_small
+
+
+@nb.njit(cache=True, inline="always")
+def _first_guess(target, P):
+    """u = χ̂ - χ̂0 at ln(q0/q) = target: the table's cubic on the segment that holds target,
+    else the asymptotes.
+
+    The segments split each octave [2^e, 2^{e+1}) of the target evenly (``build_table``),
+    so the segment is found from the binary exponent and mantissa (frexp), without a log:
+    the guess does not wait for anything but the target.
+    """
+    if P.size >= I_TAB + TAB_SIZE and target > 0.0:
+        m, e = math.frexp(target)  # target = m 2^e, 1/2 ≤ m < 1
+        if TAB_E0 < e <= TAB_E1:
+            x = (m - 0.5) * (2 * TAB_K)
+            j = int(x)
+            t = x - j
+            b = I_TAB + 4 * ((e - 1 - TAB_E0) * TAB_K + j)
+            return P[b] + t * (P[b + 1] + t * (P[b + 2] + t * P[b + 3]))
+    return _asymptotic_guess(target, P)
 
 
 @nb.njit(cache=True)
 def build_table(P):
-    """The first-guess table [w_k, dw/ds_k] for the parameters in P[:I_TAB]."""
-    out = np.empty(2 * TAB_N)
-    ds = (TAB_S1 - TAB_S0) / (TAB_N - 1)
-    for k in range(TAB_N):
-        target = math.exp(TAB_S0 + k * ds)
-        u_small = P[I_CH1] / target
-        u_large = P[I_A] / target - P[I_CH0]
-        w = _solve_w(target, math.log(u_large if u_large > u_small else u_small), P)
-        w = _solve_w(target, w, P)  # polish to round-off
-        u = math.exp(w)
-        f, df = _log_q_ratio(u, P)
-        out[k] = w
-        den = df * u
-        out[TAB_N + k] = target / den if den != 0.0 and math.isfinite(den) else 0.0  # dw/ds
+    """The first-guess table for the parameters in P[:I_TAB]: on each segment
+    [x_j, x_j + Δx] of the target x = ln(q0/q), the coefficients c0..c3 of the cubic
+    Hermite interpolant u ≈ c0 + c1 t + c2 t² + c3 t³, t = (x - x_j)/Δx, of the root u(x)
+    (Newton to round-off) and its slope du/dx = 1/(d ln(q0/q)/du)."""
+    out = np.empty(TAB_SIZE)
+    uk = np.empty(TAB_K + 1)
+    mk = np.empty(TAB_K + 1)
+    for o in range(TAB_E1 - TAB_E0):
+        base = 2.0 ** (TAB_E0 + o)
+        dx = base / TAB_K
+        w = math.log(_asymptotic_guess(base, P))
+        for j in range(TAB_K + 1):  # each root from its neighbour's
+            target = base + j * dx
+            w = _solve_w(target, w, P)
+            w = _solve_w(target, w, P)  # polish to round-off
+            u = math.exp(w)
+            df = _log_q_ratio(u, P)[1]
+            uk[j] = u
+            mk[j] = dx / df if df != 0.0 and math.isfinite(df) else 0.0
+        for j in range(TAB_K):
+            b = 4 * (o * TAB_K + j)
+            u0, u1, m0, m1 = uk[j], uk[j + 1], mk[j], mk[j + 1]
+            out[b], out[b + 1] = u0, m0
+            out[b + 2] = 3.0 * (u1 - u0) - 2.0 * m0 - m1
+            out[b + 3] = 2.0 * (u0 - u1) + m0 + m1
     return out
 
 
-@nb.njit(cache=True)
-def _corrected(target, w, P):
-    """(1/χ̂, d ln(q0/q)/du) from the guess w = ln u by one evaluation of f = ln(q0/q) and
-    its first three u-derivatives f1, f2, f3; (nan, nan) if w is not close enough.
+@nb.njit(cache=True, inline="always")
+def _corrected(target, u, P):
+    """(1/χ̂, d ln(q0/q)/du) from the guess u by one evaluation of f = ln(q0/q) and
+    its first three u-derivatives f1, f2, f3; (nan, nan) if u is not close enough.
 
     With g = f - target and e = -g/f1 the Newton step, the root is u + δ with
     δ = e - (f2/2f1) δ² - (f3/6f1) δ³ (the Taylor series of g, inverted); two
@@ -158,9 +188,10 @@ def _corrected(target, w, P):
     + O(δ³). Accepted for |e| ≤ 1e-6 u and 3|e|/(χ̂A - χ̂0) ≤ 1e-6 (or α_eff = 0), where
     both errors are below round-off.
     """
+    if not u > 0.0:
+        return math.nan, math.nan
     ch0 = P[I_CH0]
     k = 3.0 / (P[I_CHA] - ch0)
-    u = math.exp(w)
     y = 1.0 / u
     x = 1.0 / (ch0 + u)
     Ax = P[I_A] * x
@@ -190,7 +221,7 @@ def inv_chi_hat(q, P):
     1/(q ln² q) as q → 0 while the products the Jacobian needs stay finite.
 
     ln(q0/q) = A/χ̂ + α_eff(χ̂) is decreasing in u = χ̂ - χ̂0 > 0. From the tabulated
-    first guess of w = ln u (``build_table``) one fourth-order correction gives the root
+    first guess of u (``build_table``) one fourth-order correction gives the root
     to round-off (``_corrected``); where the guess is poorer (beyond the table, or
     χ̂A - χ̂0 tiny) a bracketed Newton iteration in w does (``_solve_w``). For q ≥ q0 χ̂
     is infinite: 1/χ̂ = 0.
@@ -201,10 +232,10 @@ def inv_chi_hat(q, P):
     if q >= q0:
         return 0.0, 0.0
     target = math.log(q0) - math.log(q)  # finite also for subnormal q
-    w = _first_guess(target, P)
-    inv, df = _corrected(target, w, P)
+    u = _first_guess(target, P)
+    inv, df = _corrected(target, u, P)
     if not math.isfinite(df):
-        w = _solve_w(target, w, P)
+        w = _solve_w(target, math.log(u if u > 0.0 else _asymptotic_guess(target, P)), P)
         u = math.exp(w)
         inv = 1.0 / (P[I_CH0] + u)
         df = _log_q_ratio(u, P)[1]
@@ -251,8 +282,20 @@ def plastic_rate_e(mu, chi, E, rho, P):
     # P_ = aT ≥ 0; disc = b² - 4aT expanded without cancellation
     Pa = a * T
     r = 0.5 * rho / P[I_R0]
-    if r == 0.0 and Pa < 1.0:  # jammed (A12): T - m = 0 and its derivatives vanish exactly
-        return 0.0, 0.0, 0.0, E, dE
+    C = 4.0 * P[I_EPS0] * P[I_R0] / P[I_TAU]
+    if r == 0.0:
+        if Pa < 1.0:  # jammed (A12): T - m = 0 and its derivatives vanish exactly
+            return 0.0, 0.0, 0.0, E, dE
+        # flowing (A12): m = μ0/μ, so e^{-1/χ}(T - m) = ET - (μ1E + μ2)/μ, no root, no
+        # division by E; clamped to the sign of μ where the difference rounds across 0
+        imu = 1.0 / mu
+        d = E * T - m0e * imu
+        if (d < 0.0) != (mu < 0.0):
+            d = 0.0
+        sech2 = 1.0 - T * T
+        kc = k / chi
+        return (C * d, C * (E * sech2 * kc + m0e * imu * imu),
+                C * (dE * (T - mu1 * imu) - E * sech2 * kc * mu / chi), E, dE)
     dimu0 = dE * mu2 / (m0e * m0e)
     da_mu, da_chi = imu0, mu * dimu0
     sech2 = 1.0 - T * T
@@ -279,7 +322,6 @@ def plastic_rate_e(mu, chi, E, rho, P):
     d = T * g / B  # = T - m
     dd_mu = (dT_mu * g + T * dg_mu - d * dB_mu) / B
     dd_chi = (dT_chi * g + T * dg_chi - d * dB_chi) / B
-    C = 4.0 * P[I_EPS0] * P[I_R0] / P[I_TAU]
     gpl = C * E * d
     return gpl, C * E * dd_mu, C * (dE * d + E * dd_chi), E, dE
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from . import _cache
 from .laws import (I_A0, I_EPS0, I_EPS1, I_EPSZ, I_MU1, I_MU2, I_R0, I_TAB, I_TAU, I_TAUF,
-                   I_XI0, TAB_N, inv_chi_hat, numpy_inv_chi_hat, plastic_rate,
+                   I_XI0, TAB_SIZE, inv_chi_hat, numpy_inv_chi_hat, plastic_rate,
                    plastic_rate_e, stz_density)
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
@@ -37,7 +37,7 @@ FLOW_ONLY = FRICTION_NOISE | VIBRATION | DIFFUSION
 # Parameters of terms that are not material parameters: scene keys packed after the
 # material parameters in P (``params``), the kernel reading P[I_TERMS + k] for key k.
 TERM_KEYS: tuple[str, ...] = ()
-I_TERMS = I_TAB + 2 * TAB_N
+I_TERMS = I_TAB + TAB_SIZE
 
 
 def flags(scene) -> int:

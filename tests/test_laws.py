@@ -164,16 +164,16 @@ def test_inv_chi_hat_one_correction_is_newton_to_round_off():
     q0 = 2.0
     for q in np.geomspace(1e-300, q0 * (1 - 2e-8), 20000):
         target = math.log(q0) - math.log(q)
-        w = L._first_guess(target, P)
-        inv, df = L._corrected(target, w, P)
+        u = L._first_guess(target, P)
+        inv, df = L._corrected(target, u, P)
         assert math.isfinite(df), q
-        w = L._solve_w(target, L._solve_w(target, w, P), P)
+        w = L._solve_w(target, L._solve_w(target, math.log(u), P), P)
         u = math.exp(w)
         assert inv == pytest.approx(1 / (P[L.I_CH0] + u), rel=2e-15, abs=0)
         assert df == pytest.approx(L._log_q_ratio(u, P)[1], rel=2e-14, abs=0)
     # a guess that is not close is refused, and inv_chi_hat falls back on Newton
     target = math.log(q0) - math.log(0.1)
-    assert math.isnan(L._corrected(target, L._first_guess(target, P) + 1e-3, P)[1])
+    assert math.isnan(L._corrected(target, L._first_guess(target, P) * (1 + 1e-3), P)[1])
 
 
 @pytest.mark.parametrize("gap", [1e-11, 1e-15])
@@ -247,7 +247,8 @@ def test_rho_to_zero_vibration_terms_vanish_continuously():
             # shear term moves by O(√ρ) through m (A11), vibration term by A0ρ/(τε1)
             shear_scale = abs(mu) * 6 / TAU * math.exp(-1 / chi) / 0.3
             tol = 10 * shear_scale * math.sqrt(rho) + 10 * 0.01 * rho / (TAU * 0.3)
-            assert abs(r[0] - base) <= tol
+            # ρ = 0 takes m = μ0/μ of (A12) in closed form, ρ > 0 the root of (A11)
+            assert abs(r[0] - base) <= tol + 4e-16 * abs(base)
 
 
 @pytest.mark.parametrize("rho", [5e-324, 1e-310, 1e-300, 1e-200])

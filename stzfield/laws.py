@@ -81,9 +81,10 @@ def _log_q_ratio(u, P):
     return f, df
 
 
-TAB_K = 256  # segments per octave of ln(q0/q) in the first-guess table of u = χ̂ - χ̂0
-TAB_E0, TAB_E1 = -27, 10  # octaves: ln(q0/q) from 2^-27 (q within 7e-9 of q0) to 2^10
-TAB_SIZE = 4 * TAB_K * (TAB_E1 - TAB_E0)  # four cubic coefficients per segment
+TAB_E0, TAB_E1 = -27, 10  # octaves of ln(q0/q) in the first-guess table: 2^-27 to 2^10
+TAB_OCT = TAB_E1 - TAB_E0
+TAB_SEGS = 2048  # segments the table can hold (``build_table`` shares them out)
+TAB_SIZE = 2 * TAB_OCT + 4 * TAB_SEGS  # per octave (segments, first segment); 4 per segment
 I_TAB = len(PARAM_NAMES)  # P[I_TAB:I_TAB + TAB_SIZE] holds the table
 TABLE_PARAMS = (I_CH0, I_CH1, I_CHA, I_A)  # what the table depends on
 
@@ -138,42 +139,89 @@ def _first_guess(target, P):
     """
     if P.size >= I_TAB + TAB_SIZE and target > 0.0:
         m, e = math.frexp(target)  # target = m 2^e, 1/2 ≤ m < 1
-        if TAB_E0 < e <= TAB_E1:
-            x = (m - 0.5) * (2 * TAB_K)
+        o = e - 1 - TAB_E0
+        if 0 <= o < TAB_OCT:
+            x = (m - 0.5) * (2.0 * P[I_TAB + 2 * o])
             j = int(x)
             t = x - j
-            b = I_TAB + 4 * ((e - 1 - TAB_E0) * TAB_K + j)
-            return P[b] + t * (P[b + 1] + t * (P[b + 2] + t * P[b + 3]))
+            b = I_TAB + 2 * TAB_OCT + 4 * (int(P[I_TAB + 2 * o + 1]) + j)
+            return (P[b] + t * (P[b + 1] + t * (P[b + 2] + t * P[b + 3]))) / target
     return _asymptotic_guess(target, P)
 
 
 @nb.njit(cache=True)
+def _root(target, w, P):
+    """(u, v = u·target, dv/d target) at ln(q0/q) = target by Newton to round-off from the
+    guess w = ln u."""
+    w = _solve_w(target, _solve_w(target, w, P), P)
+    u = math.exp(w)
+    df = _log_q_ratio(u, P)[1]
+    return u, u * target, u + (target / df if df != 0.0 and math.isfinite(df) else 0.0)
+
+
+@nb.njit(cache=True)
+def _octave(o, K, P, coef):
+    """The cubic Hermite interpolants of v(x) = u(x)·x, u the root at x = ln(q0/q), on K
+    equal segments of octave o, as coefficients c0..c3 in t = (x - x_j)/Δx (into coef), and
+    their worst error in u at the segments' midpoints relative to a tenth of what
+    ``_corrected`` accepts. v tends to A - χ̂0 x as x → 0 and to χ̂1 as x → ∞ (the asymptotes
+    of ln(q0/q)), where a cubic is exact; u itself would be a power of x there."""
+    base = 2.0 ** (TAB_E0 + o)
+    dx = base / K
+    k = 3.0 / (P[I_CHA] - P[I_CH0])
+    u0, v0, m0 = _root(base, math.log(_asymptotic_guess(base, P)), P)
+    m0 *= dx
+    worst = 0.0
+    for j in range(K):  # each root from its neighbour's
+        u1, v1, m1 = _root(base + (j + 1) * dx, math.log(u0), P)
+        m1 *= dx
+        c = coef[4 * j:4 * j + 4]
+        c[0], c[1] = v0, m0
+        c[2] = 3.0 * (v1 - v0) - 2.0 * m0 - m1
+        c[3] = 2.0 * (v0 - v1) + m0 + m1
+        mid = base + (j + 0.5) * dx
+        guess = (c[0] + 0.5 * (c[1] + 0.5 * (c[2] + 0.5 * c[3]))) / mid
+        exact = _root(mid, math.log(guess if guess > 0.0 else _asymptotic_guess(mid, P)), P)[0]
+        alpha = P[I_CH1] / exact * math.exp(-k * exact)  # the test of ``_corrected``
+        allowed = 1e-7 * (min(exact, 1.0 / k) if alpha != 0.0 else exact)
+        err = abs(guess - exact) / allowed if allowed > 0.0 else math.inf
+        worst = max(worst, err if err == err else math.inf)
+        u0, v0, m0 = u1, v1, m1
+    return worst
+
+
+@nb.njit(cache=True)
 def build_table(P):
-    """The first-guess table for the parameters in P[:I_TAB]: on each segment
-    [x_j, x_j + Δx] of the target x = ln(q0/q), the coefficients c0..c3 of the cubic
-    Hermite interpolant u ≈ c0 + c1 t + c2 t² + c3 t³, t = (x - x_j)/Δx, of the root u(x)
-    (Newton to round-off) and its slope du/dx = 1/(d ln(q0/q)/du)."""
-    out = np.empty(TAB_SIZE)
-    uk = np.empty(TAB_K + 1)
-    mk = np.empty(TAB_K + 1)
-    for o in range(TAB_E1 - TAB_E0):
-        base = 2.0 ** (TAB_E0 + o)
-        dx = base / TAB_K
-        w = math.log(_asymptotic_guess(base, P))
-        for j in range(TAB_K + 1):  # each root from its neighbour's
-            target = base + j * dx
-            w = _solve_w(target, w, P)
-            w = _solve_w(target, w, P)  # polish to round-off
-            u = math.exp(w)
-            df = _log_q_ratio(u, P)[1]
-            uk[j] = u
-            mk[j] = dx / df if df != 0.0 and math.isfinite(df) else 0.0
-        for j in range(TAB_K):
-            b = 4 * (o * TAB_K + j)
-            u0, u1, m0, m1 = uk[j], uk[j + 1], mk[j], mk[j + 1]
-            out[b], out[b + 1] = u0, m0
-            out[b + 2] = 3.0 * (u1 - u0) - 2.0 * m0 - m1
-            out[b + 3] = 2.0 * (u0 - u1) + m0 + m1
+    """The first-guess table for the parameters in P[:I_TAB] (``_octave``): every octave
+    starts with 16 segments, and the octave whose guess is worst gets twice as many until
+    every guess is ten times closer than ``_corrected`` needs, the table is full, or
+    doubling does not help (where a guess stays too far, ``inv_chi_hat`` falls back on
+    Newton's iteration).
+    Layout: per octave its number of segments and its first segment, then the segments."""
+    K = np.full(TAB_OCT, 16)
+    bad = np.empty(TAB_OCT)
+    scratch = np.empty(4 * TAB_SEGS)
+    for o in range(TAB_OCT):
+        bad[o] = _octave(o, K[o], P, scratch)
+    used = 16 * TAB_OCT
+    while True:
+        o = np.argmax(bad)
+        if not bad[o] > 1.0:
+            break
+        worse = _octave(o, 2 * K[o], P, scratch) if used + K[o] <= TAB_SEGS else math.inf
+        if not worse < bad[o]:  # full, or no better: there the fallback takes over
+            bad[o] = -1.0
+            continue
+        used += K[o]
+        K[o] *= 2
+        bad[o] = worse
+    out = np.zeros(TAB_SIZE)
+    seg = 0
+    for o in range(TAB_OCT):
+        out[2 * o], out[2 * o + 1] = K[o], seg
+        start = 2 * TAB_OCT + 4 * seg
+        _octave(o, K[o], P, out[start:start + 4 * K[o]])
+        seg += K[o]
     return out
 
 

@@ -176,6 +176,27 @@ def test_inv_chi_hat_one_correction_is_newton_to_round_off():
     assert math.isnan(L._corrected(target, L._first_guess(target, P) * (1 + 1e-3), P)[1])
 
 
+@pytest.mark.parametrize("chi_hat0,chi_hatA,chi_hat1,A", [(0.3, 0.302, 0.047, 3.4),
+                                                         (0.2, 0.2091, 0.31, 4.9),
+                                                         (0.45, 0.64, 0.033, 3.8)])
+def test_inv_chi_hat_table_adapts_to_other_parameters(chi_hat0, chi_hatA, chi_hat1, A):
+    """The table splits each octave of ln(q0/q) as finely as the χ̂ parameters need (here
+    α_eff's damping 3 to 15 times sharper than in Table 1, or 6 times weaker): the
+    correction is taken everywhere and is Newton's root to a few ulps, within the table's
+    capacity."""
+    values = {k: v for k, v in reference.TABLE1.items() if k != "G"}
+    values.update(chi_hat0=chi_hat0, chi_hatA=chi_hatA, chi_hat1=chi_hat1, A=A)
+    Pv = L.pack_params(values, 40e6)
+    segments = Pv[L.I_TAB:L.I_TAB + 2 * L.TAB_OCT:2]
+    assert segments.min() >= 16 and segments.sum() <= L.TAB_SEGS
+    for q in np.geomspace(1e-300, 2.0 * (1 - 2e-8), 3000):
+        target = math.log(2.0) - math.log(q)
+        inv, df = L._corrected(target, L._first_guess(target, Pv), Pv)
+        assert math.isfinite(df), q
+        u = L._root(target, math.log(L._asymptotic_guess(target, Pv)), Pv)[0]
+        assert inv == pytest.approx(1 / (chi_hat0 + u), rel=2e-15, abs=0)
+
+
 @pytest.mark.parametrize("gap", [1e-11, 1e-15])
 def test_inv_chi_hat_where_chi_hat_a_nearly_equals_chi_hat_0(gap):
     """χ̂A - χ̂0 → 0 (a fit's profile reaches the bound χ̂0 < χ̂A): α_eff = χ̂1/u e^{-3u/δ}

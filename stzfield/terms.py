@@ -134,7 +134,7 @@ def local_rate(mu, chi, rho, inv_chi_tilde, P, effects):
 
     A jammed cell (γ̇pl = 0 with zero derivatives, at ρ = 0) returns zeros at once when
     every enabled term is in ``FLOW_ONLY``: each of those vanishes there exactly, so the
-    result is the same. Below μ0 the test costs one exp (about 22 ns a cell, against 175
+    result is the same. Below μ0 the test costs one exp (about 12 ns a cell, against 140
     ns for a flowing cell: ``benchmarks/kernel_cells.py``); E = e^{-1/χ} is computed once.
     """
     shortcut = rho <= 0.0 and (effects & ~FLOW_ONLY) == 0

@@ -570,7 +570,7 @@ def noise_level(mu) -> float:
     return float(np.median(np.abs(np.diff(mu, 2))) / 0.6745 / math.sqrt(6.0))
 
 
-def check_options(starts=1, spread=2.0, workers=0, profile_points=8, max_nfev=200):
+def check_options(starts=1, spread=2.0, workers=0, profile_points=8, max_nfev=120):
     """SceneError (before any run or file) for a bad option of ``fit``."""
     def whole(x, lo, hi):
         return isinstance(x, int) and not isinstance(x, bool) and lo <= x <= hi
@@ -589,14 +589,15 @@ def check_options(starts=1, spread=2.0, workers=0, profile_points=8, max_nfev=20
 
 
 def fit(scene: Scene, record: Record, free, bounds=None, terms=None, starts=1, spread=2.0,
-        workers=0, scheduler=None, rtol=1e-9, profile_points=8, max_nfev=200, seed=0,
+        workers=0, scheduler=None, rtol=1e-9, profile_points=8, max_nfev=120, seed=0,
         cache=None, progress=None, events_first="auto") -> FitResult:
     """Fit the keys ``free`` of ``scene`` to ``record`` (module docstring). ``workers`` > 1
     runs on a local Dask cluster of that many processes (``scheduler``: an existing one);
     ``profile_points`` per parameter (0: none); ``cache``: the file of cached runs;
-    ``max_nfev``: the optimiser's evaluations per start and stage, a limit for a fit that
-    does not converge (the stick-slip record's path from its scene's values takes 60 to
-    110, depending on the last bits of the kernels).
+    ``max_nfev``: the optimiser's evaluations per start and stage (the stick-slip record's
+    path from its scene's values takes 68 or 108, depending on the last bits of the
+    kernels; near its optimum the optimiser goes on to about the limit on a record like
+    velocity_step, each evaluation a Jacobian of 2n runs, so a larger limit costs there).
 
     ``events_first``: from each start, first minimise the event misfit alone, then the
     requested one ("auto": where the record has at least two stress drops). μ(t) of a

@@ -468,7 +468,7 @@ class Objective:
             rb = self._r(ob) if ob[0] is not None else None
             j = self.active[c]
             if ra is not None and rb is not None:
-                J[:, c] = (ra - rb) / (up - dn)
+                J[:, c] = _difference(r0, ra, rb, x[j], up, dn)
             elif ra is not None:
                 J[:, c] = (ra - r0) / (up - x[j])
             elif rb is not None:
@@ -476,15 +476,37 @@ class Objective:
         return J
 
 
-def _minimise(obj: Objective, x0, max_nfev):
+def _difference(r0, ra, rb, x, up, dn):
+    """∂r/∂x from r0 = r(x), ra = r(up), rb = r(dn), dn < x < up: the central difference,
+    except for a residual whose two one-sided differences disagree by more than their mean
+    (a jump or a kink between the points: an event that changes which sample or extremum
+    is its peak, a run that gains or loses an event). There it is the one-sided difference
+    of smaller magnitude: the side without the jump, whose size is the jump over the step.
+    A jump of a residual inside a step of 1e-6 would otherwise enter as a slope of 1e5 and
+    make the covariance claim a precision the misfit does not have."""
+    central = (ra - rb) / (up - dn)
+    if not (dn < x < up):
+        return central
+    fwd, bwd = (ra - r0) / (up - x), (r0 - rb) / (x - dn)
+    smooth = np.abs(fwd - bwd) <= 0.5 * (np.abs(fwd) + np.abs(bwd))
+    return np.where(smooth, central, np.where(np.abs(fwd) < np.abs(bwd), fwd, bwd))
+
+
+def _minimise(obj: Objective, x0, max_nfev, stop_cost=None):
+    """``least_squares`` (trf) of obj from x0; with ``stop_cost`` it also stops at the first
+    iterate whose cost ½|r|² is at or below it (status -2)."""
     from scipy.optimize import least_squares
+
+    def reached(intermediate_result):
+        if intermediate_result.cost <= stop_cost:
+            raise StopIteration
 
     lo = obj.p.x_lo[obj.active]
     hi = obj.p.x_hi[obj.active]
     x0 = np.clip(x0, lo, hi)
     return least_squares(obj.fun, x0, jac=obj.jac, bounds=(lo, hi), method="trf",
                          x_scale="jac", ftol=1e-12, xtol=1e-12, gtol=1e-12,
-                         max_nfev=max_nfev)
+                         max_nfev=max_nfev, callback=None if stop_cost is None else reached)
 
 
 def _starts(p: Problem, starts: int, spread: float, seed: int):
@@ -603,7 +625,9 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms=None, starts=1, s
     requested one ("auto": where the record has at least two stress drops). μ(t) of a
     stick-slip record is a rugged function of the parameters (an event a little early
     mismatches every sample of its drop), so from a start some events off the μ misfit
-    stalls in a local minimum; the event times and drops are smooth in them."""
+    stalls in a local minimum; the event times and drops are smooth in them. The event
+    stage ends where its χ² is at most its number of residuals (the events fit to their σ,
+    so fitting them closer is fitting noise) or where it converges."""
     check_options(starts, spread, workers, profile_points, max_nfev)
     p = make_problem(scene, record, free, bounds, terms, rtol)
     say = progress or (lambda msg: None)
@@ -671,8 +695,8 @@ def _run_start(p: Problem, staged, x0, max_nfev, ev):
         entry = {"start": p.values(start), "ok": False, "error": first[3]}
     else:
         nfev = 0
-        if staged is not None:
-            pre = _minimise(Objective(staged, ev), x0, max_nfev)
+        if staged is not None:  # done once the events fit to their σ: χ² ≤ their number
+            pre = _minimise(Objective(staged, ev), x0, max_nfev, stop_cost=0.5 * staged.m)
             x0, nfev = pre.x, pre.nfev
         res = _minimise(Objective(p, ev), x0, max_nfev)
         entry = {"start": p.values(start), "ok": True, "x": res.x, "cost": float(res.cost),

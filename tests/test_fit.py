@@ -115,6 +115,22 @@ def test_an_event_table_is_fitted_within_two_sigma():
                      terms="mu,events")
 
 
+def test_a_jump_inside_the_difference_step_does_not_enter_the_jacobian_as_a_slope():
+    """r(x) = (2x, 3x + 0.1 H(x - x0), -x + 0.1 H(x0 - x), x²) with x0 inside the step: the
+    central difference gives the jumps 0.1/2h = 5e4 as slopes; the difference the fit
+    uses gives each residual's slope on the side without the jump, and keeps the central
+    difference of the smooth residuals exactly."""
+    from stzfield.fit import _difference
+
+    def r(x):
+        return np.array([2.0 * x, 3.0 * x + 0.1 * (x > 0.5), -x + 0.1 * (x < 0.5), x * x])
+    for x in (0.5 - 3e-7, 0.5 + 9e-7):
+        h = 1e-6
+        d = _difference(r(x), r(x + h), r(x - h), x, x + h, x - h)
+        np.testing.assert_allclose(d[:3], [2.0, 3.0, -1.0], rtol=1e-9)
+        assert d[3] == (r(x + h)[3] - r(x - h)[3]) / ((x + h) - (x - h))
+
+
 def test_an_exact_symmetry_of_the_model_is_reported_unconstrained():
     """Without frictional noise and vibration the model depends on ε0, R0 and εZ only
     through ε0R0 (in γ̇pl) and ε0/εZ (in T): scaling ε0 and εZ by c and R0 by 1/c changes
@@ -294,7 +310,7 @@ def test_the_command_exits_143_on_sigterm_resumes_and_takes_the_folder_alone(tmp
     out = tmp_path / "f"
     cmd = [sys.executable, "-m", "stzfield", "fit", "velocity_step", "--free",
            "material.eps0,material.chi_hat0,material.eps1", "--workers", "1",
-           "--profile-points", "0", "-o", str(out)]
+           "--profile-points", "4", "-o", str(out)]  # the profiles: time to interrupt it
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     cache = out / "fit_runs.npz"
     for _ in range(600):

@@ -254,7 +254,9 @@ KEYS: tuple[Key, ...] = (
         lambda x: x in METHODS, "one of " + ", ".join(repr(m) for m in METHODS)),
     Key("solver.preset", "", "-",
         "accuracy preset: draft, standard or reference; sets solver.rtol and solver.atol "
-        "(and grid.n in scenes with diffusion) unless the scene sets them", str,
+        "(and grid.n in scenes with diffusion) unless the scene sets them; given as an "
+        "override (--set, a sweep's --vary) over a file that sets them, the preset's values "
+        "win unless the overrides set them too", str,
         lambda x: x in ("", *PRESETS), "one of '', " + ", ".join(repr(p) for p in PRESETS)),
     _r("solver.rtol", 1e-6, "-", "relative tolerance", 1e-13, 0.01),
     _r("solver.atol", 1e-9, "-", "absolute tolerance on χ and μ (slip: atol·h [m])", 1e-20, 1e-4),
@@ -537,9 +539,11 @@ def make_scene(data: dict | None = None, overrides=(), name="scene", strict: boo
     # ... and an override by the final scene (an override that switches a file's profile
     # or effect off leaves that file's keys unused on purpose)
     _cross_checks(values, {k for k, _ in over} if strict else set())
+    # a key set where the preset is set, or above (an override), is the scene's own
     preset = PRESETS.get(values["solver.preset"], {})
+    own = {k for k, _ in over} if "solver.preset" in dict(over) else explicit
     for key, value in preset.items():
-        if key not in explicit and (key != "grid.n" or values["effects.diffusion.enabled"]):
+        if key not in own and (key != "grid.n" or values["effects.diffusion.enabled"]):
             values[key] = value
     scene = Scene(values)
     scene.name = name

@@ -72,6 +72,24 @@ def test_presets_set_tolerances_unless_given():
         stzfield.make_scene({"solver": {"preset": "fast"}})
 
 
+def test_a_preset_given_as_an_override_sets_what_the_file_sets():
+    """Every shipped scene sets its tolerances (and a band scene its grid.n): a preset given
+    on top of the file (--set, a sweep's --vary) sets them, unless the overrides set them
+    too; a preset in the same file as rtol leaves rtol. Before, the override did nothing
+    (and on shear_band_seeded it set atol alone) while the file named the preset."""
+    ref = PRESETS["reference"]
+    for name in ("paper_fig4_unvibrated", "shear_band_seeded"):
+        s = stzfield.load_scene(name, ["solver.preset=reference"])
+        assert (s["solver.rtol"], s["solver.atol"]) == (ref["solver.rtol"], ref["solver.atol"])
+    assert s["grid.n"] == ref["grid.n"]
+    s = stzfield.load_scene("shear_band_seeded", ["solver.preset=draft", "solver.rtol=1e-7"])
+    assert s["solver.rtol"] == 1e-7 and s["grid.n"] == PRESETS["draft"]["grid.n"]
+    assert s.derive(["loading.v=0.2"])["solver.atol"] == PRESETS["draft"]["solver.atol"]
+    own = stzfield.load_scene("shear_band_seeded")
+    back = stzfield.make_scene({"solver": {"preset": "draft", "rtol": own["solver.rtol"]}})
+    assert back["solver.rtol"] == own["solver.rtol"]
+
+
 def test_space_convergence_on_coarse_grids():
     """The grid study runs end to end (through run()) and reports errors against the finest."""
     from stzfield.bench import space_convergence

@@ -15,7 +15,10 @@
 - table:     linear interpolation of a text file with columns z [m], χ.
 
 Every profile is checked on the scene's grid: χ > 0 everywhere, a table covers the
-cell centres within [0, h], and a gaussian seed is not lost between cell centres.
+cell centres within [0, h], a gaussian seed is not lost between cell centres, a step lies
+between the first and last cell centre, a cosine's mode is below grid.n (m ≥ n is lost or
+aliased to a lower mode at the centres), and a single cell (grid.n = 1) takes no profile
+but a uniform one.
 """
 
 from __future__ import annotations
@@ -104,6 +107,10 @@ def initial_chi(scene: Scene) -> np.ndarray:
     n, h, z = lay.n, lay.h, lay.z
     chi0, A, zc = scene["initial.chi"], scene["initial.amplitude"], scene["initial.center"]
     kind = scene["initial.profile"]
+    if n == 1 and kind in ("gaussian", "noise", "table") and (A != 0 or kind == "table"):
+        raise SceneError(f"scene key 'initial.profile' = {kind!r} on grid.n = 1: one cell holds "
+                         "one χ, so the profile would enter as its value at the layer's centre; "
+                         "use initial.profile = 'uniform' (initial.chi) or grid.n >= 2")
     if kind == "uniform":
         chi = np.full(n, chi0)
     elif kind == "gaussian":
@@ -116,9 +123,19 @@ def initial_chi(scene: Scene) -> np.ndarray:
                              f"{bump.max():.2g} of its peak); widen it or refine grid.n = {n}")
         chi = chi0 + A * bump
     elif kind == "step":
+        if A != 0 and not z[0] < zc <= z[-1]:
+            raise SceneError(f"scene key 'initial.center' = {zc!r} m: the step leaves every cell "
+                             f"centre ({z[0]:.6g} to {z[-1]:.6g} m) on one side, so the grid sees "
+                             f"a uniform layer; put it between them or refine grid.n = {n}")
         chi = np.where(z >= zc, chi0 + A, chi0)
     elif kind == "cosine":
-        chi = chi0 + A * np.cos(scene["initial.mode"] * np.pi * z / h)
+        m = scene["initial.mode"]
+        if A != 0 and m >= n:
+            raise SceneError(f"scene key 'initial.mode' = {m!r}: on grid.n = {n} cells a cosine "
+                             f"of mode {m} is {'lost' if m % (2 * n) == n else 'aliased'} (the cell "
+                             f"centres show {'nothing' if m % (2 * n) == n else 'a lower mode'}); "
+                             f"it needs grid.n > {m}")
+        chi = chi0 + A * np.cos(m * np.pi * z / h)
     elif kind == "noise":
         chi = chi0 + _noise(n, h, A, scene["initial.correlation_length"], scene["initial.seed"])
     else:

@@ -39,7 +39,7 @@ from .diagnostics import event_stress, stress_events
 from .errors import RunInterrupted, SolverError, signal_name
 from .output import read_output
 
-TIGHTEN = 10.0
+from .scene import COMPANION_TIGHTEN as TIGHTEN
 SAFETY_TIME = 2.0  # e_t = 2 |Q(r) - Q(r/10)|: the companion keeps a tenth of the error, and the
                    # tolerance-to-error ratio varies along a run
 P_SPACE = 0.6
@@ -114,20 +114,27 @@ def _left(deadline):
     return left
 
 
-def _run(scene, folder, tag, deadline=math.inf):
+def _run(scene, folder, tag, deadline=math.inf, allow_large=False):
     from .runner import run
 
     return read_output(run(scene, Path(folder) / f"{tag}.h5", progress=False, accuracy=False,
-                           wall_limit=_left(deadline)))
+                           wall_limit=_left(deadline), allow_large=allow_large))
 
 
-def estimate(path, write=True, wall_limit=None) -> dict:
+def companions(scene):
+    """The scenes of the companion runs of ``scene``'s error estimate."""
+    return [_companion_scene(scene, TIGHTEN)] + (
+        [_companion_scene(scene, TIGHTEN, n_factor=0.5)] if scene["grid.n"] > 1 else [])
+
+
+def estimate(path, write=True, wall_limit=None, allow_large=False) -> dict:
     """Error estimates of the complete run in ``path`` (its own scene) from companion runs;
     stored in the file's ``error_estimate`` attribute (JSON) unless ``write=False``.
     Holds the file's writer lock throughout (a run or estimate of the same file at the
     same time is refused); OutputError if the file is not complete or a table it read has
     changed; RunInterrupted (resumable: run it again) on a signal or after ``wall_limit``
-    seconds.
+    seconds; SceneError before any run if a companion would write more than 2 GB, unless
+    ``allow_large``.
 
     Returns {"rows": [{quantity, unit, value, time_error, space_error, estimate,
     relative}], "companions": [...], "wall_time": s}.
@@ -148,7 +155,7 @@ def estimate(path, write=True, wall_limit=None) -> dict:
                               f"{main['attrs']['status']})")
         scene = stored_scene(path, main["attrs"]["scene"])
         check_tables(path, main["attrs"], scene)
-        result = _estimate(path, main, scene, deadline)
+        result = _estimate(path, main, scene, deadline, allow_large)
         if write:
             import h5py
 
@@ -157,20 +164,25 @@ def estimate(path, write=True, wall_limit=None) -> dict:
     return result
 
 
-def _estimate(path, main, scene, deadline):
+def _estimate(path, main, scene, deadline, allow_large=False):
     import shutil
     import time
 
+    from .runner import check_size
+
     n = scene["grid.n"]
     t0 = time.perf_counter()
+    runs = companions(scene)
+    for sc in runs:
+        check_size(sc, allow_large, notice=False, label=f"the error estimate's companion run at "
+                   f"solver.rtol = {sc['solver.rtol']:g}, grid.n = {sc['grid.n']}")
     # beside the file, under its lock: what a killed estimate left there is removed here
     folder = path.with_name(f".{path.name}.companions")
     shutil.rmtree(folder, ignore_errors=True)
     try:
         folder.mkdir()
-        tight = _run(_companion_scene(scene, TIGHTEN), folder, "tight", deadline)
-        fine = (_run(_companion_scene(scene, TIGHTEN, n_factor=0.5), folder, "fine",
-                     deadline) if n > 1 else None)
+        tight = _run(runs[0], folder, "tight", deadline, allow_large)
+        fine = _run(runs[1], folder, "fine", deadline, allow_large) if n > 1 else None
     except RunInterrupted as err:
         raise RunInterrupted(f"'{path}' is complete; its error estimate was interrupted "
                              f"({signal_name(err.signum)}); continue with: stzfield estimate "
@@ -212,7 +224,7 @@ def worst(result) -> dict:
     return max(rows, key=lambda r: r["relative"] if math.isfinite(r["estimate"]) else math.inf)
 
 
-def after_run(path, scene=None, wall_limit=None):
+def after_run(path, scene=None, wall_limit=None, allow_large=False):
     """What ``run`` does after a complete run whose scene sets accuracy.estimate or
     accuracy.target (and ``stzfield estimate`` on a file of such a scene): estimate; while
     the worst event measure is above the target, rerun with rtol/10 (where the time error
@@ -226,7 +238,8 @@ def after_run(path, scene=None, wall_limit=None):
     "met", "unmet", "estimated" (no target) or, until the stage ends (also after a kill),
     "interrupted". ``scene`` defaults to the file's own. AccuracyError if the target is not
     met; RunInterrupted on a signal or after ``wall_limit`` seconds (continue with
-    ``stzfield estimate``).
+    ``stzfield estimate``). A refinement whose runs would write more than 2 GB (unless
+    ``allow_large``) is not made: the stage ends there, as at accuracy.max_refinements.
     """
     import os
     import signal
@@ -237,7 +250,7 @@ def after_run(path, scene=None, wall_limit=None):
     from .errors import AccuracyError
     from .lock import WriterLock, real_path
     from .output import file_info, stored_scene
-    from .runner import run
+    from .runner import check_size, run
     from .scene import make_scene
 
     path = real_path(Path(path))  # a symlink: the file it names is refined, the link kept
@@ -269,7 +282,7 @@ def after_run(path, scene=None, wall_limit=None):
                 record(path, "interrupted", history + [entry(scene, None)])  # until it ends
             # (past the deadline estimate still clears what a killed one left, then stops)
             result = estimate(path, wall_limit=None if wall_limit is None else
-                              deadline - time.monotonic())
+                              deadline - time.monotonic(), allow_large=allow_large)
             for _ in range(max(0, scene["accuracy.max_refinements"] - len(history))
                            if target > 0 else 0):
                 w = worst(result)
@@ -281,12 +294,15 @@ def after_run(path, scene=None, wall_limit=None):
                           ("solver.atol", scene["solver.atol"] / TIGHTEN)])
                 try:
                     finer = make_scene(scene.to_dict(), pairs, name=name, strict=False)
+                    for sc in (finer, *companions(finer)):
+                        check_size(sc, allow_large, notice=False)
                 except Exception:  # noqa: BLE001  no finer setting allowed: stop refining
                     break
                 try:
                     run(finer, trial, progress=False, overwrite=True, accuracy=False,
-                        wall_limit=_left(deadline))
-                    trial_result = estimate(trial, wall_limit=_left(deadline))
+                        wall_limit=_left(deadline), allow_large=allow_large)
+                    trial_result = estimate(trial, wall_limit=_left(deadline),
+                                            allow_large=allow_large)
                 except BaseException:
                     trial.unlink(missing_ok=True)
                     raise

@@ -134,6 +134,8 @@ def _parser() -> _Parser:
     es.add_argument("--wall-limit", type=_seconds, metavar="SECONDS",
                     help="stop (resumably: run the same command again) after this much wall time")
     es.add_argument("--quiet", action="store_true", help="print nothing but errors")
+    es.add_argument("--allow-large", action="store_true",
+                    help="allow companion runs (and refinements) that write more than 2 GB")
     sw = sub.add_parser("sweep", parents=[common], epilog=EPILOG,
                         help="run a scene for every combination of varied keys")
     sw.add_argument("scene", help="base scene TOML file")
@@ -419,8 +421,9 @@ def _main(argv) -> int:
         for f in args.files:  # a scene with accuracy.target goes on refining towards it
             left = None if end is None else end - time.monotonic()
             try:
-                result = (after_run(f, scenes[f], wall_limit=left)
-                          if scenes[f]["accuracy.target"] > 0 else estimate(f, wall_limit=left))
+                result = (after_run(f, scenes[f], wall_limit=left, allow_large=args.allow_large)
+                          if scenes[f]["accuracy.target"] > 0 else
+                          estimate(f, wall_limit=left, allow_large=args.allow_large))
             except AccuracyError as err:
                 print(f"stzfield: {err}", file=sys.stderr)
                 unmet += 1

@@ -195,14 +195,15 @@ def table_record(scene: Scene) -> str:
     return json.dumps(out)
 
 
-def check_size(scene: Scene, allow_large=False, notice=True) -> float:
-    """Estimated output size [bytes]; SceneError above LARGE_BYTES unless allowed."""
+def check_size(scene: Scene, allow_large=False, notice=True, label="this run") -> float:
+    """Estimated output size [bytes]; SceneError above LARGE_BYTES unless allowed (the
+    message names the run as ``label``)."""
     rows, size = estimate_size(scene)
     what = (f"about {_bytes(size)} ({rows:.3g} samples x {scene['grid.n']} cells; "
             f"output.dt = {scene['output.dt']!r} s, loading.duration = "
             f"{scene['loading.duration']!r} s, grid.n = {scene['grid.n']})")
     if size > LARGE_BYTES and not allow_large:
-        raise SceneError(f"this run would write {what}, above the limit of "
+        raise SceneError(f"{label} would write {what}, above the limit of "
                          f"{_bytes(LARGE_BYTES)}: raise output.dt or output.dmu, set "
                          "output.profile_dt, lower grid.n or loading.duration, or pass "
                          "--allow-large (allow_large=True)")
@@ -397,6 +398,14 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
             scene = scene.derive(overrides)
         path = output_path(scene, out)
     vib, model, y0, tables = prepare(scene, allow_large, notice=progress)
+    if accuracy and (scene["accuracy.estimate"] or scene["accuracy.target"] > 0):
+        from .accuracy import companions
+
+        key = "accuracy.estimate" if scene["accuracy.estimate"] else "accuracy.target"
+        for companion in companions(scene):
+            check_size(companion, allow_large, notice=False,
+                       label=f"{key}: its companion run at solver.rtol = "
+                             f"{companion['solver.rtol']:g}, grid.n = {companion['grid.n']}")
     if trackers and not model.layout.uniform:
         raise SceneError("scene key 'grid.spacing' = 'refined': py-pde trackers see uniform grids "
                          "only; run without trackers or with grid.spacing = 'uniform'")
@@ -424,7 +433,8 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         if progress:
             print("stzfield: estimating errors from companion runs ...", file=sys.stderr)
         result = acc.after_run(path, scene, wall_limit=None if not wall_limit else
-                               wall_limit - (time.monotonic() - started))
+                               wall_limit - (time.monotonic() - started),
+                               allow_large=allow_large)
         if progress:
             print(acc.summary(result), file=sys.stderr)
     return path

@@ -511,6 +511,20 @@ def _cross_checks(v: dict, explicit: set):
             raise SceneError(f"scene key '{key}' = '': {kind} = 'table' needs a file")
 
 
+COMPANION_TIGHTEN = 10.0  # the error estimate's companion runs at rtol/10, atol/10 (accuracy)
+
+
+def _companion_tolerances(v: dict):
+    """SceneError if the error estimate's companion tolerances leave the keys' ranges."""
+    for key in ("solver.rtol", "solver.atol"):
+        lo = SCHEMA[key].bounds[0]
+        if v[key] / COMPANION_TIGHTEN < lo:
+            what = "accuracy.estimate" if v["accuracy.estimate"] else "accuracy.target"
+            raise SceneError(f"scene key '{key}' = {v[key]!r}: {what} compares the run with "
+                             f"one at {key.split('.')[1]}/{COMPANION_TIGHTEN:g}, which must be "
+                             f">= {lo:g}; it needs {key} >= {lo * COMPANION_TIGHTEN:g}")
+
+
 def make_scene(data: dict | None = None, overrides=(), name="scene", strict: bool = True) -> Scene:
     """Validate a nested scene dict plus overrides ((key, value) pairs or 'key=value'
     strings); defaults fill the rest. ``strict=False`` skips the rule that every key
@@ -545,6 +559,8 @@ def make_scene(data: dict | None = None, overrides=(), name="scene", strict: boo
     for key, value in preset.items():
         if key not in own and (key != "grid.n" or values["effects.diffusion.enabled"]):
             values[key] = value
+    if strict and (values["accuracy.estimate"] or values["accuracy.target"] > 0):
+        _companion_tolerances(values)
     scene = Scene(values)
     scene.name = name
     scene.given = tuple(file_values.items())

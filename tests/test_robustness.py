@@ -115,6 +115,9 @@ BAD_SETS = [
       "effects.vibration.schedule='windows'", "effects.vibration.windows=[[0.5, 0.6]]"],
      "after loading.duration"),
     (["output.dt=1"], "output.dt"),
+    # the error estimate's companion runs at rtol/10, atol/10: before, refused after the run
+    (["solver.atol=1e-20", "accuracy.estimate=true"], "it needs solver.atol >= 1e-19"),
+    (["solver.rtol=1e-13", "accuracy.target=1e-3"], "it needs solver.rtol >= 1e-12"),
     (["grid.n"], "expected section.key=value"),
     (["grid.m=3"], "unknown scene key 'grid.m'"),
     (["loading.p=-3"], "loading.p"),
@@ -127,6 +130,18 @@ def test_bad_scene_values(cli, tmp_path, sets, words):
     argv = ["run", "--quiet", "paper_fig4_unvibrated"] + [x for s in sets for x in ("--set", s)]
     rc, err = cli(*argv)
     assert rc == 2 and words in err
+    assert tree(tmp_path) == {}
+
+
+def test_a_companion_run_too_large_is_refused_before_the_run(cli, tmp_path):
+    """The error estimate's companion on 2N cells would write 2.9 GB where the run itself
+    writes 1.5: refused before any compute, naming the companion (before: after the whole
+    run, as 'this run would write', even with --allow-large)."""
+    rc, err = cli("run", "--quiet", "shear_band_seeded", "-o", str(tmp_path / "big.h5"),
+                  "--set", "grid.n=64", "--set", "loading.duration=0.001", "--set",
+                  "output.dmu=8e-7", "--set", "accuracy.estimate=true")
+    assert rc == 2 and "accuracy.estimate: its companion run at solver.rtol = 1e-07, grid.n = 128 " \
+        "would write about 2.9 GB" in err
     assert tree(tmp_path) == {}
 
 

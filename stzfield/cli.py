@@ -108,7 +108,8 @@ def _parser() -> _Parser:
     r.add_argument("--allow-large", action="store_true",
                    help="run even if the output is estimated above 2 GB")
     r.add_argument("--wall-limit", type=_seconds, metavar="SECONDS",
-                   help="stop (resumably) after this much wall time")
+                   help="stop (resumably) after this much wall time, the set-up included "
+                   "(loading the compiled kernels: about 1 s, tens of seconds with a cold cache)")
     r.add_argument("--quiet", action="store_true", help="no progress bar")
     pl = sub.add_parser("plot", parents=[common], help="write PNG plots next to each output file")
     pl.add_argument("files", nargs="+")
@@ -152,7 +153,8 @@ def _parser() -> _Parser:
     sw.add_argument("--baseline", action="append", default=[], metavar="SECTION.KEY=VALUE",
                     help="the case clock advance is measured against")
     sw.add_argument("--case-wall-time", type=_seconds, metavar="SECONDS",
-                    help="stop a case (resumably) after this much wall time")
+                    help="stop a case (resumably) after this much wall time, its set-up "
+                    "included (about 1 s)")
     sw.add_argument("--quiet", action="store_true", help="no progress bar")
     sw.add_argument("-o", "--out", help="output folder (default output/sweep_<scene>)")
     sw.add_argument("--force", action="store_true", help="replace case files there that hold "

@@ -307,6 +307,14 @@ class _Stop:
         self.shielded = False
         self.deadline = time.monotonic() + wall_limit if wall_limit else math.inf
         self.old = {}
+        self.limit = self.setup = None  # the run's whole wall limit and its set-up [s]
+
+    def why(self) -> str:
+        """What stopped the run, with the set-up's share of a wall-time limit."""
+        if self.reason or self.signum is not None or self.limit is None:
+            return self.reason or signal_name(self.signum)
+        return (f"the wall-time limit of {self.limit:g} s (the set-up before the first step, "
+                f"mostly loading the compiled kernels, took {self.setup:.2g} s of it)")
 
     def __enter__(self):
         if threading.current_thread() is threading.main_thread():
@@ -417,6 +425,7 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         raise OutputError(f"cannot create the folder of '{path}': {err.strerror}") from None
     budget = max(1e-9, wall_limit - (time.monotonic() - started)) if wall_limit else None
     with _Stop(budget) as stop, WriterLock(path):
+        stop.limit, stop.setup = wall_limit, time.monotonic() - started
         if resume is None:
             _check_target(path, scene, overwrite)
         else:
@@ -648,7 +657,7 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
     except _Stopped:
         stop.shielded = True
         final = checkpoint("interrupted")
-        msg = (f"interrupted by {stop.reason or signal_name(stop.signum)} at t = {final.t:.9g} s of {T:g} s; "
+        msg = (f"interrupted by {stop.why()} at t = {final.t:.9g} s of {T:g} s; "
                f"every sample up to there is stored; {hint}")
         finish(final, msg)
         raise RunInterrupted(msg, stop.signum) from None

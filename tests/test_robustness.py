@@ -145,6 +145,19 @@ def test_a_companion_run_too_large_is_refused_before_the_run(cli, tmp_path):
     assert tree(tmp_path) == {}
 
 
+def test_a_wall_limit_taken_by_the_set_up_says_so(tmp_path):
+    """--wall-limit counts the whole call; where the set-up (kernel loading) takes it, the
+    interruption says how much it took (before: 'wall-time limit' after one step, with a
+    solver time far below the limit and no word why)."""
+    from stzfield.errors import RunInterrupted
+
+    with pytest.raises(RunInterrupted, match=r"wall-time limit of 0\.001 s \(the set-up before "
+                                             r"the first step, .* took [0-9.e-]+ s of it\)"):
+        stzfield.run("paper_fig4_unvibrated", tmp_path / "w.h5", progress=False,
+                     wall_limit=1e-3)
+    assert stzfield.read_output(tmp_path / "w.h5")["attrs"]["status"] == "interrupted"
+
+
 def test_bad_scene_files(cli, tmp_path):
     (tmp_path / "latin1.toml").write_bytes("[loading]\n# d\xe9j\xe0\nv = 1\n".encode("latin-1"))
     (tmp_path / "bad.toml").write_text("[loading\nv = 1")

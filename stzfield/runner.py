@@ -251,7 +251,17 @@ def _check_target(path: Path, scene: Scene, overwrite: bool):
         raise OutputError(f"'{path}' is being written by another stzfield process; wait for it "
                           "to finish or choose another output file")
     if not overwrite:
-        hint = f", or --resume {path} to continue it" if info["status"] in RESUMABLE_STATUS else ""
+        hint = ""
+        if info["status"] in RESUMABLE_STATUS:
+            try:
+                stored = make_scene(tomllib.loads(info["scene"]), strict=False)
+            except (tomllib.TOMLDecodeError, StzfieldError):
+                stored = None
+            mine = {k: v for k, v in scene.items() if k != "output.path"}
+            hint = (f", or --resume {path} to continue it" if stored is not None and mine ==
+                    {k: v for k, v in stored.items() if k != "output.path"} else
+                    "; it holds another scene (stzfield scene FILE shows it), so --resume would "
+                    "continue that one, not this")
         raise OutputError(f"'{path}' exists ({info['status']}, t = {info['t_reached']:.6g} s); "
                           f"pass --force (overwrite=True) to replace it{hint}")
 

@@ -158,6 +158,20 @@ def test_a_wall_limit_taken_by_the_set_up_says_so(tmp_path):
     assert stzfield.read_output(tmp_path / "w.h5")["attrs"]["status"] == "interrupted"
 
 
+def test_the_resume_hint_is_given_only_for_the_scene_the_file_holds(cli, tmp_path):
+    """An interrupted file of one scene, asked for by a run of another: refused, and told
+    that --resume would continue the other scene (before: 'or --resume FILE to continue it')."""
+    from stzfield.errors import RunInterrupted
+
+    f = tmp_path / "a.h5"
+    with pytest.raises(RunInterrupted):
+        stzfield.run("paper_fig4_unvibrated", f, progress=False, wall_limit=1e-3)
+    rc, err = cli("run", "--quiet", "paper_fig4_vibrated", "-o", str(f))
+    assert rc == 2 and "holds another scene" in err and "--resume" in err
+    rc, err = cli("run", "--quiet", "paper_fig4_unvibrated", "-o", str(f))
+    assert rc == 2 and f"or --resume {f} to continue it" in err
+
+
 def test_bad_scene_files(cli, tmp_path):
     (tmp_path / "latin1.toml").write_bytes("[loading]\n# d\xe9j\xe0\nv = 1\n".encode("latin-1"))
     (tmp_path / "bad.toml").write_text("[loading\nv = 1")

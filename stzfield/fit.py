@@ -22,14 +22,16 @@ and ``starts - 1`` Sobol points within a factor ``spread`` of them; a start whos
 fails is dropped. Every run is cached by its parameters (and saved in the output folder as
 it goes), so an interrupted fit run again replays what it had and goes on.
 
-Uncertainties: at the optimum, the covariance s²(JᵀJ)⁻¹ (s² = 1 with σ_i given, else the
-residual variance 2 cost/(m - n)) through the SVD of J; a direction with no curvature is
+Uncertainties: at the optimum, the covariance s²(JᵀJ)⁻¹ (s² = 1 where the record gives the σ
+of every term of the misfit, ``sigma_given``; else the residual variance 2 cost/(m - n), as
+always with the slip-rate term, whose σ_v is assumed) through the SVD of J; a direction with no curvature is
 reported, not inverted. Profiles: the misfit along each parameter over ±3σ (at most a
 factor 4), re-minimised over the others at every point, so a flat valley shows as one.
 A parameter is reported as constrained only if its 1σ is within a factor 2 (or a quarter
 of its bounds), its profile rises by Δχ² ≥ 1 on both sides and finds no lower misfit, and,
-where the record gives σ, χ²/(m - n) is within 4 standard deviations of 1 (else the model
-does not fit the record and its σ mean nothing).
+where the record gives σ, χ²/(m - n) is within 4 standard deviations of 1 (above: the model
+does not fit the record; below: σ is larger than the record's scatter; either way its 1σ
+ranges mean nothing).
 """
 
 from __future__ import annotations
@@ -719,7 +721,7 @@ def _uncertainty(p: Problem, x, r, J):
     w = p.weight_vector()
     ru = r / w  # the misfit weights set the balance of terms, not the noise: χ² without them
     chi2_red = float(ru @ ru / max(m - n, 1))
-    s2 = 1.0 if p.record.sigma_mu is not None or p.record.events is not None else chi2_red
+    s2 = 1.0 if sigma_given(p) else chi2_red
     L = _limits(p)
     JL = J * L
     U, S, Vt = np.linalg.svd(JL, full_matrices=False)
@@ -791,23 +793,36 @@ def _profiles(p, ev, x, sigma_x, cost, s2, k, max_nfev, say):
     return out
 
 
-def misfit_too_large(p: Problem, chi2_red: float) -> bool:
-    """With σ given, whether χ²/(m - n) is too large for noise alone (beyond 4 standard
-    deviations of its distribution, √(2/(m - n)))."""
-    given = p.record.sigma_mu is not None or p.record.events is not None
-    return given and chi2_red > 1.0 + 4.0 * math.sqrt(2.0 / max(p.m - p.n, 1))
+def sigma_given(p: Problem) -> bool:
+    """Whether the record gives the σ of every term of the misfit: μ(t) and its events with
+    ``sigma_mu``, an event table with its own; never the slip rate's σ_v, an assumption."""
+    known = {"mu": p.record.sigma_mu is not None, "slip_rate": False,
+             "events": p.record.sigma_mu is not None or p.record.events is not None}
+    return all(known[t] for t in p.terms)
+
+
+def misfit_off(p: Problem, chi2_red: float) -> str:
+    """With σ given: '' if χ²/(m - n) is within 4 standard deviations (√(2/(m - n))) of 1,
+    as noise alone makes it, else 'above' or 'below' (σ smaller or larger than the
+    record's scatter, or a model that does not fit: the 1σ ranges mean nothing)."""
+    band = 4.0 * math.sqrt(2.0 / max(p.m - p.n, 1))
+    if not sigma_given(p) or abs(chi2_red - 1.0) <= band:
+        return ""
+    return "above" if chi2_red > 1.0 else "below"
 
 
 def _verdicts(p, x, sigma_x, profiles, chi2_red=1.0):
     """Constrained or not, and why not, per free key (module docstring)."""
     constrained, reasons = [], []
     limits = _limits(p)
-    bad_fit = misfit_too_large(p, chi2_red)
+    off = misfit_off(p, chi2_red)
     for j, key in enumerate(p.free):
         why = []
-        if bad_fit:
-            why.append(f"the model does not fit the record within its σ (χ²/(m − n) = "
-                       f"{chi2_red:.3g}), so σ is not to be trusted")
+        if off:
+            why.append(f"χ²/(m − n) = {chi2_red:.3g} is far {off} 1: "
+                       + ("the model does not fit the record within its σ" if off == "above"
+                          else "the record's σ is larger than its scatter")
+                       + ", so the 1σ range is not to be trusted")
         if not np.isfinite(sigma_x[j]):
             why.append("no curvature: the record does not depend on it")
         elif sigma_x[j] > limits[j]:
@@ -839,10 +854,15 @@ def _not_converged(res) -> str:
     if lower:
         out += (f"**The profile of {', '.join(lower)} found a lower misfit than the fit: it is "
                 "not at the minimum (more --starts, or start from that point).** ")
-    if misfit_too_large(res.problem, res.chi2_red):
+    off = misfit_off(res.problem, res.chi2_red)
+    if off == "above":
         out += (f"**χ²/(m − n) = {res.chi2_red:.3g} with the record's σ: the model does not fit "
                 "the record (a key that should be free, another scene, or σ too small); the 1σ "
                 "ranges below assume that it does.** ")
+    elif off == "below":
+        out += (f"**χ²/(m − n) = {res.chi2_red:.3g} with the record's σ, far below 1: the "
+                "record scatters less than its σ says (σ too large, or its noise correlated), "
+                "so the 1σ ranges below are too wide.** ")
     return out
 
 
@@ -895,7 +915,8 @@ def report_text(res: FitResult) -> str:
     """A markdown report of a fit."""
     s = summary(res)
     p = res.problem
-    noise = "" if res.s2 == 1.0 else (f" (no σ given: the noise is estimated from the fit, "
+    why = "no σ given" if p.record.sigma_mu is None else "the slip rate's σ_v is assumed"
+    noise = "" if res.s2 == 1.0 else (f" ({why}: the noise is estimated from the fit, "
                                       f"s = {math.sqrt(res.s2):.3g})")
     runs = (f"{res.runs + res.replayed} runs ({res.runs} run now, {res.replayed} replayed from "
             f"the cache of an earlier, interrupted call; {res.failed} failed)" if res.replayed

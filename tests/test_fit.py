@@ -299,6 +299,28 @@ def test_a_model_that_does_not_fit_within_sigma_is_not_called_constrained(tmp_pa
     json.loads(paths[1].read_text(), parse_constant=no_constants)
 
 
+def test_a_sigma_ten_times_the_scatter_is_reported_and_the_slip_rate_sigma_is_not_given():
+    """The vibrated record with its σ stated 10 times too large: χ²/(m - n) ≈ 0.01, 4
+    standard deviations below 1 many times over, so no key is called constrained and the
+    report says σ is larger than the scatter (before: only χ² above 1 was checked, and
+    these 1σ ranges, 10 times too wide, were called constrained). A slip-rate misfit
+    takes s² from its residuals even where the record gives sigma_mu (σ_v is assumed)."""
+    from stzfield.fit import report_text
+
+    rec = read_record("vibrated")
+    loose = check_record({"t": (rec.t, "s"), "mu": (rec.mu, "-"),
+                          "sigma_mu": (10 * rec.sigma_mu, "-")}, path="loose")
+    res = fit(stzfield.load_scene("paper_fig4_vibrated"), loose, SHIPPED["vibrated"],
+              profile_points=0)
+    assert res.chi2_red < 0.02 and res.s2 == 1.0
+    assert not any(res.constrained)
+    assert all("far below 1: the record's σ is larger than its scatter" in r for r in res.reasons)
+    assert "far below 1" in report_text(res)
+    rates = fit(stzfield.load_scene("paper_fig4_vibrated"), rec, ["material.A0"],
+                terms="slip_rate", profile_points=0)
+    assert rates.s2 == pytest.approx(rates.chi2_red) and rates.s2 != 1.0
+
+
 def test_the_command_exits_143_on_sigterm_resumes_and_takes_the_folder_alone(tmp_path):
     """SIGTERM in the middle: exit 143 and the message; a second fit into the same folder
     while the first runs is refused; the same command again replays the kept runs and ends

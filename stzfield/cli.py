@@ -445,7 +445,11 @@ def _main(argv) -> int:
             if key in vary:
                 raise SceneError(f"--vary {key}: given twice; list all its values in one --vary")
             vary[key] = values
-        baseline = dict(parse_set(b) for b in args.baseline) or None
+        pairs = [parse_set(b) for b in args.baseline]
+        baseline = dict(pairs) or None
+        if baseline and len(baseline) < len(pairs):
+            twice = next(k for k, _ in pairs if sum(k == j for j, _ in pairs) > 1)
+            raise SceneError(f"--baseline {twice}: given twice; name each varied key once")
         from .errors import AccuracyError, SweepError
         from .sweep import format_summary
 

@@ -485,6 +485,12 @@ SWEEP_ERRORS = [
     (["--vary", "grid.n=1,2", "--baseline", "loading.v=1"], "not a varied key"),
     (["--vary", "grid.n=1,2", "--baseline", "grid.n=7"], "no case has these values"),
     (["--vary", "grid.n=1,2", "--case-wall-time", "-1"], "--case-wall-time"),
+    # silently dropped before
+    (["--vary", "loading.v=0.1,0.2", "--set", "loading.v=0.5"],
+     "--vary loading.v and --set loading.v = 0.5"),
+    (["--vary", "grid.n=1,2", "--set", "output.path=foo.h5"], "--set output.path"),
+    (["--vary", "grid.n=1,2", "--baseline", "grid.n=1", "--baseline", "grid.n=2"],
+     "--baseline grid.n: given twice"),
 ]
 
 
@@ -495,6 +501,25 @@ def test_sweep_arguments_are_checked_before_any_compute(cli, tmp_path, argv, wor
     rc, err = cli("sweep", "s.toml", "-o", "sw", *argv)
     assert rc == 2 and words in err, err
     assert tree(tmp_path) == before and not (tmp_path / "sw").exists()
+
+
+def test_a_sweep_does_not_replace_another_sweeps_summary(cli, tmp_path):
+    """A second sweep with other cases into the same folder: refused before any case runs
+    unless --force (before, summary.csv and summary.h5 were replaced; the case files were
+    protected, the summaries not). The same sweep again reuses its cases."""
+    (tmp_path / "s.toml").write_text(SMALL)
+    assert cli("sweep", "s.toml", "-o", "sw", "--workers", "1", "--quiet", "--vary",
+               "loading.v=0.1,0.2")[0] == 0
+    assert cli("sweep", "s.toml", "-o", "sw", "--workers", "1", "--quiet", "--vary",
+               "loading.v=0.1,0.2")[0] == 0
+    first = (tmp_path / "sw" / "summary.csv").read_bytes()
+    rc, err = cli("sweep", "s.toml", "-o", "sw", "--workers", "1", "--quiet", "--vary",
+                  "loading.p=4e7,5e7")
+    assert rc == 2 and "summary of another sweep" in err
+    assert (tmp_path / "sw" / "summary.csv").read_bytes() == first
+    assert not any("p=" in p.name for p in (tmp_path / "sw" / "cases").iterdir())
+    assert cli("sweep", "s.toml", "-o", "sw", "--workers", "1", "--quiet", "--force", "--vary",
+               "loading.p=4e7,5e7")[0] == 0
 
 
 def test_bench_and_paper_arguments(cli, tmp_path):

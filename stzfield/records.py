@@ -229,6 +229,7 @@ def check_record(cols: dict, meta: dict | None = None, path: str = "record") -> 
             raise RecordError(f"{where}: column 'sigma_mu' sample {i} is {float(vals[i])!r}; a "
                               f"standard deviation of μ must be >= {SIGMA_MIN:g}")
         rec.sigma_mu = vals
+        _given_once(where, "sigma_mu", vals, rec.meta)
     meta = rec.meta
     if rec.sigma_mu is None and "sigma_mu" in meta:
         try:
@@ -266,6 +267,20 @@ def _write(path, cols, units, meta) -> Path:
     return path
 
 
+def _given_once(where, name, column, meta):
+    """RecordError if ``name`` is both a column and metadata with another value."""
+    if name not in meta:
+        return
+    try:
+        same = bool(np.all(column == float(meta[name])))
+    except ValueError:
+        same = False
+    if not same:
+        raise RecordError(f"{where}: {name} is given twice, as metadata '# {name}: "
+                          f"{meta[name]}' and as a column (from {column.min():.4g} to "
+                          f"{column.max():.4g}); keep one")
+
+
 def _event_table(cols, meta, path) -> Record:
     where = f"record '{path}'"
     t, mu, drop = (cols[k][0] for k in ("t_peak", "mu_peak", "stress_drop"))
@@ -285,6 +300,7 @@ def _event_table(cols, meta, path) -> Record:
     for name in ("sigma_t", "sigma_mu"):
         if name in cols:
             vals = cols[name][0]
+            _given_once(where, name, vals, meta)
         elif name in meta:
             try:
                 vals = np.full(t.size, float(meta[name]))

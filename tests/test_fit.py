@@ -197,6 +197,12 @@ GOOD = "t [s],mu [-]\n" + "".join(f"{0.001 * i!r},{0.5 + 0.01 * i!r}\n" for i in
     ("# sigma_mu: 0.002\n# sigma_t: 1e-5\nt_peak [s],mu_peak [-],stress_drop [-]\n"
      "0.004,1.2,-0.9\n", ["stress_drop of event 0"]),
     ("t_peak [s],mu [-]\n0.004,1.2\n", ["unknown column 'mu'"]),
+    # σ twice, disagreeing (before, the column won without a word)
+    ("# sigma_mu: 1e-3\nt [s],mu [-],sigma_mu [-]\n"
+     + "".join(f"{0.001 * i!r},0.5,0.002\n" for i in range(1, 13)),
+     ["sigma_mu is given twice", "'# sigma_mu: 1e-3'", "keep one"]),
+    ("# sigma_mu: 0.002\n# sigma_t: 1e-5\nt_peak [s],mu_peak [-],stress_drop [-],sigma_t [s]\n"
+     "0.004,1.2,0.9,2e-5\n", ["sigma_t is given twice"]),
 ])
 def test_bad_records_are_refused_with_the_problem_named(tmp_path, text, words):
     with pytest.raises(RecordError) as err:

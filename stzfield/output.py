@@ -820,12 +820,13 @@ def describe(path) -> str:
     if info["needs_repair"] and repair(path):
         info = file_info(path)
     a = info["attrs"]
-    T = stored_scene(path, info["scene"])["loading.duration"]
+    scene = stored_scene(path, info["scene"])
+    T = scene["loading.duration"]
     ck = info["checkpoint"]
     stats = ck.stats if ck else {k: _number(a.get(f"solver_{k}", 0)) for k in STATS}
     line = (f"{path}: {info['status']}, t = {info['t_reached']:.6g} of {T:.6g} s, "
             f"{info['n_samples']} samples, scene {info['scene_name']!r}, "
-            f"{a.get('solver_method', '?')}, {stats.get('steps', 0):.0f} steps "
+            f"{a.get('solver_method', scene['solver.method'])}, {stats.get('steps', 0):.0f} steps "
             f"({stats.get('rejected', 0):.0f} rejected), {_number(stats.get('wall_time', 0)):.3g} s, "
             f"stzfield {a.get('version', '?')}")
     if info["status"] != "complete" and (info["error"] or info["status"] == "killed"):

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 from pathlib import Path
 
 import matplotlib
@@ -114,13 +115,21 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     _legend(fig, ax)
     written.append(_save(fig, path, "localization"))
 
-    if profile_times is None:
+    asked = profile_times is not None
+    if not asked:
         j = int(np.argmax(np.abs(d["slip_rate"])))
         profile_times = sorted({d["t"][j], *np.quantile(d["t"], [0.25, 0.75, 1.0])})
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharey=True)
     g_floor = 1e-8 * top
     at = np.flatnonzero(kept)
-    for i in sorted({int(at[np.argmin(np.abs(d["t"][at] - when))]) for when in profile_times}):
+    nearest = {when: int(at[np.argmin(np.abs(d["t"][at] - when))]) for when in profile_times}
+    gap = max(np.median(np.diff(d["t"])) if d["t"].size > 1 else 0.0, 1e-12)
+    for when, i in nearest.items():
+        if asked and abs(d["t"][i] - when) > gap:
+            print(f"stzfield: {path}: no profile stored at t = {when * 1e3:.6g} ms; drawn the "
+                  f"nearest, t = {d['t'][i] * 1e3:.6g} ms (output.profile_dt = "
+                  f"{d['scene']['output.profile_dt']:g} s)", file=sys.stderr)
+    for i in sorted(set(nearest.values())):
         g = np.abs(d["gamma_pl"][i])
         label = f"t = {d['t'][i] * 1e3:.4g} ms" + (" (jammed: γ̇pl = 0, at the floor)"
                                                     if not np.any(g > 0) else "")

@@ -85,12 +85,17 @@ def test_a_partly_nan_profile_row_is_damage(tmp_path):
         read_output(tmp_path / "dec.h5")
 
 
-def test_plots_and_xarray_read_decimated_files(tmp_path):
+def test_plots_and_xarray_read_decimated_files(tmp_path, capsys):
     from stzfield.plots import plot_run
 
     band(tmp_path, "dec", "output.profile_dt=2e-3")
     written = plot_run(tmp_path / "dec.h5")
     assert {p.name for p in written} >= {"dec_chi.png", "dec_gamma_pl.png", "dec_profiles.png"}
+    assert "no profile stored" not in capsys.readouterr().err
+    plot_run(tmp_path / "dec.h5", profile_times=[4e-3, 5.1e-3])  # profiles at 0, 2, 4, 6 ms
+    err = capsys.readouterr().err
+    assert "at t = 4 ms" not in err and "no profile stored at t = 5.1 ms; drawn the nearest, " \
+        "t = 6" in err
     pytest.importorskip("xarray")
     ds = read_output(tmp_path / "dec.h5", as_xarray=True)
     assert ds.chi.dropna("t").sizes["t"] == 7  # 0, 2, ..., 12 ms

@@ -249,6 +249,9 @@ def _parser() -> _Parser:
                     "values for extra starts (default 2)")
     ft.add_argument("--rtol", type=float, default=1e-9, help="solver rtol of the fit's runs "
                     "(default 1e-9)")
+    ft.add_argument("--sigma-log-rate", type=float, default=0.1,
+                    help="σ_v of the slip_rate misfit term, in decades (default 0.1; an "
+                    "assumption, so that term's noise level is estimated from the fit)")
     ft.add_argument("--profile-points", type=int, default=8,
                     help="points per misfit profile (default 8; 0: no profiles)")
     ft.add_argument("--no-events-first", action="store_true",
@@ -664,7 +667,8 @@ def _fit(args, given) -> int:
     workers = args.workers if args.workers > 1 else 0
     check_options(args.starts, args.spread, workers, args.profile_points)
     free = [k.strip() for k in args.free.split(",") if k.strip()]
-    make_problem(scene, rec, free, bounds, args.misfit, args.rtol)  # every check before a run
+    make_problem(scene, rec, free, bounds, args.misfit, args.rtol,
+                 args.sigma_log_rate)  # every check before a run
     out = args.out or os.path.join("output", f"fit_{os.path.splitext(os.path.basename(rec.path))[0]}")
     check_result_folder(out, NAMES, args.force)
     cache = os.path.join(out, CACHE)
@@ -686,6 +690,7 @@ def _fit(args, given) -> int:
         try:
             res = fit(scene, rec, free, bounds, args.misfit, args.starts, args.spread,
                       workers=workers, scheduler=args.scheduler, rtol=args.rtol,
+                      sigma_log_rate=args.sigma_log_rate,
                       profile_points=args.profile_points, cache=cache, progress=say,
                       events_first=False if args.no_events_first else "auto")
         except KeyboardInterrupt:

@@ -614,7 +614,7 @@ def check_options(starts=1, spread=2.0, workers=0, profile_points=8, max_nfev=12
 
 def fit(scene: Scene, record: Record, free, bounds=None, terms=None, starts=1, spread=2.0,
         workers=0, scheduler=None, rtol=1e-9, profile_points=8, max_nfev=120, seed=0,
-        cache=None, progress=None, events_first="auto") -> FitResult:
+        cache=None, progress=None, events_first="auto", sigma_log_rate=0.1) -> FitResult:
     """Fit the keys ``free`` of ``scene`` to ``record`` (module docstring). ``workers`` > 1
     runs on a local Dask cluster of that many processes (``scheduler``: an existing one);
     ``profile_points`` per parameter (0: none); ``cache``: the file of cached runs;
@@ -622,6 +622,8 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms=None, starts=1, s
     path from its scene's values takes 68 or 108, depending on the last bits of the
     kernels; near its optimum the optimiser goes on to about the limit on a record like
     velocity_step, each evaluation a Jacobian of 2n runs, so a larger limit costs there).
+
+    ``sigma_log_rate``: σ_v [decades] of the slip-rate term (``make_problem``).
 
     ``events_first``: from each start, first minimise the event misfit alone, then the
     requested one ("auto": where the record has at least two stress drops). μ(t) of a
@@ -631,7 +633,7 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms=None, starts=1, s
     stage ends where its χ² is at most its number of residuals (the events fit to their σ,
     so fitting them closer is fitting noise) or where it converges."""
     check_options(starts, spread, workers, profile_points, max_nfev)
-    p = make_problem(scene, record, free, bounds, terms, rtol)
+    p = make_problem(scene, record, free, bounds, terms, rtol, sigma_log_rate)
     say = progress or (lambda msg: None)
     wall0 = time.perf_counter()
     ev = Evaluator(p, workers, scheduler, cache)

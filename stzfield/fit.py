@@ -618,10 +618,8 @@ def fit(scene: Scene, record: Record, free, bounds=None, terms=None, starts=1, s
     """Fit the keys ``free`` of ``scene`` to ``record`` (module docstring). ``workers`` > 1
     runs on a local Dask cluster of that many processes (``scheduler``: an existing one);
     ``profile_points`` per parameter (0: none); ``cache``: the file of cached runs;
-    ``max_nfev``: the optimiser's evaluations per start and stage (the stick-slip record's
-    path from its scene's values takes 68 or 108, depending on the last bits of the
-    kernels; near its optimum the optimiser goes on to about the limit on a record like
-    velocity_step, each evaluation a Jacobian of 2n runs, so a larger limit costs there).
+    ``max_nfev``: the optimiser's evaluations per start and stage (from their scenes'
+    values the shipped records take 5-37 in the event stage and 7-43 in the μ stage).
 
     ``sigma_log_rate``: σ_v [decades] of the slip-rate term (``make_problem``).
 

@@ -249,7 +249,7 @@ def _parser() -> _Parser:
                     "values for extra starts (default 2)")
     ft.add_argument("--rtol", type=float, default=1e-9, help="solver rtol of the fit's runs "
                     "(default 1e-9)")
-    ft.add_argument("--sigma-log-rate", type=float, default=0.1,
+    ft.add_argument("--sigma-log-rate", type=float, default=None,
                     help="σ_v of the slip_rate misfit term, in decades (default 0.1; an "
                     "assumption, so that term's noise level is estimated from the fit)")
     ft.add_argument("--profile-points", type=int, default=8,
@@ -449,6 +449,15 @@ def _main(argv) -> int:
             if key in vary:
                 raise SceneError(f"--vary {key}: given twice; list all its values in one --vary")
             vary[key] = values
+        on_top = dict(scene.overrides)
+        if "output.path" in on_top:
+            raise SceneError("--set output.path: a sweep names its case files itself "
+                             "(OUT/cases/<case>.h5); choose the folder with -o")
+        both = [k for k in vary if k in on_top]
+        if both:
+            raise SceneError(f"--vary {both[0]} and --set {both[0]} = {on_top[both[0]]!r}: the "
+                             "varied values would replace the set one; give the key in one of "
+                             "them")
         pairs = [parse_set(b) for b in args.baseline]
         baseline = dict(pairs) or None
         if baseline and len(baseline) < len(pairs):
@@ -628,7 +637,7 @@ def _fit(args, given) -> int:
     import signal
     import tomllib
 
-    from .fit import CACHE, NAMES, check_options, fit, make_problem, write_fit
+    from .fit import CACHE, NAMES, check_options, fit, make_problem, parse_terms, write_fit
     from .lock import WriterLock
     from .output import check_result_folder
     from .records import read_record, shipped_records
@@ -667,8 +676,10 @@ def _fit(args, given) -> int:
     workers = args.workers if args.workers > 1 else 0
     check_options(args.starts, args.spread, workers, args.profile_points)
     free = [k.strip() for k in args.free.split(",") if k.strip()]
-    make_problem(scene, rec, free, bounds, args.misfit, args.rtol,
-                 args.sigma_log_rate)  # every check before a run
+    if args.sigma_log_rate is not None and "slip_rate" not in parse_terms(args.misfit or "mu"):
+        raise UsageError("--sigma-log-rate: the misfit has no slip_rate term (--misfit slip_rate)")
+    sigma_v = 0.1 if args.sigma_log_rate is None else args.sigma_log_rate
+    make_problem(scene, rec, free, bounds, args.misfit, args.rtol, sigma_v)  # every check
     out = args.out or os.path.join("output", f"fit_{os.path.splitext(os.path.basename(rec.path))[0]}")
     check_result_folder(out, NAMES, args.force)
     cache = os.path.join(out, CACHE)
@@ -690,7 +701,7 @@ def _fit(args, given) -> int:
         try:
             res = fit(scene, rec, free, bounds, args.misfit, args.starts, args.spread,
                       workers=workers, scheduler=args.scheduler, rtol=args.rtol,
-                      sigma_log_rate=args.sigma_log_rate,
+                      sigma_log_rate=sigma_v,
                       profile_points=args.profile_points, cache=cache, progress=say,
                       events_first=False if args.no_events_first else "auto")
         except KeyboardInterrupt:

@@ -794,10 +794,11 @@ def _profiles(p, ev, x, sigma_x, cost, s2, k, max_nfev, say):
 
 
 def sigma_given(p: Problem) -> bool:
-    """Whether the record gives the σ of every term of the misfit: μ(t) and its events with
-    ``sigma_mu``, an event table with its own; never the slip rate's σ_v, an assumption."""
+    """Whether the record gives the σ of every term of the misfit: μ(t) with ``sigma_mu``, an
+    event table with its σ_t and σ; not the events of a sampled μ(t), whose σ_t is its
+    sample interval, nor the slip rate, whose σ_v is assumed."""
     known = {"mu": p.record.sigma_mu is not None, "slip_rate": False,
-             "events": p.record.sigma_mu is not None or p.record.events is not None}
+             "events": p.record.events is not None}
     return all(known[t] for t in p.terms)
 
 

@@ -268,11 +268,12 @@ def _write(path, cols, units, meta) -> Path:
 
 
 def _given_once(where, name, column, meta):
-    """RecordError if ``name`` is both a column and metadata with another value."""
+    """RecordError if ``name`` is both a column and metadata with another value (beyond
+    1e-6 relative: a float32 column of the metadata's value is the same)."""
     if name not in meta:
         return
     try:
-        same = bool(np.all(column == float(meta[name])))
+        same = bool(np.allclose(column, float(meta[name]), rtol=1e-6, atol=0.0))
     except ValueError:
         same = False
     if not same:

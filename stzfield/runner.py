@@ -257,11 +257,14 @@ def _check_target(path: Path, scene: Scene, overwrite: bool):
                 stored = make_scene(tomllib.loads(info["scene"]), strict=False)
             except (tomllib.TOMLDecodeError, StzfieldError):
                 stored = None
-            mine = {k: v for k, v in scene.items() if k != "output.path"}
-            hint = (f", or --resume {path} to continue it" if stored is not None and mine ==
-                    {k: v for k, v in stored.items() if k != "output.path"} else
-                    "; it holds another scene (stzfield scene FILE shows it), so --resume would "
-                    "continue that one, not this")
+            other = {k for k in scene if k != "output.path" and k not in RESUMABLE}
+            if stored is not None and all(scene[k] == stored[k] for k in other):
+                sets = "".join(f" --set {k}={scene[k]!r}" for k in RESUMABLE
+                               if scene[k] != stored[k])
+                hint = f", or --resume {path}{sets} to continue it"
+            else:
+                hint = ("; it holds another scene (stzfield scene FILE shows it), so --resume "
+                        "would continue that one, not this")
         raise OutputError(f"'{path}' exists ({info['status']}, t = {info['t_reached']:.6g} s); "
                           f"pass --force (overwrite=True) to replace it{hint}")
 

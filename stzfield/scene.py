@@ -383,6 +383,7 @@ class Scene(dict):
     name: str = "scene"
     given: tuple = ()
     overrides: tuple = ()
+    preset_set: tuple = ()  # keys an overriding solver.preset set over the file's values
 
     def section(self, prefix: str) -> dict:
         """Keys under ``prefix`` (e.g. 'material') without the prefix."""
@@ -391,9 +392,14 @@ class Scene(dict):
 
     def to_dict(self, only_given: bool = False) -> dict:
         """The nested dict of every key, or (``only_given``) of the keys set in the file
-        and overrides that the scene uses."""
-        return _nest({k: v for k, v in (*self.given, *self.overrides) if used(self, k)}.items()
-                     if only_given else self.items())
+        and overrides that the scene uses, with the values an overriding preset gave them
+        (written out, the preset and the file's keys would stand side by side, and the
+        file's would win)."""
+        if not only_given:
+            return _nest(self.items())
+        given = {k: v for k, v in (*self.given, *self.overrides) if used(self, k)}
+        given.update((k, self[k]) for k in self.preset_set)
+        return _nest(given.items())
 
     def to_toml(self, only_given: bool = False) -> str:
         return tomli_w.dumps(self.to_dict(only_given))
@@ -556,15 +562,18 @@ def make_scene(data: dict | None = None, overrides=(), name="scene", strict: boo
     # a key set where the preset is set, or above (an override), is the scene's own
     preset = PRESETS.get(values["solver.preset"], {})
     own = {k for k, _ in over} if "solver.preset" in dict(over) else explicit
+    preset_set = []
     for key, value in preset.items():
         if key not in own and (key != "grid.n" or values["effects.diffusion.enabled"]):
             values[key] = value
+            preset_set.append(key)
     if strict and (values["accuracy.estimate"] or values["accuracy.target"] > 0):
         _companion_tolerances(values)
     scene = Scene(values)
     scene.name = name
     scene.given = tuple(file_values.items())
     scene.overrides = tuple((k, values[k]) for k in dict(over))
+    scene.preset_set = tuple(preset_set) if "solver.preset" in dict(over) else ()
     return scene
 
 

@@ -13,8 +13,8 @@ already on disk is reused only if it is complete and holds the same case (the sa
 scene, tables and stzfield version); an interrupted or killed one of the same case is
 resumed from its checkpoint; a case file holding another run (another base scene or
 stzfield version) is replaced only with ``overwrite=True`` (``--force``): refused before
-any case runs otherwise; so is a summary.csv of another sweep (other cases). A key both
-varied and set on top of the scene (``--set``), or output.path set or varied, is refused.
+any case runs otherwise; so is a summary.csv that lists a case this sweep does not have
+(the summary of another sweep; a sweep that adds cases to a folder keeps the old ones).
 
 Cases run on a Dask cluster: a local one (2 workers by default) or an existing one given
 by its scheduler address. Each case is its own ``stzfield run`` process, in its own
@@ -101,6 +101,7 @@ def _case_scene_text(case: Scene) -> str:
     """The keys a case sets, as TOML (the case file's scene; output.path is the sweep's)."""
     probe = Scene(case)
     probe.given = tuple((k, v) for k, v in (*case.given, *case.overrides) if k != "output.path")
+    probe.preset_set = case.preset_set
     return probe.to_toml(only_given=True)
 
 
@@ -109,15 +110,9 @@ def plan_cases(scene: Scene, vary: dict, out: Path, zip_values=False) -> list[di
     for an invalid value, two identical cases or colliding names."""
     from .runner import prepare
 
-    set_on_top = dict(scene.overrides)
-    if "output.path" in vary or "output.path" in set_on_top:
-        how = "--vary" if "output.path" in vary else "--set"
-        raise SceneError(f"{how} output.path: a sweep names its case files itself "
+    if "output.path" in vary:
+        raise SceneError("--vary output.path: a sweep names its case files itself "
                          "(OUT/cases/<case>.h5); choose the folder with -o")
-    both = [k for k in vary if k in set_on_top]
-    if both:
-        raise SceneError(f"--vary {both[0]} and --set {both[0]} = {set_on_top[both[0]]!r}: the "
-                         "varied values would replace the set one; give the key in one of them")
     rows, seen, names = [], {}, set()
     for overrides in expand_cases(vary, zip_values):
         name = variant_name(scene.name, overrides)
@@ -331,8 +326,11 @@ def _check_replacements(rows, out):
             cases = {r["case"] for r in read_summary(summary)}
         except Exception:  # noqa: BLE001  whatever it is, it is not this sweep's summary
             cases = None
-        if cases != {row["case"] for row in rows}:
-            raise OutputError(f"'{summary}' is the summary of another sweep (other cases); pass "
+        dropped = None if cases is None else cases - {row["case"] for row in rows}
+        if dropped is None or dropped:
+            what = (f"cases this sweep does not have, e.g. {sorted(dropped)[0]}" if dropped
+                    else "not a summary this sweep can read")
+            raise OutputError(f"'{summary}' is the summary of another sweep ({what}); pass "
                               "--force (overwrite=True) to replace it, or choose another folder")
 
 

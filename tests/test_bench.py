@@ -88,6 +88,16 @@ def test_a_preset_given_as_an_override_sets_what_the_file_sets():
     own = stzfield.load_scene("shear_band_seeded")
     back = stzfield.make_scene({"solver": {"preset": "draft", "rtol": own["solver.rtol"]}})
     assert back["solver.rtol"] == own["solver.rtol"]
+    # written out (a sweep's case file, a fit's fitted.toml), it still means the preset's values
+    import tomllib
+
+    from stzfield.sweep import _case_scene_text
+
+    s = stzfield.load_scene("shear_band_seeded", ["solver.preset=draft"]).derive(["loading.v=0.2"])
+    for text in (s.to_toml(only_given=True), _case_scene_text(s)):
+        again = stzfield.make_scene(tomllib.loads(text))
+        assert {k: again[k] for k in PRESETS["draft"]} == PRESETS["draft"]
+    assert s.derive(["solver.preset=reference"])["solver.rtol"] == ref["solver.rtol"]
 
 
 def test_space_convergence_on_coarse_grids():

@@ -327,6 +327,26 @@ def test_a_sigma_ten_times_the_scatter_is_reported_and_the_slip_rate_sigma_is_no
     assert rates.s2 == pytest.approx(rates.chi2_red) and rates.s2 != 1.0
 
 
+def test_which_records_give_their_sigma():
+    """σ is the record's for μ(t) with sigma_mu and for an event table; not for the events
+    of a sampled μ(t) (σ_t is the sample interval) nor the slip rate (σ_v is assumed). A
+    float32 σ column equal to the metadata's is one σ, not two."""
+    from stzfield.fit import sigma_given
+
+    sc = stzfield.load_scene("paper_fig4_unvibrated")
+    stick = read_record("stick_slip")
+    assert sigma_given(make_problem(sc, stick, ["material.eps0"]))
+    assert not sigma_given(make_problem(sc, stick, ["material.eps0"], terms="mu,events"))
+    assert sigma_given(make_problem(sc, read_record("stick_slip_events"), ["material.eps0"]))
+    rec = read_record("vibrated")
+    assert not sigma_given(make_problem(stzfield.load_scene("paper_fig4_vibrated"), rec,
+                                        ["material.A0"], terms="mu,slip_rate"))
+    same = check_record({"t": (rec.t, "s"), "mu": (rec.mu, "-"),
+                         "sigma_mu": (rec.sigma_mu.astype(np.float32), "-")},
+                        meta={"sigma_mu": "0.001"})
+    assert same.sigma_mu[0] == np.float32(0.001)
+
+
 def test_the_command_exits_143_on_sigterm_resumes_and_takes_the_folder_alone(tmp_path):
     """SIGTERM in the middle: exit 143 and the message; a second fit into the same folder
     while the first runs is refused; the same command again replays the kept runs and ends

@@ -170,6 +170,9 @@ def test_the_resume_hint_is_given_only_for_the_scene_the_file_holds(cli, tmp_pat
     assert rc == 2 and "holds another scene" in err and "--resume" in err
     rc, err = cli("run", "--quiet", "paper_fig4_unvibrated", "-o", str(f))
     assert rc == 2 and f"or --resume {f} to continue it" in err
+    rc, err = cli("run", "--quiet", "paper_fig4_unvibrated", "-o", str(f), "--set",
+                  "solver.rtol=1e-6")  # a key a resume may change: the hint carries it
+    assert rc == 2 and f"or --resume {f} --set solver.rtol=1e-06 to continue it" in err
 
 
 def test_bad_scene_files(cli, tmp_path):
@@ -518,8 +521,22 @@ def test_a_sweep_does_not_replace_another_sweeps_summary(cli, tmp_path):
     assert rc == 2 and "summary of another sweep" in err
     assert (tmp_path / "sw" / "summary.csv").read_bytes() == first
     assert not any("p=" in p.name for p in (tmp_path / "sw" / "cases").iterdir())
+    assert cli("sweep", "s.toml", "-o", "sw", "--workers", "1", "--quiet", "--vary",
+               "loading.v=0.1,0.2,0.3")[0] == 0  # adding cases keeps the old ones
     assert cli("sweep", "s.toml", "-o", "sw", "--workers", "1", "--quiet", "--force", "--vary",
                "loading.p=4e7,5e7")[0] == 0
+
+
+def test_the_python_sweep_may_vary_a_key_the_scene_sets_on_top():
+    """stability.check_map varies initial.mu and others over a scene that may set them with
+    --set: the varied values win there (only the sweep command refuses both at once)."""
+    from stzfield.sweep import plan_cases
+
+    base = stzfield.load_scene("paper_fig4_unvibrated", ["initial.mu=0.01"])
+    from pathlib import Path
+
+    rows = plan_cases(base, {"initial.mu": [0.02, 0.03]}, Path("unused"))
+    assert [r["scene"]["initial.mu"] for r in rows] == [0.02, 0.03]
 
 
 def test_bench_and_paper_arguments(cli, tmp_path):

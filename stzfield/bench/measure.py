@@ -214,7 +214,8 @@ def startup_time():
     """Start-up of a whole process running the default scene, for a cold and a warm numba
     cache (a fresh cache directory, then the same again): ``import stzfield`` [s], time to
     the first accepted step [s] (compilation or cache loading included), everything but
-    the integration [s], and the whole process [s]."""
+    the integration [s], the whole process [s], and the file written per simulated second
+    [MB/s] (its default sampling and compression)."""
     import tempfile
 
     cache = tempfile.mkdtemp(prefix="stzfield-cache-")
@@ -233,6 +234,9 @@ def startup_time():
             "p = stzfield.run(None, '{out}', progress=False); "
             "d = stzfield.read_output(p); print(json.dumps([t_import, first[0], "
             "time.perf_counter() - t0 - d['attrs']['solver_wall_time']]))")
+    from ..scene import load_scene
+
+    duration = load_scene(None)["loading.duration"]
     res = []
     for k in range(2):
         out = os.path.join(cache, f"s{k}.h5")
@@ -241,7 +245,8 @@ def startup_time():
                               capture_output=True, text=True, check=True)
         t_import, first, rest = json.loads(proc.stdout)
         res.append({"total": time.perf_counter() - t0, "import": t_import, "first_step": first,
-                    "startup_in_process": rest})
+                    "startup_in_process": rest,
+                    "file_mb_per_s": os.path.getsize(out) / 1e6 / duration})
     return {"cold": res[0], "warm": res[1]}
 
 

@@ -120,12 +120,13 @@ def write_report(out, ti, space, startup, argv):
     if startup:
         lines += ["## Start-up (the default scene as a whole process)", "",
                   "| numba cache | import stzfield [s] | first accepted step [s] | all but "
-                  "integration [s] | whole process [s] |", "|---|---|---|---|---|"]
+                  "integration [s] | whole process [s] | file [MB per simulated s] |",
+                  "|---|---|---|---|---|---|"]
         for kind in ("cold", "warm"):
             st = startup[kind]
             lines.append(f"| {kind} | {st.get('import', math.nan):.2f} | "
                          f"{st.get('first_step', math.nan):.2f} | {st['startup_in_process']:.2f} | "
-                         f"{st['total']:.2f} |")
+                         f"{st['total']:.2f} | {st.get('file_mb_per_s', math.nan):.3g} |")
         lines.append("")
     (out / "README.md").write_text("\n".join(lines))
     json.dump({"time_integration": ti, "space": space, "startup": startup},

@@ -250,17 +250,6 @@ def startup_time():
     return {"cold": res[0], "warm": res[1]}
 
 
-def preset_overrides(scene, preset):
-    """The settings of ``solver.preset = preset`` forced on a scene (a shipped scene sets
-    its own tolerance, which the preset key alone would leave): rtol, atol and, for a
-    layer with diffusion, grid.n."""
-    from ..scene import PRESETS
-
-    values = PRESETS[preset]
-    return [f"{k}={v}" for k, v in values.items()
-            if k != "grid.n" or scene["effects.diffusion.enabled"]]
-
-
 def scene_accuracy(paths=None, log=print, preset=None):
     """Every shipped scene (or ``paths``) at its own settings (or at ``preset``'s), over its
     whole duration, with its error estimate (``accuracy.estimate``): per kind of measure
@@ -275,9 +264,7 @@ def scene_accuracy(paths=None, log=print, preset=None):
     paths = sorted(SCENARIOS.glob("*.toml")) if paths is None else paths
     with tempfile.TemporaryDirectory(prefix="stzfield-scenes-") as folder:
         for p in paths:
-            scene = load_scene(p)
-            if preset:
-                scene = load_scene(p, preset_overrides(scene, preset))
+            scene = load_scene(p, [f"solver.preset={preset}"] if preset else ())
             t0 = time.perf_counter()
             out = run(scene, Path(folder) / f"{p.stem}.h5", progress=False, accuracy=False)
             wall = time.perf_counter() - t0

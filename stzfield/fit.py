@@ -29,9 +29,10 @@ reported, not inverted. Profiles: the misfit along each parameter over ±3σ (at
 factor 4), re-minimised over the others at every point, so a flat valley shows as one.
 A parameter is reported as constrained only if its 1σ is within a factor 2 (or a quarter
 of its bounds), its profile rises by Δχ² ≥ 1 on both sides and finds no lower misfit, and,
-where the record gives σ, χ²/(m - n) is within 4 standard deviations of 1 (above: the model
-does not fit the record; below: σ is larger than the record's scatter; either way its 1σ
-ranges mean nothing).
+where the record gives σ, χ²/(m - n) is not beyond 4 standard deviations above 1 (else the
+model does not fit the record and its σ mean nothing). Far below 1 the report says that
+the record scatters less than its σ (its 1σ ranges are then too wide, as for a noise-free
+record with a stated σ, the way to ask what a planned measurement would constrain).
 """
 
 from __future__ import annotations
@@ -804,8 +805,9 @@ def sigma_given(p: Problem) -> bool:
 
 def misfit_off(p: Problem, chi2_red: float) -> str:
     """With σ given: '' if χ²/(m - n) is within 4 standard deviations (√(2/(m - n))) of 1,
-    as noise alone makes it, else 'above' or 'below' (σ smaller or larger than the
-    record's scatter, or a model that does not fit: the 1σ ranges mean nothing)."""
+    as noise alone makes it, else 'above' (a model that does not fit, or σ too small: the
+    1σ ranges mean nothing) or 'below' (σ larger than the record's scatter: they are too
+    wide)."""
     band = 4.0 * math.sqrt(2.0 / max(p.m - p.n, 1))
     if not sigma_given(p) or abs(chi2_red - 1.0) <= band:
         return ""
@@ -816,14 +818,12 @@ def _verdicts(p, x, sigma_x, profiles, chi2_red=1.0):
     """Constrained or not, and why not, per free key (module docstring)."""
     constrained, reasons = [], []
     limits = _limits(p)
-    off = misfit_off(p, chi2_red)
+    bad_fit = misfit_off(p, chi2_red) == "above"  # below: σ ranges too wide, reported above
     for j, key in enumerate(p.free):
         why = []
-        if off:
-            why.append(f"χ²/(m − n) = {chi2_red:.3g} is far {off} 1: "
-                       + ("the model does not fit the record within its σ" if off == "above"
-                          else "the record's σ is larger than its scatter")
-                       + ", so the 1σ range is not to be trusted")
+        if bad_fit:
+            why.append(f"the model does not fit the record within its σ (χ²/(m − n) = "
+                       f"{chi2_red:.3g}), so σ is not to be trusted")
         if not np.isfinite(sigma_x[j]):
             why.append("no curvature: the record does not depend on it")
         elif sigma_x[j] > limits[j]:

@@ -307,10 +307,11 @@ def test_a_model_that_does_not_fit_within_sigma_is_not_called_constrained(tmp_pa
 
 def test_a_sigma_ten_times_the_scatter_is_reported_and_the_slip_rate_sigma_is_not_given():
     """The vibrated record with its σ stated 10 times too large: χ²/(m - n) ≈ 0.01, 4
-    standard deviations below 1 many times over, so no key is called constrained and the
-    report says σ is larger than the scatter (before: only χ² above 1 was checked, and
-    these 1σ ranges, 10 times too wide, were called constrained). A slip-rate misfit
-    takes s² from its residuals even where the record gives sigma_mu (σ_v is assumed)."""
+    standard deviations below 1 many times over: the report says at its top that σ is
+    larger than the scatter and the 1σ ranges too wide (before, nothing was said); the
+    verdicts stand, as for a noise-free record with a stated σ (the symmetry test below).
+    A slip-rate misfit takes s² from its residuals even where the record gives sigma_mu
+    (σ_v is assumed)."""
     from stzfield.fit import report_text
 
     rec = read_record("vibrated")
@@ -319,9 +320,8 @@ def test_a_sigma_ten_times_the_scatter_is_reported_and_the_slip_rate_sigma_is_no
     res = fit(stzfield.load_scene("paper_fig4_vibrated"), loose, SHIPPED["vibrated"],
               profile_points=0)
     assert res.chi2_red < 0.02 and res.s2 == 1.0
-    assert not any(res.constrained)
-    assert all("far below 1: the record's σ is larger than its scatter" in r for r in res.reasons)
-    assert "far below 1" in report_text(res)
+    assert all(res.constrained)
+    assert "far below 1: the record scatters less than its σ" in report_text(res)
     rates = fit(stzfield.load_scene("paper_fig4_vibrated"), rec, ["material.A0"],
                 terms="slip_rate", profile_points=0)
     assert rates.s2 == pytest.approx(rates.chi2_red) and rates.s2 != 1.0

@@ -107,10 +107,6 @@ def initial_chi(scene: Scene) -> np.ndarray:
     n, h, z = lay.n, lay.h, lay.z
     chi0, A, zc = scene["initial.chi"], scene["initial.amplitude"], scene["initial.center"]
     kind = scene["initial.profile"]
-    if n == 1 and kind in ("gaussian", "noise", "table") and (A != 0 or kind == "table"):
-        raise SceneError(f"scene key 'initial.profile' = {kind!r} on grid.n = 1: one cell holds "
-                         "one χ, so the profile would enter as its value at the layer's centre; "
-                         "use initial.profile = 'uniform' (initial.chi) or grid.n >= 2")
     if kind == "uniform":
         chi = np.full(n, chi0)
     elif kind == "gaussian":
@@ -149,4 +145,8 @@ def initial_chi(scene: Scene) -> np.ndarray:
         i = int(np.argmin(chi))
         raise SceneError(f"initial profile '{kind}' gives χ = {chi[i]:.4g} <= 0 at z = {z[i]:.4g} m;"
                          " χ(z, 0) must be > 0 everywhere (check initial.amplitude)")
+    if n == 1 and kind in ("gaussian", "noise", "table") and (A != 0 or kind == "table"):
+        raise SceneError(f"scene key 'initial.profile' = {kind!r} on grid.n = 1: one cell holds "
+                         "one χ, so the profile would enter as its value at the layer's centre; "
+                         "use initial.profile = 'uniform' (initial.chi) or grid.n >= 2")
     return chi

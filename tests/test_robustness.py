@@ -615,8 +615,11 @@ def test_ctrl_c_on_a_sweep_stops_every_case_truthfully_and_the_rerun_resumes(tmp
     (tmp_path / "long.toml").write_text(LONG)
     argv = [sys.executable, "-m", "stzfield", "sweep", "--quiet", str(tmp_path / "long.toml"),
             "--vary", "initial.chi=0.18,0.19", "-o", str(tmp_path / "sw"), "--workers", "2"]
+    # as from a terminal: a suite started in the background (`pytest &`) ignores SIGINT, and
+    # its children would inherit that
     proc = subprocess.Popen(argv, start_new_session=True, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE)
+                            stderr=subprocess.PIPE,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     deadline = time.monotonic() + 90
     cases = tmp_path / "sw" / "cases"
     while time.monotonic() < deadline:

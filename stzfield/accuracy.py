@@ -127,6 +127,18 @@ def companions(scene):
         [_companion_scene(scene, TIGHTEN, n_factor=0.5)] if scene["grid.n"] > 1 else [])
 
 
+def check_companions(scene, allow_large=False, who="the error estimate"):
+    """SceneError (before any run) if a companion of ``scene`` would write more than 2 GB,
+    unless ``allow_large``; the message names it as ``who``'s companion; returns them."""
+    from .runner import check_size
+
+    runs = companions(scene)
+    for sc in runs:
+        check_size(sc, allow_large, notice=False, label=f"{who}: its companion run at "
+                   f"solver.rtol = {sc['solver.rtol']:g}, grid.n = {sc['grid.n']}")
+    return runs
+
+
 def estimate(path, write=True, wall_limit=None, allow_large=False) -> dict:
     """Error estimates of the complete run in ``path`` (its own scene) from companion runs;
     stored in the file's ``error_estimate`` attribute (JSON) unless ``write=False``.
@@ -168,14 +180,9 @@ def _estimate(path, main, scene, deadline, allow_large=False):
     import shutil
     import time
 
-    from .runner import check_size
-
     n = scene["grid.n"]
     t0 = time.perf_counter()
-    runs = companions(scene)
-    for sc in runs:
-        check_size(sc, allow_large, notice=False, label=f"the error estimate's companion run at "
-                   f"solver.rtol = {sc['solver.rtol']:g}, grid.n = {sc['grid.n']}")
+    runs = check_companions(scene, allow_large)
     # beside the file, under its lock: what a killed estimate left there is removed here
     folder = path.with_name(f".{path.name}.companions")
     shutil.rmtree(folder, ignore_errors=True)
@@ -294,8 +301,8 @@ def after_run(path, scene=None, wall_limit=None, allow_large=False):
                           ("solver.atol", scene["solver.atol"] / TIGHTEN)])
                 try:
                     finer = make_scene(scene.to_dict(), pairs, name=name, strict=False)
-                    for sc in (finer, *companions(finer)):
-                        check_size(sc, allow_large, notice=False)
+                    check_size(finer, allow_large, notice=False)
+                    check_companions(finer, allow_large)
                 except Exception:  # noqa: BLE001  no finer setting allowed: stop refining
                     break
                 try:

@@ -458,17 +458,19 @@ def _main(argv) -> int:
             raise SceneError(f"--vary {both[0]} and --set {both[0]} = {on_top[both[0]]!r}: the "
                              "varied values would replace the set one; give the key in one of "
                              "them")
-        pairs = [parse_set(b) for b in args.baseline]
-        baseline = dict(pairs) or None
-        if baseline and len(baseline) < len(pairs):
-            twice = next(k for k, _ in pairs if sum(k == j for j, _ in pairs) > 1)
-            raise SceneError(f"--baseline {twice}: given twice; name each varied key once")
+        baseline = {}
+        for spec in args.baseline:
+            key, value = parse_set(spec)
+            if key in baseline:
+                raise SceneError(f"--baseline {key}: given twice; name each varied key once")
+            baseline[key] = value
         from .errors import AccuracyError, SweepError
         from .sweep import format_summary
 
         try:
             summary = sweep(scene, vary, args.out, zip_values=args.zip, scheduler=args.scheduler,
-                            n_workers=args.workers, baseline=baseline, progress=not args.quiet,
+                            n_workers=args.workers, baseline=baseline or None,
+                            progress=not args.quiet,
                             case_wall_time=args.case_wall_time, overwrite=args.force)
         except (SweepError, AccuracyError) as err:
             if err.summary is not None:
@@ -637,7 +639,8 @@ def _fit(args, given) -> int:
     import signal
     import tomllib
 
-    from .fit import CACHE, NAMES, check_options, fit, make_problem, parse_terms, write_fit
+    from .fit import (CACHE, NAMES, SIGMA_LOG_RATE, check_options, fit, make_problem,
+                      parse_terms, write_fit)
     from .lock import WriterLock
     from .output import check_result_folder
     from .records import read_record, shipped_records
@@ -678,7 +681,7 @@ def _fit(args, given) -> int:
     free = [k.strip() for k in args.free.split(",") if k.strip()]
     if args.sigma_log_rate is not None and "slip_rate" not in parse_terms(args.misfit or "mu"):
         raise UsageError("--sigma-log-rate: the misfit has no slip_rate term (--misfit slip_rate)")
-    sigma_v = 0.1 if args.sigma_log_rate is None else args.sigma_log_rate
+    sigma_v = SIGMA_LOG_RATE if args.sigma_log_rate is None else args.sigma_log_rate
     make_problem(scene, rec, free, bounds, args.misfit, args.rtol, sigma_v)  # every check
     out = args.out or os.path.join("output", f"fit_{os.path.splitext(os.path.basename(rec.path))[0]}")
     check_result_folder(out, NAMES, args.force)

@@ -60,6 +60,7 @@ PENALTY = 1e4  # residual of a run that failed (per component)
 EVENT_GRID = 1000  # times per run where the record is an event table
 EVENT_NOISE = 8.0  # a stress drop counts as an event above this many noise σ
 RATE_FLOOR = 1e-6  # slip rates below this fraction of the record's largest count as equal
+SIGMA_LOG_RATE = 0.1  # σ_v [decades] of the slip-rate term: an assumption, not the record's
 
 
 @dataclass
@@ -74,7 +75,7 @@ class Problem:
     hi: np.ndarray
     log: np.ndarray
     terms: dict
-    sigma_log_rate: float = 0.1
+    sigma_log_rate: float = SIGMA_LOG_RATE
     events: dict = field(default_factory=dict)
 
     @property
@@ -165,7 +166,7 @@ class Problem:
 
 
 def make_problem(scene: Scene, record: Record, free, bounds=None, terms=None,
-                 rtol=1e-9, sigma_log_rate=0.1) -> Problem:
+                 rtol=1e-9, sigma_log_rate=SIGMA_LOG_RATE) -> Problem:
     """A checked ``Problem`` (SceneError or RecordError, one line, before any run)."""
     free = tuple(k.strip() for k in free.split(",")) if isinstance(free, str) else tuple(free)
     if not free:
@@ -615,7 +616,8 @@ def check_options(starts=1, spread=2.0, workers=0, profile_points=8, max_nfev=12
 
 def fit(scene: Scene, record: Record, free, bounds=None, terms=None, starts=1, spread=2.0,
         workers=0, scheduler=None, rtol=1e-9, profile_points=8, max_nfev=120, seed=0,
-        cache=None, progress=None, events_first="auto", sigma_log_rate=0.1) -> FitResult:
+        cache=None, progress=None, events_first="auto",
+        sigma_log_rate=SIGMA_LOG_RATE) -> FitResult:
     """Fit the keys ``free`` of ``scene`` to ``record`` (module docstring). ``workers`` > 1
     runs on a local Dask cluster of that many processes (``scheduler``: an existing one);
     ``profile_points`` per parameter (0: none); ``cache``: the file of cached runs;

@@ -254,8 +254,8 @@ def _check_target(path: Path, scene: Scene, overwrite: bool):
         hint = ""
         if info["status"] in RESUMABLE_STATUS:
             try:
-                stored = make_scene(tomllib.loads(info["scene"]), strict=False)
-            except (tomllib.TOMLDecodeError, StzfieldError):
+                stored = stored_scene(path, info["scene"])
+            except OutputError:
                 stored = None
             other = {k for k in scene if k != "output.path" and k not in RESUMABLE}
             if stored is not None and all(scene[k] == stored[k] for k in other):
@@ -420,13 +420,10 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         path = output_path(scene, out)
     vib, model, y0, tables = prepare(scene, allow_large, notice=progress)
     if accuracy and (scene["accuracy.estimate"] or scene["accuracy.target"] > 0):
-        from .accuracy import companions
+        from .accuracy import check_companions
 
-        key = "accuracy.estimate" if scene["accuracy.estimate"] else "accuracy.target"
-        for companion in companions(scene):
-            check_size(companion, allow_large, notice=False,
-                       label=f"{key}: its companion run at solver.rtol = "
-                             f"{companion['solver.rtol']:g}, grid.n = {companion['grid.n']}")
+        check_companions(scene, allow_large, "accuracy.estimate" if scene["accuracy.estimate"]
+                         else "accuracy.target")
     if trackers and not model.layout.uniform:
         raise SceneError("scene key 'grid.spacing' = 'refined': py-pde trackers see uniform grids "
                          "only; run without trackers or with grid.spacing = 'uniform'")

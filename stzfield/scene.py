@@ -561,7 +561,8 @@ def make_scene(data: dict | None = None, overrides=(), name="scene", strict: boo
     _cross_checks(values, {k for k, _ in over} if strict else set())
     # a key set where the preset is set, or above (an override), is the scene's own
     preset = PRESETS.get(values["solver.preset"], {})
-    own = {k for k, _ in over} if "solver.preset" in dict(over) else explicit
+    overriding = "solver.preset" in dict(over)
+    own = {k for k, _ in over} if overriding else explicit
     preset_set = []
     for key, value in preset.items():
         if key not in own and (key != "grid.n" or values["effects.diffusion.enabled"]):
@@ -573,7 +574,7 @@ def make_scene(data: dict | None = None, overrides=(), name="scene", strict: boo
     scene.name = name
     scene.given = tuple(file_values.items())
     scene.overrides = tuple((k, values[k]) for k in dict(over))
-    scene.preset_set = tuple(preset_set) if "solver.preset" in dict(over) else ()
+    scene.preset_set = tuple(preset_set) if overriding else ()
     return scene
 
 

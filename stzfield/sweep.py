@@ -326,7 +326,7 @@ def _check_replacements(rows, out):
             cases = {r["case"] for r in read_summary(summary)}
         except Exception:  # noqa: BLE001  whatever it is, it is not this sweep's summary
             cases = None
-        dropped = None if cases is None else cases - {row["case"] for row in rows}
+        dropped = cases - {row["case"] for row in rows} if cases else None  # none: foreign
         if dropped is None or dropped:
             what = (f"cases this sweep does not have, e.g. {sorted(dropped)[0]}" if dropped
                     else "not a summary this sweep can read")

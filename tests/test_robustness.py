@@ -525,6 +525,12 @@ def test_a_sweep_does_not_replace_another_sweeps_summary(cli, tmp_path):
                "loading.v=0.1,0.2,0.3")[0] == 0  # adding cases keeps the old ones
     assert cli("sweep", "s.toml", "-o", "sw", "--workers", "1", "--quiet", "--force", "--vary",
                "loading.p=4e7,5e7")[0] == 0
+    (tmp_path / "other").mkdir()  # a foreign file of that name: a CSV without case rows
+    (tmp_path / "other" / "summary.csv").write_bytes(b"\x00\x01not a summary")
+    rc, err = cli("sweep", "s.toml", "-o", "other", "--workers", "1", "--quiet", "--vary",
+                  "loading.v=0.1")
+    assert rc == 2 and "not a summary this sweep can read" in err
+    assert (tmp_path / "other" / "summary.csv").read_bytes() == b"\x00\x01not a summary"
 
 
 def test_the_python_sweep_may_vary_a_key_the_scene_sets_on_top():

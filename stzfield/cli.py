@@ -12,6 +12,7 @@ import os
 import shutil
 import sys
 
+from . import errors
 from ._version import __version__
 from .errors import RunInterrupted, SceneError, StzfieldError
 
@@ -274,7 +275,12 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
     debug = "--debug" in argv
     try:
-        return _main(argv)
+        try:
+            return _main(argv)
+        except Exception:
+            if errors.SWALLOWED:  # what broke is what C code left half done: report the signal
+                raise errors.SWALLOWED.pop() from None
+            raise
     except RunInterrupted as err:
         if debug:
             raise
@@ -731,6 +737,10 @@ def console():
     after the work is done changes nothing."""
     import signal
 
+    from .errors import redeliver_swallowed_interrupts
+
+    redeliver_swallowed_interrupts()
+
     def terminated(signum, frame):  # before a run takes over: a clean exit, no traceback
         raise RunInterrupted("terminated by SIGTERM outside a run's integration (before it "
                              "began or after it ended); every output file says how far it got "
@@ -738,7 +748,7 @@ def console():
 
     signal.signal(signal.SIGTERM, terminated)
     code = main()
-    for sig in (signal.SIGINT, signal.SIGTERM):
+    for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM):
         signal.signal(sig, signal.SIG_IGN)
     if getattr(sys.modules.get("stzfield.output"), "WRITE_FAILED", False):
         sys.stdout.flush()  # HDF5 can crash while closing a file whose writes failed:

@@ -15,6 +15,7 @@ Every message is one line that names what was wrong, the value and what is allow
 from __future__ import annotations
 
 import signal
+import sys
 
 
 class StzfieldError(Exception):
@@ -83,3 +84,33 @@ class RunInterrupted(KeyboardInterrupt):
 
 def signal_name(signum: int | None) -> str:
     return signal.Signals(signum).name if signum else "wall-time limit"
+
+
+SWALLOWED: list[KeyboardInterrupt] = []  # to raise again: see redeliver_swallowed_interrupts
+
+
+def redeliver_swallowed_interrupts():
+    """Make an interrupt that C code swallowed come again, 10 ms later.
+
+    A signal handler runs at the next line of Python, and when that line is in a callback
+    that C code called (numba's compiler calls llvmlite's object-cache hooks while it
+    compiles the kernels) the KeyboardInterrupt it raises is swallowed: Python prints
+    "Exception ignored ... Traceback" and goes on as if no signal had come. This hook takes
+    such an interrupt instead of printing it and raises it again from SIGALRM, at the first
+    line of Python after the callback (again and again while it lands in callbacks). A
+    run's own handler (``runner._Stop``) takes a pending one over as its stop flag."""
+    previous = sys.unraisablehook
+
+    def unraisable(u):
+        if isinstance(u.exc_value, KeyboardInterrupt):
+            SWALLOWED[:] = [u.exc_value]
+            signal.setitimer(signal.ITIMER_REAL, 0.01)
+        else:
+            previous(u)
+
+    def again(signum, frame):
+        if SWALLOWED:
+            raise SWALLOWED.pop()
+
+    signal.signal(signal.SIGALRM, again)
+    sys.unraisablehook = unraisable

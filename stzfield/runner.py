@@ -28,8 +28,8 @@ from pathlib import Path
 import numpy as np
 
 from ._version import __version__
-from .errors import (OutputError, RunInterrupted, SceneError, SolverError, StzfieldError,
-                     signal_name)
+from .errors import (SWALLOWED, OutputError, RunInterrupted, SceneError, SolverError,
+                     StzfieldError, signal_name)
 from .laws import pack_params
 from .layer import C_P1, LayerModel
 from .layout import Layout
@@ -333,6 +333,8 @@ class _Stop:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self.old[sig] = signal.signal(sig, self._handler)
+            if SWALLOWED:  # a signal during the set-up that C code swallowed: stop at once
+                self.signum = getattr(SWALLOWED.pop(), "signum", None) or signal.SIGINT
         return self
 
     def __exit__(self, *exc):

@@ -237,3 +237,68 @@ def test_a_second_ctrl_c_while_a_stopped_run_is_wrapped_up_waits(tmp_path, monke
     monkeypatch.undo()
     stzfield.run(resume=out, progress=False)
     assert read_output(out)["attrs"]["status"] == "complete"
+
+
+SWALLOWING = """
+import ctypes, os, signal, sys, time
+from stzfield import cli
+
+@ctypes.CFUNCTYPE(None)
+def hook():  # Python that C code calls, as llvmlite's object-cache hook while numba compiles
+    os.kill(os.getpid(), getattr(signal, sys.argv[1]))
+    for _ in range(1000):
+        pass
+
+def work(argv):
+    t = time.monotonic()
+    hook()
+    time.sleep(5)
+    if sys.argv[2] == "broken":  # what C code left half done fails next
+        raise RuntimeError("no compiled object yet")
+    print(f"not interrupted after {time.monotonic() - t:.1f} s")
+    return 0
+
+cli._main = work
+cli.console()
+"""
+
+
+@pytest.mark.parametrize("after", ["sleeps", "broken"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_that_c_code_swallows_still_stops_the_command(tmp_path, sig, after):
+    """A signal whose handler runs inside a callback from C (numba compiling the kernels
+    when the CI's SIGTERM came) is raised again outside it: one line, the signal's exit
+    status, no traceback, and no work after it; a failure it caused reports the signal."""
+    script = tmp_path / "swallow.py"
+    script.write_text(SWALLOWING)
+    t = time.monotonic()
+    got = subprocess.run([sys.executable, str(script), sig.name, after], capture_output=True,
+                         text=True, timeout=60, preexec_fn=lambda: signal.signal(
+                             signal.SIGINT, signal.SIG_DFL))
+    assert time.monotonic() - t < 4, "the signal was lost: the work ran on"
+    assert got.returncode == EXIT[sig], got
+    assert "Traceback" not in got.stderr and "ignored" not in got.stderr
+    assert got.stderr.count("\n") == 1 and sig.name in got.stderr
+    assert got.stdout == ""
+
+
+def test_a_swallowed_signal_pending_when_the_run_starts_stops_it_truthfully(tmp_path, ref):
+    """A swallowed SIGTERM not yet raised again when the run's own handler takes over
+    becomes its stop flag: the run stops at its first step, resumably, not at a random
+    line later."""
+    from stzfield import errors
+
+    scene, r = ref
+    out = tmp_path / "p.h5"
+    errors.SWALLOWED[:] = [errors.RunInterrupted("swallowed", signal.SIGTERM)]
+    try:
+        with pytest.raises(errors.RunInterrupted) as got:
+            stzfield.run(scene, out, progress=False)
+    finally:
+        pending, errors.SWALLOWED[:] = list(errors.SWALLOWED), []
+    assert not pending
+    assert got.value.exit_code == 143
+    d = read_output(out)
+    assert d["attrs"]["status"] == "interrupted" and d["t"].size <= 2
+    stzfield.run(resume=out, progress=False)
+    assert_prefix(read_output(out), r, complete=True)

@@ -60,7 +60,9 @@ def test_holds_relax_without_healing_in_the_homogeneous_model(tmp_path):
     assert abs(r1["delta_mu_peak"]) < 1e-8 and abs(r2["delta_mu_peak"]) < 1e-8
 
 
-def test_lab_command_writes_table_and_plot_and_refuses_bad_input(tmp_path):
+def test_lab_command_writes_table_and_plot_and_refuses_bad_input(tmp_path, capsys):
+    from stzfield.cli import main
+
     out = tmp_path / "lab"
     p = subprocess.run([sys.executable, "-m", "stzfield", "lab", "steady", SCENE, "--v",
                         "0.01:1:5", "-o", str(out)], capture_output=True, text=True)
@@ -77,19 +79,19 @@ def test_lab_command_writes_table_and_plot_and_refuses_bad_input(tmp_path):
                          (["shs", SCENE, "--holds", "1e9"], "--holds"),
                          (["shs", SCENE, "--reshear", "1e9"], "--reshear"),
                          (["step", SCENE, "--to", "-1"], "")):
-        p = subprocess.run([sys.executable, "-m", "stzfield", "lab", *args, "-o", str(bad)],
-                           capture_output=True, text=True)
-        assert p.returncode == 2, args
-        assert len(p.stderr.strip().splitlines()) == 1 and "Traceback" not in p.stderr
-        assert option in p.stderr and "loading.points" not in p.stderr, p.stderr
+        capsys.readouterr()  # in-process: a process each cost 15 s; main prints what exits
+        assert main(["lab", *args, "-o", str(bad)]) == 2, args
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+        assert option in err and "loading.points" not in err, err
         assert not bad.exists()
     foreign = tmp_path / "foreign"
     foreign.mkdir()
     (foreign / "velocity_step.h5").write_text("precious")
     for extra in ([], ["--force"]):
-        p = subprocess.run([sys.executable, "-m", "stzfield", "lab", "step", SCENE, "-o",
-                            str(foreign), *extra], capture_output=True, text=True)
-        assert p.returncode == 2 and "use another folder (-o)" in p.stderr, p.stderr
+        assert main(["lab", "step", SCENE, "-o", str(foreign), *extra]) == 2
+        err = capsys.readouterr().err
+        assert "use another folder (-o)" in err, err
     assert (foreign / "velocity_step.h5").read_text() == "precious"
     with pytest.raises(SceneError, match="hold_v"):
         slide_hold_slide(stzfield.load_scene(SCENE), [1e-3], tmp_path / "x.h5", hold_v=0.2)

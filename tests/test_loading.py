@@ -2,6 +2,7 @@
 solutions of the homogeneous equations with the same schedule, the slip identity, exact
 resume across a step, and bad schedules refused."""
 
+import functools
 import math
 
 import numpy as np
@@ -228,7 +229,13 @@ def _p_ramp(t):
     return float(np.interp(t, [0.0, 0.005, 0.012], [40e6, 50e6, 30e6]))
 
 
-@pytest.mark.parametrize("method", ["rodas4", "bdf", "cvode-sparse", "pde-rk"])
+@functools.cache
+def _p_ramp_reference():
+    return reference.solve(T, p=_p_ramp, breaks=(0.005, 0.012))
+
+
+@pytest.mark.parametrize("method", ["rodas4", "bdf", "cvode-sparse",  # pde-rk: 80 s at N = 1
+                                    pytest.param("pde-rk", marks=pytest.mark.slow)])
 def test_a_normal_stress_ramp_matches_an_independent_shear_stress_solution(tmp_path, method):
     """p: 40 → 50 MPa over 5 ms, down to 30 MPa at 12 ms, then constant, across stick-slip.
     The reference integrates the shear stress σ = μp (σ̇ = k(v - hγ̇pl), μ = σ/p(t), τ(p(t)))
@@ -237,8 +244,7 @@ def test_a_normal_stress_ramp_matches_an_independent_shear_stress_solution(tmp_p
     scene = scene_with(**P_RAMP).derive([("solver.method", method)])
     d = run(scene, tmp_path, method)
     assert d["attrs"]["status"] == "complete"
-    sol = reference.solve(T, p=_p_ramp, breaks=(0.005, 0.012))
-    ref = sol.sol(d["t"])
+    ref = _p_ramp_reference().sol(d["t"])
     tol = {"rodas4": 2e-5, "pde-rk": 3e-4}.get(method, 1e-4)  # as every_method_follows_a_ramp
     np.testing.assert_allclose(d["mu"], ref[0], rtol=0, atol=tol)
     assert np.max(np.abs(d["chi"][:, 0] - ref[1])) < tol
@@ -270,12 +276,17 @@ def test_a_flat_normal_stress_ramp_is_constant_loading(tmp_path):
     assert np.all(flat["p"] == 40e6)
 
 
+@functools.cache
+def _v_ramp_reference():
+    return reference.solve(T, v=lambda t: float(np.interp(t, [0, 0.015], [0.0, 0.8])),
+                           breaks=(0.015,))
+
+
 @pytest.mark.parametrize("method", ["rodas4", "bdf", "radau", "lsoda", "cvode", "cvode-sparse"])
 def test_every_method_follows_a_ramp(tmp_path, method):
     """A ramp from rest: μ is quadratic in t while the layer is jammed, so methods whose
     stored samples lie between steps must interpolate better than linearly."""
-    v = lambda t: float(np.interp(t, [0, 0.015], [0.0, 0.8]))  # noqa: E731
-    sol = reference.solve(T, v=v, breaks=(0.015,))
+    sol = _v_ramp_reference()
     scene = stzfield.make_scene({"loading": {"duration": T, "schedule": "ramp",
                                              "points": [[0.0, 0.0], [0.015, 0.8]]},
                                  "solver": {"method": method, "rtol": 1e-9, "atol": 1e-12}})

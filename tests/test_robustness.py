@@ -330,7 +330,7 @@ def test_plot_argument_errors(cli, files):
 # A band run of a few seconds, long enough to be caught running by signals, kills, locks
 # and limits on any machine.
 LONG = ("[loading]\nv = 1.0\nh = 0.01\nduration = 0.1\n[initial]\nprofile = 'gaussian'\n"
-        "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 256\n"
+        "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 128\n"
         "[effects.diffusion]\nenabled = true\nlength = 3.5e-4\n")
 
 
@@ -354,7 +354,7 @@ def wait_running(out, proc, timeout=60):
 
 def test_a_second_writer_is_refused(cli, tmp_path):
     (tmp_path / "a.toml").write_text(LONG)
-    (tmp_path / "b.toml").write_text(LONG.replace("n = 256", "n = 64"))
+    (tmp_path / "b.toml").write_text(LONG.replace("n = 128", "n = 64"))
     proc = start_run(tmp_path / "a.toml", tmp_path / "same.h5")
     assert wait_running(tmp_path / "same.h5", proc)
     live = stzfield.read_output(tmp_path / "same.h5")  # readable while it runs
@@ -365,18 +365,18 @@ def test_a_second_writer_is_refused(cli, tmp_path):
     assert rc == 2 and "being written" in err
     assert proc.wait(timeout=120) == 0
     d = stzfield.read_output(tmp_path / "same.h5")
-    assert d["attrs"]["status"] == "complete" and d["chi"].shape[1] == 256
+    assert d["attrs"]["status"] == "complete" and d["chi"].shape[1] == 128
     assert np.all(np.diff(d["t"]) > 0)
 
 
 def test_full_disk_leaves_a_readable_failed_file(tmp_path):
     """A write error (here the file-size limit, as a full disk would) mid-run: one line,
     exit 2, the file readable up to its last flush and marked failed."""
-    # 0.12 s of loading write about 4.6 MB (compressed) in about 5 s, flushed every second:
+    # 0.12 s of loading write about 3 MB (compressed) in about 5 s, flushed every second:
     # the limit falls after the first data flushes and well before the end
     (tmp_path / "s.toml").write_text(LONG.replace("duration = 0.1", "duration = 0.12"))
     code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
-            "resource.setrlimit(resource.RLIMIT_FSIZE, (2_500_000, 2_500_000)); "
+            "resource.setrlimit(resource.RLIMIT_FSIZE, (1_200_000, 1_200_000)); "
             "from stzfield.cli import console; sys.argv = ['stzfield'] + sys.argv[1:]; console()")
     proc = subprocess.run([sys.executable, "-c", code, "run", "--quiet", str(tmp_path / "s.toml"),
                            "-o", str(tmp_path / "full.h5")], capture_output=True, timeout=300)

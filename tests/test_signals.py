@@ -28,7 +28,7 @@ amplitude = 0.002
 center = 0.005
 width = 5e-4
 [grid]
-n = 256
+n = 128
 [effects.diffusion]
 enabled = true
 length = 3.5e-4
@@ -39,7 +39,9 @@ DATASETS = ("t", "mu", "slip_rate", "slip", "chi", "gamma_pl", "rho_factor", "ba
             "band_width", "localization_index", "peak_to_mean", "z", "rho_profile")
 EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGKILL: -signal.SIGKILL}
 STATUS = {signal.SIGINT: "interrupted", signal.SIGTERM: "interrupted", signal.SIGKILL: "killed"}
-MOMENTS = np.random.default_rng(20261214).uniform(0.3, 3.2, size=(3, 20))  # s after start (the run ends after about 4 s; before 0.3 s Python itself starts)
+# s after start: the run ends after 2 to 4 s (by the machine's speed); before 0.3 s Python
+# itself starts
+MOMENTS = np.random.default_rng(20261214).uniform(0.3, 2.4, size=(3, 20))
 
 
 def cases():

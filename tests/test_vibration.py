@@ -1,5 +1,7 @@
 """Depth-varying vibration: profiles, schedules, χ̃(ρ), switching, ρ → 0 in the layer."""
 
+import functools
+
 import numpy as np
 import pytest
 import reference
@@ -18,15 +20,22 @@ def run(tmp_path, name="r", **sections):
 WINDOWS = [[0.002, 0.005], [0.009, 0.013]]
 
 
+def _switched(t):
+    return 5e-4 if any(a <= t < b for a, b in WINDOWS) else 0.0
+
+
+@functools.cache
+def _switched_reference():  # plain Python Radau: about 30 s, shared by both grids
+    return reference.solve(0.016, v=0.24, p=45e6, rho=_switched, breaks=np.ravel(WINDOWS))
+
+
 @pytest.mark.parametrize("n", [1, 16])
 def test_switched_uniform_vibration_matches_independent_ode(tmp_path, n):
     """Uniform ρ(z) switched on and off (paper Fig. 3 style) is the homogeneous model."""
     vib = {"enabled": True, "rho": 5e-4, "schedule": "windows", "windows": WINDOWS}
     d, _ = run(tmp_path, grid={"n": n}, loading={"duration": 0.016, "v": 0.24, "p": 45e6},
                effects={"vibration": vib}, solver={"rtol": 1e-8, "atol": 1e-11})
-    on = lambda t: 5e-4 if any(a <= t < b for a, b in WINDOWS) else 0.0  # noqa: E731
-    sol = reference.solve(0.016, v=0.24, p=45e6, rho=on, breaks=np.ravel(WINDOWS))
-    ref_mu = sol.sol(d["t"])[0]
+    ref_mu = _switched_reference().sol(d["t"])[0]
     assert np.max(np.abs(d["mu"] - ref_mu)) < 1e-3
     assert np.all(np.ptp(d["chi"], axis=1) == 0)
     for t_sw in np.ravel(WINDOWS):  # a sample exactly at every switch

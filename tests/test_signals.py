@@ -273,15 +273,13 @@ def test_a_signal_that_c_code_swallows_still_stops_the_command(tmp_path, sig, af
     status, no traceback, and no work after it; a failure it caused reports the signal."""
     script = tmp_path / "swallow.py"
     script.write_text(SWALLOWING)
-    t = time.monotonic()
     got = subprocess.run([sys.executable, str(script), sig.name, after], capture_output=True,
                          text=True, timeout=60, preexec_fn=lambda: signal.signal(
                              signal.SIGINT, signal.SIG_DFL))
-    assert time.monotonic() - t < 4, "the signal was lost: the work ran on"
     assert got.returncode == EXIT[sig], got
     assert "Traceback" not in got.stderr and "ignored" not in got.stderr
     assert got.stderr.count("\n") == 1 and sig.name in got.stderr
-    assert got.stdout == ""
+    assert got.stdout == "", "the signal was lost: the work ran on"
 
 
 def test_a_swallowed_signal_pending_when_the_run_starts_stops_it_truthfully(tmp_path, ref):

@@ -320,18 +320,28 @@ def _check_replacements(rows, out):
         raise OutputError(f"{len(other)} case file(s) in '{out / 'cases'}' hold other runs, e.g. "
                           f"{other[0]}; pass --force (overwrite=True) to replace them, or "
                           "choose another folder")
-    summary = out / "summary.csv"
-    if summary.exists():
-        try:
-            cases = {r["case"] for r in read_summary(summary)}
-        except Exception:  # noqa: BLE001  whatever it is, it is not this sweep's summary
-            cases = None
-        dropped = cases - {row["case"] for row in rows} if cases else None  # none: foreign
-        if dropped is None or dropped:
-            what = (f"cases this sweep does not have, e.g. {sorted(dropped)[0]}" if dropped
-                    else "not a summary this sweep can read")
-            raise OutputError(f"'{summary}' is the summary of another sweep ({what}); pass "
-                              "--force (overwrite=True) to replace it, or choose another folder")
+    for summary in (out / "summary.csv", out / "summary.h5"):
+        if summary.exists():  # the CSV is the one that counts where both are there
+            cases = _summary_cases(summary)
+            dropped = cases - {row["case"] for row in rows} if cases else None  # none: foreign
+            if dropped is None or dropped:
+                what = (f"cases this sweep does not have, e.g. {sorted(dropped)[0]}" if dropped
+                        else "not a summary this sweep can read")
+                raise OutputError(f"'{summary}' is the summary of another sweep ({what}); pass "
+                                  "--force (overwrite=True) to replace it, or choose another "
+                                  "folder")
+            return
+
+
+def _summary_cases(summary) -> set[str] | None:
+    """The case names a summary.csv or summary.h5 lists; None if it is not one."""
+    try:
+        if summary.suffix == ".csv":
+            return {r["case"] for r in read_summary(summary)}
+        with h5py.File(summary, "r") as f:
+            return {c.decode() if isinstance(c, bytes) else str(c) for c in f["case"][()]}
+    except Exception:  # noqa: BLE001  whatever it is, it is not this sweep's summary
+        return None
 
 
 def _run_all(rows, remote, n_workers, progress, case_wall_time) -> int | None:

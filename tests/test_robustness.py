@@ -533,6 +533,30 @@ def test_a_sweep_does_not_replace_another_sweeps_summary(cli, tmp_path):
     assert (tmp_path / "other" / "summary.csv").read_bytes() == b"\x00\x01not a summary"
 
 
+def test_a_foreign_summary_h5_alone_is_not_replaced(cli, tmp_path):
+    """A summary.h5 with no summary.csv beside it: another sweep's (other cases) or a
+    foreign file is refused without --force; this sweep's own is replaced."""
+    (tmp_path / "s.toml").write_text(SMALL)
+    sweep = ["sweep", "s.toml", "-o", "sw", "--workers", "1", "--quiet", "--vary"]
+    assert cli(*sweep, "loading.v=0.1,0.2")[0] == 0
+    (tmp_path / "sw" / "summary.csv").unlink()
+    assert cli(*sweep, "loading.v=0.1,0.2")[0] == 0  # its own summary, without the CSV
+    (tmp_path / "sw" / "summary.csv").unlink()
+    own = (tmp_path / "sw" / "summary.h5").read_bytes()
+    rc, err = cli(*sweep, "loading.p=4e7")
+    assert rc == 2 and "summary.h5' is the summary of another sweep (cases this" in err, err
+    assert (tmp_path / "sw" / "summary.h5").read_bytes() == own
+    (tmp_path / "other").mkdir()
+    (tmp_path / "other" / "summary.h5").write_bytes(b"precious")
+    rc, err = cli("sweep", "s.toml", "-o", "other", "--workers", "1", "--quiet", "--vary",
+                  "loading.v=0.1")
+    assert rc == 2 and "not a summary this sweep can read" in err, err
+    assert (tmp_path / "other" / "summary.h5").read_bytes() == b"precious"
+    assert not (tmp_path / "other" / "cases").exists()
+    assert cli("sweep", "s.toml", "-o", "other", "--workers", "1", "--quiet", "--force",
+               "--vary", "loading.v=0.1")[0] == 0
+
+
 def test_the_python_sweep_may_vary_a_key_the_scene_sets_on_top():
     """stability.check_map varies initial.mu and others over a scene that may set them with
     --set: the varied values win there (only the sweep command refuses both at once)."""

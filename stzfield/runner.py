@@ -29,7 +29,7 @@ import numpy as np
 
 from ._version import __version__
 from .errors import (SWALLOWED, OutputError, RunInterrupted, SceneError, SolverError,
-                     StzfieldError, signal_name)
+                     signal_name)
 from .laws import pack_params
 from .layer import C_P1, LayerModel
 from .layout import Layout
@@ -121,8 +121,8 @@ def existing_run(path: Path, scene: Scene) -> tuple[str, str]:
     except OutputError as err:
         return "fail", f"OutputError: {err}"
     try:
-        stored = make_scene(tomllib.loads(info["scene"]), strict=False)
-    except (tomllib.TOMLDecodeError, StzfieldError):
+        stored = stored_scene(path, info["scene"])
+    except OutputError:
         return "force", "stored scene unreadable"
     refined = _refined_from(info["attrs"], scene)
     same = ({k: v for k, v in stored.items() if k != "output.path" and k not in refined}

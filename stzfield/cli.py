@@ -315,6 +315,18 @@ def main(argv=None) -> int:
         return 1
 
 
+def _once(specs, parse, option, hint) -> dict:
+    """{key: value} of the ``option`` arguments ``specs`` (each parsed by ``parse``);
+    SceneError if a key is given twice."""
+    out = {}
+    for spec in specs:
+        key, value = parse(spec)
+        if key in out:
+            raise SceneError(f"{option} {key}: given twice; {hint}")
+        out[key] = value
+    return out
+
+
 def _exit_with_parent():
     """Stop (SIGTERM, a clean interrupt) when the process that started us dies: sweeps
     run each case as a child of a Dask worker."""
@@ -449,12 +461,7 @@ def _main(argv) -> int:
         from .sweep import parse_vary, sweep
 
         scene = load_scene(args.scene, args.set)
-        vary = {}
-        for spec in args.vary:
-            key, values = parse_vary(spec)
-            if key in vary:
-                raise SceneError(f"--vary {key}: given twice; list all its values in one --vary")
-            vary[key] = values
+        vary = _once(args.vary, parse_vary, "--vary", "list all its values in one --vary")
         on_top = dict(scene.overrides)
         if "output.path" in on_top:
             raise SceneError("--set output.path: a sweep names its case files itself "
@@ -464,12 +471,7 @@ def _main(argv) -> int:
             raise SceneError(f"--vary {both[0]} and --set {both[0]} = {on_top[both[0]]!r}: the "
                              "varied values would replace the set one; give the key in one of "
                              "them")
-        baseline = {}
-        for spec in args.baseline:
-            key, value = parse_set(spec)
-            if key in baseline:
-                raise SceneError(f"--baseline {key}: given twice; name each varied key once")
-            baseline[key] = value
+        baseline = _once(args.baseline, parse_set, "--baseline", "name each varied key once")
         from .errors import AccuracyError, SweepError
         from .sweep import format_summary
 

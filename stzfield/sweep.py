@@ -320,17 +320,17 @@ def _check_replacements(rows, out):
         raise OutputError(f"{len(other)} case file(s) in '{out / 'cases'}' hold other runs, e.g. "
                           f"{other[0]}; pass --force (overwrite=True) to replace them, or "
                           "choose another folder")
-    for summary in (out / "summary.csv", out / "summary.h5"):
-        if summary.exists():  # the CSV is the one that counts where both are there
-            cases = _summary_cases(summary)
-            dropped = cases - {row["case"] for row in rows} if cases else None  # none: foreign
-            if dropped is None or dropped:
-                what = (f"cases this sweep does not have, e.g. {sorted(dropped)[0]}" if dropped
-                        else "not a summary this sweep can read")
-                raise OutputError(f"'{summary}' is the summary of another sweep ({what}); pass "
-                                  "--force (overwrite=True) to replace it, or choose another "
-                                  "folder")
-            return
+    # the CSV is the one that counts where both are there
+    summary = next((s for s in (out / "summary.csv", out / "summary.h5") if s.exists()), None)
+    if summary is None:
+        return
+    cases = _summary_cases(summary)
+    dropped = cases - {row["case"] for row in rows} if cases else None  # none: foreign
+    if dropped is None or dropped:
+        what = (f"cases this sweep does not have, e.g. {sorted(dropped)[0]}" if dropped
+                else "not a summary this sweep can read")
+        raise OutputError(f"'{summary}' is the summary of another sweep ({what}); pass "
+                          "--force (overwrite=True) to replace it, or choose another folder")
 
 
 def _summary_cases(summary) -> set[str] | None:

@@ -230,8 +230,12 @@ def dask_client(scheduler, n_workers, processes=False):
     # worker processes (``fit``: the kernels hold the GIL, so threads would not run in
     # parallel), and now and then a comm of thread workers that timed out at shutdown.
     logging.getLogger("asyncio").setLevel(logging.CRITICAL)
+    # No dashboard; the scheduler's HTTP server (health and metrics routes) still starts,
+    # on 8787 unless told otherwise, and warns on stderr when another cluster holds that
+    # port (a second sweep at the same time): any free port of this host instead.
     cluster = LocalCluster(n_workers=n_workers, threads_per_worker=1, processes=processes,
-                           dashboard_address=None, silence_logs=logging.CRITICAL)
+                           dashboard_address=None, silence_logs=logging.CRITICAL,
+                           scheduler_kwargs={"dashboard_address": "127.0.0.1:0"})
     return Client(cluster), cluster
 
 

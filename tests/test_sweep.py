@@ -1,5 +1,7 @@
 """Event metrics on signals with known answers; sweeps on a 2-worker Dask cluster."""
 
+import socket
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -8,7 +10,7 @@ import pytest
 import stzfield
 from stzfield.diagnostics import event_summary, slip_events
 from stzfield.output import read_output
-from stzfield.sweep import expand_cases, parse_vary, plan_cases, read_summary, sweep
+from stzfield.sweep import dask_client, expand_cases, parse_vary, plan_cases, read_summary, sweep
 
 
 def sawtooth(t_first, n=4, period=1.0, drop_time=0.1, v=2.0):
@@ -119,6 +121,28 @@ def test_sweep_on_two_dask_workers(tmp_path):
     assert all(r["skipped"] for r in rows2 if r["status"] == "complete")
     assert [r["first_event_time"] for r in rows2] == pytest.approx(
         [r["first_event_time"] for r in rows], nan_ok=True)
+
+
+def test_a_second_sweep_at_the_same_time_starts_its_cluster_without_a_warning():
+    """Dask's scheduler serves HTTP on 8787 by default, dashboard or not, and warns on
+    stderr when another cluster (another sweep) holds that port."""
+    holder = socket.socket()
+    try:
+        holder.bind(("", 8787))
+        holder.listen()
+    except OSError:  # held already, by another cluster: the case under test as well
+        pass
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            client, cluster = dask_client(None, 1)
+            host, port = cluster.scheduler.http_server.address, cluster.scheduler.http_server.port
+            client.close()
+            cluster.close()
+    finally:
+        holder.close()
+    assert not [w for w in caught if "in use" in str(w.message)], [str(w.message) for w in caught]
+    assert port not in (0, 8787) and host == "127.0.0.1"
 
 
 @pytest.mark.parametrize("rho", [0.0, 1e-3])

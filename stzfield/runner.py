@@ -21,7 +21,6 @@ import signal
 import sys
 import threading
 import time
-import tomllib
 from dataclasses import replace
 from pathlib import Path
 
@@ -44,7 +43,7 @@ from .profiles import initial_chi
 from .sampling import Sampler, critical_points
 from . import stepper
 from .stepper import Stepper, grow
-from .scene import Scene, as_pairs, load_scene, make_scene, variant_name
+from .scene import Scene, as_pairs, load_scene, variant_name
 from .integrators.segmented import Segmented
 from .vibration import Vibration
 
@@ -288,10 +287,8 @@ def _resume_source(resume, overrides):
         if key not in RESUMABLE:
             raise SceneError(f"--set {key}: a resumed run keeps its physics and grid; only "
                              + ", ".join(RESUMABLE) + " may change")
-    stored = stored_scene(path, info["scene"])
-    scene = make_scene(tomllib.loads(info["scene"]), pairs, name=info["scene_name"] or path.stem,
-                       strict=False)
-    del stored
+    scene = stored_scene(path, info["scene"]).derive(pairs, info["scene_name"] or path.stem,
+                                                     strict=False)
     check_tables(path, info["attrs"], scene)
     return path, scene, info["checkpoint"]
 

@@ -404,10 +404,11 @@ class Scene(dict):
     def to_toml(self, only_given: bool = False) -> str:
         return tomli_w.dumps(self.to_dict(only_given))
 
-    def derive(self, overrides, name: str | None = None) -> "Scene":
-        """This scene with more overrides (validated as if given on the command line)."""
+    def derive(self, overrides, name: str | None = None, strict: bool = True) -> "Scene":
+        """This scene with more overrides (validated as if given on the command line;
+        ``strict`` as for ``make_scene``)."""
         return make_scene(_nest(self.given), [*self.overrides, *as_pairs(overrides)],
-                          name or self.name)
+                          name or self.name, strict)
 
 
 def _nest(items) -> dict:

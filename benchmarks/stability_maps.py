@@ -1,4 +1,4 @@
-"""The stability maps of docs/stability.md: the paper's homogeneous layer without and with
+"""The stability maps of docs/lab.md: the paper's homogeneous layer without and with
 vibration, and a layer that forms shear bands, each checked by simulation.
 
     python benchmarks/stability_maps.py [--quick]

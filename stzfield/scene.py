@@ -274,7 +274,7 @@ KEYS: tuple[Key, ...] = (
        0.0, 1e6),
     Key("accuracy.estimate", False, "-", "estimate the time and space error of every event "
         "measure, μ(t) and the final χ(z) from companion runs (stzfield.accuracy; costs "
-        "about 2 (N = 1) to 6 times the run)", bool, None, "true or false"),
+        "up to 2.5 times the run at N = 1, 2 to 9 times for a layer)", bool, None, "true or false"),
     _r("accuracy.target", 0.0, "-", "0, or the largest relative error allowed for the event "
        "measures (times, peak μ, stress drop, peak slip rate, duration, band width): the run "
        "tightens solver.rtol and refines grid.n until the estimate meets it", 0.0, 0.1),

@@ -629,7 +629,7 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
             ck = checkpoint()
             writer.flush(ck)
             state["last"] = ck  # only once it is on disk
-        if stop.requested():
+        if stop.requested() and integ.t < T:  # after the last step the run is complete
             stop.shielded = True  # from here a second SIGINT waits until the file is whole
             raise _Stopped
 

@@ -625,7 +625,7 @@ def load_scene(path: str | Path | None = None, overrides=()) -> Scene:
         if path.exists() and not path.is_file():
             raise SceneError(f"scene file '{path}' is not a regular file (a pipe or a device)")
         try:
-            text = path.read_text(encoding="utf-8")
+            text = path.read_text(encoding="utf-8-sig")  # an editor's BOM is not TOML
         except OSError as err:
             raise SceneError(f"cannot read scene file '{path}': {err.strerror}") from None
         except UnicodeDecodeError as err:

@@ -63,6 +63,12 @@ def test_unreadable_and_invalid_files(tmp_path):
         load_scene(bad)
 
 
+def test_a_byte_order_mark_from_an_editor_is_not_part_of_the_scene(tmp_path):
+    path = tmp_path / "bom.toml"
+    path.write_bytes(b"\xef\xbb\xbf[loading]\nv = 0.5\n")
+    assert load_scene(path)["loading.v"] == 0.5
+
+
 def test_set_parsing():
     assert parse_set("grid.n=64") == ("grid.n", 64)
     assert parse_set("solver.method = radau") == ("solver.method", "radau")

@@ -101,8 +101,9 @@ def test_signal_leaves_a_truthful_file_that_resumes_exactly(tmp_path, ref, sig, 
         assert f"--resume {out}" in err and err.count("\n") == 1
     d = read_output(out)  # repairs a killed file
     assert d["attrs"]["status"] == STATUS[sig]
-    # t_reached = 0.06: stopped after the last step, while the file was being finished
+    # t_reached = 0.06: SIGKILL after the last step, while the file was being finished
     assert d["attrs"]["t_reached"] <= 0.06 and "--resume" in d["attrs"]["error"]
+    assert d["attrs"]["t_reached"] < 0.06 or sig == signal.SIGKILL
     assert d["t"][-1] <= d["attrs"]["t_reached"]
     assert_prefix(d, r, complete=False)
     with h5py.File(out) as f:  # plain h5py (and so xarray) opens it
@@ -146,8 +147,8 @@ def test_sigkill_after_a_known_number_of_samples(tmp_path, ref):
 
 def test_in_process_interrupts_at_many_steps_resume_exactly(tmp_path, ref, monkeypatch):
     """The signal flag checked after step k, for k spread over the whole run (events
-    included) and after the last step (the file is then interrupted at t = duration),
-    then resumed: bitwise equal every time, with the same step count."""
+    included), then resumed: bitwise equal every time, with the same step count. After
+    the last step the run is complete, and says so (it still exits 143)."""
     from interrupts import sigterm_run
 
     scene, r = ref
@@ -157,7 +158,11 @@ def test_in_process_interrupts_at_many_steps_resume_exactly(tmp_path, ref, monke
         err = sigterm_run(monkeypatch, scene, out, lambda n, integ, k=k: n == k)
         assert err.exit_code == 143
         attrs = read_output(out)["attrs"]
-        assert attrs["status"] == "interrupted" and (attrs["t_reached"] == 0.06) == (k == steps)
+        if k == steps:
+            assert "came as the run ended" in str(err) and attrs["status"] == "complete"
+            assert_prefix(read_output(out), r, complete=True)
+            continue
+        assert attrs["status"] == "interrupted" and attrs["t_reached"] < 0.06
         stzfield.run(resume=out, progress=False)
         done = read_output(out)
         assert_prefix(done, r, complete=True)

@@ -27,14 +27,13 @@ REF_RTOL = 1e-11
 
 
 def bench_scenes():
-    """(name, scene) pairs: homogeneous, vibrated and N = 256 shear band, each over a
-    window that contains slip events."""
+    """(name, scene) pairs: homogeneous, vibrated (ρ = 5e-4) and N = 256 shear band, each
+    over the shipped scene's whole run (20, 20 and 12 ms)."""
     s = SCENARIOS
     return [
-        ("homogeneous", load_scene(s / "paper_fig4_unvibrated.toml", ["loading.duration=0.01"])),
-        ("vibrated", load_scene(s / "paper_fig4_vibrated.toml",
-                                ["loading.duration=0.01", "effects.vibration.rho=5e-4"])),
-        ("shear_band_256", load_scene(s / "shear_band_seeded.toml", ["loading.duration=0.006"])),
+        ("homogeneous", load_scene(s / "paper_fig4_unvibrated.toml")),
+        ("vibrated", load_scene(s / "paper_fig4_vibrated.toml", ["effects.vibration.rho=5e-4"])),
+        ("shear_band_256", load_scene(s / "shear_band_seeded.toml")),
     ]
 
 
@@ -165,22 +164,29 @@ def time_integration(scenes, methods=METHODS, rtols=RTOLS, budget=60.0, npts=200
                     + (f"wall={row['wall']:.3f}s series_err={row['series_mu']:.2e}"
                        if row["status"] == "ok" else row["reason"]))
         results[name] = {"rows": rows, "floor": floor, "costs": costs,
+                         "duration": scene["loading.duration"],
                          "reference": {"rodas4_wall": ref["wall"], "radau_wall": ref2["wall"]}}
     return results
 
 
+FIRST_EVENT = 6e-3  # [s] the seeded band scene's first slip event is over by then
+
+
 def space_convergence(ns=(32, 64, 128, 256, 512, 1024, 2048), rtol=1e-9, log=print):
-    """Seeded shear band: μ(t) and the band width at 4.43 ms against the finest N."""
+    """Seeded shear band over its whole run (12 ms): max |Δμ(t)| over the run and over its
+    first event (t ≤ 6 ms), and the band width at 4.43 ms (during the first event),
+    against the finest N."""
     import pde
     from pde.trackers.interrupts import FixedInterrupts
 
     from ..runner import run
 
     out = []
-    grid = np.linspace(0, 0.006, 6001)
+    duration = load_scene(SCENARIOS / "shear_band_seeded.toml")["loading.duration"]
+    grid = np.linspace(0, duration, round(duration / 1e-6) + 1)
     for n in ns:
         scene = load_scene(SCENARIOS / "shear_band_seeded.toml",
-                           [("grid.n", n), ("loading.duration", 0.006), ("solver.rtol", rtol),
+                           [("grid.n", n), ("solver.rtol", rtol),
                             ("solver.atol", rtol * 1e-3), ("output.dt", 1e-3)])
         model = build_model(scene)
         snap = {}
@@ -198,13 +204,15 @@ def space_convergence(ns=(32, 64, 128, 256, 512, 1024, 2048), rtol=1e-9, log=pri
         out.append({"n": n, "wall": wall, "mu": mu, "width": width, "path": str(path)})
         log(f"space N={n:5d} wall={wall:.2f}s width(4.43ms)={width:.5e} m")
     fine = out[-1]
+    first = grid <= FIRST_EVENT * (1 + 1e-12)
     for r in out:
         r["err_mu"] = float(np.max(np.abs(r["mu"] - fine["mu"])))
+        r["err_mu_first"] = float(np.max(np.abs(r["mu"] - fine["mu"])[first]))
         r["err_width"] = float(abs(r["width"] - fine["width"]))
     for a, b in zip(out[:-2], out[1:-1]):
-        a["order_mu"] = math.log2(a["err_mu"] / b["err_mu"]) if b["err_mu"] > 0 else math.nan
-        a["order_width"] = (math.log2(a["err_width"] / b["err_width"])
-                            if b["err_width"] > 0 and a["err_width"] > 0 else math.nan)
+        for key in ("mu", "mu_first", "width"):
+            e1, e2 = a[f"err_{key}"], b[f"err_{key}"]
+            a[f"order_{key}"] = math.log2(e1 / e2) if e1 > 0 and e2 > 0 else math.nan
     for r in out:
         del r["mu"]
     return out

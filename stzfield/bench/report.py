@@ -83,7 +83,8 @@ def write_report(out, ti, space, startup, argv):
              "(with output).", ""]
     for name, res in ti.items():
         c = res["costs"]
-        lines += [f"## {name} (N = {c['n']})", "",
+        run = f", its whole run: {1e3 * res['duration']:g} ms" if "duration" in res else ""
+        lines += [f"## {name} (N = {c['n']}{run})", "",
                   "Kernel costs per call [µs], mean over 10 states of the reference run: right side "
                   "{:.2f}, Jacobian {:.2f}, factorisation {:.2f}, solve {:.2f} (per grid point: "
                   "{:.3f}, {:.3f}, {:.3f}, {:.3f}).".format(
@@ -109,13 +110,17 @@ def write_report(out, ti, space, startup, argv):
                              + " |" * (4 + len(ERR_KEYS)))
         lines.append("")
     if space:
-        lines += ["## Space (seeded shear band, errors against the finest N)", "",
-                  "| N | wall [s] | max \\|Δμ\\| | band width at 4.43 ms [m] | \\|Δ width\\| [m] "
-                  "| order μ | order width |", "|---|---|---|---|---|---|---|"]
+        lines += ["## Space (seeded shear band over its whole run, errors against the finest N)",
+                  "", "max |Δμ(t)| over the whole run and over its first event (t ≤ 6 ms); the "
+                  "band width at 4.43 ms, during the first event.", "",
+                  "| N | wall [s] | max \\|Δμ\\| | order | max \\|Δμ\\|, first event | order "
+                  "| band width at 4.43 ms [m] | \\|Δ width\\| [m] | order |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for r in space:
-            lines.append(f"| {r['n']} | {r['wall']:.2f} | {r['err_mu']:.2e} | {r['width']:.5e} | "
-                         f"{r['err_width']:.2e} | {r.get('order_mu', math.nan):.2f} | "
-                         f"{r.get('order_width', math.nan):.2f} |")
+            lines.append(f"| {r['n']} | {r['wall']:.2f} | {r['err_mu']:.2e} | "
+                         f"{r.get('order_mu', math.nan):.2f} | {r.get('err_mu_first', math.nan):.2e} | "
+                         f"{r.get('order_mu_first', math.nan):.2f} | {r['width']:.5e} | "
+                         f"{r['err_width']:.2e} | {r.get('order_width', math.nan):.2f} |")
         lines.append("")
     if startup:
         lines += ["## Start-up (the default scene as a whole process)", "",
@@ -172,7 +177,10 @@ def plot_report(out, ti, space):
     if space:
         fig, ax = plt.subplots(1, 2, figsize=(10, 4))
         ns = np.array([r["n"] for r in space[:-1]])
-        ax[0].loglog(ns, [r["err_mu"] for r in space[:-1]], "o-", label="max |Δμ|")
+        ax[0].loglog(ns, [r["err_mu"] for r in space[:-1]], "o-", label="max |Δμ|, whole run")
+        if "err_mu_first" in space[0]:
+            ax[0].loglog(ns, [r["err_mu_first"] for r in space[:-1]], "^-",
+                         label="max |Δμ|, first event")
         ax[0].loglog(ns, [r["err_width"] / space[-1]["width"] for r in space[:-1]], "s-",
                      label="|Δ width| / width")
         ax[0].loglog(ns, 1e-1 * (ns / ns[0]) ** -2.0, "k:", label="slope -2")

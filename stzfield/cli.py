@@ -106,7 +106,8 @@ def _parser() -> _Parser:
     r.add_argument("--resume", metavar="OUT.h5",
                    help="continue an interrupted, failed or killed run from its checkpoint")
     r.add_argument("--force", action="store_true",
-                   help="replace an existing output file (only a stzfield output file)")
+                   help="replace an existing output file (only a stzfield output file), and "
+                   "with --plot files of the plots' names that stzfield did not write")
     r.add_argument("--allow-large", action="store_true",
                    help="run even if the output is estimated above 2 GB")
     r.add_argument("--wall-limit", type=_seconds, metavar="SECONDS",
@@ -119,6 +120,8 @@ def _parser() -> _Parser:
     pl.add_argument("--log-time", action="store_true", help="logarithmic time axis")
     pl.add_argument("--times", type=_times, metavar="T1,T2,...",
                     help="times [s] of the χ(z), γ̇pl(z) profiles")
+    pl.add_argument("--force", action="store_true",
+                    help="replace files of the plots' names that stzfield did not write")
     inf = sub.add_parser("info", parents=[common], help="one line per output file: status, "
                          "progress, samples, solver statistics, estimated error")
     inf.add_argument("files", nargs="+")
@@ -597,12 +600,11 @@ def _main(argv) -> int:
             print(p)
         return 0
     if args.cmd == "plot":
-        from .plots import plot_compare, plot_run
-
-        from .plots import read_plottable
+        from .plots import check_plot_targets, plot_compare, plot_paths, plot_run, read_plottable
 
         for f in args.files:  # every file is checked before any plot is written
             d = read_plottable(f)
+            check_plot_targets(plot_paths(f), args.force)
             late = [x for x in args.times or () if x > d["t"][-1] * (1 + 1e-9)]
             if late:
                 raise UsageError(f"--times {late[0]!r}: after the last sample of '{f}' "
@@ -616,15 +618,25 @@ def _main(argv) -> int:
         for folder in {os.path.dirname(os.path.abspath(f)) for f in args.files} | (
                 {os.path.dirname(os.path.abspath(args.compare))} if args.compare else set()):
             probe_writable(folder)
+        if args.compare:
+            check_plot_targets([args.compare], args.force)
         for f in args.files:
-            for p in plot_run(f, log_time=args.log_time, profile_times=args.times):
+            for p in plot_run(f, log_time=args.log_time, profile_times=args.times,
+                              overwrite=args.force):
                 print(p)
         if args.compare:
-            print(plot_compare(args.files, args.compare))
+            print(plot_compare(args.files, args.compare, overwrite=args.force))
         return 0
     from .runner import run
 
     _exit_with_parent()
+    if args.plot:  # the plots' names are checked before the run, as its file is
+        from .plots import check_plot_targets, plot_paths
+        from .runner import output_path
+        from .scene import load_scene
+
+        target = args.resume or output_path(load_scene(args.scene, args.set), args.out)
+        check_plot_targets(plot_paths(target), args.force)
     if args.resume is not None:
         if args.scene or args.out is not None or args.force:
             raise UsageError("--resume FILE continues FILE with its stored scene: give no scene, "
@@ -638,7 +650,7 @@ def _main(argv) -> int:
     if args.plot:
         from .plots import plot_run
 
-        for p in plot_run(path):
+        for p in plot_run(path, overwrite=args.force):
             print(p)
     return 0
 

@@ -60,14 +60,14 @@ def _cases(summary):
 def figure3(out: Path, scenarios=SCENARIOS, **kw) -> Path:
     scene = load_scene(scenarios / "paper_fig3_p45.toml")
     summary = sweep(scene, {"loading.p": [45e6, 50e6]}, out / "fig3_sweep", overwrite=True, **kw)
-    return plot_compare([r["path"] for r in _cases(summary)], out / "fig3.png")
+    return plot_compare([r["path"] for r in _cases(summary)], out / "fig3.png", overwrite=True)
 
 
 def figure4(out: Path, scenarios=SCENARIOS, rhos=FIG4_RHO, **kw) -> Path:
     scene = load_scene(scenarios / "paper_fig4_vibrated.toml")
     summary = sweep(scene, {"effects.vibration.rho": list(rhos)}, out / "fig4_sweep",
                     overwrite=True, **kw)
-    return plot_compare([r["path"] for r in _cases(summary)], out / "fig4.png")
+    return plot_compare([r["path"] for r in _cases(summary)], out / "fig4.png", overwrite=True)
 
 
 def figure5(out: Path, scenarios=SCENARIOS, rhos=FIG5_RHO, **kw) -> tuple[Path, Path]:

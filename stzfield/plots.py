@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -12,11 +13,59 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 import numpy as np  # noqa: E402
 
+from ._version import __version__  # noqa: E402
 from .errors import OutputError  # noqa: E402
 from .output import profile_rows, read_output, stored_scene  # noqa: E402
 
+KINDS = ("stress", "rho", "slip_rate", "chi", "gamma_pl", "localization", "profiles")
+MARK = b"Software\x00stzfield"  # the PNG text chunk every plot of this module carries
 
-def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
+
+def plot_paths(path) -> list[Path]:
+    """Every PNG ``plot_run`` may write for the run in ``path`` (<stem>_<kind>.png)."""
+    path = Path(path)
+    return [path.with_name(f"{path.stem}_{kind}.png") for kind in KINDS]
+
+
+def check_plot_targets(paths, overwrite=False):
+    """OutputError unless each existing file among ``paths`` is a plot stzfield wrote
+    (re-plotting a run replaces its plots), or ``overwrite``; a folder never. A symbolic
+    link counts as someone else's file: with ``overwrite`` the link itself is replaced,
+    never what it points to."""
+    for p in map(Path, paths):
+        if p.is_dir():
+            raise OutputError(f"'{p}' is a folder; a plot goes there")
+        if os.path.lexists(p) and not overwrite and (p.is_symlink() or not _ours(p)):
+            raise OutputError(f"'{p}' exists and is not a plot stzfield wrote; pass --force "
+                              "to replace it")
+
+
+def _ours(path) -> bool:
+    try:
+        with open(path, "rb") as f:
+            head = f.read(1 << 16)
+    except OSError:
+        return False
+    return head.startswith(b"\x89PNG") and MARK in head
+
+
+def savefig(fig, out, dpi) -> Path:
+    """Write ``fig`` as a PNG marked as stzfield's, through a temporary file renamed onto
+    ``out`` (a reader never sees half a PNG; a link at ``out`` is replaced, not followed)."""
+    out = Path(out)
+    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    fig.tight_layout()
+    try:
+        fig.savefig(tmp, dpi=dpi, format="png", metadata={"Software": f"stzfield {__version__}"})
+        os.replace(tmp, out)
+    finally:
+        plt.close(fig)
+        if tmp.exists():
+            tmp.unlink()
+    return out
+
+
+def plot_run(path, log_time=False, profile_times=None, overwrite=False) -> list[Path]:
     """Write the PNGs of one run next to its file and return their paths.
 
     Always: <stem>_stress.png, <stem>_slip_rate.png, <stem>_chi.png (kymograph of χ(z, t);
@@ -24,10 +73,12 @@ def plot_run(path, log_time=False, profile_times=None) -> list[Path]:
     output.profile_dt). For N > 1 also: <stem>_gamma_pl.png (kymograph of γ̇pl, log colour scale),
     <stem>_localization.png (localization index and band width over time) and
     <stem>_profiles.png (χ(z) and γ̇pl(z) at ``profile_times`` [s]; default: the time of
-    peak slip rate and three others). ``log_time`` draws time on a log axis.
+    peak slip rate and three others). ``log_time`` draws time on a log axis. A file of such
+    a name that stzfield did not write is refused (OutputError) unless ``overwrite``.
     """
     path = Path(path)
     d = read_plottable(path)
+    check_plot_targets(plot_paths(path), overwrite)
     title = f"{d['attrs'].get('scene_name', path.stem)} ({d['attrs']['status']})"
     p = _scene_value(d, "p")
     keep = d["t"] > 0 if log_time else np.ones(d["t"].size, bool)
@@ -192,11 +243,7 @@ def read_plottable(path):
 
 
 def _save(fig, path, what):
-    out = path.with_name(f"{path.stem}_{what}.png")
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return out
+    return savefig(fig, path.with_name(f"{path.stem}_{what}.png"), dpi=120)
 
 
 def case_labels(scenes) -> list[str]:
@@ -222,11 +269,13 @@ def case_labels(scenes) -> list[str]:
     return labels
 
 
-def plot_compare(paths, out) -> Path:
+def plot_compare(paths, out, overwrite=False) -> Path:
     """Stress, slip rate and slip of several runs overlaid in one PNG (paper Fig. 4 style),
-    each labelled by the scene keys in which the runs differ; the legend beside the axes."""
-    fig, axes = plt.subplots(3, 1, figsize=(8.5, 8), sharex=True)
+    each labelled by the scene keys in which the runs differ; the legend beside the axes.
+    An ``out`` that stzfield did not write is refused unless ``overwrite``."""
     data = [read_plottable(path) for path in paths]
+    check_plot_targets([out], overwrite)
+    fig, axes = plt.subplots(3, 1, figsize=(8.5, 8), sharex=True)
     for d, label in zip(data, case_labels([d["scene"] for d in data])):
         t_ms = d["t"] * 1e3
         axes[0].plot(t_ms, d["mu"] * _scene_value(d, "p") / 1e6, lw=1, label=label)
@@ -243,11 +292,7 @@ def plot_compare(paths, out) -> Path:
     axes[1].set(ylabel="slip rate h⟨γ̇pl⟩ [m/s]")
     axes[2].set(ylabel="slip [mm]", xlabel="time [ms]")
     _legend(fig, axes[0])
-    out = Path(out)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return savefig(fig, out, dpi=110)
 
 
 STABILITY_COLOURS = {"stable": "#d9ecd0", "stick-slip": "#f4c7a1", "saddle": "#e8a3a3",
@@ -307,11 +352,7 @@ def plot_stability(smap, check, out) -> Path:
     sc = smap.scene
     ax.set_title(f"{sc.name}: N = {sc['grid.n']}, ρ = {smap.rho:g}", fontsize=10)
     ax.legend(handles=handles, fontsize=7, loc="center left", bbox_to_anchor=(1.01, 0.5))
-    out = Path(out)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return savefig(fig, out, dpi=110)
 
 
 def plot_lab(kind, res, scene, out) -> Path:
@@ -356,11 +397,7 @@ def plot_lab(kind, res, scene, out) -> Path:
         axes[1].set(xlabel="hold time [s]", ylabel="Δμ")
         axes[1].legend(fontsize=7)
     fig.suptitle(f"{scene.name}", fontsize=9)
-    out = Path(out)
-    fig.tight_layout()
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return savefig(fig, out, dpi=110)
 
 
 def plot_fit(res, out) -> Path:
@@ -419,7 +456,4 @@ def plot_fit(res, out) -> Path:
     if res.profiles:
         ax.legend(fontsize=7)
     fig.suptitle(f"fit of {p.scene.name} to {Path(rec.path).name}", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(out, dpi=120)
-    plt.close(fig)
-    return Path(out)
+    return savefig(fig, out, dpi=120)

@@ -320,6 +320,9 @@ def _check_replacements(rows, out):
         action, reason = existing_run(row["path"], row["scene"])
         if action == "force":
             other.append(f"{row['path'].name} ({reason})")
+        toml = row["path"].with_suffix(".toml")
+        if os.path.lexists(toml) and not _holds(toml, _case_scene_text(row["scene"])):
+            other.append(f"{toml.name} (not this case's scene)")
     if other:
         raise OutputError(f"{len(other)} case file(s) in '{out / 'cases'}' hold other runs, e.g. "
                           f"{other[0]}; pass --force (overwrite=True) to replace them, or "
@@ -335,6 +338,22 @@ def _check_replacements(rows, out):
                 else "not a summary this sweep can read")
         raise OutputError(f"'{summary}' is the summary of another sweep ({what}); pass "
                           "--force (overwrite=True) to replace it, or choose another folder")
+
+
+def _holds(path, text) -> bool:
+    """Whether ``path`` is a plain file (not a link) that holds exactly ``text``."""
+    try:
+        return not os.path.islink(path) and Path(path).read_text(encoding="utf-8") == text
+    except (OSError, UnicodeDecodeError):
+        return False
+
+
+def _write_case_scene(path, text):
+    """The case's scene file, through a temporary file renamed onto it (a link there is
+    replaced, not followed)."""
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
 
 
 def _summary_cases(summary) -> set[str] | None:
@@ -365,7 +384,7 @@ def _run_all(rows, remote, n_workers, progress, case_wall_time) -> int | None:
         if action == "reuse":
             continue
         toml_path = row["path"].with_suffix(".toml")
-        toml_path.write_text(_case_scene_text(row["scene"]))
+        _write_case_scene(toml_path, _case_scene_text(row["scene"]))
         if action == "estimate":  # complete, its accuracy stage unfinished: go on with it
             argv = ["estimate", "--quiet", str(row["path"])]
         else:

@@ -872,6 +872,66 @@ def test_plot_refuses_what_it_cannot_draw_before_writing(cli, tmp_path, files):
     assert tree(tmp_path) == before
 
 
+def test_plots_replace_only_plots_stzfield_wrote(cli, tmp_path, files):
+    """A file of a plot's name that stzfield did not write (a user's PNG, a text file, a
+    link to anything) is refused before any plot is written, by ``plot``, ``plot
+    --compare`` and ``run --plot`` (before the run); --force replaces it, and a link
+    itself, never its target. Re-plotting a run replaces its own plots."""
+    run = tmp_path / "r.h5"
+    (tmp_path / "r_slip_rate.png").write_text("a user's notes")
+    notes = tmp_path / "notes.txt"
+    notes.write_text("precious")
+    (tmp_path / "r_stress.png").symlink_to(notes)
+    rc, err = cli("run", "--quiet", files / "s.toml", "-o", run, "--plot")
+    assert rc == 2 and "r_stress.png' exists and is not a plot stzfield wrote" in err
+    assert not run.exists()  # refused before the run
+    stzfield.run(files / "s.toml", run, progress=False)
+    photo = tmp_path / "photo.png"
+    photo.write_bytes(b"\x89PNG\r\n\x1a\n a user's picture")
+    before = tree(tmp_path)
+    rc, err = cli("plot", run)
+    assert rc == 2 and "not a plot stzfield wrote; pass --force" in err
+    assert tree(tmp_path) == before
+    rc, err = cli("plot", files / "complete.h5", "--compare", photo)
+    assert rc == 2 and "photo.png' exists" in err and tree(tmp_path) == before
+    rc, _ = cli("plot", run, "--force")
+    assert rc == 0 and notes.read_text() == "precious"
+    assert not (tmp_path / "r_stress.png").is_symlink()
+    assert (tmp_path / "r_slip_rate.png").read_bytes().startswith(b"\x89PNG")
+    rc, _ = cli("plot", run)  # its own plots: replaced without --force
+    assert rc == 0
+    rc, _ = cli("plot", files / "complete.h5", "--compare", photo, "--force")
+    assert rc == 0 and photo.read_bytes() != b"\x89PNG\r\n\x1a\n a user's picture"
+
+
+def test_a_sweep_does_not_overwrite_a_case_scene_it_did_not_write(cli, tmp_path):
+    """cases/<case>.toml that is not the case's own scene (a user's file, a link to
+    anything) is refused before any case runs; --force replaces it (a link itself, never
+    its target); the sweep's own scene files are rewritten as they were."""
+    (tmp_path / "base.toml").write_text(SMALL)
+    rc, _ = cli("sweep", "base.toml", "--vary", "loading.v=0.5,1.0", "--workers", "1",
+                "-o", "S", "--quiet")
+    assert rc == 0
+    cases = tmp_path / "S" / "cases"
+    notes = tmp_path / "notes.txt"
+    notes.write_text("precious")
+    (cases / "base__v=2.0.toml").symlink_to(notes)
+    (cases / "base__v=3.0.toml").write_text("# a user's file\n")
+    before = tree(tmp_path)
+    rc, err = cli("sweep", "base.toml", "--vary", "loading.v=0.5,1.0,2.0,3.0", "--workers", "1",
+                  "-o", "S", "--quiet")
+    assert rc == 2 and "not this case's scene" in err and "--force" in err, err
+    assert tree(tmp_path) == before
+    rc, _ = cli("sweep", "base.toml", "--vary", "loading.v=0.5,1.0,2.0,3.0", "--workers", "1",
+                "-o", "S", "--quiet", "--force")
+    assert rc == 0 and notes.read_text() == "precious"
+    assert not (cases / "base__v=2.0.toml").is_symlink()
+    assert "v = 3.0" in (cases / "base__v=3.0.toml").read_text()
+    rc, _ = cli("sweep", "base.toml", "--vary", "loading.v=0.5,1.0,2.0,3.0", "--workers", "1",
+                "-o", "S", "--quiet")
+    assert rc == 0  # its own case files: reused, nothing to refuse
+
+
 UNWRITABLE = "/proc/stzfield-test"  # no process may create anything there, root included
 
 

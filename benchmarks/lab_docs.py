@@ -28,8 +28,10 @@ COMMANDS = {  # folder under docs/lab: arguments of stzfield lab
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--out", default="output/lab_docs")
+    ap.add_argument("--out", default=str(ROOT / "output" / "lab_docs"))
     out = Path(ap.parse_args().out).absolute()
+    if out.resolve().is_relative_to((ROOT / "docs").resolve()):
+        ap.error(f"--out {out}: a scratch folder, emptied per protocol; not under docs/")
     for name, args in COMMANDS.items():
         shutil.rmtree(out / name, ignore_errors=True)  # no run file of another version reused
         cmd = [sys.executable, "-m", "stzfield", "lab", *args, "-o", str(out / name), "--force"]

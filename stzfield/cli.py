@@ -9,8 +9,8 @@ from __future__ import annotations
 import argparse
 import math
 import os
-import shutil
 import sys
+from pathlib import Path
 
 from . import errors
 from ._version import __version__
@@ -409,16 +409,10 @@ def _main(argv) -> int:
         from .output import probe_writable
 
         probe_writable(folder)
-        tmp = os.path.join(folder, f".{os.path.basename(target)}.{os.getpid()}.tmp")
-        try:  # a Ctrl-C or a full disk leaves the old file whole; its permissions are kept
-            with open(tmp, "w", encoding="utf-8") as fh:
-                fh.write(text)
-            if os.path.exists(target):
-                shutil.copymode(target, tmp)
-            os.replace(tmp, target)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
+        from .files import replace_file
+
+        # through a link (target is resolved), keeping the old file's permissions
+        replace_file(target, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
         print(args.out)
         return 0
     if args.cmd == "scenes":
@@ -494,8 +488,6 @@ def _main(argv) -> int:
         from .bench import METHODS, RTOLS, rewrite_report, run_bench
 
         if args.scenes:
-            from pathlib import Path
-
             from .bench import scene_accuracy, scene_accuracy_report
 
             out = Path(args.out)
@@ -604,7 +596,7 @@ def _main(argv) -> int:
 
         for f in args.files:  # every file is checked before any plot is written
             d = read_plottable(f)
-            check_plot_targets(plot_paths(f), args.force)
+            check_plot_targets(plot_paths(f, d["z"].size), args.force)
             late = [x for x in args.times or () if x > d["t"][-1] * (1 + 1e-9)]
             if late:
                 raise UsageError(f"--times {late[0]!r}: after the last sample of '{f}' "
@@ -630,17 +622,23 @@ def _main(argv) -> int:
     from .runner import run
 
     _exit_with_parent()
+    if args.resume is not None and (args.scene or args.out is not None or args.force):
+        raise UsageError("--resume FILE continues FILE with its stored scene: give no scene, "
+                         "-o or --force with it")
     if args.plot:  # the plots' names are checked before the run, as its file is
         from .plots import check_plot_targets, plot_paths
-        from .runner import output_path
-        from .scene import load_scene
 
-        target = args.resume or output_path(load_scene(args.scene, args.set), args.out)
-        check_plot_targets(plot_paths(target), args.force)
+        if args.resume is not None:
+            check_plot_targets(plot_paths(args.resume), hint="remove it, or plot the run "
+                               f"later with stzfield plot {args.resume} --force")
+        else:
+            from .runner import output_path
+            from .scene import load_scene
+
+            scene = load_scene(args.scene, args.set)
+            check_plot_targets(plot_paths(output_path(scene, args.out), scene["grid.n"]),
+                               args.force)
     if args.resume is not None:
-        if args.scene or args.out is not None or args.force:
-            raise UsageError("--resume FILE continues FILE with its stored scene: give no scene, "
-                             "-o or --force with it")
         path = run(resume=args.resume, overrides=args.set, progress=not args.quiet,
                    allow_large=args.allow_large, wall_limit=args.wall_limit)
     else:

@@ -40,7 +40,6 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -49,6 +48,7 @@ import numpy as np
 
 from ._version import __version__
 from .errors import RecordError, SceneError, SolverError, StzfieldError
+from .files import replace_file
 from .records import Record
 from .scene import SCHEMA, Scene
 
@@ -354,9 +354,8 @@ class Evaluator:
         for i, e in enumerate(exts):
             ext[i, :, :e.shape[1]] = e
         self.cache.parent.mkdir(parents=True, exist_ok=True)
-        tmp = self.cache.with_name(f".{self.cache.name}.{os.getpid()}.tmp.npz")
-        np.savez(tmp, key=self.key, x=xs, mu=mu, rate=rate, ext=ext, ok=ok)
-        os.replace(tmp, self.cache)
+        replace_file(self.cache, lambda tmp: np.savez(tmp, key=self.key, x=xs, mu=mu,
+                                                      rate=rate, ext=ext, ok=ok), suffix=".npz")
 
     @property
     def record(self):

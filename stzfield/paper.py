@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .plots import plot_compare, plt
+from .plots import plot_compare, plt, savefig
 from .scene import load_scene, shipped_scenes
 from .sweep import read_summary, sweep
 
@@ -45,10 +45,7 @@ def figure1(out: Path, scenarios=SCENARIOS, rhos=FIG1_RHO, n_rates=61) -> Path:
     ax.set(xlabel="loading rate v [m/s]", ylabel="steady compactivity χ^ss",
            title="steady states, p = 10 MPa (paper Fig. 1)")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    path = out / "fig1.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    path = savefig(fig, out / "fig1.png", dpi=110)
     np.savetxt(out / "fig1.csv", np.array(rows), delimiter=",", header="rho,v_m_per_s,chi_ss")
     return path
 
@@ -89,10 +86,7 @@ def figure5(out: Path, scenarios=SCENARIOS, rhos=FIG5_RHO, **kw) -> tuple[Path, 
     ax[1, 1].plot(rho, get("creep_distance") * 1e3, "v--", label="stick phase (creep)")
     ax[1, 1].set(ylabel="distance per cycle [mm]", title="(d)", xlabel="ρ")
     ax[1, 1].legend(fontsize=8)
-    fig.tight_layout()
-    png = out / "fig5.png"
-    fig.savefig(png, dpi=110)
-    plt.close(fig)
+    png = savefig(fig, out / "fig5.png", dpi=110)
     lines = ["| ρ | first event [ms] | clock advance [ms] | events in 20 ms | slip duration [ms] "
              "| peak slip rate [m/s] | slip / cycle [mm] | creep / cycle [mm] | steady sliding |",
              "|" + "---|" * 9]

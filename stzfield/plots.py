@@ -15,54 +15,60 @@ import numpy as np  # noqa: E402
 
 from ._version import __version__  # noqa: E402
 from .errors import OutputError  # noqa: E402
+from .files import replace_file  # noqa: E402
 from .output import profile_rows, read_output, stored_scene  # noqa: E402
 
 KINDS = ("stress", "rho", "slip_rate", "chi", "gamma_pl", "localization", "profiles")
+LAYER_ONLY = ("rho", "gamma_pl", "localization", "profiles")  # none for a single cell
 MARK = b"Software\x00stzfield"  # the PNG text chunk every plot of this module carries
+LEGACY = b"Software\x00Matplotlib"  # plots of stzfield before the mark
 
 
-def plot_paths(path) -> list[Path]:
-    """Every PNG ``plot_run`` may write for the run in ``path`` (<stem>_<kind>.png)."""
+def plot_paths(path, cells=2) -> list[Path]:
+    """Every PNG ``plot_run`` may write for a run of ``cells`` cells in ``path``
+    (<stem>_<kind>.png)."""
     path = Path(path)
-    return [path.with_name(f"{path.stem}_{kind}.png") for kind in KINDS]
+    return [path.with_name(f"{path.stem}_{kind}.png") for kind in KINDS
+            if cells > 1 or kind not in LAYER_ONLY]
 
 
-def check_plot_targets(paths, overwrite=False):
-    """OutputError unless each existing file among ``paths`` is a plot stzfield wrote
-    (re-plotting a run replaces its plots), or ``overwrite``; a folder never. A symbolic
-    link counts as someone else's file: with ``overwrite`` the link itself is replaced,
-    never what it points to."""
+def check_plot_targets(paths, overwrite=False, hint="pass --force to replace it"):
+    """OutputError unless each existing file among ``paths`` is a plot (a PNG that
+    stzfield wrote, or matplotlib: plots of stzfield before its mark), or ``overwrite``;
+    re-plotting a run replaces its plots. A symbolic link is someone else's: with
+    ``overwrite`` the link itself is replaced, never what it points to; a folder never."""
     for p in map(Path, paths):
-        if p.is_dir():
+        if p.is_dir() and not p.is_symlink():
             raise OutputError(f"'{p}' is a folder; a plot goes there")
-        if os.path.lexists(p) and not overwrite and (p.is_symlink() or not _ours(p)):
-            raise OutputError(f"'{p}' exists and is not a plot stzfield wrote; pass --force "
-                              "to replace it")
+        if overwrite or not os.path.lexists(p):
+            continue
+        if p.is_symlink():
+            raise OutputError(f"'{p}' is a symbolic link; {hint} (the link, not what it "
+                              "points to)")
+        if not _plot(p):
+            raise OutputError(f"'{p}' exists and is not a plot (a PNG of stzfield or "
+                              f"matplotlib); {hint}")
 
 
-def _ours(path) -> bool:
+def _plot(path) -> bool:
     try:
         with open(path, "rb") as f:
             head = f.read(1 << 16)
     except OSError:
         return False
-    return head.startswith(b"\x89PNG") and MARK in head
+    return head.startswith(b"\x89PNG") and (MARK in head or LEGACY in head)
 
 
 def savefig(fig, out, dpi) -> Path:
-    """Write ``fig`` as a PNG marked as stzfield's, through a temporary file renamed onto
-    ``out`` (a reader never sees half a PNG; a link at ``out`` is replaced, not followed)."""
-    out = Path(out)
-    tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+    """Write ``fig`` as a PNG marked as stzfield's, whole or not at all
+    (``files.replace_file``: a link at ``out`` is replaced, not followed)."""
     fig.tight_layout()
     try:
-        fig.savefig(tmp, dpi=dpi, format="png", metadata={"Software": f"stzfield {__version__}"})
-        os.replace(tmp, out)
+        return replace_file(out, lambda tmp: fig.savefig(
+            tmp, dpi=dpi, format="png", metadata={"Software": f"stzfield {__version__}"}),
+            suffix=".png")
     finally:
         plt.close(fig)
-        if tmp.exists():
-            tmp.unlink()
-    return out
 
 
 def plot_run(path, log_time=False, profile_times=None, overwrite=False) -> list[Path]:
@@ -78,7 +84,7 @@ def plot_run(path, log_time=False, profile_times=None, overwrite=False) -> list[
     """
     path = Path(path)
     d = read_plottable(path)
-    check_plot_targets(plot_paths(path), overwrite)
+    check_plot_targets(plot_paths(path, d["z"].size), overwrite)
     title = f"{d['attrs'].get('scene_name', path.stem)} ({d['attrs']['status']})"
     p = _scene_value(d, "p")
     keep = d["t"] > 0 if log_time else np.ones(d["t"].size, bool)

@@ -44,6 +44,7 @@ import h5py
 import numpy as np
 
 from .errors import AccuracyError, OutputError, RunInterrupted, SceneError, SweepError
+from .files import replace_file
 from .lock import WriterLock
 from .scene import Scene, parse_set, variant_name
 
@@ -320,12 +321,13 @@ def _check_replacements(rows, out):
         action, reason = existing_run(row["path"], row["scene"])
         if action == "force":
             other.append(f"{row['path'].name} ({reason})")
-        toml = row["path"].with_suffix(".toml")
-        if os.path.lexists(toml) and not _holds(toml, _case_scene_text(row["scene"])):
+        toml = row["path"].with_suffix(".toml")  # written unless the case is reused
+        if (action not in ("reuse", "fail") and os.path.lexists(toml)
+                and not _holds(toml, _case_scene_text(row["scene"]))):
             other.append(f"{toml.name} (not this case's scene)")
     if other:
-        raise OutputError(f"{len(other)} case file(s) in '{out / 'cases'}' hold other runs, e.g. "
-                          f"{other[0]}; pass --force (overwrite=True) to replace them, or "
+        raise OutputError(f"{len(other)} file(s) in '{out / 'cases'}' are not this sweep's, "
+                          f"e.g. {other[0]}; pass --force (overwrite=True) to replace them, or "
                           "choose another folder")
     # the CSV is the one that counts where both are there
     summary = next((s for s in (out / "summary.csv", out / "summary.h5") if s.exists()), None)
@@ -341,19 +343,12 @@ def _check_replacements(rows, out):
 
 
 def _holds(path, text) -> bool:
-    """Whether ``path`` is a plain file (not a link) that holds exactly ``text``."""
+    """Whether ``path`` is a plain file (not a link) with the TOML content of ``text``."""
     try:
-        return not os.path.islink(path) and Path(path).read_text(encoding="utf-8") == text
-    except (OSError, UnicodeDecodeError):
+        return (not os.path.islink(path)
+                and tomllib.loads(Path(path).read_text(encoding="utf-8")) == tomllib.loads(text))
+    except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
         return False
-
-
-def _write_case_scene(path, text):
-    """The case's scene file, through a temporary file renamed onto it (a link there is
-    replaced, not followed)."""
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
 
 
 def _summary_cases(summary) -> set[str] | None:
@@ -384,7 +379,8 @@ def _run_all(rows, remote, n_workers, progress, case_wall_time) -> int | None:
         if action == "reuse":
             continue
         toml_path = row["path"].with_suffix(".toml")
-        _write_case_scene(toml_path, _case_scene_text(row["scene"]))
+        text = _case_scene_text(row["scene"])
+        replace_file(toml_path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))
         if action == "estimate":  # complete, its accuracy stage unfinished: go on with it
             argv = ["estimate", "--quiet", str(row["path"])]
         else:

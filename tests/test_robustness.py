@@ -872,25 +872,30 @@ def test_plot_refuses_what_it_cannot_draw_before_writing(cli, tmp_path, files):
     assert tree(tmp_path) == before
 
 
-def test_plots_replace_only_plots_stzfield_wrote(cli, tmp_path, files):
-    """A file of a plot's name that stzfield did not write (a user's PNG, a text file, a
-    link to anything) is refused before any plot is written, by ``plot``, ``plot
-    --compare`` and ``run --plot`` (before the run); --force replaces it, and a link
-    itself, never its target. Re-plotting a run replaces its own plots."""
+def test_plots_replace_only_plots(cli, tmp_path, files):
+    """A file of a plot's name that is not a plot (a user's PNG or text file, a link to
+    anything) is refused before any plot is written, by ``plot``, ``plot --compare`` and
+    ``run --plot`` (before the run); --force replaces it, and a link itself, never its
+    target. Re-plotting a run replaces its own plots, also those of matplotlib without
+    stzfield's mark (older versions); names a run would not write are not checked."""
+    import matplotlib.pyplot as plt
+
     run = tmp_path / "r.h5"
     (tmp_path / "r_slip_rate.png").write_text("a user's notes")
     notes = tmp_path / "notes.txt"
     notes.write_text("precious")
     (tmp_path / "r_stress.png").symlink_to(notes)
     rc, err = cli("run", "--quiet", files / "s.toml", "-o", run, "--plot")
-    assert rc == 2 and "r_stress.png' exists and is not a plot stzfield wrote" in err
+    assert rc == 2 and "r_stress.png' is a symbolic link; pass --force" in err
     assert not run.exists()  # refused before the run
     stzfield.run(files / "s.toml", run, progress=False)
     photo = tmp_path / "photo.png"
     photo.write_bytes(b"\x89PNG\r\n\x1a\n a user's picture")
     before = tree(tmp_path)
+    (tmp_path / "r_stress.png").unlink()
     rc, err = cli("plot", run)
-    assert rc == 2 and "not a plot stzfield wrote; pass --force" in err
+    assert rc == 2 and "r_slip_rate.png' exists and is not a plot" in err
+    (tmp_path / "r_stress.png").symlink_to(notes)
     assert tree(tmp_path) == before
     rc, err = cli("plot", files / "complete.h5", "--compare", photo)
     assert rc == 2 and "photo.png' exists" in err and tree(tmp_path) == before
@@ -898,10 +903,29 @@ def test_plots_replace_only_plots_stzfield_wrote(cli, tmp_path, files):
     assert rc == 0 and notes.read_text() == "precious"
     assert not (tmp_path / "r_stress.png").is_symlink()
     assert (tmp_path / "r_slip_rate.png").read_bytes().startswith(b"\x89PNG")
+    fig = plt.figure()
+    fig.savefig(tmp_path / "r_chi.png")  # a plot of an older stzfield: matplotlib's, unmarked
+    plt.close(fig)
     rc, _ = cli("plot", run)  # its own plots: replaced without --force
     assert rc == 0
     rc, _ = cli("plot", files / "complete.h5", "--compare", photo, "--force")
     assert rc == 0 and photo.read_bytes() != b"\x89PNG\r\n\x1a\n a user's picture"
+    assert not list(tmp_path.glob(".*.png"))  # no temporary file left
+    one = tmp_path / "one.h5"  # one cell: no profiles plot, so a file of that name is not ours
+    (tmp_path / "one_profiles.png").write_text("a user's notes")
+    rc, _ = cli("run", "--quiet", files / "s.toml", "--set", "grid.n=1", "-o", one, "--plot")
+    assert rc == 0 and (tmp_path / "one_profiles.png").read_text() == "a user's notes"
+
+
+def test_resume_with_plot_is_refused_without_pointing_at_force(cli, tmp_path, files):
+    (tmp_path / "s.toml").write_text(LONG)
+    rc, _ = cli("run", "--quiet", "s.toml", "-o", "one.h5", "--wall-limit", "1e-9")
+    assert rc == 124
+    (tmp_path / "one_stress.png").write_text("a user's notes")
+    rc, err = cli("run", "--resume", "one.h5", "--plot", "--quiet")
+    assert rc == 2 and "plot the run later with stzfield plot one.h5 --force" in err, err
+    rc, err = cli("run", "--resume", "one.h5", "--plot", "--force")
+    assert rc == 2 and "give no scene, -o or --force" in err
 
 
 def test_a_sweep_does_not_overwrite_a_case_scene_it_did_not_write(cli, tmp_path):
@@ -930,6 +954,12 @@ def test_a_sweep_does_not_overwrite_a_case_scene_it_did_not_write(cli, tmp_path)
     rc, _ = cli("sweep", "base.toml", "--vary", "loading.v=0.5,1.0,2.0,3.0", "--workers", "1",
                 "-o", "S", "--quiet")
     assert rc == 0  # its own case files: reused, nothing to refuse
+    (tmp_path / "base.toml").write_text("[grid]\nn = 2\n[loading]\nduration = 0.002\n")
+    (cases / "base__v=0.5.toml").write_text("# edited\n" + (cases / "base__v=0.5.toml").read_text())
+    rc, _ = cli("sweep", "base.toml", "--vary", "loading.v=0.5,1.0,2.0,3.0", "--workers", "1",
+                "-o", "S", "--quiet")
+    assert rc == 0  # the same scenes in another order, a comment: still this sweep's
+    assert not list(cases.glob(".*"))  # no temporary file left
 
 
 UNWRITABLE = "/proc/stzfield-test"  # no process may create anything there, root included

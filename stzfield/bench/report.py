@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from .._version import __version__
+from .measure import FIRST_EVENT
 
 ERR_KEYS = ("final_chi", "final_mu", "series_mu", "t_event", "mu_peak", "stress_drop")
 
@@ -111,7 +112,8 @@ def write_report(out, ti, space, startup, argv):
         lines.append("")
     if space:
         lines += ["## Space (seeded shear band over its whole run, errors against the finest N)",
-                  "", "max |Δμ(t)| over the whole run and over its first event (t ≤ 6 ms); the "
+                  "", "max |Δμ(t)| over the whole run and over its first event (t ≤ "
+                  f"{FIRST_EVENT * 1e3:g} ms); the "
                   "band width at 4.43 ms, during the first event.", "",
                   "| N | wall [s] | max \\|Δμ\\| | order | max \\|Δμ\\|, first event | order "
                   "| band width at 4.43 ms [m] | \\|Δ width\\| [m] | order |",
@@ -139,10 +141,7 @@ def write_report(out, ti, space, startup, argv):
 
 
 def plot_report(out, ti, space):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from ..plots import plt, savefig
 
     out = Path(out)
     for name, res in ti.items():
@@ -159,9 +158,7 @@ def plot_report(out, ti, space):
             ax.set(title=key, xlabel="wall time [s]", ylabel="error")
         axes[0, 0].legend(fontsize=7)
         fig.suptitle(f"work-precision: {name} (dotted: reference disagreement)")
-        fig.tight_layout()
-        fig.savefig(out / f"wp_{name}.png", dpi=100)
-        plt.close(fig)
+        savefig(fig, out / f"wp_{name}.png", dpi=100)
         fig, ax = plt.subplots(figsize=(6, 4))
         for method in dict.fromkeys(r["method"] for r in res["rows"]):
             ok = [r for r in res["rows"] if r["method"] == method and r["status"] == "ok"
@@ -171,9 +168,7 @@ def plot_report(out, ti, space):
                           label=method)
         ax.set(xlabel="right-side evaluations", ylabel="max |Δμ(t)|", title=name)
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        fig.savefig(out / f"wp_nfev_{name}.png", dpi=100)
-        plt.close(fig)
+        savefig(fig, out / f"wp_nfev_{name}.png", dpi=100)
     if space:
         fig, ax = plt.subplots(1, 2, figsize=(10, 4))
         ns = np.array([r["n"] for r in space[:-1]])
@@ -188,9 +183,7 @@ def plot_report(out, ti, space):
         ax[0].legend(fontsize=8)
         ax[1].loglog([r["n"] for r in space], [r["wall"] for r in space], "o-")
         ax[1].set(xlabel="N", ylabel="wall time [s]")
-        fig.tight_layout()
-        fig.savefig(out / "space.png", dpi=100)
-        plt.close(fig)
+        savefig(fig, out / "space.png", dpi=100)
 
 
 def rewrite_report(out="output/bench", argv=("stzfield", "bench")):

@@ -1,0 +1,36 @@
+"""Writing a small file whole or not at all: ``replace_file``.
+
+The HDF5 output has its own protocol (``output``, ``h5safe``); this is for the files
+around it (plots, scene files, caches), written in one go.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+from pathlib import Path
+
+
+def replace_file(path, write, suffix=".tmp", keep_mode=True) -> Path:
+    """Call ``write(tmp)`` on a fresh temporary file beside ``path``, then rename it onto
+    ``path``: a reader sees the old file or the new one, never half of one, and a Ctrl-C or
+    a full disk leaves the old file whole (and no temporary file). A symbolic link at
+    ``path`` is replaced, not followed (resolve it first to write through it). The new
+    file gets the old one's permissions (``keep_mode``), else those of the umask."""
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        write(tmp)
+        if keep_mode and os.path.isfile(path) and not os.path.islink(path):
+            shutil.copymode(path, tmp)
+        else:  # mkstemp makes it private (0600); a plain open() would not
+            umask = os.umask(0)
+            os.umask(umask)
+            os.chmod(tmp, 0o666 & ~umask)
+        os.replace(tmp, path)
+    finally:
+        if os.path.lexists(tmp):
+            os.unlink(tmp)
+    return path

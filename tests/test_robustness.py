@@ -599,7 +599,7 @@ def test_stale_cases_are_recomputed_with_force_and_interrupted_ones_resumed(cli,
     assert all(r["skipped"] for r in read_summary(tmp_path / "sw" / "summary.csv"))
     before = tree(tmp_path / "sw")
     rc, err = cli(*args, "--set", "loading.duration=0.003")  # a changed base scene: not
-    assert rc == 2 and "hold other runs" in err and "--force" in err  # without --force
+    assert rc == 2 and "are not this sweep's" in err and "--force" in err  # without --force
     assert tree(tmp_path / "sw") == before
     assert cli(*args, "--set", "loading.duration=0.003", "--force")[0] == 0
     rows = read_summary(tmp_path / "sw" / "summary.csv")

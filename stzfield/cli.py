@@ -107,7 +107,7 @@ def _parser() -> _Parser:
                    help="continue an interrupted, failed or killed run from its checkpoint")
     r.add_argument("--force", action="store_true",
                    help="replace an existing output file (only a stzfield output file), and "
-                   "with --plot files of the plots' names that stzfield did not write")
+                   "with --plot files of the plots' names that are not plots")
     r.add_argument("--allow-large", action="store_true",
                    help="run even if the output is estimated above 2 GB")
     r.add_argument("--wall-limit", type=_seconds, metavar="SECONDS",
@@ -121,7 +121,7 @@ def _parser() -> _Parser:
     pl.add_argument("--times", type=_times, metavar="T1,T2,...",
                     help="times [s] of the χ(z), γ̇pl(z) profiles")
     pl.add_argument("--force", action="store_true",
-                    help="replace files of the plots' names that stzfield did not write")
+                    help="replace files of the plots' names that are not plots")
     inf = sub.add_parser("info", parents=[common], help="one line per output file: status, "
                          "progress, samples, solver statistics, estimated error")
     inf.add_argument("files", nargs="+")
@@ -625,6 +625,10 @@ def _main(argv) -> int:
     if args.resume is not None and (args.scene or args.out is not None or args.force):
         raise UsageError("--resume FILE continues FILE with its stored scene: give no scene, "
                          "-o or --force with it")
+    if args.resume is None:
+        from .scene import load_scene
+
+        scene = load_scene(args.scene, args.set)
     if args.plot:  # the plots' names are checked before the run, as its file is
         from .plots import check_plot_targets, plot_paths
 
@@ -633,17 +637,15 @@ def _main(argv) -> int:
                                f"later with stzfield plot {args.resume} --force")
         else:
             from .runner import output_path
-            from .scene import load_scene
 
-            scene = load_scene(args.scene, args.set)
             check_plot_targets(plot_paths(output_path(scene, args.out), scene["grid.n"]),
                                args.force)
     if args.resume is not None:
         path = run(resume=args.resume, overrides=args.set, progress=not args.quiet,
                    allow_large=args.allow_large, wall_limit=args.wall_limit)
     else:
-        path = run(args.scene, args.out, progress=not args.quiet, overrides=args.set,
-                   overwrite=args.force, allow_large=args.allow_large, wall_limit=args.wall_limit)
+        path = run(scene, args.out, progress=not args.quiet, overwrite=args.force,
+                   allow_large=args.allow_large, wall_limit=args.wall_limit)
     print(path)
     if args.plot:
         from .plots import plot_run

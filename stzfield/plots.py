@@ -80,7 +80,8 @@ def plot_run(path, log_time=False, profile_times=None, overwrite=False) -> list[
     <stem>_localization.png (localization index and band width over time) and
     <stem>_profiles.png (χ(z) and γ̇pl(z) at ``profile_times`` [s]; default: the time of
     peak slip rate and three others). ``log_time`` draws time on a log axis. A file of such
-    a name that stzfield did not write is refused (OutputError) unless ``overwrite``.
+    a name that is not a plot is refused (OutputError, ``check_plot_targets``) unless
+    ``overwrite``.
     """
     path = Path(path)
     d = read_plottable(path)
@@ -278,7 +279,7 @@ def case_labels(scenes) -> list[str]:
 def plot_compare(paths, out, overwrite=False) -> Path:
     """Stress, slip rate and slip of several runs overlaid in one PNG (paper Fig. 4 style),
     each labelled by the scene keys in which the runs differ; the legend beside the axes.
-    An ``out`` that stzfield did not write is refused unless ``overwrite``."""
+    An ``out`` that is not a plot is refused unless ``overwrite``."""
     data = [read_plottable(path) for path in paths]
     check_plot_targets([out], overwrite)
     fig, axes = plt.subplots(3, 1, figsize=(8.5, 8), sharex=True)

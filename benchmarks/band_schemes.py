@@ -263,6 +263,20 @@ def reference(scene_name, rtol):
     return slip_events(d)["peak_times"][:3].tolist()
 
 
+def orders(a, b, c, events=3):
+    """Observed orders log2(|t_a - t_b| / |t_b - t_c|) of the first event times of three
+    runs on grids refined by 2 (strings, "-" where undefined)."""
+    ps = []
+    for k in range(events):
+        try:
+            d1 = abs(a["times"][k] - b["times"][k])
+            d2 = abs(b["times"][k] - c["times"][k])
+            ps.append(f"{math.log2(d1 / d2):.2f}" if d1 > 0 and d2 > 0 else "-")
+        except IndexError:
+            ps.append("-")
+    return ps
+
+
 def table(res, ref, modes):
     lines = ["| mode | N | wall [s] | events | t_1 - ref [s] | t_2 - ref [s] | t_3 - ref [s] |",
              "|---|---|---|---|---|---|---|"]
@@ -275,15 +289,7 @@ def table(res, ref, modes):
     for m in modes:
         ladder = sorted((r for r in res if r["mode"] == m), key=lambda r: r["n"])
         for a, b, c in zip(ladder, ladder[1:], ladder[2:]):
-            ps = []
-            for k in range(3):
-                try:
-                    d1 = abs(a["times"][k] - b["times"][k])
-                    d2 = abs(b["times"][k] - c["times"][k])
-                    ps.append(f"{math.log2(d1 / d2):.2f}" if d1 > 0 and d2 > 0 else "-")
-                except IndexError:
-                    ps.append("-")
-            lines.append(f"| {m} | {b['n']} | " + " | ".join(ps) + " |")
+            lines.append(f"| {m} | {b['n']} | " + " | ".join(orders(a, b, c)) + " |")
     return "\n".join(lines)
 
 

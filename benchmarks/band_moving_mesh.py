@@ -1,0 +1,426 @@
+"""Experiment: does a moving mesh make a shear band converge faster after its first event?
+
+    python benchmarks/band_moving_mesh.py [--scenes shear_band_seeded,shear_band_h1mm]
+        [--n 64,128,256] [--tau 1e-4] [--beta 4] [--cap 32] [--faces upwind,central]
+        [--rtol 1e-8] [--workers 2] [--cache FILE.jsonl] [--out FILE.md]
+
+After the first slip event a band erodes a jammed core (docs/shear_bands.md, *Why first
+order*); on a fixed grid the front crosses one cell at a time and the later events converge
+at first order. Here the grid moves (r-adaptivity, as in Huang & Russell, *Adaptive Moving
+Mesh Methods*, 2011): N cells between nodes 0 = x_0 < x_1 < … < x_N = h, the interior nodes
+moved by the moving-mesh PDE MMPDE5 with a local normalisation,
+
+    ẋ_j = N²/(π² τ) (M_j Δ_j − M_{j−1} Δ_{j−1}) / ((M_j + M_{j−1})/2),
+
+whose equilibrium equidistributes M Δ (mesh mode k relaxes at k²/τ). The monitor of cell j
+is M_j = min(1 + h |∂zχ|_j / β, cap), smoothed once by (1, 2, 1)/4: β sets how strongly the
+cells gather where χ is steep (with a total variation V of χ across the layer, a fraction
+of about V/(V + β) of them), and the cap keeps them at most about cap times narrower than
+the layer's mean (without it the cells at a jammed front shrink without bound: 0.01 µm at
+N = 128 on shear_band_seeded, and N = 256 stops with a step below round-off). The χ
+equation is its finite-volume form on the moving cells (Reynolds transport):
+
+    χ̇_i = S_i + [F_{i+1} − F_i + ẋ_{i+1}(χ̂_{i+1} − χ_i) − ẋ_i(χ̂_i − χ_i)] / Δ_i,
+
+with F_j = D_j (χ_j − χ_{j−1}) / (c_j − c_{j−1}) at node j (c the cell centres, D_j the
+package's face rule D0 + ℓ²(|γ̇pl_{j−1}| + |γ̇pl_j|)/2) and χ̂_j the value of χ that the moving
+face sweeps: the upwind cell's (``upwind``, monotone) or the linear interpolation between
+the two centres (``central``; on shear_band_seeded at N = 64 it had not finished after
+15 minutes). μ̇ = (G/p)(v/h − Σ Δ_i γ̇pl_i / h) and ṡ = Σ Δ_i γ̇pl_i as in the package. With
+the mesh at rest (τ = 0) on a uniform grid this is the package's right side (checked at
+start, to round-off). The state is interleaved (χ_0, x_1, χ_1, …, x_{N−1}, χ_{N−1}, μ, s) so
+that the Jacobian is banded (half-bandwidth 7) except for the μ column and the μ and s rows;
+it is built by coloured finite differences, the dense rows from each cell's share
+Δ_i γ̇pl_i.
+
+Integrated by scipy's Radau at rtol 1e-8 from a uniform grid; event times (stress peaks)
+against the package's run on a refined grid (that of ``band_convergence.py``), beside the
+package on uniform grids of the same N and 2N, 4N. With ``--cache`` each result is kept as
+a JSON line and not computed again. For scenes without vibration or friction noise.
+"""
+
+import argparse
+import json
+import math
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numba as nb
+import numpy as np
+import scipy.sparse as sp
+from scipy.integrate import solve_ivp
+
+import stzfield
+from stzfield.diagnostics import stress_events
+from stzfield.layer import C_D0, C_ELL2, C_FLAGS, C_GP, C_H, C_V, layer_rhs
+from stzfield.runner import build_model, initial_vector
+from stzfield.terms import local_rate
+
+sys.path.insert(0, str(Path(__file__).parent))
+from band_convergence import band_scene  # noqa: E402
+from band_schemes import orders  # noqa: E402
+
+UPWIND, CENTRAL = 0, 1
+FACES = {"upwind": UPWIND, "central": CENTRAL}
+HALF_BAND = 8  # rows depend on columns within 7 of theirs in the interleaved order
+
+
+@nb.njit
+def rhs(y, P, C, n, tau, beta, cap, face, f, share):
+    """The moving-mesh right side (module docstring); share[i] = Δ_i γ̇pl_i."""
+    h = C[C_H]
+    effects = int(C[C_FLAGS])
+    mu = y[2 * n - 1]
+    X = np.empty(n + 1)
+    X[0], X[n] = 0.0, h
+    for j in range(1, n):
+        X[j] = y[2 * j - 1]
+    chi = np.empty(n)
+    for i in range(n):
+        chi[i] = y[2 * i]
+    dz = X[1:] - X[:-1]
+    cen = 0.5 * (X[1:] + X[:-1])
+    S = np.empty(n)
+    g = np.empty(n)
+    for i in range(n):
+        out = local_rate(mu, chi[i], 0.0, 0.0, P, effects)
+        S[i], g[i] = out[0], out[3]
+    # monitor
+    grad = np.empty(n)
+    for i in range(n):
+        a, b = max(i - 1, 0), min(i + 1, n - 1)
+        grad[i] = abs(chi[b] - chi[a]) / (cen[b] - cen[a])
+    M0 = np.minimum(1.0 + h * grad / beta, cap)
+    M = np.empty(n)
+    for i in range(n):
+        a, b = max(i - 1, 0), min(i + 1, n - 1)
+        M[i] = 0.25 * (M0[a] + 2.0 * M0[i] + M0[b])
+    # mesh velocity at the nodes (0 at the walls)
+    xd = np.zeros(n + 1)
+    if tau > 0.0:
+        k = n * n / (math.pi ** 2 * tau)
+        for j in range(1, n):
+            xd[j] = k * (M[j] * dz[j] - M[j - 1] * dz[j - 1]) / (0.5 * (M[j] + M[j - 1]))
+    # fluxes and swept values at the nodes
+    F = np.zeros(n + 1)
+    hat = np.zeros(n + 1)
+    D0, ell2 = C[C_D0], C[C_ELL2]
+    for j in range(1, n):
+        if effects & 4:
+            F[j] = (D0 + 0.5 * ell2 * (abs(g[j - 1]) + abs(g[j]))) * (chi[j] - chi[j - 1]) \
+                / (cen[j] - cen[j - 1])
+        if face == UPWIND:
+            hat[j] = chi[j] if xd[j] > 0.0 else chi[j - 1]
+        else:
+            w = (X[j] - cen[j - 1]) / (cen[j] - cen[j - 1])
+            hat[j] = chi[j - 1] + w * (chi[j] - chi[j - 1])
+    total = 0.0
+    for i in range(n):
+        f[2 * i] = S[i] + (F[i + 1] - F[i] + xd[i + 1] * (hat[i + 1] - chi[i])
+                           - xd[i] * (hat[i] - chi[i])) / dz[i]
+        share[i] = dz[i] * g[i]
+        total += share[i]
+    for j in range(1, n):
+        f[2 * j - 1] = xd[j]
+    f[2 * n - 1] = C[C_GP] * (C[C_V] / h - total / h)
+    f[2 * n] = total
+
+
+class Problem:
+    def __init__(self, scene, tau, beta, cap, face):
+        model = build_model(scene)
+        self.P, self.C = model.args[0].copy(), model.args[1].copy()
+        self.model = model
+        n = self.n = model.n
+        y0 = initial_vector(scene, model)
+        h = self.C[C_H]
+        self.y0 = np.empty(2 * n + 1)
+        self.y0[0:2 * n:2] = y0[:n]
+        self.y0[1:2 * n - 1:2] = np.arange(1, n) * h / n
+        self.y0[2 * n - 1:] = y0[n:n + 2]
+        self.tau, self.beta, self.cap, self.face = tau, beta, cap, face
+        self.f, self.share = np.empty(2 * n + 1), np.empty(n)
+        self.nfev = 0
+        self.xmin = h / n  # smallest cell met at an accepted output time
+
+    def __call__(self, t, y):
+        self.nfev += 1
+        rhs(y, self.P, self.C, self.n, self.tau, self.beta, self.cap, self.face, self.f,
+            self.share)
+        return self.f.copy()
+
+    def with_shares(self, y):
+        rhs(y, self.P, self.C, self.n, self.tau, self.beta, self.cap, self.face, self.f,
+            self.share)
+        return self.f.copy(), self.share.copy()
+
+    def jac(self, t, y):
+        """Coloured finite differences: columns of the band part in 2·HALF_BAND + 1 groups,
+        each row taking the one perturbed column of a group within HALF_BAND; the μ and s
+        rows from the cells' shares (each share depends on columns within ±1); the μ
+        column by one difference."""
+        n, m = self.n, 2 * self.n + 1
+        nb_ = 2 * n - 1
+        f0, s0 = self.with_shares(y)
+        rows, cols, vals = [], [], []
+        K = 2 * HALF_BAND + 1
+        mu_row = np.zeros(nb_)
+        for c in range(K):
+            idx = np.arange(c, nb_, K)
+            dy = np.where(idx % 2 == 0, 1e-7 * np.maximum(np.abs(y[idx]), 1e-3),
+                          1e-7 * self.C[C_H] / n)
+            yp = y.copy()
+            yp[idx] += dy
+            f1, s1 = self.with_shares(yp)
+            owner = np.full(nb_, -1)
+            step = np.zeros(nb_)
+            for k, j in enumerate(idx):
+                lo, hi = max(0, j - HALF_BAND), min(nb_, j + HALF_BAND + 1)
+                owner[lo:hi] = j
+                step[lo:hi] = dy[k]
+            i = np.flatnonzero(owner >= 0)
+            d = (f1[i] - f0[i]) / step[i]
+            keep = d != 0.0
+            rows.append(i[keep]), cols.append(owner[i][keep]), vals.append(d[keep])
+            ds = s1 - s0  # shares of cells 0..n-1; cell i sits at column 2i
+            for k, j in enumerate(idx):
+                cells = (j // 2,) if j % 2 == 0 else ((j - 1) // 2, (j + 1) // 2)
+                mu_row[j] = sum(ds[q] for q in cells) / dy[k]
+        self.nfev += K + 1
+        yp = y.copy()
+        dmu = 1e-7 * max(abs(y[nb_]), 1e-3)
+        yp[nb_] += dmu
+        f1 = self(t, yp)
+        col = (f1 - f0) / dmu
+        rows.append(np.arange(m)), cols.append(np.full(m, nb_)), vals.append(col)
+        Gp, h = self.C[C_GP], self.C[C_H]
+        rows.append(np.full(nb_, nb_)), cols.append(np.arange(nb_)), vals.append(-Gp / h * mu_row)
+        rows.append(np.full(nb_, nb_ + 1)), cols.append(np.arange(nb_)), vals.append(mu_row)
+        return sp.csc_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
+                             shape=(m, m))
+
+
+def check_fixed(scene_name="shear_band_seeded", n=64):
+    """With the mesh at rest (τ = 0 switches the motion off) on the uniform grid the right
+    side is the package's layer_rhs (relative difference)."""
+    prob = Problem(scene_of(scene_name, "uniform", n, 1e-8, None), 0.0, 4.0, 32.0, UPWIND)
+    rng = np.random.default_rng(1)
+    worst = 0.0
+    for _ in range(5):
+        y = prob.y0.copy()
+        y[0:2 * n:2] *= 1.0 + 0.5 * rng.random(n)
+        y[2 * n - 1] = 0.3 + 0.3 * rng.random()
+        f, gpl = np.empty(n + 2), np.empty(n)
+        yl = np.concatenate([y[0:2 * n:2], y[2 * n - 1:]])
+        layer_rhs(0.0, yl, *[a.copy() for a in prob.model.args], f, gpl)
+        mine = prob(0.0, y)
+        mine = np.concatenate([mine[0:2 * n:2], mine[2 * n - 1:]])
+        worst = max(worst, float(np.max(np.abs(mine - f) / (np.abs(f) + 1e-12 * np.abs(f).max()))))
+    return worst
+
+
+def scene_of(scene_name, spacing, n, rtol, duration):
+    scene = band_scene(scene_name, spacing, n, rtol)
+    return scene.derive([f"loading.duration={duration}"]) if duration else scene
+
+
+def reference(scene_name, n, rtol, duration):
+    """Event times of the package's run on the refined grid of band_convergence."""
+    import tempfile
+
+    from stzfield.diagnostics import slip_events
+
+    scene = scene_of(scene_name, "refined", n, rtol, duration)
+    with tempfile.TemporaryDirectory() as tmp:
+        d = stzfield.read_output(stzfield.run(scene, Path(tmp) / "ref.h5", progress=False))
+    return slip_events(d)["peak_times"][:3].tolist()
+
+
+def solve(job):
+    scene_name, n, tau, beta, cap, face, rtol, duration = job
+    scene = scene_of(scene_name, "uniform", n, rtol, duration)
+    prob = Problem(scene, tau, beta, cap, FACES[face])
+    T = scene["loading.duration"]
+    imu = 2 * n - 1
+
+    def peak(t, y):
+        return prob(t, y)[imu]
+    peak.direction = -1.0
+    t_eval = np.linspace(0.0, T, 4001)
+    t0 = time.perf_counter()
+    sol = solve_ivp(prob, (0.0, T), prob.y0, method="Radau", jac=prob.jac, rtol=rtol,
+                    atol=rtol * 1e-3, t_eval=t_eval, events=peak)
+    wall = time.perf_counter() - t0
+    if sol.status != 0:
+        return {"n": n, "tau": tau, "beta": beta, "cap": cap, "face": face, "wall": wall,
+                "failed": sol.message, "times": []}
+    te, ye = sol.t_events[0], sol.y_events[0]
+    t = np.concatenate([sol.t, te])
+    mu = np.concatenate([sol.y[imu], ye[:, imu] if len(te) else []])
+    order = np.argsort(t, kind="stable")
+    t, mu = t[order], mu[order]
+    peaks, _ = stress_events(t, mu)
+    X = sol.y[1:2 * n - 1:2]
+    h = prob.C[C_H]
+    cells = np.diff(np.vstack([np.zeros(X.shape[1]), X, np.full(X.shape[1], h)]), axis=0)
+    chi = sol.y[0:2 * n:2]
+    return {"n": n, "tau": tau, "beta": beta, "cap": cap, "face": face, "wall": wall,
+            "nfev": prob.nfev,
+            "times": t[peaks].tolist(), "min_cell": float(cells.min()),
+            "min_chi": float(chi.min())}
+
+
+SCENES = {  # N ladder, cells of the refined reference, duration [s] (three events)
+    "shear_band_seeded": ((64, 128, 256, 512), 2048, None),
+    "shear_band_h1mm": ((32, 64, 128, 256), 2048, 0.012),
+}
+
+
+def package_uniform(job):
+    """The package (rodas4) on the uniform grid of N cells: event times and solver wall."""
+    import tempfile
+
+    from stzfield.diagnostics import slip_events
+
+    scene_name, n, rtol, duration = job
+    scene = scene_of(scene_name, "uniform", n, rtol, duration)
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        d = stzfield.read_output(stzfield.run(scene, Path(tmp) / "u.h5", progress=False))
+        wall = time.perf_counter() - t0
+    return {"n": n, "wall": wall, "times": slip_events(d)["peak_times"][:3].tolist()}
+
+
+def _errors(r, ref):
+    return [f"{r['times'][k] - ref[k]:+.2e}" if k < len(r["times"]) else "-" for k in range(3)]
+
+
+def _matches(r, ref):
+    """The run's first three events are the reference's (each within half the time since
+    the event before): coarse grids make other events."""
+    gaps = np.diff([0.0, *ref])
+    return len(r["times"]) >= 3 and all(abs(r["times"][k] - ref[k]) < 0.5 * gaps[k]
+                                        for k in range(3))
+
+
+def table(res, uniform, ref):
+    lines = ["| grid | τ [s] | β | cap | N | wall [s] | smallest cell [µm] | events | "
+             "t_1 - ref [s] | t_2 - ref [s] | t_3 - ref [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(uniform, key=lambda r: r["n"]):
+        lines.append(f"| uniform (package) | | | | {r['n']} | {r['wall']:.1f} | "
+                     f"{1e6 * r['h'] / r['n']:.2f} | {len(r['times'])} | "
+                     + " | ".join(_errors(r, ref)) + " |")
+    key = lambda r: (r["face"], r["tau"], r["beta"], r["cap"], r["n"])  # noqa: E731
+    for r in sorted(res, key=key):
+        head = f"| moving, {r['face']} | {r['tau']:g} | {r['beta']:g} | {r['cap']:g} | {r['n']} "
+        if "failed" in r:
+            lines.append(head + f"| {r['wall']:.0f} | - | failed: {r['failed']} | | | |")
+        else:
+            lines.append(head + f"| {r['wall']:.0f} | {1e6 * r['min_cell']:.2f} | "
+                         f"{len(r['times'])} | " + " | ".join(_errors(r, ref)) + " |")
+    lines += ["", "Observed orders log2(|t_N - t_2N| / |t_2N - t_4N|) by the middle N, for triples "
+              "whose runs all have the reference's three events:", "",
+              "| grid | τ [s] | β | cap | N | event 1 | event 2 | event 3 |",
+              "|---|---|---|---|---|---|---|---|"]
+    groups = {("uniform (package)", "", "", ""): sorted(uniform, key=lambda r: r["n"])}
+    for r in sorted(res, key=key):
+        if "failed" not in r:
+            groups.setdefault((f"moving, {r['face']}", f"{r['tau']:g}", f"{r['beta']:g}",
+                               f"{r['cap']:g}"), []).append(r)
+    for g, ladder in groups.items():
+        for a, b, c in zip(ladder, ladder[1:], ladder[2:]):
+            if not all(_matches(r, ref) for r in (a, b, c)):
+                continue
+            lines.append(f"| {' | '.join(g)} | {b['n']} | " + " | ".join(orders(a, b, c)) + " |")
+    return "\n".join(lines)
+
+
+class Cache:
+    """Results kept as JSON lines, one per run, so that a table can grow run by run."""
+
+    def __init__(self, path):
+        self.path = Path(path) if path else None
+        self.rows = {}
+        if self.path and self.path.exists():
+            for line in self.path.read_text().splitlines():
+                row = json.loads(line)
+                self.rows[json.dumps(row["job"])] = row["result"]
+
+    def get(self, job):
+        return self.rows.get(json.dumps(list(job)))
+
+    def put(self, job, result):
+        self.rows[json.dumps(list(job))] = result
+        if self.path:
+            with self.path.open("a") as f:
+                f.write(json.dumps({"job": list(job), "result": result}) + "\n")
+
+
+def run_scene(scene_name, args, cache, ex):
+    ladder, ref_n, duration = SCENES[scene_name]
+    ns = [int(x) for x in args.n.split(",")] if args.n else ladder
+    jobs = [(scene_name, n, float(tau), float(beta), float(cap), face, args.rtol, duration)
+            for n in ns for tau in args.tau.split(",") for beta in args.beta.split(",")
+            for cap in args.cap.split(",") for face in args.faces.split(",")]
+    ref_job = ("reference", scene_name, ref_n, args.rtol, duration)
+    uni_jobs = [("uniform", scene_name, n, args.rtol, duration)
+                for n in sorted({m * k for m in ns for k in (1, 2, 4)})]
+    todo = [j for j in jobs if cache.get(j) is None]
+    futures = {}
+    if cache.get(ref_job) is None:
+        futures[ref_job] = ex.submit(reference, *ref_job[1:])
+    for j in uni_jobs:
+        if cache.get(j) is None:
+            futures[j] = ex.submit(package_uniform, j[1:])
+    for j in sorted(todo, key=lambda j: -j[1]):
+        futures[j] = ex.submit(solve, j)
+    for j, fut in futures.items():
+        cache.put(j, fut.result())
+        print(j, cache.get(j), flush=True)
+    ref = cache.get(ref_job)
+    h = stzfield.load_scene(scene_name)["loading.h"]
+    uniform = [dict(cache.get(j), h=h) for j in uni_jobs]
+    return (f"### {scene_name}\n\nrtol {args.rtol:g}, "
+            + (f"the first {duration * 1e3:g} ms. " if duration else "the whole run. ")
+            + f"Reference: the package on the refined grid of {ref_n} cells (that of "
+            "benchmarks/band_convergence.py), event times "
+            + ", ".join(f"{x:.7e}" for x in ref) + " s.\n\n"
+            + table([cache.get(j) for j in jobs], uniform, ref))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scenes", default=",".join(SCENES))
+    ap.add_argument("--n", default=None, help="cells, comma-separated (default: each scene's ladder)")
+    ap.add_argument("--tau", default="1e-4")
+    ap.add_argument("--beta", default="4")
+    ap.add_argument("--cap", default="32")
+    ap.add_argument("--faces", default="upwind")
+    ap.add_argument("--rtol", type=float, default=1e-8)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--cache", default=None,
+                    help="JSON-lines file of results: runs found there are not repeated")
+    ap.add_argument("--out", default=None)
+    args = ap.parse_args()
+    scenes = args.scenes.split(",")
+    for name in scenes:
+        print(f"{name}: fixed mesh against layer_rhs, max relative difference "
+              f"{check_fixed(name):.2e}")
+    cache = Cache(args.cache)
+    with ProcessPoolExecutor(args.workers) as ex:
+        text = "\n\n".join(run_scene(name, args, cache, ex) for name in scenes)
+    print(text)
+    if args.out:
+        cmd = " ".join(["python benchmarks/band_moving_mesh.py", *sys.argv[1:]])
+        Path(args.out).write_text(
+            "# A moving mesh for shear bands after the first event\n\nGenerated by "
+            f"`{cmd}` on stzfield {stzfield.__version__} (walls: the moving mesh under scipy's "
+            "Radau, the package's rodas4 for the uniform rows; two runs at a time).\n\n"
+            f"{text}\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,7 +1,7 @@
 """Experiment: does a moving mesh make a shear band converge faster after its first event?
 
     python benchmarks/band_moving_mesh.py [--scenes shear_band_seeded,shear_band_h1mm]
-        [--n 64,128,256] [--tau 1e-4] [--beta 4] [--cap 32] [--faces upwind,central]
+        [--n 64,128,256] [--tau 1e-4] [--beta 4] [--cap 32] [--faces upwind,muscl]
         [--rtol 1e-8] [--workers 2] [--cache FILE.jsonl] [--out FILE.md]
 
 After the first slip event a band erodes a jammed core (docs/shear_bands.md, *Why first
@@ -24,19 +24,24 @@ equation is its finite-volume form on the moving cells (Reynolds transport):
 
 with F_j = D_j (χ_j − χ_{j−1}) / (c_j − c_{j−1}) at node j (c the cell centres, D_j the
 package's face rule D0 + ℓ²(|γ̇pl_{j−1}| + |γ̇pl_j|)/2) and χ̂_j the value of χ that the moving
-face sweeps: the upwind cell's (``upwind``, monotone) or the linear interpolation between
-the two centres (``central``; on shear_band_seeded at N = 64 it had not finished after
-15 minutes). μ̇ = (G/p)(v/h − Σ Δ_i γ̇pl_i / h) and ṡ = Σ Δ_i γ̇pl_i as in the package. With
-the mesh at rest (τ = 0) on a uniform grid this is the package's right side (checked at
-start, to round-off). The state is interleaved (χ_0, x_1, χ_1, …, x_{N−1}, χ_{N−1}, μ, s) so
-that the Jacobian is banded (half-bandwidth 7) except for the μ column and the μ and s rows;
-it is built by coloured finite differences, the dense rows from each cell's share
-Δ_i γ̇pl_i.
+face sweeps: the upwind cell's (``upwind``: monotone, first order), the upwind cell's
+linear reconstruction with the minmod of its two one-sided slopes, evaluated at the node
+(``muscl``: monotone, second order where χ is smooth; the stencil stays within the same
+band), or the linear interpolation between the two centres (``central``; on
+shear_band_seeded at N = 64 it had not finished after 15 minutes). μ̇ = (G/p)(v/h −
+Σ Δ_i γ̇pl_i / h) and ṡ = Σ Δ_i γ̇pl_i as in the package. With the mesh at rest (τ = 0) on
+a uniform grid this is the package's right side (checked at start, to round-off). The
+state is interleaved (χ_0, x_1, χ_1, …, x_{N−1}, χ_{N−1}, μ, s) so that the Jacobian is
+banded (half-bandwidth 7) except for the μ column and the μ and s rows; it is built by
+coloured finite differences, the dense rows from each cell's share Δ_i γ̇pl_i.
 
 Integrated by scipy's Radau at rtol 1e-8 from a uniform grid; event times (stress peaks)
-against the package's run on a refined grid (that of ``band_convergence.py``), beside the
-package on uniform grids of the same N and 2N, 4N. With ``--cache`` each result is kept as
-a JSON line and not computed again. For scenes without vibration or friction noise.
+and stress drops μ_peak − μ_min (both from event functions on dμ/dt) against the package's
+run on a refined grid (that of ``band_convergence.py``), beside the package on uniform
+grids of the same N and 2N, 4N. Peak slip rates and band widths are not measured here.
+With ``--cache`` each result is kept as a JSON line and not computed again. Without
+``--n`` the runs of ``EXTRA`` are added to the ladders. For scenes without vibration or
+friction noise.
 """
 
 import argparse
@@ -62,9 +67,21 @@ sys.path.insert(0, str(Path(__file__).parent))
 from band_convergence import band_scene  # noqa: E402
 from band_schemes import orders  # noqa: E402
 
-UPWIND, CENTRAL = 0, 1
-FACES = {"upwind": UPWIND, "central": CENTRAL}
+UPWIND, CENTRAL, MUSCL = 0, 1, 2
+FACES = {"upwind": UPWIND, "central": CENTRAL, "muscl": MUSCL}
 HALF_BAND = 8  # rows depend on columns within 7 of theirs in the interleaved order
+
+
+@nb.njit
+def _minmod_slope(chi, cen, i, n):
+    """The minmod of the one-sided slopes of χ at cell i (0 at the walls' cells)."""
+    if i == 0 or i == n - 1:
+        return 0.0
+    a = (chi[i] - chi[i - 1]) / (cen[i] - cen[i - 1])
+    b = (chi[i + 1] - chi[i]) / (cen[i + 1] - cen[i])
+    if a * b <= 0.0:
+        return 0.0
+    return a if abs(a) < abs(b) else b
 
 
 @nb.njit
@@ -113,6 +130,9 @@ def rhs(y, P, C, n, tau, beta, cap, face, f, share):
                 / (cen[j] - cen[j - 1])
         if face == UPWIND:
             hat[j] = chi[j] if xd[j] > 0.0 else chi[j - 1]
+        elif face == MUSCL:
+            up = j if xd[j] > 0.0 else j - 1
+            hat[j] = chi[up] + (X[j] - cen[up]) * _minmod_slope(chi, cen, up, n)
         else:
             w = (X[j] - cen[j - 1]) / (cen[j] - cen[j - 1])
             hat[j] = chi[j - 1] + w * (chi[j] - chi[j - 1])
@@ -221,6 +241,30 @@ def check_fixed(scene_name="shear_band_seeded", n=64):
     return worst
 
 
+def check_jacobian(scene_name="shear_band_seeded", n=32):
+    """The coloured Jacobian against one-column-at-a-time differences with the same steps,
+    on a moved mesh with random χ, for every face rule (max difference / max entry): any
+    dependence outside HALF_BAND would show."""
+    worst = 0.0
+    for face in FACES.values():
+        prob = Problem(scene_of(scene_name, "uniform", n, 1e-8, None), 1e-4, 4.0, 32.0, face)
+        rng = np.random.default_rng(2)
+        y = prob.y0.copy()
+        h = prob.C[C_H]
+        y[0:2 * n:2] *= 1.0 + 0.8 * rng.random(n)
+        y[1:2 * n - 1:2] += (rng.random(n - 1) - 0.5) * 0.3 * h / n
+        y[2 * n - 1] = 0.36
+        J = prob.jac(0.0, y).toarray()
+        f0, D = prob(0.0, y), np.zeros_like(J)
+        for k in range(y.size):
+            d = 1e-7 * h / n if k % 2 and k < 2 * n - 1 else 1e-7 * max(abs(y[k]), 1e-3)
+            yp = y.copy()
+            yp[k] += d
+            D[:, k] = (prob(0.0, yp) - f0) / d
+        worst = max(worst, float(np.abs(J - D).max() / np.abs(D).max()))
+    return worst
+
+
 def scene_of(scene_name, spacing, n, rtol, duration):
     scene = band_scene(scene_name, spacing, n, rtol)
     return scene.derive([f"loading.duration={duration}"]) if duration else scene
@@ -235,7 +279,9 @@ def reference(scene_name, n, rtol, duration):
     scene = scene_of(scene_name, "refined", n, rtol, duration)
     with tempfile.TemporaryDirectory() as tmp:
         d = stzfield.read_output(stzfield.run(scene, Path(tmp) / "ref.h5", progress=False))
-    return slip_events(d)["peak_times"][:3].tolist()
+    ev = slip_events(d)
+    return {"times": ev["peak_times"][:3].tolist(), "mu_peaks": ev["peak_mu"][:3].tolist(),
+            "mu_mins": ev["min_mu"][:3].tolist()}
 
 
 def solve(job):
@@ -248,33 +294,45 @@ def solve(job):
     def peak(t, y):
         return prob(t, y)[imu]
     peak.direction = -1.0
+
+    def trough(t, y):
+        return prob(t, y)[imu]
+    trough.direction = 1.0
     t_eval = np.linspace(0.0, T, 4001)
     t0 = time.perf_counter()
     sol = solve_ivp(prob, (0.0, T), prob.y0, method="Radau", jac=prob.jac, rtol=rtol,
-                    atol=rtol * 1e-3, t_eval=t_eval, events=peak)
+                    atol=rtol * 1e-3, t_eval=t_eval, events=(peak, trough))
     wall = time.perf_counter() - t0
     if sol.status != 0:
         return {"n": n, "tau": tau, "beta": beta, "cap": cap, "face": face, "wall": wall,
                 "failed": sol.message, "times": []}
-    te, ye = sol.t_events[0], sol.y_events[0]
+    te = np.concatenate(sol.t_events)
+    mue = np.concatenate([ye[:, imu] for ye in sol.y_events if len(ye)] or [[]])
     t = np.concatenate([sol.t, te])
-    mu = np.concatenate([sol.y[imu], ye[:, imu] if len(te) else []])
+    mu = np.concatenate([sol.y[imu], mue])
     order = np.argsort(t, kind="stable")
     t, mu = t[order], mu[order]
-    peaks, _ = stress_events(t, mu)
+    peaks, mins = stress_events(t, mu)
     X = sol.y[1:2 * n - 1:2]
     h = prob.C[C_H]
     cells = np.diff(np.vstack([np.zeros(X.shape[1]), X, np.full(X.shape[1], h)]), axis=0)
     chi = sol.y[0:2 * n:2]
     return {"n": n, "tau": tau, "beta": beta, "cap": cap, "face": face, "wall": wall,
             "nfev": prob.nfev,
-            "times": t[peaks].tolist(), "min_cell": float(cells.min()),
+            "times": t[peaks].tolist(), "mu_peaks": mu[peaks][:3].tolist(),
+            "mu_mins": mu[mins][:3].tolist(), "min_cell": float(cells.min()),
             "min_chi": float(chi.min())}
 
 
-SCENES = {  # N ladder, cells of the refined reference, duration [s] (three events)
-    "shear_band_seeded": ((64, 128, 256, 512), 2048, None),
-    "shear_band_h1mm": ((32, 64, 128, 256), 2048, 0.012),
+SCENES = {  # N ladder, cells of the refined reference, duration [s] (three events), faces
+    "shear_band_seeded": ((64, 128, 256, 512), 2048, None, "upwind,muscl"),
+    "shear_band_h1mm": ((32, 64, 128, 256), 2048, 0.012, "upwind,muscl"),
+    "shear_band_thin": ((64, 128, 256), 1024, None, "muscl"),
+}
+EXTRA = {  # runs beside the ladders (N, cap, face): a cap growing with N; h1mm's muscl N = 512
+    "shear_band_seeded": ((64, 16.0, "upwind"), (256, 64.0, "upwind")),
+    "shear_band_h1mm": ((512, 32.0, "muscl"),),
+    "shear_band_thin": (),
 }
 
 
@@ -290,25 +348,37 @@ def package_uniform(job):
         t0 = time.perf_counter()
         d = stzfield.read_output(stzfield.run(scene, Path(tmp) / "u.h5", progress=False))
         wall = time.perf_counter() - t0
-    return {"n": n, "wall": wall, "times": slip_events(d)["peak_times"][:3].tolist()}
+    ev = slip_events(d)
+    return {"n": n, "wall": wall, "times": ev["peak_times"][:3].tolist(),
+            "mu_peaks": ev["peak_mu"][:3].tolist(), "mu_mins": ev["min_mu"][:3].tolist()}
+
+
+def _drops(r):
+    """Stress drops μ_peak − μ_min of the first three events ([] if not recorded)."""
+    return [p - m for p, m in zip(r.get("mu_peaks", []), r.get("mu_mins", []))]
 
 
 def _errors(r, ref):
-    return [f"{r['times'][k] - ref[k]:+.2e}" if k < len(r["times"]) else "-" for k in range(3)]
+    dt = [f"{r['times'][k] - ref['times'][k]:+.2e}" if k < len(r["times"]) else "-"
+          for k in range(3)]
+    mine, theirs = _drops(r), _drops(ref)
+    dd = [f"{mine[k] - theirs[k]:+.1e}" if k < min(len(mine), len(theirs)) else "-"
+          for k in (1, 2)]
+    return dt + dd
 
 
 def _matches(r, ref):
     """The run's first three events are the reference's (each within half the time since
     the event before): coarse grids make other events."""
-    gaps = np.diff([0.0, *ref])
-    return len(r["times"]) >= 3 and all(abs(r["times"][k] - ref[k]) < 0.5 * gaps[k]
+    gaps = np.diff([0.0, *ref["times"]])
+    return len(r["times"]) >= 3 and all(abs(r["times"][k] - ref["times"][k]) < 0.5 * gaps[k]
                                         for k in range(3))
 
 
 def table(res, uniform, ref):
     lines = ["| grid | τ [s] | β | cap | N | wall [s] | smallest cell [µm] | events | "
-             "t_1 - ref [s] | t_2 - ref [s] | t_3 - ref [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "t_1 - ref [s] | t_2 - ref [s] | t_3 - ref [s] | Δμ_2 - ref | Δμ_3 - ref |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in sorted(uniform, key=lambda r: r["n"]):
         lines.append(f"| uniform (package) | | | | {r['n']} | {r['wall']:.1f} | "
                      f"{1e6 * r['h'] / r['n']:.2f} | {len(r['times'])} | "
@@ -317,14 +387,15 @@ def table(res, uniform, ref):
     for r in sorted(res, key=key):
         head = f"| moving, {r['face']} | {r['tau']:g} | {r['beta']:g} | {r['cap']:g} | {r['n']} "
         if "failed" in r:
-            lines.append(head + f"| {r['wall']:.0f} | - | failed: {r['failed']} | | | |")
+            lines.append(head + f"| {r['wall']:.0f} | - | failed: {r['failed']} | | | | | |")
         else:
             lines.append(head + f"| {r['wall']:.0f} | {1e6 * r['min_cell']:.2f} | "
                          f"{len(r['times'])} | " + " | ".join(_errors(r, ref)) + " |")
-    lines += ["", "Observed orders log2(|t_N - t_2N| / |t_2N - t_4N|) by the middle N, for triples "
-              "whose runs all have the reference's three events:", "",
-              "| grid | τ [s] | β | cap | N | event 1 | event 2 | event 3 |",
-              "|---|---|---|---|---|---|---|---|"]
+    lines += ["", "Observed orders log2(|q_N - q_2N| / |q_2N - q_4N|) by the middle N, of the "
+              "event times t_k and the stress drops Δμ_k, for triples whose runs all have the "
+              "reference's three events:", "",
+              "| grid | τ [s] | β | cap | N | t_1 | t_2 | t_3 | Δμ_2 | Δμ_3 |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
     groups = {("uniform (package)", "", "", ""): sorted(uniform, key=lambda r: r["n"])}
     for r in sorted(res, key=key):
         if "failed" not in r:
@@ -332,9 +403,12 @@ def table(res, uniform, ref):
                                f"{r['cap']:g}"), []).append(r)
     for g, ladder in groups.items():
         for a, b, c in zip(ladder, ladder[1:], ladder[2:]):
-            if not all(_matches(r, ref) for r in (a, b, c)):
+            if b["n"] != 2 * a["n"] or c["n"] != 2 * b["n"] \
+                    or not all(_matches(r, ref) for r in (a, b, c)):
                 continue
-            lines.append(f"| {' | '.join(g)} | {b['n']} | " + " | ".join(orders(a, b, c)) + " |")
+            drops = orders(*({"times": _drops(r)[1:]} for r in (a, b, c)), events=2)
+            lines.append(f"| {' | '.join(g)} | {b['n']} | "
+                         + " | ".join(orders(a, b, c) + drops) + " |")
     return "\n".join(lines)
 
 
@@ -360,11 +434,14 @@ class Cache:
 
 
 def run_scene(scene_name, args, cache, ex):
-    ladder, ref_n, duration = SCENES[scene_name]
+    ladder, ref_n, duration, faces = SCENES[scene_name]
     ns = [int(x) for x in args.n.split(",")] if args.n else ladder
     jobs = [(scene_name, n, float(tau), float(beta), float(cap), face, args.rtol, duration)
             for n in ns for tau in args.tau.split(",") for beta in args.beta.split(",")
-            for cap in args.cap.split(",") for face in args.faces.split(",")]
+            for cap in args.cap.split(",") for face in (args.faces or faces).split(",")]
+    if not args.n:
+        jobs += [(scene_name, n, 1e-4, 4.0, cap, face, args.rtol, duration)
+                 for n, cap, face in EXTRA[scene_name]]
     ref_job = ("reference", scene_name, ref_n, args.rtol, duration)
     uni_jobs = [("uniform", scene_name, n, args.rtol, duration)
                 for n in sorted({m * k for m in ns for k in (1, 2, 4)})]
@@ -387,18 +464,20 @@ def run_scene(scene_name, args, cache, ex):
             + (f"the first {duration * 1e3:g} ms. " if duration else "the whole run. ")
             + f"Reference: the package on the refined grid of {ref_n} cells (that of "
             "benchmarks/band_convergence.py), event times "
-            + ", ".join(f"{x:.7e}" for x in ref) + " s.\n\n"
+            + ", ".join(f"{x:.7e}" for x in ref["times"]) + " s, stress drops "
+            + ", ".join(f"{x:.5f}" for x in _drops(ref)) + ".\n\n"
             + table([cache.get(j) for j in jobs], uniform, ref))
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", default=",".join(SCENES))
-    ap.add_argument("--n", default=None, help="cells, comma-separated (default: each scene's ladder)")
+    ap.add_argument("--n", default=None,
+                    help="cells, comma-separated (default: each scene's ladder and EXTRA)")
     ap.add_argument("--tau", default="1e-4")
     ap.add_argument("--beta", default="4")
     ap.add_argument("--cap", default="32")
-    ap.add_argument("--faces", default="upwind")
+    ap.add_argument("--faces", default=None, help="default: each scene's (SCENES)")
     ap.add_argument("--rtol", type=float, default=1e-8)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--cache", default=None,
@@ -409,6 +488,7 @@ def main():
     for name in scenes:
         print(f"{name}: fixed mesh against layer_rhs, max relative difference "
               f"{check_fixed(name):.2e}")
+    print(f"coloured Jacobian against column-by-column differences: {check_jacobian():.1e}")
     cache = Cache(args.cache)
     with ProcessPoolExecutor(args.workers) as ex:
         text = "\n\n".join(run_scene(name, args, cache, ex) for name in scenes)

@@ -16,7 +16,7 @@ whose equilibrium equidistributes M Δ (mesh mode k relaxes at k²/τ). The moni
 is M_j = min(1 + h |∂zχ|_j / β, cap), smoothed once by (1, 2, 1)/4: β sets how strongly the
 cells gather where χ is steep (with a total variation V of χ across the layer, a fraction
 of about V/(V + β) of them), and the cap keeps them at most about cap times narrower than
-the layer's mean (without it the cells at a jammed front shrink without bound: 0.01 µm at
+the layer's mean (without it the cells at a jammed front shrink without bound: 0.015 µm at
 N = 128 on shear_band_seeded, and N = 256 stops with a step below round-off). The χ
 equation is its finite-volume form on the moving cells (Reynolds transport):
 
@@ -329,8 +329,9 @@ SCENES = {  # N ladder, cells of the refined reference, duration [s] (three even
     "shear_band_h1mm": ((32, 64, 128, 256), 2048, 0.012, "upwind,muscl"),
     "shear_band_thin": ((64, 128, 256), 1024, None, "muscl"),
 }
-EXTRA = {  # runs beside the ladders (N, cap, face): a cap growing with N; h1mm's muscl N = 512
-    "shear_band_seeded": ((64, 16.0, "upwind"), (256, 64.0, "upwind")),
+EXTRA = {  # runs beside the ladders (N, cap, face): a cap growing with N, no cap; h1mm's N = 512
+    "shear_band_seeded": ((64, 16.0, "upwind"), (256, 64.0, "upwind"), (128, math.inf, "upwind"),
+                          (256, math.inf, "upwind")),
     "shear_band_h1mm": ((512, 32.0, "muscl"),),
     "shear_band_thin": (),
 }

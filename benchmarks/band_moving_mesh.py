@@ -26,7 +26,7 @@ with F_j = D_j (χ_j − χ_{j−1}) / (c_j − c_{j−1}) at node j (c the cell
 package's face rule D0 + ℓ²(|γ̇pl_{j−1}| + |γ̇pl_j|)/2) and χ̂_j the value of χ that the moving
 face sweeps: the upwind cell's (``upwind``: monotone, first order), the upwind cell's
 linear reconstruction with the minmod of its two one-sided slopes, evaluated at the node
-(``muscl``: monotone, second order where χ is smooth; the stencil stays within the same
+(``muscl``: TVD, second order where χ is smooth; the stencil stays within the same
 band), or the linear interpolation between the two centres (``central``; on
 shear_band_seeded at N = 64 it had not finished after 15 minutes). μ̇ = (G/p)(v/h −
 Σ Δ_i γ̇pl_i / h) and ṡ = Σ Δ_i γ̇pl_i as in the package. With the mesh at rest (τ = 0) on
@@ -329,10 +329,11 @@ SCENES = {  # N ladder, cells of the refined reference, duration [s] (three even
     "shear_band_h1mm": ((32, 64, 128, 256), 2048, 0.012, "upwind,muscl"),
     "shear_band_thin": ((64, 128, 256), 1024, None, "muscl"),
 }
-EXTRA = {  # runs beside the ladders (N, cap, face): a cap growing with N, no cap; h1mm's N = 512
-    "shear_band_seeded": ((64, 16.0, "upwind"), (256, 64.0, "upwind"), (128, math.inf, "upwind"),
-                          (256, math.inf, "upwind")),
-    "shear_band_h1mm": ((512, 32.0, "muscl"),),
+EXTRA = {  # runs beside the ladders (N, cap, face, rtol or None): a cap growing with N, no
+    # cap; h1mm's N = 512, and N = 256 at a tighter tolerance (its time-integration error)
+    "shear_band_seeded": ((64, 16.0, "upwind", None), (256, 64.0, "upwind", None),
+                          (128, math.inf, "upwind", None), (256, math.inf, "upwind", None)),
+    "shear_band_h1mm": ((512, 32.0, "muscl", None), (256, 32.0, "muscl", 1e-9)),
     "shear_band_thin": (),
 }
 
@@ -376,7 +377,10 @@ def _matches(r, ref):
                                         for k in range(3))
 
 
-def table(res, uniform, ref):
+def table(runs, uniform, ref, rtol):
+    """Markdown tables of the (job, result) pairs ``runs`` beside the uniform runs."""
+    res = [dict(r, label=f"moving, {r['face']}" + (f", rtol {j[6]:g}" if j[6] != rtol else ""))
+           for j, r in runs]
     lines = ["| grid | τ [s] | β | cap | N | wall [s] | smallest cell [µm] | events | "
              "t_1 - ref [s] | t_2 - ref [s] | t_3 - ref [s] | Δμ_2 - ref | Δμ_3 - ref |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -384,9 +388,9 @@ def table(res, uniform, ref):
         lines.append(f"| uniform (package) | | | | {r['n']} | {r['wall']:.1f} | "
                      f"{1e6 * r['h'] / r['n']:.2f} | {len(r['times'])} | "
                      + " | ".join(_errors(r, ref)) + " |")
-    key = lambda r: (r["face"], r["tau"], r["beta"], r["cap"], r["n"])  # noqa: E731
+    key = lambda r: (r["label"], r["tau"], r["beta"], r["cap"], r["n"])  # noqa: E731
     for r in sorted(res, key=key):
-        head = f"| moving, {r['face']} | {r['tau']:g} | {r['beta']:g} | {r['cap']:g} | {r['n']} "
+        head = f"| {r['label']} | {r['tau']:g} | {r['beta']:g} | {r['cap']:g} | {r['n']} "
         if "failed" in r:
             lines.append(head + f"| {r['wall']:.0f} | - | failed: {r['failed']} | | | | | |")
         else:
@@ -400,7 +404,7 @@ def table(res, uniform, ref):
     groups = {("uniform (package)", "", "", ""): sorted(uniform, key=lambda r: r["n"])}
     for r in sorted(res, key=key):
         if "failed" not in r:
-            groups.setdefault((f"moving, {r['face']}", f"{r['tau']:g}", f"{r['beta']:g}",
+            groups.setdefault((r["label"], f"{r['tau']:g}", f"{r['beta']:g}",
                                f"{r['cap']:g}"), []).append(r)
     for g, ladder in groups.items():
         for a, b, c in zip(ladder, ladder[1:], ladder[2:]):
@@ -441,15 +445,17 @@ def run_scene(scene_name, args, cache, ex):
             for n in ns for tau in args.tau.split(",") for beta in args.beta.split(",")
             for cap in args.cap.split(",") for face in (args.faces or faces).split(",")]
     if not args.n:
-        jobs += [(scene_name, n, 1e-4, 4.0, cap, face, args.rtol, duration)
-                 for n, cap, face in EXTRA[scene_name]]
+        jobs += [(scene_name, n, 1e-4, 4.0, cap, face, rtol or args.rtol, duration)
+                 for n, cap, face, rtol in EXTRA[scene_name]]
     ref_job = ("reference", scene_name, ref_n, args.rtol, duration)
     uni_jobs = [("uniform", scene_name, n, args.rtol, duration)
                 for n in sorted({m * k for m in ns for k in (1, 2, 4)})]
     todo = [j for j in jobs if cache.get(j) is None]
     futures = {}
-    if cache.get(ref_job) is None:
-        futures[ref_job] = ex.submit(reference, *ref_job[1:])
+    check_job = ("reference", scene_name, 2 * ref_n, args.rtol, duration)
+    for j in (ref_job, check_job):
+        if cache.get(j) is None:
+            futures[j] = ex.submit(reference, *j[1:])
     for j in uni_jobs:
         if cache.get(j) is None:
             futures[j] = ex.submit(package_uniform, j[1:])
@@ -461,13 +467,16 @@ def run_scene(scene_name, args, cache, ex):
     ref = cache.get(ref_job)
     h = stzfield.load_scene(scene_name)["loading.h"]
     uniform = [dict(cache.get(j), h=h) for j in uni_jobs]
+    check = cache.get(check_job)
     return (f"### {scene_name}\n\nrtol {args.rtol:g}, "
             + (f"the first {duration * 1e3:g} ms. " if duration else "the whole run. ")
-            + f"Reference: the package on the refined grid of {ref_n} cells (that of "
+            + f"Reference: the package on {ref_n} cells of the refined grid (the window of "
             "benchmarks/band_convergence.py), event times "
             + ", ".join(f"{x:.7e}" for x in ref["times"]) + " s, stress drops "
-            + ", ".join(f"{x:.5f}" for x in _drops(ref)) + ".\n\n"
-            + table([cache.get(j) for j in jobs], uniform, ref))
+            + ", ".join(f"{x:.5f}" for x in _drops(ref)) + f". The same on {2 * ref_n} "
+            "cells differs from it by " + " | ".join(_errors(check, ref))
+            + " (t_1, t_2, t_3 [s] | Δμ_2, Δμ_3).\n\n"
+            + table([(j, cache.get(j)) for j in jobs], uniform, ref, args.rtol))
 
 
 def main():

@@ -372,11 +372,16 @@ def test_a_second_writer_is_refused(cli, tmp_path):
 def test_full_disk_leaves_a_readable_failed_file(tmp_path):
     """A write error (here the file-size limit, as a full disk would) mid-run: one line,
     exit 2, the file readable up to its last flush and marked failed."""
-    # 0.12 s of loading write about 3 MB (compressed) in about 5 s, flushed every second:
-    # the limit falls after the first data flushes and well before the end
+    # 0.12 s of loading write about 3 MB (compressed). The writer flushes once a second of
+    # wall time has passed, so on a fast machine one flush could hold more than the limit
+    # and fail with nothing but t = 0 kept (a clean clone met that): here it flushes after
+    # every compiled chunk of steps (flush_seconds=0), so the limit falls after the first
+    # data flushes and well before the end, whatever the machine's speed
     (tmp_path / "s.toml").write_text(LONG.replace("duration = 0.1", "duration = 0.12"))
-    code = ("import resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
+    code = ("import functools, resource, signal, sys; signal.signal(signal.SIGXFSZ, signal.SIG_IGN); "
             "resource.setrlimit(resource.RLIMIT_FSIZE, (1_200_000, 1_200_000)); "
+            "import stzfield.output as o; o.OutputWriter.__init__ = functools.partialmethod("
+            "o.OutputWriter.__init__, flush_seconds=0.0); "
             "from stzfield.cli import console; sys.argv = ['stzfield'] + sys.argv[1:]; console()")
     proc = subprocess.run([sys.executable, "-c", code, "run", "--quiet", str(tmp_path / "s.toml"),
                            "-o", str(tmp_path / "full.h5")], capture_output=True, timeout=300)
@@ -385,7 +390,8 @@ def test_full_disk_leaves_a_readable_failed_file(tmp_path):
     assert "cannot write" in err
     d = stzfield.read_output(tmp_path / "full.h5")
     assert d["attrs"]["status"] == "failed" and 0 < d["attrs"]["t_reached"] < 0.12
-    assert d["t"].size >= 1 and np.all(np.isfinite(d["mu"]))
+    assert d["t"].size > 1 and d["t"][-1] <= d["attrs"]["t_reached"]
+    assert np.all(np.isfinite(d["mu"]))
 
 
 EVERYTHING_ON = ["grid.n=8", "loading.duration=0.002", "effects.vibration.enabled=true",

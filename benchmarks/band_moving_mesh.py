@@ -37,8 +37,9 @@ coloured finite differences, the dense rows from each cell's share Δ_i γ̇pl_i
 
 Integrated by scipy's Radau at rtol 1e-8 from a uniform grid; event times (stress peaks)
 and stress drops μ_peak − μ_min (both from event functions on dμ/dt) against the package's
-run on a refined grid (that of ``band_convergence.py``), beside the package on uniform
-grids of the same N and 2N, 4N. Peak slip rates and band widths are not measured here.
+run on the refined grid of ``band_convergence.py`` with many cells (SCENES; the run on half
+as many shows the reference's own error), beside the package on uniform grids of the same
+N and 2N, 4N. Peak slip rates and band widths are not measured here.
 With ``--cache`` each result is kept as a JSON line and not computed again. Without
 ``--n`` the runs of ``EXTRA`` are added to the ladders. For scenes without vibration or
 friction noise.
@@ -325,9 +326,9 @@ def solve(job):
 
 
 SCENES = {  # N ladder, cells of the refined reference, duration [s] (three events), faces
-    "shear_band_seeded": ((64, 128, 256, 512), 2048, None, "upwind,muscl"),
-    "shear_band_h1mm": ((32, 64, 128, 256), 2048, 0.012, "upwind,muscl"),
-    "shear_band_thin": ((64, 128, 256), 1024, None, "muscl"),
+    "shear_band_seeded": ((64, 128, 256, 512), 4096, None, "upwind,muscl"),
+    "shear_band_h1mm": ((32, 64, 128, 256), 4096, 0.012, "upwind,muscl"),
+    "shear_band_thin": ((64, 128, 256), 2048, None, "muscl"),
 }
 EXTRA = {  # runs beside the ladders (N, cap, face, rtol or None): a cap growing with N, no
     # cap; h1mm's N = 512, and N = 256 at a tighter tolerance (its time-integration error)
@@ -449,10 +450,10 @@ def run_scene(scene_name, args, cache, ex):
                  for n, cap, face, rtol in EXTRA[scene_name]]
     ref_job = ("reference", scene_name, ref_n, args.rtol, duration)
     uni_jobs = [("uniform", scene_name, n, args.rtol, duration)
-                for n in sorted({m * k for m in ns for k in (1, 2, 4)})]
+                for n in sorted({j[1] * k for j in jobs for k in (1, 2, 4)})]
     todo = [j for j in jobs if cache.get(j) is None]
     futures = {}
-    check_job = ("reference", scene_name, 2 * ref_n, args.rtol, duration)
+    check_job = ("reference", scene_name, ref_n // 2, args.rtol, duration)
     for j in (ref_job, check_job):
         if cache.get(j) is None:
             futures[j] = ex.submit(reference, *j[1:])
@@ -473,8 +474,8 @@ def run_scene(scene_name, args, cache, ex):
             + f"Reference: the package on {ref_n} cells of the refined grid (the window of "
             "benchmarks/band_convergence.py), event times "
             + ", ".join(f"{x:.7e}" for x in ref["times"]) + " s, stress drops "
-            + ", ".join(f"{x:.5f}" for x in _drops(ref)) + f". The same on {2 * ref_n} "
-            "cells differs from it by " + " | ".join(_errors(check, ref))
+            + ", ".join(f"{x:.5f}" for x in _drops(ref)) + f". The same on {ref_n // 2} "
+            "cells (its error, roughly) differs from it by " + " | ".join(_errors(check, ref))
             + " (t_1, t_2, t_3 [s] | Δμ_2, Δμ_3).\n\n"
             + table([(j, cache.get(j)) for j in jobs], uniform, ref, args.rtol))
 

@@ -266,6 +266,30 @@ def check_jacobian(scene_name="shear_band_seeded", n=32):
     return worst
 
 
+def check_conservation(scene_name="shear_band_seeded", n=32):
+    """d/dt Σ χ_i Δ_i = Σ Δ_i χ̇_i + χ_i Δ̇_i against Σ Δ_i S_i (the fluxes and swept terms
+    telescope, the walls hold still) on a moved mesh with random χ, for every face rule:
+    the largest difference relative to Σ |Δ_i χ̇_i| + |χ_i Δ̇_i|."""
+    worst = 0.0
+    for face in FACES.values():
+        prob = Problem(scene_of(scene_name, "uniform", n, 1e-8, None), 1e-4, 4.0, 32.0, face)
+        rng = np.random.default_rng(3)
+        y = prob.y0.copy()
+        h = prob.C[C_H]
+        y[0:2 * n:2] *= 1.0 + 0.8 * rng.random(n)
+        y[1:2 * n - 1:2] += (rng.random(n - 1) - 0.5) * 0.3 * h / n
+        y[2 * n - 1] = 0.36
+        f = prob(0.0, y)
+        X = np.concatenate([[0.0], y[1:2 * n - 1:2], [h]])
+        xd = np.concatenate([[0.0], f[1:2 * n - 1:2], [0.0]])
+        dz, chi = np.diff(X), y[0:2 * n:2]
+        S = np.array([local_rate(y[2 * n - 1], c, 0.0, 0.0, prob.P, int(prob.C[C_FLAGS]))[0]
+                      for c in chi])
+        terms = np.concatenate([dz * f[0:2 * n:2], chi * np.diff(xd)])
+        worst = max(worst, abs(terms.sum() - (dz * S).sum()) / np.abs(terms).sum())
+    return worst
+
+
 def scene_of(scene_name, spacing, n, rtol, duration):
     scene = band_scene(scene_name, spacing, n, rtol)
     return scene.derive([f"loading.duration={duration}"]) if duration else scene
@@ -500,6 +524,7 @@ def main():
         print(f"{name}: fixed mesh against layer_rhs, max relative difference "
               f"{check_fixed(name):.2e}")
     print(f"coloured Jacobian against column-by-column differences: {check_jacobian():.1e}")
+    print(f"d/dt Σ χ_i Δ_i against Σ Δ_i S_i: {check_conservation():.1e} (relative)")
     cache = Cache(args.cache)
     with ProcessPoolExecutor(args.workers) as ex:
         text = "\n\n".join(run_scene(name, args, cache, ex) for name in scenes)

@@ -354,11 +354,14 @@ SCENES = {  # N ladder, cells of the refined reference, duration [s] (three even
     "shear_band_h1mm": ((32, 64, 128, 256), 4096, 0.012, "upwind,muscl"),
     "shear_band_thin": ((64, 128, 256), 2048, None, "muscl"),
 }
-EXTRA = {  # runs beside the ladders (N, cap, face, rtol or None): a cap growing with N, no
-    # cap; h1mm's N = 512, and N = 256 at a tighter tolerance (its time-integration error)
-    "shear_band_seeded": ((64, 16.0, "upwind", None), (256, 64.0, "upwind", None),
-                          (128, math.inf, "upwind", None), (256, math.inf, "upwind", None)),
-    "shear_band_h1mm": ((512, 32.0, "muscl", None), (256, 32.0, "muscl", 1e-9)),
+EXTRA = {  # runs beside the ladders (N, β, cap, face, rtol or None): a cap growing with N,
+    # no cap, muscl at β = 2; h1mm's N = 512, and N = 256 at a tighter tolerance (its
+    # time-integration error)
+    "shear_band_seeded": ((64, 4.0, 16.0, "upwind", None), (256, 4.0, 64.0, "upwind", None),
+                          (128, 4.0, math.inf, "upwind", None),
+                          (256, 4.0, math.inf, "upwind", None),
+                          *((n, 2.0, 32.0, "muscl", None) for n in (64, 128, 256))),
+    "shear_band_h1mm": ((512, 4.0, 32.0, "muscl", None), (256, 4.0, 32.0, "muscl", 1e-9)),
     "shear_band_thin": (),
 }
 
@@ -470,8 +473,8 @@ def run_scene(scene_name, args, cache, ex):
             for n in ns for tau in args.tau.split(",") for beta in args.beta.split(",")
             for cap in args.cap.split(",") for face in (args.faces or faces).split(",")]
     if not args.n:
-        jobs += [(scene_name, n, 1e-4, 4.0, cap, face, rtol or args.rtol, duration)
-                 for n, cap, face, rtol in EXTRA[scene_name]]
+        jobs += [(scene_name, n, 1e-4, beta, cap, face, rtol or args.rtol, duration)
+                 for n, beta, cap, face, rtol in EXTRA[scene_name]]
     ref_job = ("reference", scene_name, ref_n, args.rtol, duration)
     uni_jobs = [("uniform", scene_name, n, args.rtol, duration)
                 for n in sorted({j[1] * k for j in jobs for k in (1, 2, 4)})]

@@ -242,19 +242,26 @@ def check_fixed(scene_name="shear_band_seeded", n=64):
     return worst
 
 
+def _moved_state(scene_name, n, face, seed):
+    """A moving-mesh problem and a test state: the nodes moved off the uniform grid by up
+    to ±15 % of a cell, χ scaled by 1 … 1.8 at random, μ = 0.36."""
+    prob = Problem(scene_of(scene_name, "uniform", n, 1e-8, None), 1e-4, 4.0, 32.0, face)
+    rng = np.random.default_rng(seed)
+    y = prob.y0.copy()
+    y[0:2 * n:2] *= 1.0 + 0.8 * rng.random(n)
+    y[1:2 * n - 1:2] += (rng.random(n - 1) - 0.5) * 0.3 * prob.C[C_H] / n
+    y[2 * n - 1] = 0.36
+    return prob, y
+
+
 def check_jacobian(scene_name="shear_band_seeded", n=32):
     """The coloured Jacobian against one-column-at-a-time differences with the same steps,
     on a moved mesh with random χ, for every face rule (max difference / max entry): any
     dependence outside HALF_BAND would show."""
     worst = 0.0
     for face in FACES.values():
-        prob = Problem(scene_of(scene_name, "uniform", n, 1e-8, None), 1e-4, 4.0, 32.0, face)
-        rng = np.random.default_rng(2)
-        y = prob.y0.copy()
+        prob, y = _moved_state(scene_name, n, face, seed=2)
         h = prob.C[C_H]
-        y[0:2 * n:2] *= 1.0 + 0.8 * rng.random(n)
-        y[1:2 * n - 1:2] += (rng.random(n - 1) - 0.5) * 0.3 * h / n
-        y[2 * n - 1] = 0.36
         J = prob.jac(0.0, y).toarray()
         f0, D = prob(0.0, y), np.zeros_like(J)
         for k in range(y.size):
@@ -272,13 +279,8 @@ def check_conservation(scene_name="shear_band_seeded", n=32):
     the largest difference relative to Σ |Δ_i χ̇_i| + |χ_i Δ̇_i|."""
     worst = 0.0
     for face in FACES.values():
-        prob = Problem(scene_of(scene_name, "uniform", n, 1e-8, None), 1e-4, 4.0, 32.0, face)
-        rng = np.random.default_rng(3)
-        y = prob.y0.copy()
+        prob, y = _moved_state(scene_name, n, face, seed=3)
         h = prob.C[C_H]
-        y[0:2 * n:2] *= 1.0 + 0.8 * rng.random(n)
-        y[1:2 * n - 1:2] += (rng.random(n - 1) - 0.5) * 0.3 * h / n
-        y[2 * n - 1] = 0.36
         f = prob(0.0, y)
         X = np.concatenate([[0.0], y[1:2 * n - 1:2], [h]])
         xd = np.concatenate([[0.0], f[1:2 * n - 1:2], [0.0]])
@@ -295,18 +297,25 @@ def scene_of(scene_name, spacing, n, rtol, duration):
     return scene.derive([f"loading.duration={duration}"]) if duration else scene
 
 
-def reference(scene_name, n, rtol, duration):
-    """Event times of the package's run on the refined grid of band_convergence."""
+def package_events(scene):
+    """The package's run of ``scene`` (no file kept): its first three events' times, peak
+    and minimum μ, and the wall time of the whole run call [s]."""
     import tempfile
 
     from stzfield.diagnostics import slip_events
 
-    scene = scene_of(scene_name, "refined", n, rtol, duration)
     with tempfile.TemporaryDirectory() as tmp:
-        d = stzfield.read_output(stzfield.run(scene, Path(tmp) / "ref.h5", progress=False))
+        t0 = time.perf_counter()
+        d = stzfield.read_output(stzfield.run(scene, Path(tmp) / "run.h5", progress=False))
+        wall = time.perf_counter() - t0
     ev = slip_events(d)
     return {"times": ev["peak_times"][:3].tolist(), "mu_peaks": ev["peak_mu"][:3].tolist(),
-            "mu_mins": ev["min_mu"][:3].tolist()}
+            "mu_mins": ev["min_mu"][:3].tolist()}, wall
+
+
+def reference(scene_name, n, rtol, duration):
+    """Events of the package's run on the refined grid of band_convergence."""
+    return package_events(scene_of(scene_name, "refined", n, rtol, duration))[0]
 
 
 def solve(job):
@@ -316,17 +325,16 @@ def solve(job):
     T = scene["loading.duration"]
     imu = 2 * n - 1
 
-    def peak(t, y):
-        return prob(t, y)[imu]
-    peak.direction = -1.0
-
-    def trough(t, y):
-        return prob(t, y)[imu]
-    trough.direction = 1.0
+    def extremum(direction):  # dμ/dt = 0, falling through zero at a peak
+        def dmu(t, y):
+            return prob(t, y)[imu]
+        dmu.direction = direction
+        return dmu
     t_eval = np.linspace(0.0, T, 4001)
     t0 = time.perf_counter()
     sol = solve_ivp(prob, (0.0, T), prob.y0, method="Radau", jac=prob.jac, rtol=rtol,
-                    atol=rtol * 1e-3, t_eval=t_eval, events=(peak, trough))
+                    atol=rtol * 1e-3, t_eval=t_eval,
+                    events=(extremum(-1.0), extremum(1.0)))
     wall = time.perf_counter() - t0
     if sol.status != 0:
         return {"n": n, "tau": tau, "beta": beta, "cap": cap, "face": face, "wall": wall,
@@ -367,20 +375,10 @@ EXTRA = {  # runs beside the ladders (N, β, cap, face, rtol or None): a cap gro
 
 
 def package_uniform(job):
-    """The package (rodas4) on the uniform grid of N cells: event times and solver wall."""
-    import tempfile
-
-    from stzfield.diagnostics import slip_events
-
+    """The package (rodas4) on the uniform grid of N cells: events and wall."""
     scene_name, n, rtol, duration = job
-    scene = scene_of(scene_name, "uniform", n, rtol, duration)
-    with tempfile.TemporaryDirectory() as tmp:
-        t0 = time.perf_counter()
-        d = stzfield.read_output(stzfield.run(scene, Path(tmp) / "u.h5", progress=False))
-        wall = time.perf_counter() - t0
-    ev = slip_events(d)
-    return {"n": n, "wall": wall, "times": ev["peak_times"][:3].tolist(),
-            "mu_peaks": ev["peak_mu"][:3].tolist(), "mu_mins": ev["min_mu"][:3].tolist()}
+    events, wall = package_events(scene_of(scene_name, "uniform", n, rtol, duration))
+    return {"n": n, "wall": wall, **events}
 
 
 def _drops(r):

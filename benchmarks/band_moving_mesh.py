@@ -48,6 +48,8 @@ friction noise.
 import argparse
 import json
 import math
+import multiprocessing
+import signal
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -450,9 +452,13 @@ class Cache:
         self.path = Path(path) if path else None
         self.rows = {}
         if self.path and self.path.exists():
-            for line in self.path.read_text().splitlines():
-                row = json.loads(line)
-                self.rows[json.dumps(row["job"])] = row["result"]
+            for k, line in enumerate(self.path.read_text().splitlines(), 1):
+                try:
+                    row = json.loads(line)
+                    self.rows[json.dumps(row["job"])] = row["result"]
+                except (ValueError, KeyError, TypeError):
+                    _refuse(f"--cache {self.path}: line {k} is not a result line (a damaged or "
+                            "foreign file); delete that line or give another file")
 
     def get(self, job):
         return self.rows.get(json.dumps(list(job)))
@@ -521,14 +527,69 @@ def main():
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     scenes = args.scenes.split(",")
+    bad = [x for x in scenes if x not in SCENES] + [
+        x for x in (args.faces or "").split(",") if args.faces and x not in FACES]
+    if bad:
+        _refuse(f"{', '.join(map(repr, bad))} is not one of the scenes {', '.join(SCENES)} "
+                f"or faces {', '.join(FACES)}")
+    ranges = [("--tau", args.tau, lambda x: x >= 0, ">= 0 s"),
+              ("--beta", args.beta, lambda x: x > 0, "> 0"),
+              ("--cap", args.cap, lambda x: x >= 1, ">= 1 (or inf)"),
+              ("--rtol", str(args.rtol), lambda x: 0 < x < 1, "in (0, 1)"),
+              ("--workers", str(args.workers), lambda x: x >= 1, ">= 1")]
+    if args.n:
+        ranges.append(("--n", args.n, lambda x: x.is_integer() and x >= 2, "integers >= 2"))
+    for name, text, ok, allowed in ranges:
+        for x in text.split(","):
+            try:
+                good = ok(float(x))
+            except ValueError:
+                good = False
+            if not good:
+                _refuse(f"{name} {x!r}: allowed are {allowed}")
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        _run(args, scenes)
+    except KeyboardInterrupt:
+        print("band_moving_mesh: interrupted; the runs that finished are in the cache "
+              f"({args.cache or 'none given'}), the others are lost", file=sys.stderr)
+        raise SystemExit(128 + _SIGNAL[0]) from None
+
+
+_SIGNAL = [signal.SIGINT]
+
+
+def _refuse(message):
+    """Bad input: one line on stderr, exit status 2, nothing computed or written."""
+    print(f"band_moving_mesh: {message}", file=sys.stderr)
+    raise SystemExit(2)
+
+
+def _interrupt(signum, frame):
+    _SIGNAL[0] = signum
+    raise KeyboardInterrupt
+
+
+def _worker_start():
+    """Workers leave SIGINT to the main process, which terminates them."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def _run(args, scenes):
+    cache = Cache(args.cache)  # a damaged file is refused before any compute
     for name in scenes:
         print(f"{name}: fixed mesh against layer_rhs, max relative difference "
               f"{check_fixed(name):.2e}")
     print(f"coloured Jacobian against column-by-column differences: {check_jacobian():.1e}")
     print(f"d/dt Σ χ_i Δ_i against Σ Δ_i S_i: {check_conservation():.1e} (relative)")
-    cache = Cache(args.cache)
-    with ProcessPoolExecutor(args.workers) as ex:
-        text = "\n\n".join(run_scene(name, args, cache, ex) for name in scenes)
+    with ProcessPoolExecutor(args.workers, initializer=_worker_start) as ex:
+        try:
+            text = "\n\n".join(run_scene(name, args, cache, ex) for name in scenes)
+        except KeyboardInterrupt:  # before the pool's exit waits for its workers
+            for child in multiprocessing.active_children():
+                child.terminate()
+            raise
     print(text)
     if args.out:
         cmd = " ".join(["python benchmarks/band_moving_mesh.py", *sys.argv[1:]])

@@ -5,7 +5,9 @@
 Runs the scene (rodas4, its own settings), takes every cell of every stored sample as a
 (μ, χ, ρ) triple, splits them into jammed (γ̇pl = 0 at ρ = 0) and flowing cells, and times
 ``terms.local_rate`` (the rate and its derivatives, what the Jacobian of every step
-evaluates) over each set in a compiled loop. Two toy loops give the scale: two exp and a
+evaluates) over each set in a compiled loop, one cell after the other, and
+``terms.local_rates`` (the staged kernel the layer calls) over the same sets, each
+sample's cells of the set taken as one layer at that sample's μ. Two toy loops give the scale: two exp and a
 tanh per cell, and the transcendental calls of a flowing cell (three exp, a tanh, a sqrt,
 two log). Prints nanoseconds per cell (the least of --repeat timings, taken in turns),
 with the plastic rate and 1/χ̂ of the flowing cells on their own.
@@ -27,7 +29,7 @@ import numpy as np
 import stzfield
 from stzfield.runner import build_model
 from stzfield.laws import I_TAU, inv_chi_hat, plastic_rate
-from stzfield.terms import local_rate
+from stzfield.terms import local_rate, local_rates
 
 
 @nb.njit
@@ -35,6 +37,14 @@ def _rates(mu, chi, rho, P, effects, out):
     for i in range(chi.size):
         r = local_rate(mu[i], chi[i], rho[i], 0.0, P, effects)
         out[i] = r[0] + r[1] + r[2] + r[3]
+    return out
+
+
+@nb.njit
+def _layers(mu, chi, rho, start, P, effects, out, icht):
+    for s in range(mu.size):
+        a, b = start[s], start[s + 1]
+        local_rates(mu[s], chi[a:b], rho[a:b], icht[a:b], P, effects, out[:, a:b])
     return out
 
 
@@ -100,12 +110,20 @@ def main():
     gpl = d["gamma_pl"].ravel()
     jammed = (gpl == 0.0) & (rho <= 0.0)
     tasks = []
+    per_sample = d["chi"].shape
     for name, sel in (("jammed", jammed), ("flowing", ~jammed), ("all", np.ones_like(jammed))):
         m, c, r = (np.ascontiguousarray(x[sel]) for x in (mu, chi, rho))
         if c.size:
             out = np.empty(c.size)
             tasks.append((f"local_rate, {name} cells", c.size,
                           lambda m=m, c=c, r=r, out=out: _rates(m, c, r, P, model.effects, out)))
+            counts = sel.reshape(per_sample).sum(axis=1)
+            start = np.concatenate([[0], np.cumsum(counts[counts > 0])])
+            mus = np.ascontiguousarray(d["mu"][counts > 0])
+            out6, icht = np.empty((6, c.size)), np.zeros(c.size)
+            tasks.append((f"local_rates (layers), {name} cells", c.size,
+                          lambda mus=mus, c=c, r=r, start=start, out6=out6, icht=icht:
+                          _layers(mus, c, r, start, P, model.effects, out6, icht)))
             if name == "flowing":
                 q = np.ascontiguousarray(P[I_TAU] * np.abs(gpl[sel]))
                 tasks += [("  of which plastic_rate", c.size,

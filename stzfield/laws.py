@@ -129,7 +129,7 @@ def _asymptotic_guess(target, P):
 
 
 @nb.njit(cache=True, inline="always")
-def _first_guess(target, P):
+def first_guess(target, P):
     """u = χ̂ - χ̂0 at ln(q0/q) = target: the table's cubic on the segment that holds target,
     else the asymptotes.
 
@@ -280,7 +280,13 @@ def inv_chi_hat(q, P):
     if q >= q0:
         return 0.0, 0.0
     target = math.log(q0) - math.log(q)  # finite also for subnormal q
-    u = _first_guess(target, P)
+    return inv_chi_hat_from(target, first_guess(target, P), P)
+
+
+@nb.njit(cache=True, inline="always")
+def inv_chi_hat_from(target, u, P):
+    """``inv_chi_hat`` for 0 < q < q0 from target = ln(q0/q) and the first guess u =
+    ``first_guess(target, P)``: the correction, else Newton's iteration."""
     inv, df = _corrected(target, u, P)
     if not math.isfinite(df):
         w = _solve_w(target, math.log(u if u > 0.0 else _asymptotic_guess(target, P)), P)

@@ -36,7 +36,8 @@ import numpy as np
 from . import _cache
 from .laws import I_TAU, plastic_rate
 from .layout import Layout
-from .terms import DIFFUSION, VIBRATION, local_rate  # noqa: F401  (DIFFUSION: pde)
+from .terms import (DIFFUSION, STAGED_MIN, VIBRATION, local_rate,  # noqa: F401  (DIFFUSION: pde)
+                    local_rates)
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
@@ -95,6 +96,19 @@ def inv_chi_tilde(rho, C, X):
     return 1.0 / chi
 
 
+@nb.njit(cache=True, inline="always")
+def _rates(mu, y, n, prof, g, P, C, X, effects):
+    """``terms.local_rates`` of the n cells of y at ρ_i = prof_i g, in rows 0-5 of a new
+    (8, n) array (rows 6, 7: ρ_i and 1/χ̃(ρ_i))."""
+    r = np.empty((8, n))
+    rho, icht = r[6], r[7]
+    vib = effects & VIBRATION
+    for i in range(n):
+        rho[i] = prof[i] * g
+        icht[i] = inv_chi_tilde(rho[i], C, X) if vib else 0.0
+    return local_rates(mu, y[:n], rho, icht, P, effects, r)
+
+
 @nb.njit(cache=True)
 def layer_rhs(t, y, P, C, prof, X, geo, f, gpl):
     """f = dy/dt at time t for y = [χ, μ, s]; also fills gpl with γ̇pl(z) [1/s]."""
@@ -106,13 +120,20 @@ def layer_rhs(t, y, P, C, prof, X, geo, f, gpl):
     effects = int(C[C_FLAGS])
     g = C[C_G0] + C[C_G1] * (t - C[C_TREF])
     total = 0.0
-    vib = effects & VIBRATION
-    for i in range(n):
-        rho = prof[i] * g
-        r = local_rate(mu, y[i], rho, inv_chi_tilde(rho, C, X) if vib else 0.0, P, effects)
-        f[i] = r[0]
-        gpl[i] = r[3]
-        total += r[3] * geo[0, i]
+    if n >= STAGED_MIN:
+        r = _rates(mu, y, n, prof, g, P, C, X, effects)
+        for i in range(n):
+            f[i] = r[0, i]
+            gpl[i] = r[3, i]
+            total += r[3, i] * geo[0, i]
+    else:
+        for i in range(n):
+            rho = prof[i] * g
+            r1 = local_rate(mu, y[i], rho, inv_chi_tilde(rho, C, X) if effects & VIBRATION
+                            else 0.0, P, effects)
+            f[i] = r1[0]
+            gpl[i] = r1[3]
+            total += r1[3] * geo[0, i]
     if effects & DIFFUSION:
         D0, ell2 = C[C_D0], C[C_ELL2]
         for i in range(n - 1):
@@ -147,11 +168,16 @@ def layer_jacobian(t, y, P, C, prof, X, geo, f, gpl, J):
     dl, dd, du, bcol, crow = J[0], J[1], J[2], J[3], J[4]
     total = 0.0
     dmu_sum = 0.0
-    vib = effects & VIBRATION
+    staged = n >= STAGED_MIN
+    r = _rates(mu, y, n, prof, g_t, P, C, X, effects) if staged else J[:1, :0]
     for i in range(n):
-        rho = prof[i] * g_t
-        S, dS_mu, dS_chi, g, dg_mu, dg_chi = local_rate(
-            mu, y[i], rho, inv_chi_tilde(rho, C, X) if vib else 0.0, P, effects)
+        if staged:
+            S, dS_mu, dS_chi, g, dg_mu, dg_chi = r[0, i], r[1, i], r[2, i], r[3, i], r[4, i], r[5, i]
+        else:
+            rho = prof[i] * g_t
+            S, dS_mu, dS_chi, g, dg_mu, dg_chi = local_rate(
+                mu, y[i], rho, inv_chi_tilde(rho, C, X) if effects & VIBRATION else 0.0, P,
+                effects)
         f[i] = S
         gpl[i] = g
         dd[i] = dS_chi

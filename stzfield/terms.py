@@ -23,9 +23,9 @@ import numba as nb
 import numpy as np
 
 from . import _cache
-from .laws import (I_A0, I_EPS0, I_EPS1, I_EPSZ, I_MU1, I_MU2, I_R0, I_TAB, I_TAU, I_TAUF,
-                   I_XI0, TAB_SIZE, inv_chi_hat, numpy_inv_chi_hat, plastic_rate,
-                   plastic_rate_e, stz_density)
+from .laws import (I_A0, I_CH0, I_EPS0, I_EPS1, I_EPSZ, I_MU1, I_MU2, I_Q0, I_R0, I_TAB,
+                   I_TAU, I_TAUF, I_XI0, TAB_SIZE, first_guess, inv_chi_hat, inv_chi_hat_from,
+                   numpy_inv_chi_hat, plastic_rate, plastic_rate_e, stz_density)
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
@@ -68,12 +68,17 @@ def cell(mu, chi, rho, P):
 @nb.njit(cache=True, inline="always")
 def cell_of(mu, chi, pr, P):
     """``cell`` from the tuple of ``laws.plastic_rate``."""
+    q = P[I_TAU] * abs(pr[0])
+    return cell_with(mu, chi, pr, q, inv_chi_hat(q, P), P)
+
+
+@nb.njit(cache=True, inline="always")
+def cell_with(mu, chi, pr, q, ich_pair, P):
+    """``cell_of`` with q = τ|γ̇pl| and (1/χ̂, d(1/χ̂)/d ln q) = ``inv_chi_hat(q)`` given."""
     gpl, dg_mu, dg_chi, E, dE = pr
-    tau = P[I_TAU]
-    q = tau * abs(gpl)
-    sgn = 1.0 if gpl >= 0.0 else -1.0
-    ich, dich_dlnq = inv_chi_hat(q, P)
-    return (mu, chi, gpl, dg_mu, dg_chi, E, dE, q, tau * sgn * dg_mu, tau * sgn * dg_chi,
+    ich, dich_dlnq = ich_pair
+    tau_s = P[I_TAU] if gpl >= 0.0 else -P[I_TAU]
+    return (mu, chi, gpl, dg_mu, dg_chi, E, dE, q, tau_s * dg_mu, tau_s * dg_chi,
             ich, dich_dlnq * dg_mu, dich_dlnq * dg_chi)
 
 
@@ -146,7 +151,12 @@ def local_rate(mu, chi, rho, inv_chi_tilde, P, effects):
     pr = plastic_rate_e(mu, chi, E, rho, P)
     if shortcut and pr[0] == 0.0 and pr[1] == 0.0 and pr[2] == 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
-    c = cell_of(mu, chi, pr, P)
+    return rate_of(cell_of(mu, chi, pr, P), rho, inv_chi_tilde, P, effects)
+
+
+@nb.njit(cache=True, inline="always")
+def rate_of(c, rho, inv_chi_tilde, P, effects):
+    """``local_rate`` of the cell c (``cell``): the sum of the enabled terms."""
     S, dS_mu, dS_chi = stz(c, P)
     if effects & FRICTION_NOISE:
         s, s_mu, s_chi = friction_noise(c, P)
@@ -155,6 +165,87 @@ def local_rate(mu, chi, rho, inv_chi_tilde, P, effects):
         s, s_mu, s_chi = vibration(c, rho, inv_chi_tilde, P)
         S, dS_mu, dS_chi = S + s, dS_mu + s_mu, dS_chi + s_chi
     return S, dS_mu, dS_chi, c[2], c[3], c[4]
+
+
+STAGED_MIN = 16  # layers of fewer cells call ``local_rate`` per cell (no scratch arrays)
+
+
+@nb.njit(cache=True)
+def local_rates(mu, chi, rho, inv_chi_tilde, P, effects, out):
+    """``local_rate`` of every cell of a layer at one μ, bit for bit, into the rows of out:
+    out[k, i] = local_rate(μ, χ_i, ρ_i, 1/χ̃_i, P, effects)[k].
+
+    The same arithmetic in stages, each a loop over the cells that are still flowing:
+    e^{-1/χ} and the yield test, the plastic rate, ln(q0/q), the first guess of χ̂, 1/χ̂,
+    the terms. A flowing cell is one long chain of dependent operations (exp, tanh, log,
+    a table, divisions, exp, tanh); in one loop body it is longer than the processor's
+    out-of-order window, so the cells ran one after the other. Split, every stage is a
+    short body whose cells overlap (about 1.7× faster per flowing cell;
+    ``benchmarks/kernel_cells.py``). Written by hand: no library splits a scalar kernel
+    into passes.
+    """
+    n = chi.size
+    if n < STAGED_MIN:
+        for i in range(n):
+            r = local_rate(mu, chi[i], rho[i], inv_chi_tilde[i], P, effects)
+            for k in range(6):
+                out[k, i] = r[k]
+        return out
+    w = np.empty((8, n))
+    E, dE, gp, gm, gc, q, x, u = w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]
+    idx = np.empty(n, np.int64)
+    free = (effects & ~FLOW_ONLY) == 0
+    jam = P[I_MU2] * (1.0 - 1e-12)
+    m = 0
+    for i in range(n):  # the yield test of ``local_rate``
+        Ei = stz_density(chi[i])
+        E[i] = Ei
+        if free and rho[i] <= 0.0 and Ei * (abs(mu) - P[I_MU1]) < jam:
+            for k in range(6):
+                out[k, i] = 0.0
+        else:
+            idx[m] = i
+            m += 1
+    k = 0
+    tau = P[I_TAU]
+    for j in range(m):
+        i = idx[j]
+        g, g_mu, g_chi, E[i], dE[i] = plastic_rate_e(mu, chi[i], E[i], rho[i], P)
+        if free and rho[i] <= 0.0 and g == 0.0 and g_mu == 0.0 and g_chi == 0.0:
+            for r in range(6):
+                out[r, i] = 0.0
+        else:
+            gp[i], gm[i], gc[i] = g, g_mu, g_chi
+            q[i] = tau * abs(g)
+            idx[k] = i
+            k += 1
+    m = k
+    q0 = P[I_Q0]
+    log_q0 = math.log(q0)
+    for j in range(m):  # ln(q0/q) where 1/χ̂ is not 1/χ̂0 or 0 (else any x > 0)
+        i = idx[j]
+        qi = q[i]
+        x[i] = log_q0 - math.log(qi) if 0.0 < qi < q0 or qi != qi else 1.0
+    for j in range(m):
+        i = idx[j]
+        u[i] = first_guess(x[i], P)
+    for j in range(m):
+        i = idx[j]
+        qi = q[i]
+        if qi <= 0.0:
+            ich = (1.0 / P[I_CH0], 0.0)
+        elif qi >= q0:
+            ich = (0.0, 0.0)
+        else:
+            ich = inv_chi_hat_from(x[i], u[i], P)
+        u[i], x[i] = ich  # u, x now hold 1/χ̂ and d(1/χ̂)/d ln q
+    for j in range(m):
+        i = idx[j]
+        c = cell_with(mu, chi[i], (gp[i], gm[i], gc[i], E[i], dE[i]), q[i], (u[i], x[i]), P)
+        r = rate_of(c, rho[i], inv_chi_tilde[i], P, effects)
+        for k in range(6):
+            out[k, i] = r[k]
+    return out
 
 
 # ---------------------------------------------------------------------------------

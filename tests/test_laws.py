@@ -108,6 +108,41 @@ def test_jammed_shortcut_returns_what_the_full_evaluation_gives():
     assert jammed > 300  # the shortcut was exercised
 
 
+@pytest.mark.parametrize("n", [5, 200])  # below STAGED_MIN (per cell) and staged
+def test_local_rates_is_local_rate_bit_for_bit(n):
+    """terms.local_rates (the layer's staged kernel) gives every cell exactly what
+    local_rate gives it: jammed and flowing cells, ρ = 0 and ρ > 0, μ of either sign, the
+    hard values of χ (0, negative, 1e-300, 50, nan), q beyond q0, every set of effects
+    (with a bit outside FLOW_ONLY, no jammed shortcut)."""
+    from stzfield.terms import FLOW_ONLY, STAGED_MIN, local_rates
+
+    assert (n < STAGED_MIN) == (n == 5)
+    rng = np.random.default_rng(11)
+    outside = 1 << 20
+    assert not outside & FLOW_ONLY
+    counts = np.zeros(2, int)  # jammed, flowing cells met
+    for trial in range(60):
+        mu = rng.uniform(-1, 1) * 10 ** rng.uniform(-3, 0.7)
+        chi = np.abs(rng.normal(0.2, 0.2, n)) * 10 ** rng.uniform(-2, 1, n)
+        hard = rng.random(n) < 0.1
+        chi[hard] = rng.choice([0.0, -0.1, np.nan, 1e-300, 50.0, 3.0], hard.sum())
+        if abs(mu) > 0.31:  # cells at the yield point μ0(χ) = |μ|, and a few ulps off it
+            edge = rng.random(n) < 0.3
+            chi_y = 1.0 / math.log((abs(mu) - 0.3) / 3.7e-3)
+            chi[edge] = chi_y * (1.0 + rng.choice([-1e-9, -1e-13, 0.0, 1e-13, 1e-9], edge.sum()))
+        rho = np.where(rng.random(n) < 0.5, 0.0, 10 ** rng.uniform(-12, -1, n)) * (trial % 3 > 0)
+        icht = rng.uniform(0.0, 10.0, n)
+        for effects in (0, FRICTION_NOISE, VIBRATION, FRICTION_NOISE | VIBRATION, 5, 7,
+                        FRICTION_NOISE | outside):
+            out = np.full((6, n), -7.0)
+            local_rates(mu, chi, rho, icht, P, effects, out)
+            ref = np.array([local_rate(mu, chi[i], rho[i], icht[i], P, effects)
+                            for i in range(n)]).T
+            assert np.array_equal(out, ref, equal_nan=True), (trial, effects)
+            counts += np.bincount((ref[3] != 0.0).astype(int), minlength=2)
+    assert counts.min() > 50 * n  # both kinds of cell were exercised
+
+
 def test_kink_at_rho_zero_and_continuity_in_rho():
     """m has a kink at (μ/μ0)T = 1 for ρ = 0; γ̇pl is continuous there and as ρ → 0⁺."""
     chi = 0.2
@@ -164,7 +199,7 @@ def test_inv_chi_hat_one_correction_is_newton_to_round_off():
     q0 = 2.0
     for q in np.geomspace(1e-300, q0 * (1 - 2e-8), 20000):
         target = math.log(q0) - math.log(q)
-        u = L._first_guess(target, P)
+        u = L.first_guess(target, P)
         inv, df = L._corrected(target, u, P)
         assert math.isfinite(df), q
         w = L._solve_w(target, L._solve_w(target, math.log(u), P), P)
@@ -173,7 +208,7 @@ def test_inv_chi_hat_one_correction_is_newton_to_round_off():
         assert df == pytest.approx(L._log_q_ratio(u, P)[1], rel=2e-14, abs=0)
     # a guess that is not close is refused, and inv_chi_hat falls back on Newton
     target = math.log(q0) - math.log(0.1)
-    assert math.isnan(L._corrected(target, L._first_guess(target, P) * (1 + 1e-3), P)[1])
+    assert math.isnan(L._corrected(target, L.first_guess(target, P) * (1 + 1e-3), P)[1])
 
 
 @pytest.mark.parametrize("chi_hat0,chi_hatA,chi_hat1,A", [(0.3, 0.302, 0.047, 3.4),
@@ -191,7 +226,7 @@ def test_inv_chi_hat_table_adapts_to_other_parameters(chi_hat0, chi_hatA, chi_ha
     assert segments.min() >= 16 and segments.sum() <= L.TAB_SEGS
     for q in np.geomspace(1e-300, 2.0 * (1 - 2e-8), 3000):
         target = math.log(2.0) - math.log(q)
-        inv, df = L._corrected(target, L._first_guess(target, Pv), Pv)
+        inv, df = L._corrected(target, L.first_guess(target, Pv), Pv)
         assert math.isfinite(df), q
         u = L._root(target, math.log(L._asymptotic_guess(target, Pv)), Pv)[0]
         assert inv == pytest.approx(1 / (chi_hat0 + u), rel=2e-15, abs=0)

@@ -297,7 +297,7 @@ def test_resume_refuses_a_changed_table(cli, tmp_path):
                                                   "center = 0.005\nwidth = 5e-4\n",
                                                   "profile = 'table'\ntable = 't.txt'\n")
                                      .replace("h = 0.01", "h = 0.001"))
-    rc, _ = cli("run", "--quiet", "s.toml", "-o", "t.h5", "--wall-limit", "0.3")
+    rc, _ = cli("run", "--quiet", "s.toml", "-o", "t.h5", "--wall-limit", "1e-9")
     assert rc == 124
     (tmp_path / "t.txt").write_text("0 0.17\n0.001 0.25\n")
     rc, err = cli("run", "--resume", "t.h5")

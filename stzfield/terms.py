@@ -9,7 +9,7 @@ compiled path is tested against). The terms share the cell's plastic strain rate
 flags, built from the scene's ``effects.<name>.enabled`` keys (``flags``): a term whose flag
 is off is not evaluated. To add a term (docs/extending.md has a worked example): its two
 functions here, a flag in ``EFFECTS`` (and in ``FLOW_ONLY`` if it vanishes in jammed cells)
-and a branch in ``local_rate`` and
+and a branch in ``rate_of`` (which ``local_rate`` and the layer's ``local_rates`` share) and
 ``numpy_local_rate``, its parameters in ``TERM_KEYS``, and its section of keys in
 ``scene``. The layer, the integrators, the py-pde PDE and the steady states take the
 whole bundle (``layer.LayerModel``), so no other file changes.
@@ -180,7 +180,7 @@ def local_rates(mu, chi, rho, inv_chi_tilde, P, effects, out):
     the terms. A flowing cell is one long chain of dependent operations (exp, tanh, log,
     a table, divisions, exp, tanh); in one loop body it is longer than the processor's
     out-of-order window, so the cells ran one after the other. Split, every stage is a
-    short body whose cells overlap (about 1.7× faster per flowing cell;
+    short body whose cells overlap (about 1.3× faster per flowing cell;
     ``benchmarks/kernel_cells.py``). Written by hand: no library splits a scalar kernel
     into passes.
     """

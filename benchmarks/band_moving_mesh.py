@@ -59,9 +59,10 @@ import numba as nb
 import numpy as np
 import scipy.sparse as sp
 from scipy.integrate import solve_ivp
+from scipy.optimize import minimize_scalar
 
 import stzfield
-from stzfield.diagnostics import stress_events
+from stzfield.diagnostics import localization, stress_events
 from stzfield.layer import C_D0, C_ELL2, C_FLAGS, C_GP, C_H, C_V, layer_rhs
 from stzfield.runner import build_model, initial_vector
 from stzfield.terms import local_rate
@@ -311,8 +312,14 @@ def package_events(scene):
         d = stzfield.read_output(stzfield.run(scene, Path(tmp) / "run.h5", progress=False))
         wall = time.perf_counter() - t0
     ev = slip_events(d)
+    t, rate, v_peaks, widths = d["t"], d["slip_rate"], [], []
+    for k in range(min(3, ev["n_events"])):  # as benchmarks/band_convergence.py reads them
+        a, b = np.searchsorted(t, [ev["peak_times"][k], ev["min_times"][k]])
+        j = a + int(np.argmax(rate[a:b + 1]))
+        v_peaks.append(float(rate[j]))
+        widths.append(float(d["band_width"][j]))
     return {"times": ev["peak_times"][:3].tolist(), "mu_peaks": ev["peak_mu"][:3].tolist(),
-            "mu_mins": ev["min_mu"][:3].tolist()}, wall
+            "mu_mins": ev["min_mu"][:3].tolist(), "v_peaks": v_peaks, "widths": widths}, wall
 
 
 def reference(scene_name, n, rtol, duration):
@@ -335,7 +342,7 @@ def solve(job):
     t_eval = np.linspace(0.0, T, 4001)
     t0 = time.perf_counter()
     sol = solve_ivp(prob, (0.0, T), prob.y0, method="Radau", jac=prob.jac, rtol=rtol,
-                    atol=rtol * 1e-3, t_eval=t_eval,
+                    atol=rtol * 1e-3, t_eval=t_eval, dense_output=True,
                     events=(extremum(-1.0), extremum(1.0)))
     wall = time.perf_counter() - t0
     if sol.status != 0:
@@ -352,11 +359,39 @@ def solve(job):
     h = prob.C[C_H]
     cells = np.diff(np.vstack([np.zeros(X.shape[1]), X, np.full(X.shape[1], h)]), axis=0)
     chi = sol.y[0:2 * n:2]
+    v_peaks, widths = slip_peaks(prob, sol, t[peaks][:3], t[mins][:3])
     return {"n": n, "tau": tau, "beta": beta, "cap": cap, "face": face, "wall": wall,
             "nfev": prob.nfev,
             "times": t[peaks].tolist(), "mu_peaks": mu[peaks][:3].tolist(),
             "mu_mins": mu[mins][:3].tolist(), "min_cell": float(cells.min()),
-            "min_chi": float(chi.min())}
+            "min_chi": float(chi.min()), "v_peaks": v_peaks, "widths": widths}
+
+
+def slip_peaks(prob, sol, t_peaks, t_mins):
+    """The largest slip rate v = ṡ between each μ peak and the following trough, from the
+    dense output (400 samples, then a bounded scalar search between the neighbours of the
+    largest to 1e-15 s), and the band width (FWHM of γ̇pl(z) on the moved cells,
+    ``diagnostics.localization``) at that instant."""
+    n, h = prob.n, prob.C[C_H]
+
+    def rate(t):
+        return prob(t, sol.sol(t))[2 * n]
+
+    v_peaks, widths = [], []
+    for a, b in zip(t_peaks, t_mins):
+        ts = np.linspace(a, b, 400)
+        k = int(np.argmax([rate(x) for x in ts]))
+        lo, hi = ts[max(k - 1, 0)], ts[min(k + 1, ts.size - 1)]
+        best = minimize_scalar(lambda x: -rate(x), bounds=(lo, hi), method="bounded",
+                               options={"xatol": 1e-15})
+        t_star = best.x if -best.fun >= rate(ts[k]) else ts[k]
+        y = sol.sol(t_star)
+        X = np.concatenate([[0.0], y[1:2 * n - 1:2], [h]])
+        gpl = [local_rate(y[2 * n - 1], c, 0.0, 0.0, prob.P, int(prob.C[C_FLAGS]))[3]
+               for c in y[0:2 * n:2]]
+        v_peaks.append(float(rate(t_star)))
+        widths.append(float(localization(np.array(gpl), h, np.diff(X))[1]))
+    return v_peaks, widths
 
 
 SCENES = {  # N ladder, cells of the refined reference, duration [s] (three events), faces
@@ -445,6 +480,48 @@ def table(runs, uniform, ref, rtol):
     return "\n".join(lines)
 
 
+def _rel(r, ref, key):
+    return [f"{r[key][k] / ref[key][k] - 1:+.1e}" if k < min(len(r[key]), len(ref[key]))
+            else "-" for k in range(3)]
+
+
+def peak_table(runs, uniform, ref, check, rtol):
+    """The largest slip rate of each event and the band width at that instant, relative to
+    the reference's, and their observed orders; runs cached before these were measured
+    are left out."""
+    res = [dict(r, label=f"moving, {r['face']}" + (f", rtol {j[6]:g}" if j[6] != rtol else "")
+                + f", β {r['beta']:g}, cap {r['cap']:g}")
+           for j, r in runs if "v_peaks" in r]
+    rows = [dict(r, label="uniform (package)") for r in sorted(uniform, key=lambda r: r["n"])]
+    rows += sorted(res, key=lambda r: (r["label"], r["n"]))
+    lines = ["Largest slip rate v_k of event k (between its μ peak and trough) and the band "
+             "width w_k (FWHM of γ̇pl(z)) at that instant, relative to the reference's: "
+             + ", ".join(f"{x:.5g}" for x in ref["v_peaks"]) + " m/s; "
+             + ", ".join(f"{1e6 * x:.4g}" for x in ref["widths"]) + " µm. The reference on "
+             "half as many cells differs by " + " | ".join(_rel(check, ref, "v_peaks")) + " (v) "
+             "and " + " | ".join(_rel(check, ref, "widths")) + " (w).", "",
+             "| grid | N | v_1 | v_2 | v_3 | w_1 | w_2 | w_3 |", "|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "failed" not in r:
+            lines.append(f"| {r['label']} | {r['n']} | "
+                         + " | ".join(_rel(r, ref, "v_peaks") + _rel(r, ref, "widths")) + " |")
+    lines += ["", "Observed orders of v_k and w_k (triples N, 2N, 4N whose runs all have the "
+              "reference's three events):", "",
+              "| grid | N | v_1 | v_2 | v_3 | w_1 | w_2 | w_3 |", "|---|---|---|---|---|---|---|---|"]
+    groups = {}
+    for r in rows:
+        if "failed" not in r:
+            groups.setdefault(r["label"], []).append(r)
+    for label, ladder in groups.items():
+        for a, b, c in zip(ladder, ladder[1:], ladder[2:]):
+            if b["n"] == 2 * a["n"] and c["n"] == 2 * b["n"] \
+                    and all(_matches(x, ref) for x in (a, b, c)):
+                ps = [p for key in ("v_peaks", "widths")
+                      for p in orders(*({"times": x[key]} for x in (a, b, c)))]
+                lines.append(f"| {label} | {b['n']} | " + " | ".join(ps) + " |")
+    return "\n".join(lines)
+
+
 class Cache:
     """Results kept as JSON lines, one per run, so that a table can grow run by run."""
 
@@ -482,14 +559,17 @@ def run_scene(scene_name, args, cache, ex):
     ref_job = ("reference", scene_name, ref_n, args.rtol, duration)
     uni_jobs = [("uniform", scene_name, n, args.rtol, duration)
                 for n in sorted({j[1] * k for j in jobs for k in (1, 2, 4)})]
-    todo = [j for j in jobs if cache.get(j) is None]
+    # runs kept from before the slip-rate peaks were measured: the package's (seconds) are
+    # run again, the moving mesh's only where --n names them
+    todo = [j for j in jobs if cache.get(j) is None
+            or (args.n and "v_peaks" not in cache.get(j) and "failed" not in cache.get(j))]
     futures = {}
     check_job = ("reference", scene_name, ref_n // 2, args.rtol, duration)
     for j in (ref_job, check_job):
-        if cache.get(j) is None:
+        if cache.get(j) is None or "v_peaks" not in cache.get(j):
             futures[j] = ex.submit(reference, *j[1:])
     for j in uni_jobs:
-        if cache.get(j) is None:
+        if cache.get(j) is None or "v_peaks" not in cache.get(j):
             futures[j] = ex.submit(package_uniform, j[1:])
     for j in sorted(todo, key=lambda j: -j[1]):
         futures[j] = ex.submit(solve, j)
@@ -508,7 +588,9 @@ def run_scene(scene_name, args, cache, ex):
             + ", ".join(f"{x:.5f}" for x in _drops(ref)) + f". The same on {ref_n // 2} "
             "cells (its error, roughly) differs from it by " + " | ".join(_errors(check, ref))
             + " (t_1, t_2, t_3 [s] | Δμ_2, Δμ_3).\n\n"
-            + table([(j, cache.get(j)) for j in jobs], uniform, ref, args.rtol))
+            + table([(j, cache.get(j)) for j in jobs], uniform, ref, args.rtol)
+            + "\n\n" + peak_table([(j, cache.get(j)) for j in jobs], uniform, ref, check,
+                                   args.rtol))
 
 
 def main():

@@ -280,6 +280,8 @@ def inv_chi_hat(q, P):
     if q >= q0:
         return 0.0, 0.0
     target = math.log(q0) - math.log(q)  # finite also for subnormal q
+    if target == 0.0:  # q within round-off of q0, where χ̂ → ∞
+        return 0.0, 0.0
     return inv_chi_hat_from(target, first_guess(target, P), P)
 
 

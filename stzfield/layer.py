@@ -8,7 +8,8 @@ width Δz_i (h/N on a uniform grid), the stress ratio μ shared by the layer, th
     D_i = D0 + ℓ² |γ̇pl_i|,  F_{-1/2} = F_{N-1/2} = 0 (no flux at the walls),
     μ̇ = (G/p) (v/h - ⟨γ̇pl⟩) [- μ ṗ/p],   ṡ = h ⟨γ̇pl⟩,  ⟨γ̇pl⟩ = Σ γ̇pl_i Δz_i / h   (eq. 3)
 
-S is the sum of the enabled terms of eq. (5) (``terms.local_rate``). The finite-volume
+S is the sum of the enabled terms of eq. (5) (``terms.local_rate``; for a layer of 16 cells
+or more the staged ``terms.local_rates``, the same bits). The finite-volume
 form conserves Σ χ_i Δz_i exactly under diffusion alone. The kernels take the uniform
 factors (N/h)² and 1/N and multiply by the grid factors ``geo`` (``layout``), which are
 exactly 1 on a uniform grid, so uniform results do not depend on them. The Jacobian is a tridiagonal χ block

@@ -172,15 +172,16 @@ STAGED_MIN = 16  # layers of fewer cells call ``local_rate`` per cell (no scratc
 
 @nb.njit(cache=True)
 def local_rates(mu, chi, rho, inv_chi_tilde, P, effects, out):
-    """``local_rate`` of every cell of a layer at one μ, bit for bit, into the rows of out:
-    out[k, i] = local_rate(μ, χ_i, ρ_i, 1/χ̃_i, P, effects)[k].
+    """``local_rate`` of every cell of a layer at one μ, bit for bit, into the first six rows
+    of out (at least 6 × n): out[k, i] = local_rate(μ, χ_i, ρ_i, 1/χ̃_i, P, effects)[k].
 
-    The same arithmetic in stages, each a loop over the cells that are still flowing:
-    e^{-1/χ} and the yield test, the plastic rate, ln(q0/q), the first guess of χ̂, 1/χ̂,
-    the terms. A flowing cell is one long chain of dependent operations (exp, tanh, log,
-    a table, divisions, exp, tanh); in one loop body it is longer than the processor's
-    out-of-order window, so the cells ran one after the other. Split, every stage is a
-    short body whose cells overlap (about 1.3× faster per flowing cell;
+    The same arithmetic in stages, each a loop over the cells that its shortcuts have not
+    settled (jammed cells at ρ = 0 leave after the first or second stage, when every
+    enabled term is in ``FLOW_ONLY``): e^{-1/χ} and the yield test, the plastic rate,
+    ln(q0/q), the first guess of χ̂, 1/χ̂, the terms. A flowing cell is one long chain of
+    dependent operations (exp, tanh, log, a table, divisions, exp, tanh); in one loop body
+    it is longer than the processor's out-of-order window, so the cells ran one after the
+    other. Split, every stage is a short body whose cells overlap (about 1.3× faster per flowing cell;
     ``benchmarks/kernel_cells.py``). Written by hand: no library splits a scalar kernel
     into passes.
     """
@@ -222,19 +223,19 @@ def local_rates(mu, chi, rho, inv_chi_tilde, P, effects, out):
     m = k
     q0 = P[I_Q0]
     log_q0 = math.log(q0)
-    for j in range(m):  # ln(q0/q) where 1/χ̂ is not 1/χ̂0 or 0 (else any x > 0)
+    for j in range(m):  # ln(q0/q) where 1/χ̂ is not 1/χ̂0 or 0 (else 0)
         i = idx[j]
         qi = q[i]
-        x[i] = log_q0 - math.log(qi) if 0.0 < qi < q0 or qi != qi else 1.0
+        x[i] = log_q0 - math.log(qi) if not (qi <= 0.0 or qi >= q0) else 0.0
     for j in range(m):
         i = idx[j]
-        u[i] = first_guess(x[i], P)
+        u[i] = first_guess(x[i], P) if x[i] != 0.0 else 0.0
     for j in range(m):
         i = idx[j]
         qi = q[i]
         if qi <= 0.0:
             ich = (1.0 / P[I_CH0], 0.0)
-        elif qi >= q0:
+        elif qi >= q0 or x[i] == 0.0:
             ich = (0.0, 0.0)
         else:
             ich = inv_chi_hat_from(x[i], u[i], P)

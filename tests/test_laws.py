@@ -108,39 +108,82 @@ def test_jammed_shortcut_returns_what_the_full_evaluation_gives():
     assert jammed > 300  # the shortcut was exercised
 
 
+def _same_bits(a, b):
+    """Equal to the bit (the sign of zero too; any nan against any nan)."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    return bool(np.all((a.view(np.int64) == b.view(np.int64)) | (np.isnan(a) & np.isnan(b))))
+
+
 @pytest.mark.parametrize("n", [5, 200])  # below STAGED_MIN (per cell) and staged
-def test_local_rates_is_local_rate_bit_for_bit(n):
-    """terms.local_rates (the layer's staged kernel) gives every cell exactly what
-    local_rate gives it: jammed and flowing cells, ρ = 0 and ρ > 0, μ of either sign, the
-    hard values of χ (0, negative, 1e-300, 50, nan), q beyond q0, every set of effects
-    (with a bit outside FLOW_ONLY, no jammed shortcut)."""
-    from stzfield.terms import FLOW_ONLY, STAGED_MIN, local_rates
+@pytest.mark.parametrize("params", ["table1", "tiny_gap", "q0_hit"])
+def test_local_rates_is_local_rate_bit_for_bit(n, params):
+    """terms.local_rates (the layer's staged kernel) gives every cell exactly the bits
+    local_rate gives it (signed zeros included): jammed and flowing cells, cells at the yield
+    point and a few ulps off it, ρ = 0, ρ > 0 and bad ρ, μ of either sign, nan or infinite,
+    the hard values of χ (0, negative, 1e-300, 50, inf, nan), every set of effects (with a
+    bit outside FLOW_ONLY: no jammed shortcut); with Table 1's parameters, with χ̂A − χ̂0
+    tiny (the Newton fallback of 1/χ̂), and with q0 set to one flowing cell's q (q = q0
+    exactly, and q an ulp below it, where ln(q0/q) rounds to 0)."""
+    from stzfield.terms import DIFFUSION, FLOW_ONLY, STAGED_MIN, local_rates
 
     assert (n < STAGED_MIN) == (n == 5)
     rng = np.random.default_rng(11)
     outside = 1 << 20
     assert not outside & FLOW_ONLY
+    Pv = P.copy()
+    if params == "tiny_gap":
+        Pv = L.pack_params({**{k: v for k, v in reference.TABLE1.items() if k != "G"},
+                            "chi_hatA": 0.3 + 1e-12}, 40e6)
     counts = np.zeros(2, int)  # jammed, flowing cells met
-    for trial in range(60):
+    hits = 0  # cells with q = q0, or q an ulp below q0
+    for trial in range(40):
         mu = rng.uniform(-1, 1) * 10 ** rng.uniform(-3, 0.7)
+        if trial % 10 == 9:
+            mu = rng.choice([np.nan, np.inf, -np.inf, 0.0, -0.0])
         chi = np.abs(rng.normal(0.2, 0.2, n)) * 10 ** rng.uniform(-2, 1, n)
         hard = rng.random(n) < 0.1
-        chi[hard] = rng.choice([0.0, -0.1, np.nan, 1e-300, 50.0, 3.0], hard.sum())
+        chi[hard] = rng.choice([0.0, -0.1, np.nan, np.inf, 1e-300, 50.0, 3.0], hard.sum())
         if abs(mu) > 0.31:  # cells at the yield point μ0(χ) = |μ|, and a few ulps off it
             edge = rng.random(n) < 0.3
             chi_y = 1.0 / math.log((abs(mu) - 0.3) / 3.7e-3)
             chi[edge] = chi_y * (1.0 + rng.choice([-1e-9, -1e-13, 0.0, 1e-13, 1e-9], edge.sum()))
         rho = np.where(rng.random(n) < 0.5, 0.0, 10 ** rng.uniform(-12, -1, n)) * (trial % 3 > 0)
+        if trial % 7 == 6:
+            rho[: n // 2] = rng.choice([-1e-3, np.inf, np.nan], n // 2)
         icht = rng.uniform(0.0, 10.0, n)
-        for effects in (0, FRICTION_NOISE, VIBRATION, FRICTION_NOISE | VIBRATION, 5, 7,
-                        FRICTION_NOISE | outside):
+        if params == "q0_hit":  # q0 := τ|γ̇pl| of a flowing cell, and q an ulp below it
+            g = [local_rate(mu, c, r, 0.0, P, 0)[3] for c, r in zip(chi, rho)]
+            flowing = [x for x in g if x != 0.0 and math.isfinite(x)]
+            if not flowing:
+                continue
+            Pv = P.copy()
+            Pv[L.I_Q0] = TAU * abs(flowing[0])
+            if trial % 2:
+                Pv[L.I_Q0] = np.nextafter(Pv[L.I_Q0], np.inf)
+        for effects in (0, FRICTION_NOISE, VIBRATION, FRICTION_NOISE | VIBRATION, DIFFUSION,
+                        FRICTION_NOISE | DIFFUSION, 7, FRICTION_NOISE | outside):
             out = np.full((6, n), -7.0)
-            local_rates(mu, chi, rho, icht, P, effects, out)
-            ref = np.array([local_rate(mu, chi[i], rho[i], icht[i], P, effects)
+            local_rates(mu, chi, rho, icht, Pv, effects, out)
+            ref = np.array([local_rate(mu, chi[i], rho[i], icht[i], Pv, effects)
                             for i in range(n)]).T
-            assert np.array_equal(out, ref, equal_nan=True), (trial, effects)
+            assert _same_bits(out, ref), (trial, effects)
             counts += np.bincount((ref[3] != 0.0).astype(int), minlength=2)
-    assert counts.min() > 50 * n  # both kinds of cell were exercised
+            hits += np.sum(np.abs(TAU * ref[3]) == np.nextafter(Pv[L.I_Q0], 0.0)) \
+                if trial % 2 else np.sum(np.abs(TAU * ref[3]) == Pv[L.I_Q0])
+    assert counts.min() > 10 * n  # both kinds of cell were exercised
+    assert (hits > 0) == (params == "q0_hit")
+
+
+def test_inv_chi_hat_where_q_rounds_to_q0():
+    """q an ulp below q0 (ln q0 - ln q rounds to 0, q0 = 20 as a scene may set it): 1/χ̂ = 0,
+    the limit q → q0 (it raised ZeroDivisionError in the first guess)."""
+    mat = {k: v for k, v in reference.TABLE1.items() if k != "G"}
+    Pq = L.pack_params({**mat, "q0": 20.0}, 40e6)
+    q = np.nextafter(20.0, 0.0)
+    assert math.log(20.0) - math.log(q) == 0.0
+    assert L.inv_chi_hat(q, Pq) == (0.0, 0.0)
+    below = L.inv_chi_hat(20.0 * (1 - 1e-9), Pq)[0]
+    assert 0.0 < below < 1e-9  # continuous: 1/χ̂ → 0 as q → q0
 
 
 def test_kink_at_rho_zero_and_continuity_in_rho():

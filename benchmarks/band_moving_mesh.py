@@ -64,6 +64,7 @@ from scipy.optimize import minimize_scalar
 import stzfield
 from stzfield.diagnostics import localization, stress_events
 from stzfield.layer import C_D0, C_ELL2, C_FLAGS, C_GP, C_H, C_V, layer_rhs
+from stzfield.profiles import initial_chi
 from stzfield.runner import build_model, initial_vector
 from stzfield.terms import local_rate
 
@@ -547,7 +548,9 @@ class Cache:
                 f.write(json.dumps({"job": list(job), "result": result}) + "\n")
 
 
-def run_scene(scene_name, args, cache, ex):
+def scene_jobs(scene_name, args):
+    """The moving-mesh jobs of a scene, its reference, the reference's check on half as
+    many cells and the package's uniform runs."""
     ladder, ref_n, duration, faces = SCENES[scene_name]
     ns = [int(x) for x in args.n.split(",")] if args.n else ladder
     jobs = [(scene_name, n, float(tau), float(beta), float(cap), face, args.rtol, duration)
@@ -559,12 +562,28 @@ def run_scene(scene_name, args, cache, ex):
     ref_job = ("reference", scene_name, ref_n, args.rtol, duration)
     uni_jobs = [("uniform", scene_name, n, args.rtol, duration)
                 for n in sorted({j[1] * k for j in jobs for k in (1, 2, 4)})]
+    return jobs, ref_job, ("reference", scene_name, ref_n // 2, args.rtol, duration), uni_jobs
+
+
+def check_grids(scene_name, args):
+    """Every grid of the scene's jobs takes its initial χ (a seed between cell centres is
+    refused), before any run."""
+    jobs, _, _, uni_jobs = scene_jobs(scene_name, args)
+    for n in sorted({j[1] for j in jobs} | {j[2] for j in uni_jobs}):
+        try:
+            initial_chi(scene_of(scene_name, "uniform", n, args.rtol, None))
+        except stzfield.SceneError as e:
+            _refuse(f"{scene_name} on {n} cells: {e}")
+
+
+def run_scene(scene_name, args, cache, ex):
+    jobs, ref_job, check_job, uni_jobs = scene_jobs(scene_name, args)
+    ref_n, duration = ref_job[2], ref_job[4]
     # runs kept from before the slip-rate peaks were measured: the package's (seconds) are
     # run again, the moving mesh's only where --n names them
     todo = [j for j in jobs if cache.get(j) is None
             or (args.n and "v_peaks" not in cache.get(j) and "failed" not in cache.get(j))]
     futures = {}
-    check_job = ("reference", scene_name, ref_n // 2, args.rtol, duration)
     for j in (ref_job, check_job):
         if cache.get(j) is None or "v_peaks" not in cache.get(j):
             futures[j] = ex.submit(reference, *j[1:])
@@ -660,6 +679,8 @@ def _worker_start():
 
 def _run(args, scenes):
     cache = Cache(args.cache)  # a damaged file is refused before any compute
+    for name in scenes:
+        check_grids(name, args)
     for name in scenes:
         print(f"{name}: fixed mesh against layer_rhs, max relative difference "
               f"{check_fixed(name):.2e}")

@@ -173,7 +173,8 @@ def layer_jacobian(t, y, P, C, prof, X, geo, f, gpl, J):
     r = _rates(mu, y, n, prof, g_t, P, C, X, effects) if staged else J[:1, :0]
     for i in range(n):
         if staged:
-            S, dS_mu, dS_chi, g, dg_mu, dg_chi = r[0, i], r[1, i], r[2, i], r[3, i], r[4, i], r[5, i]
+            S, dS_mu, dS_chi = r[0, i], r[1, i], r[2, i]
+            g, dg_mu, dg_chi = r[3, i], r[4, i], r[5, i]
         else:
             rho = prof[i] * g_t
             S, dS_mu, dS_chi, g, dg_mu, dg_chi = local_rate(

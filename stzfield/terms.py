@@ -181,9 +181,9 @@ def local_rates(mu, chi, rho, inv_chi_tilde, P, effects, out):
     ln(q0/q), the first guess of χ̂, 1/χ̂, the terms. A flowing cell is one long chain of
     dependent operations (exp, tanh, log, a table, divisions, exp, tanh); in one loop body
     it is longer than the processor's out-of-order window, so the cells ran one after the
-    other. Split, every stage is a short body whose cells overlap (about 1.3× faster per flowing cell;
-    ``benchmarks/kernel_cells.py``). Written by hand: no library splits a scalar kernel
-    into passes.
+    other. Split, every stage is a short body whose cells overlap (about 1.3× faster per
+    flowing cell; ``benchmarks/kernel_cells.py``). Written by hand: no library splits a
+    scalar kernel into passes.
     """
     n = chi.size
     if n < STAGED_MIN:

@@ -52,7 +52,7 @@ import multiprocessing
 import signal
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
 import numba as nb
@@ -592,7 +592,9 @@ def run_scene(scene_name, args, cache, ex):
             futures[j] = ex.submit(package_uniform, j[1:])
     for j in sorted(todo, key=lambda j: -j[1]):
         futures[j] = ex.submit(solve, j)
-    for j, fut in futures.items():
+    jobs_of = {fut: j for j, fut in futures.items()}
+    for fut in as_completed(jobs_of):  # each kept as it ends: an interrupt loses only the rest
+        j = jobs_of[fut]
         cache.put(j, fut.result())
         print(j, cache.get(j), flush=True)
     ref = cache.get(ref_job)

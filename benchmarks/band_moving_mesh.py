@@ -39,7 +39,9 @@ Integrated by scipy's Radau at rtol 1e-8 from a uniform grid; event times (stres
 and stress drops μ_peak − μ_min (both from event functions on dμ/dt) against the package's
 run on the refined grid of ``band_convergence.py`` with many cells (SCENES; the run on half
 as many shows the reference's own error), beside the package on uniform grids of the same
-N and 2N, 4N. Peak slip rates and band widths are not measured here.
+N and 2N, 4N. A second table gives each event's largest slip rate (between its μ peak and
+trough) and the band width at that instant (``slip_peaks``; the package's from its stored
+samples, as band_convergence.py reads them).
 With ``--cache`` each result is kept as a JSON line and not computed again. Without
 ``--n`` the runs of ``EXTRA`` are added to the ladders. For scenes without vibration or
 friction noise.
@@ -408,7 +410,9 @@ EXTRA = {  # runs beside the ladders (N, β, cap, face, rtol or None): a cap gro
                           (256, 4.0, math.inf, "upwind", None),
                           *((n, 2.0, 32.0, "muscl", None) for n in (64, 128, 256))),
     "shear_band_h1mm": ((512, 4.0, 32.0, "muscl", None), (256, 4.0, 32.0, "muscl", 1e-9)),
-    "shear_band_thin": (),
+    # β = 0.05, so that the seed (h|∂zχ| ≈ 0.11) draws cells (N = 256 had not finished
+    # after 40 min)
+    "shear_band_thin": ((64, 0.05, 32.0, "muscl", None), (128, 0.05, 32.0, "muscl", None)),
 }
 
 

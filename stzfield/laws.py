@@ -275,20 +275,19 @@ def inv_chi_hat(q, P):
     is infinite: 1/χ̂ = 0.
     """
     q0 = P[I_Q0]
-    if q <= 0.0:
-        return 1.0 / P[I_CH0], 0.0
-    if q >= q0:
-        return 0.0, 0.0
-    target = math.log(q0) - math.log(q)  # finite also for subnormal q
-    if target == 0.0:  # q within round-off of q0, where χ̂ → ∞
-        return 0.0, 0.0
-    return inv_chi_hat_from(target, first_guess(target, P), P)
+    target = math.log(q0) - math.log(q) if not (q <= 0.0 or q >= q0) else 0.0
+    return inv_chi_hat_at(q, target, first_guess(target, P) if target != 0.0 else 0.0, P)
 
 
 @nb.njit(cache=True, inline="always")
-def inv_chi_hat_from(target, u, P):
-    """``inv_chi_hat`` for 0 < q < q0 from target = ln(q0/q) and the first guess u =
-    ``first_guess(target, P)``: the correction, else Newton's iteration."""
+def inv_chi_hat_at(q, target, u, P):
+    """``inv_chi_hat(q)`` from target = ln(q0/q) (finite also for subnormal q; 0 where
+    q ≤ 0 or q ≥ q0) and the first guess u = ``first_guess(target, P)`` (where target ≠ 0):
+    the limits, else the correction, else Newton's iteration."""
+    if q <= 0.0:
+        return 1.0 / P[I_CH0], 0.0
+    if q >= P[I_Q0] or target == 0.0:  # target = 0: q within round-off of q0, χ̂ → ∞
+        return 0.0, 0.0
     inv, df = _corrected(target, u, P)
     if not math.isfinite(df):
         w = _solve_w(target, math.log(u if u > 0.0 else _asymptotic_guess(target, P)), P)

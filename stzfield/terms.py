@@ -23,8 +23,8 @@ import numba as nb
 import numpy as np
 
 from . import _cache
-from .laws import (I_A0, I_CH0, I_EPS0, I_EPS1, I_EPSZ, I_MU1, I_MU2, I_Q0, I_R0, I_TAB,
-                   I_TAU, I_TAUF, I_XI0, TAB_SIZE, first_guess, inv_chi_hat, inv_chi_hat_from,
+from .laws import (I_A0, I_EPS0, I_EPS1, I_EPSZ, I_MU1, I_MU2, I_Q0, I_R0, I_TAB, I_TAU,
+                   I_TAUF, I_XI0, TAB_SIZE, first_guess, inv_chi_hat, inv_chi_hat_at,
                    numpy_inv_chi_hat, plastic_rate, plastic_rate_e, stz_density)
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
@@ -144,14 +144,20 @@ def local_rate(mu, chi, rho, inv_chi_tilde, P, effects):
     """
     shortcut = rho <= 0.0 and (effects & ~FLOW_ONLY) == 0
     E = stz_density(chi)
-    # |μ| below μ0 = μ1 + μ2 e^{1/χ} (with a margin far above round-off) gives
-    # (μ/μ0) tanh(...) < 1 in floating point too: jammed without the tanh and the divisions
-    if shortcut and E * (abs(mu) - P[I_MU1]) < P[I_MU2] * (1.0 - 1e-12):
+    if shortcut and below_yield(mu, E, P):
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     pr = plastic_rate_e(mu, chi, E, rho, P)
     if shortcut and pr[0] == 0.0 and pr[1] == 0.0 and pr[2] == 0.0:
         return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     return rate_of(cell_of(mu, chi, pr, P), rho, inv_chi_tilde, P, effects)
+
+
+@nb.njit(cache=True, inline="always")
+def below_yield(mu, E, P):
+    """|μ| below μ0 = μ1 + μ2 e^{1/χ} (E = e^{-1/χ}) with a margin far above round-off, so
+    that (μ/μ0) tanh(...) < 1 in floating point too: jammed without the tanh and the
+    divisions."""
+    return E * (abs(mu) - P[I_MU1]) < P[I_MU2] * (1.0 - 1e-12)
 
 
 @nb.njit(cache=True, inline="always")
@@ -196,12 +202,11 @@ def local_rates(mu, chi, rho, inv_chi_tilde, P, effects, out):
     E, dE, gp, gm, gc, q, x, u = w[0], w[1], w[2], w[3], w[4], w[5], w[6], w[7]
     idx = np.empty(n, np.int64)
     free = (effects & ~FLOW_ONLY) == 0
-    jam = P[I_MU2] * (1.0 - 1e-12)
     m = 0
     for i in range(n):  # the yield test of ``local_rate``
         Ei = stz_density(chi[i])
         E[i] = Ei
-        if free and rho[i] <= 0.0 and Ei * (abs(mu) - P[I_MU1]) < jam:
+        if free and rho[i] <= 0.0 and below_yield(mu, Ei, P):
             for k in range(6):
                 out[k, i] = 0.0
         else:
@@ -223,7 +228,7 @@ def local_rates(mu, chi, rho, inv_chi_tilde, P, effects, out):
     m = k
     q0 = P[I_Q0]
     log_q0 = math.log(q0)
-    for j in range(m):  # ln(q0/q) where 1/χ̂ is not 1/χ̂0 or 0 (else 0)
+    for j in range(m):  # ``laws.inv_chi_hat`` in its three steps
         i = idx[j]
         qi = q[i]
         x[i] = log_q0 - math.log(qi) if not (qi <= 0.0 or qi >= q0) else 0.0
@@ -232,14 +237,7 @@ def local_rates(mu, chi, rho, inv_chi_tilde, P, effects, out):
         u[i] = first_guess(x[i], P) if x[i] != 0.0 else 0.0
     for j in range(m):
         i = idx[j]
-        qi = q[i]
-        if qi <= 0.0:
-            ich = (1.0 / P[I_CH0], 0.0)
-        elif qi >= q0 or x[i] == 0.0:
-            ich = (0.0, 0.0)
-        else:
-            ich = inv_chi_hat_from(x[i], u[i], P)
-        u[i], x[i] = ich  # u, x now hold 1/χ̂ and d(1/χ̂)/d ln q
+        u[i], x[i] = inv_chi_hat_at(q[i], x[i], u[i], P)  # now 1/χ̂, d(1/χ̂)/d ln q
     for j in range(m):
         i = idx[j]
         c = cell_with(mu, chi[i], (gp[i], gm[i], gc[i], E[i], dE[i]), q[i], (u[i], x[i]), P)

@@ -51,6 +51,19 @@ def band_scene(scene_name, spacing, n, rtol):
     return stzfield.make_scene(given, name=f"{scene_name}__{spacing}_{n}_{rtol:g}")
 
 
+def event_peaks(d, ev):
+    """For each of the first EVENTS events of a run's data d (``slip_events`` ev): the sample
+    time at its μ peak, the largest stored slip rate between its μ peak and trough and the
+    band width at that sample."""
+    t, rate, rows = d["t"], d["slip_rate"], []
+    for k in range(min(EVENTS, ev["n_events"])):
+        a, b = np.searchsorted(t, [ev["peak_times"][k], ev["min_times"][k]])
+        j = a + int(np.argmax(rate[a:b + 1]))
+        rows.append({"time": float(t[a]), "peak_slip_rate": float(rate[j]),
+                     "band_width": float(d["band_width"][j])})
+    return rows
+
+
 def _run(job):
     scene_name, spacing, n, rtol, folder = job
     scene = band_scene(scene_name, spacing, n, rtol)
@@ -58,14 +71,7 @@ def _run(job):
     t0 = time.perf_counter()
     d = stzfield.read_output(stzfield.run(scene, path, progress=False, overwrite=True))
     wall = time.perf_counter() - t0
-    ev = slip_events(d)
-    t, rate = d["t"], d["slip_rate"]
-    rows = []
-    for k in range(min(EVENTS, ev["n_events"])):
-        a, b = np.searchsorted(t, [ev["peak_times"][k], ev["min_times"][k]])
-        j = a + int(np.argmax(rate[a:b + 1]))
-        rows.append({"time": float(t[a]), "peak_slip_rate": float(rate[j]),
-                     "band_width": float(d["band_width"][j])})
+    rows = event_peaks(d, slip_events(d))
     dz = d["dz"]
     return {"scene": scene_name, "spacing": spacing, "n": n, "rtol": rtol, "wall": wall,
             "solver_wall": float(d["attrs"]["solver_wall_time"]),

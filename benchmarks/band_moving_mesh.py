@@ -71,7 +71,7 @@ from stzfield.runner import build_model, initial_vector
 from stzfield.terms import local_rate
 
 sys.path.insert(0, str(Path(__file__).parent))
-from band_convergence import band_scene  # noqa: E402
+from band_convergence import band_scene, event_peaks  # noqa: E402
 from band_schemes import orders  # noqa: E402
 
 UPWIND, CENTRAL, MUSCL = 0, 1, 2
@@ -315,14 +315,11 @@ def package_events(scene):
         d = stzfield.read_output(stzfield.run(scene, Path(tmp) / "run.h5", progress=False))
         wall = time.perf_counter() - t0
     ev = slip_events(d)
-    t, rate, v_peaks, widths = d["t"], d["slip_rate"], [], []
-    for k in range(min(3, ev["n_events"])):  # as benchmarks/band_convergence.py reads them
-        a, b = np.searchsorted(t, [ev["peak_times"][k], ev["min_times"][k]])
-        j = a + int(np.argmax(rate[a:b + 1]))
-        v_peaks.append(float(rate[j]))
-        widths.append(float(d["band_width"][j]))
+    peaks = event_peaks(d, ev)
     return {"times": ev["peak_times"][:3].tolist(), "mu_peaks": ev["peak_mu"][:3].tolist(),
-            "mu_mins": ev["min_mu"][:3].tolist(), "v_peaks": v_peaks, "widths": widths}, wall
+            "mu_mins": ev["min_mu"][:3].tolist(),
+            "v_peaks": [r["peak_slip_rate"] for r in peaks],
+            "widths": [r["band_width"] for r in peaks]}, wall
 
 
 def reference(scene_name, n, rtol, duration):
@@ -474,15 +471,21 @@ def table(runs, uniform, ref, rtol):
         if "failed" not in r:
             groups.setdefault((r["label"], f"{r['tau']:g}", f"{r['beta']:g}",
                                f"{r['cap']:g}"), []).append(r)
+    for g, (a, b, c) in _triples(groups, ref):
+        drops = orders(*({"times": _drops(r)[1:]} for r in (a, b, c)), events=2)
+        lines.append(f"| {' | '.join(g)} | {b['n']} | "
+                     + " | ".join(orders(a, b, c) + drops) + " |")
+    return "\n".join(lines)
+
+
+def _triples(groups, ref):
+    """(group, (runs N, 2N, 4N)) of each ladder (runs sorted by N) whose three runs all
+    have the reference's three events."""
     for g, ladder in groups.items():
         for a, b, c in zip(ladder, ladder[1:], ladder[2:]):
-            if b["n"] != 2 * a["n"] or c["n"] != 2 * b["n"] \
-                    or not all(_matches(r, ref) for r in (a, b, c)):
-                continue
-            drops = orders(*({"times": _drops(r)[1:]} for r in (a, b, c)), events=2)
-            lines.append(f"| {' | '.join(g)} | {b['n']} | "
-                         + " | ".join(orders(a, b, c) + drops) + " |")
-    return "\n".join(lines)
+            if b["n"] == 2 * a["n"] and c["n"] == 2 * b["n"] \
+                    and all(_matches(r, ref) for r in (a, b, c)):
+                yield g, (a, b, c)
 
 
 def _rel(r, ref, key):
@@ -517,13 +520,10 @@ def peak_table(runs, uniform, ref, check, rtol):
     for r in rows:
         if "failed" not in r:
             groups.setdefault(r["label"], []).append(r)
-    for label, ladder in groups.items():
-        for a, b, c in zip(ladder, ladder[1:], ladder[2:]):
-            if b["n"] == 2 * a["n"] and c["n"] == 2 * b["n"] \
-                    and all(_matches(x, ref) for x in (a, b, c)):
-                ps = [p for key in ("v_peaks", "widths")
-                      for p in orders(*({"times": x[key]} for x in (a, b, c)))]
-                lines.append(f"| {label} | {b['n']} | " + " | ".join(ps) + " |")
+    for label, triple in _triples(groups, ref):
+        ps = [p for key in ("v_peaks", "widths")
+              for p in orders(*({"times": x[key]} for x in triple))]
+        lines.append(f"| {label} | {triple[1]['n']} | " + " | ".join(ps) + " |")
     return "\n".join(lines)
 
 

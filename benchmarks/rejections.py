@@ -5,7 +5,9 @@
 Integrates the scene with rodas4 (no output file) and, for every attempted step, counts
 the cells whose plastic rate changes between zero and non-zero from the step's start to
 its end. Prints how many accepted and rejected attempts switch cells, the error norms of
-the rejected attempts and the step-size ratio that follows a rejection.
+the rejected attempts, the step-size ratio that follows a rejection, how many attempts
+each step needed, and how the first rejected attempt of a step compares with the step
+accepted before it.
 """
 
 import argparse
@@ -52,6 +54,20 @@ def main():
           + " / ".join(f"{q:.3g}" for q in np.quantile(err, [0.1, 0.5, 0.9])))
     print("next step / rejected step, 10/50/90 %: "
           + " / ".join(f"{q:.2f}" for q in np.quantile(ratios, [0.1, 0.5, 0.9])))
+    tries, growth, h_acc, i = {}, [], None, 0
+    while i < len(log):  # the attempts of one step share its start time
+        j = i
+        while j < len(log) and log[j][0] == log[i][0]:
+            j += 1
+        nrej = sum(r[2] > 1 for r in log[i:j])
+        tries[nrej] = tries.get(nrej, 0) + 1
+        if nrej and h_acc:
+            growth.append(log[i][1] / h_acc)
+        h_acc, i = log[j - 1][1], j
+    print("steps by rejected attempts before the accepted one: "
+          + ", ".join(f"{k}: {v}" for k, v in sorted(tries.items())))
+    print("first rejected attempt / the step accepted before it, 10/50/90 %: "
+          + " / ".join(f"{q:.2f}" for q in np.quantile(growth, [0.1, 0.5, 0.9])))
 
 
 if __name__ == "__main__":

@@ -1,7 +1,8 @@
-"""Does a predictive (Gustafsson) step-size controller save rodas4 work? Work-precision against the standard one.
+"""Do other step-size controllers save rodas4 work? Work-precision against the standard one.
 
     python benchmarks/step_controller.py [--scenes shear_band_h1mm,shear_band_seeded,paper_fig4_vibrated]
-        [--rtols 1e-4,1e-5,1e-6,1e-7,1e-8] [--out FILE.md]
+        [--rtols 1e-4,1e-5,1e-6,1e-7,1e-8] [--controllers standard,predictive,fmax=3,fmax=2]
+        [--out FILE.md]
 
 The standard controller (``integrators.base.StepSizeController``) takes the next step
 h·0.9 e^{-1/4}. Gustafsson's (Hairer & Wanner, Solving ODEs II, §IV.8, eq. 8.21; the
@@ -39,12 +40,22 @@ class Predictive(StepSizeController):
         return h * (min(1.0, fac) if rejected else min(self.fmax, max(self.fmin, fac)))
 
 
-def run(scene, rtol, predictive, times):
+def controller(name):
+    """The controller a ``--controllers`` entry names."""
+    if name == "standard":
+        return StepSizeController()
+    if name == "predictive":
+        return Predictive()
+    if name.startswith("fmax="):
+        return StepSizeController(fmax=float(name[5:]))
+    raise SystemExit(f"unknown controller {name!r}: standard, predictive or fmax=F")
+
+
+def run(scene, rtol, name, times):
     model = build_model(scene)
     integ = Rodas4(model, 0.0, initial_vector(scene, model), scene["loading.duration"],
                    rtol=rtol, atol=rtol * 1e-3)
-    if predictive:
-        integ.control = Predictive()
+    integ.control = controller(name)
     mu = np.empty_like(times)
     mu[0], k = model.layout.mu(integ.y), [1]
 
@@ -62,6 +73,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", default="shear_band_h1mm,shear_band_seeded,paper_fig4_vibrated")
     ap.add_argument("--rtols", default="1e-4,1e-5,1e-6,1e-7,1e-8")
+    ap.add_argument("--controllers", default="standard,predictive,fmax=3,fmax=2")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
     lines = ["| scene | rtol | controller | accepted | rejected | attempts | wall [s] | "
@@ -69,11 +81,11 @@ def main():
     for name in args.scenes.split(","):
         scene = stzfield.load_scene(name)
         times = np.linspace(0.0, scene["loading.duration"], 5001)
-        ref = run(scene, 1e-11, False, times)[0]
+        ref = run(scene, 1e-11, "standard", times)[0]
         for rtol in map(float, args.rtols.split(",")):
-            for predictive in (False, True):
-                mu, st, wall = run(scene, rtol, predictive, times)
-                lines.append(f"| {name} | {rtol:g} | {'predictive' if predictive else 'standard'}"
+            for ctl in args.controllers.split(","):
+                mu, st, wall = run(scene, rtol, ctl, times)
+                lines.append(f"| {name} | {rtol:g} | {ctl}"
                              f" | {st['steps']} | {st['rejected']} | {st['steps'] + st['rejected']}"
                              f" | {wall:.3f} | {np.max(np.abs(mu - ref)):.3g} |")
                 print(lines[-1], flush=True)

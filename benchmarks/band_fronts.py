@@ -5,9 +5,11 @@ the on/off "flicker" of the outer shell. Reads the runs of benchmarks/band_conve
         [--table docs/bench/band_fronts.md]
 
 Prints, per grid: the largest χ of the core (|z - h/2| < 0.1 mm), χ there at 7 ms, how many
-times the outer shell (flowing cells farther than 0.5 mm from mid-layer) switched on or off
-between 4.5 and 8 ms, and the rejected steps (also written to --table). Plots the γ̇pl kymograph at the coarsest
-and finest grids and the position of the upper migrating band against time for every grid.
+times the outer shell started to flow between 4.5 and 7.5 ms (before the bands meet;
+``shell_flows``), the plastic strain the shell took in a slab it keeps (z = 6.5–6.8 mm, which
+the later bands never reach) over 5–7.5 ms (``shell_strain``; and in a slab on the band's path, z = 5.8–6.1 mm), and the rejected steps (also
+written to --table). Plots the γ̇pl kymograph at the coarsest and finest grids and the
+position of the upper migrating band against time for every grid.
 """
 
 import argparse
@@ -20,7 +22,12 @@ import stzfield
 ROOT = Path(__file__).resolve().parents[1]
 GRIDS = ("uniform_128", "uniform_256", "uniform_512", "uniform_1024", "uniform_2048",
          "refined_256", "refined_512", "refined_1024", "refined_2048")
-WINDOW = (4.5e-3, 8.0e-3)
+WINDOW = (4.5e-3, 8.0e-3)  # drawn
+COUNTED = (4.5e-3, 7.5e-3)  # shell pulses counted: before the bands meet
+REACH = 4e-4  # m: a band reaching this far beyond its peak has set the shell flowing
+SHELL_ZONE = (6.5e-3, 6.8e-3)  # m: inside the first event's band, outside the later bands' path
+BAND_ZONE = (5.8e-3, 6.1e-3)  # m: a slab on the upper band's path, for comparison
+STRAIN_WINDOW = (5e-3, 7.5e-3)  # s
 
 
 def load(folder, grid):
@@ -28,16 +35,45 @@ def load(folder, grid):
     return stzfield.read_output(path) if path.exists() else None
 
 
+def shell_flows(g, z, h, reach=REACH):
+    """Per sample (rows of |γ̇pl|): does the shell flow? In each half of the layer, the band
+    is the contiguous flowing run around the half's largest |γ̇pl|; the shell flows when
+    that run reaches farther than ``reach`` [m] beyond the peak towards the wall (the
+    band alone reaches 0.16–0.18 mm, a flowing shell 1–1.6 mm)."""
+    out = np.zeros(g.shape[0], bool)
+    for half in (np.flatnonzero(z > h / 2), np.flatnonzero(z <= h / 2)[::-1]):  # mid → wall
+        zh = z[half]
+        for k, row in enumerate(g[:, half]):
+            peak = int(np.argmax(row))
+            if row[peak] == 0.0:
+                continue
+            gap = np.flatnonzero(row[peak:] == 0.0)
+            edge = peak + gap[0] - 1 if gap.size else row.size - 1
+            out[k] |= abs(zh[edge] - zh[peak]) > reach
+    return out
+
+
+def shell_strain(d, zone=SHELL_ZONE, window=STRAIN_WINDOW):
+    """Plastic strain taken by the slab ``zone`` [m] over ``window`` [s]: the cell-width
+    weighted mean γ̇pl of the slab, integrated over the samples (trapezoids)."""
+    t, z, dz = d["t"], d["z"], d["dz"]
+    cells = (z > zone[0]) & (z < zone[1])
+    rate = (d["gamma_pl"][:, cells] * dz[cells]).sum(axis=1) / dz[cells].sum()
+    w = (t >= window[0]) & (t <= window[1])
+    return float(np.trapezoid(rate[w], t[w]))
+
+
 def summary(d, h=0.01):
     t, g, c, z = d["t"], np.abs(d["gamma_pl"]), d["chi"], d["z"]
-    w = (t > WINDOW[0]) & (t < WINDOW[1])
-    shell = (g[:, np.abs(z - h / 2) > 5e-4] > 0).any(axis=1)
+    w = (t > COUNTED[0]) & (t < COUNTED[1])
+    shell = shell_flows(g, z, h)
     core = c[:, np.abs(z - h / 2) < 1e-4].mean(axis=1)
     upper = z > h / 2
     band = np.where(g[:, upper].max(axis=1) > 0, z[upper][np.argmax(g[:, upper], axis=1)], np.nan)
-    return {"switches": int(np.sum(np.diff(shell[w].astype(int)) != 0)),
+    return {"switches": int(np.sum(np.diff(shell[w].astype(int)) > 0)),
             "core_max": float(core.max()), "core_7ms": float(core[np.argmin(abs(t - 7e-3))]),
-            "rejected": int(d["attrs"]["solver_rejected"]), "band": band}
+            "rejected": int(d["attrs"]["solver_rejected"]), "band": band,
+            "shell_strain": shell_strain(d), "band_strain": shell_strain(d, BAND_ZONE)}
 
 
 def main():
@@ -47,14 +83,16 @@ def main():
     ap.add_argument("--table", default=str(ROOT / "docs" / "bench" / "band_fronts.md"))
     args = ap.parse_args()
     runs = {g: d for g in GRIDS if (d := load(args.runs, g)) is not None}
-    lines = ["| grid | N | core χ max | core χ at 7 ms | outer-shell switches 4.5–8 ms | "
-             "rejected steps |", "|---|---|---|---|---|---|"]
+    lines = ["| grid | N | core χ max | core χ at 7 ms | shell pulses 4.5–7.5 ms | "
+             "plastic strain 5–7.5 ms: shell, z 6.5–6.8 mm | band path, z 5.8–6.1 mm | "
+             "rejected steps |", "|---|---|---|---|---|---|---|---|"]
     stats = {}
     for g, d in runs.items():
         s = stats[g] = summary(d)
         kind, n = g.split("_")
         lines.append(f"| {kind} | {n} | {s['core_max']:.4f} | {s['core_7ms']:.4f} | "
-                     f"{s['switches']} | {s['rejected']} |")
+                     f"{s['switches']} | {s['shell_strain']:.3g} | {s['band_strain']:.3g} | "
+                     f"{s['rejected']} |")
     print("\n".join(lines))
     Path(args.table).write_text(
         "# The seeded band after its first event\n\nGenerated by `python benchmarks/band_fronts.py` "

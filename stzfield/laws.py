@@ -135,8 +135,12 @@ def first_guess(target, P):
 
     The segments split each octave [2^e, 2^{e+1}) of the target evenly (``build_table``),
     so the segment is found from the binary exponent and mantissa (frexp), without a log:
-    the guess does not wait for anything but the target.
+    the guess does not wait for anything but the target. 0 for target = 0 (q ≤ 0, q ≥ q0
+    or q within round-off of q0, ``ln_q0_over_q``), where no root is sought
+    (``inv_chi_hat_at`` returns the limits).
     """
+    if target == 0.0:
+        return 0.0
     if P.size >= I_TAB + TAB_SIZE and target > 0.0:
         m, e = math.frexp(target)  # target = m 2^e, 1/2 ≤ m < 1
         o = e - 1 - TAB_E0
@@ -275,15 +279,22 @@ def inv_chi_hat(q, P):
     is infinite: 1/χ̂ = 0.
     """
     q0 = P[I_Q0]
-    target = math.log(q0) - math.log(q) if not (q <= 0.0 or q >= q0) else 0.0
-    return inv_chi_hat_at(q, target, first_guess(target, P) if target != 0.0 else 0.0, P)
+    target = ln_q0_over_q(q, q0, math.log(q0))
+    return inv_chi_hat_at(q, target, first_guess(target, P), P)
+
+
+@nb.njit(cache=True, inline="always")
+def ln_q0_over_q(q, q0, log_q0):
+    """ln(q0/q) = ln q0 - ln q (log_q0 = ln q0; finite also for subnormal q), and 0 where
+    q ≤ 0 or q ≥ q0: the target of ``inv_chi_hat``'s root."""
+    return log_q0 - math.log(q) if not (q <= 0.0 or q >= q0) else 0.0
 
 
 @nb.njit(cache=True, inline="always")
 def inv_chi_hat_at(q, target, u, P):
-    """``inv_chi_hat(q)`` from target = ln(q0/q) (finite also for subnormal q; 0 where
-    q ≤ 0 or q ≥ q0) and the first guess u = ``first_guess(target, P)`` (where target ≠ 0):
-    the limits, else the correction, else Newton's iteration."""
+    """``inv_chi_hat(q)`` from target = ``ln_q0_over_q(q)`` and the first guess
+    u = ``first_guess(target, P)``: the limits, else the correction, else Newton's
+    iteration."""
     if q <= 0.0:
         return 1.0 / P[I_CH0], 0.0
     if q >= P[I_Q0] or target == 0.0:  # target = 0: q within round-off of q0, χ̂ → ∞

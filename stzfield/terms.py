@@ -25,7 +25,7 @@ import numpy as np
 from . import _cache
 from .laws import (I_A0, I_EPS0, I_EPS1, I_EPSZ, I_MU1, I_MU2, I_Q0, I_R0, I_TAB, I_TAU,
                    I_TAUF, I_XI0, TAB_SIZE, first_guess, inv_chi_hat, inv_chi_hat_at,
-                   numpy_inv_chi_hat, plastic_rate, plastic_rate_e, stz_density)
+                   ln_q0_over_q, numpy_inv_chi_hat, plastic_rate, plastic_rate_e, stz_density)
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
@@ -230,11 +230,10 @@ def local_rates(mu, chi, rho, inv_chi_tilde, P, effects, out):
     log_q0 = math.log(q0)
     for j in range(m):  # ``laws.inv_chi_hat`` in its three steps
         i = idx[j]
-        qi = q[i]
-        x[i] = log_q0 - math.log(qi) if not (qi <= 0.0 or qi >= q0) else 0.0
+        x[i] = ln_q0_over_q(q[i], q0, log_q0)
     for j in range(m):
         i = idx[j]
-        u[i] = first_guess(x[i], P) if x[i] != 0.0 else 0.0
+        u[i] = first_guess(x[i], P)
     for j in range(m):
         i = idx[j]
         u[i], x[i] = inv_chi_hat_at(q[i], x[i], u[i], P)  # now 1/χ̂, d(1/χ̂)/d ln q

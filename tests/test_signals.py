@@ -16,11 +16,12 @@ import pytest
 import stzfield
 from stzfield.output import read_output
 
-SCENE = """
+DURATION = 0.1  # s: the run outlasts the writer's first flush (1 s) on a fast machine too
+SCENE = f"""
 [loading]
 v = 1.0
 h = 0.01
-duration = 0.06
+duration = {DURATION}
 [initial]
 profile = "gaussian"
 chi = 0.18
@@ -39,7 +40,7 @@ DATASETS = ("t", "mu", "slip_rate", "slip", "chi", "gamma_pl", "rho_factor", "ba
             "band_width", "localization_index", "peak_to_mean", "z", "rho_profile")
 EXIT = {signal.SIGINT: 130, signal.SIGTERM: 143, signal.SIGKILL: -signal.SIGKILL}
 STATUS = {signal.SIGINT: "interrupted", signal.SIGTERM: "interrupted", signal.SIGKILL: "killed"}
-# s after start: the run ends after 2 to 4 s (by the machine's speed); before 0.3 s Python
+# s after start: the run ends after 2.5 to 6 s (by the machine's speed); before 0.3 s Python
 # itself starts
 MOMENTS = np.random.default_rng(20261214).uniform(0.3, 2.4, size=(3, 20))
 
@@ -101,9 +102,9 @@ def test_signal_leaves_a_truthful_file_that_resumes_exactly(tmp_path, ref, sig, 
         assert f"--resume {out}" in err and err.count("\n") == 1
     d = read_output(out)  # repairs a killed file
     assert d["attrs"]["status"] == STATUS[sig]
-    # t_reached = 0.06: SIGKILL after the last step, while the file was being finished
-    assert d["attrs"]["t_reached"] <= 0.06 and "--resume" in d["attrs"]["error"]
-    assert d["attrs"]["t_reached"] < 0.06 or sig == signal.SIGKILL
+    # t_reached = DURATION: SIGKILL after the last step, while the file was being finished
+    assert d["attrs"]["t_reached"] <= DURATION and "--resume" in d["attrs"]["error"]
+    assert d["attrs"]["t_reached"] < DURATION or sig == signal.SIGKILL
     assert d["t"][-1] <= d["attrs"]["t_reached"]
     assert_prefix(d, r, complete=False)
     with h5py.File(out) as f:  # plain h5py (and so xarray) opens it
@@ -162,7 +163,7 @@ def test_in_process_interrupts_at_many_steps_resume_exactly(tmp_path, ref, monke
             assert "came as the run ended" in str(err) and attrs["status"] == "complete"
             assert_prefix(read_output(out), r, complete=True)
             continue
-        assert attrs["status"] == "interrupted" and attrs["t_reached"] < 0.06
+        assert attrs["status"] == "interrupted" and attrs["t_reached"] < DURATION
         stzfield.run(resume=out, progress=False)
         done = read_output(out)
         assert_prefix(done, r, complete=True)

@@ -83,6 +83,9 @@ def main():
     ap.add_argument("--table", default=str(ROOT / "docs" / "bench" / "band_fronts.md"))
     args = ap.parse_args()
     runs = {g: d for g in GRIDS if (d := load(args.runs, g)) is not None}
+    if not runs:
+        raise SystemExit(f"no runs of shear_band_seeded in {args.runs}: run "
+                         "`python benchmarks/band_convergence.py --scenes shear_band_seeded` first")
     lines = ["| grid | N | core χ max | core χ at 7 ms | shell pulses 4.5–7.5 ms | "
              "plastic strain 5–7.5 ms: shell, z 6.5–6.8 mm | band path, z 5.8–6.1 mm | "
              "rejected steps |", "|---|---|---|---|---|---|---|---|"]

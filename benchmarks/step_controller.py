@@ -76,6 +76,8 @@ def main():
     ap.add_argument("--controllers", default="standard,predictive,fmax=3,fmax=2")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
+    for ctl in args.controllers.split(","):
+        controller(ctl)  # an unknown name stops here, before any run
     lines = ["| scene | rtol | controller | accepted | rejected | attempts | wall [s] | "
              "max abs Δμ |", "|---|---|---|---|---|---|---|---|"]
     for name in args.scenes.split(","):

@@ -34,7 +34,10 @@ def main():
     ap.add_argument("--scene", default="shear_band_seeded")
     ap.add_argument("--out", default=None)
     args = ap.parse_args()
-    scene = stzfield.load_scene(args.scene)
+    try:
+        scene = stzfield.load_scene(args.scene)
+    except stzfield.errors.SceneError as err:
+        raise SystemExit(str(err)) from None
     mat = [scene[f"material.{k}"] for k in ("mu1", "mu2", "eps0", "epsZ")]
     P = build_model(scene).P
     lines = ["| χ | μ_y | package's γ̇pl at μ_y(1 − 1e-9) | at μ_y(1 + 1e-9) [1/s] |",

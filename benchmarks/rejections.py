@@ -6,8 +6,9 @@ Integrates the scene with rodas4 (no output file) and, for every attempted step,
 the cells whose plastic rate changes between zero and non-zero from the step's start to
 its end. Prints how many accepted and rejected attempts switch cells, the error norms of
 the rejected attempts, the step-size ratio that follows a rejection, how many attempts
-each step needed, and how the first rejected attempt of a step compares with the step
-accepted before it.
+each step needed, how the first rejected attempt of a step compares with the step
+accepted before it, and the Jacobian evaluations against one per attempt (a rejected attempt
+reuses the Jacobian of its step's start).
 """
 
 import argparse
@@ -68,6 +69,9 @@ def main():
           + ", ".join(f"{k}: {v}" for k, v in sorted(tries.items())))
     print("first rejected attempt / the step accepted before it, 10/50/90 %: "
           + " / ".join(f"{q:.2f}" for q in np.quantile(growth, [0.1, 0.5, 0.9])))
+    njev = integ.stats["njev"]
+    print(f"Jacobian evaluations: {njev} for {len(log)} attempts "
+          f"({100 * (1 - njev / len(log)):.0f} % fewer than one per attempt)")
 
 
 if __name__ == "__main__":

@@ -534,11 +534,19 @@ class Cache:
         self.path = Path(path) if path else None
         self.rows = {}
         if self.path and self.path.exists():
-            for k, line in enumerate(self.path.read_text().splitlines(), 1):
+            text = self.path.read_text()
+            lines = text.splitlines()
+            for k, line in enumerate(lines, 1):
                 try:
                     row = json.loads(line)
                     self.rows[json.dumps(row["job"])] = row["result"]
                 except (ValueError, KeyError, TypeError):
+                    if k == len(lines) and not text.endswith("\n"):  # a write cut by a kill
+                        print(f"--cache {self.path}: its last line is cut off (a killed run); "
+                              "dropped, that run is done again", file=sys.stderr)
+                        with self.path.open("r+") as f:
+                            f.truncate(len(text.encode()) - len(line.encode()))
+                        break
                     _refuse(f"--cache {self.path}: line {k} is not a result line (a damaged or "
                             "foreign file); delete that line or give another file")
 

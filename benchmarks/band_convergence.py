@@ -2,7 +2,7 @@
 
     python benchmarks/band_convergence.py [--scenes shear_band_seeded,shear_band_h1mm,shear_band_thin]
         [--rtol 1e-8] [--workers 2] [--out docs/bench/band_convergence.md]
-        [--set KEY=VALUE ...] [--runs output/bench/band_convergence]
+        [--set KEY=VALUE ...] [--runs output/bench/band_convergence] [--report-only]
 
 For each band scene, runs a ladder of uniform grids and a ladder of refined grids
 (grid.spacing = "refined", the scene's window and factor, or ``WINDOWS``) at a tight tolerance (the time
@@ -14,7 +14,7 @@ markdown table, writes it to --out with an error-against-cost plot beside it. ``
 changes a scene key in every run (e.g. ``effects.diffusion.D0=1e-6``); give such a study its
 own --runs and --out. A run of some scenes replaces their rows in --runs/results.json and
 keeps the other scenes' (each row names the version it was run on), so the table always
-covers every scene run into that folder.
+covers every scene run into that folder; ``--report-only`` rewrites the table and plot from it.
 """
 
 import argparse
@@ -118,8 +118,8 @@ def table(results, check):
     for scene, runs in by_scene.items():
         ref = max((r for r in runs if r["spacing"] == "refined"), key=lambda r: r["n"])
         versions = ", ".join(sorted({r.get("version", "?") for r in runs}))
-        lines += [f"### {scene}", "", f"Run on stzfield {versions}.",
-                  f"Reference: refined N = {ref['n']} (smallest cell {ref['dz_min'] * 1e6:.3g} µm), "
+        lines += [f"### {scene}", "",
+                  f"Run on stzfield {versions}. Reference: refined N = {ref['n']} (smallest cell {ref['dz_min'] * 1e6:.3g} µm), "
                   f"rtol {ref['rtol']:g}. Errors against it; relative for slip rate and width.", ""]
         if scene in check:
             c = check[scene]
@@ -187,6 +187,8 @@ def main():
     ap.add_argument("--runs", default=str(ROOT / "output" / "bench" / "band_convergence"))
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                     help="a scene key changed in every run")
+    ap.add_argument("--report-only", action="store_true",
+                    help="rewrite --out and its plot from --runs/results.json, run nothing")
     args = ap.parse_args()
     try:
         for scene in args.scenes.split(","):
@@ -203,21 +205,26 @@ def main():
             old = json.loads(store.read_text())
             kept = [r for r in old["results"] if r["scene"] not in args.scenes.split(",")]
             kept_check = {s: c for s, c in old["check"].items() if s not in args.scenes.split(",")}
-            if any(r.get("overrides", []) != args.set for r in kept):
+            if any(r.get("overrides", []) != args.set for r in old["results"]):
                 raise SystemExit(f"{store} holds runs with other --set values: give this "
                                  "study its own --runs")
         except (ValueError, KeyError, TypeError, AttributeError) as err:
             raise SystemExit(f"{store}: not a results file of this script ({err!r}); "
                              "move it away or give another --runs") from None
+    if args.report_only:
+        if not store.exists():
+            raise SystemExit(f"--report-only: no {store}")
+        kept, kept_check = old["results"], old["check"]
+        args.scenes = ""
     folder.mkdir(parents=True, exist_ok=True)
     jobs, checks = [], []
-    for scene in args.scenes.split(","):
+    for scene in filter(None, args.scenes.split(",")):
         uni, ref = LADDERS[scene]
         jobs += [(scene, "uniform", n, args.rtol, folder, args.set) for n in uni]
         jobs += [(scene, "refined", n, args.rtol, folder, args.set) for n in ref]
         checks.append((scene, "refined", ref[-1], args.rtol / 10, folder, args.set))
     jobs = checks + sorted(jobs, key=lambda j: -j[2])  # the longest first
-    with ProcessPoolExecutor(args.workers) as ex:
+    with ProcessPoolExecutor(max(1, args.workers)) as ex:
         done = list(ex.map(_run, jobs))
     check = kept_check | {r["scene"]: r for r in done[: len(checks)]}
     order = list(LADDERS)

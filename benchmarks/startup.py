@@ -6,7 +6,9 @@ Times (medians of --repeat processes, warm numba cache): ``import stzfield``; a 
 ``stzfield run`` of the homogeneous paper scene (N = 1, 20 ms, rtol 1e-7) including
 interpreter start, imports, kernel loading, integration and the output file; and, for
 scale, a plain scipy script that solves the same two ODEs with LSODA at the same
-tolerance and does nothing else (no file, no checks). Prints a table.
+tolerance and does nothing else (no file, no checks); and the same run with numba's BLAS
+probe importing the whole of scipy.linalg (``cli._load_cython_blas_alone`` switched off, as
+before it was added). The processes are run in turns, --repeat rounds. Prints a table.
 """
 
 import argparse
@@ -29,13 +31,24 @@ assert sol.success
 """
 
 
-def clock(argv, repeat):
-    walls = []
+NO_SHORTCUT = """
+import sys
+sys.argv = ["stzfield", *{args!r}]
+import stzfield.cli as cli
+cli._load_cython_blas_alone = lambda: None
+cli.console()
+"""
+
+
+def clock(commands, repeat):
+    """Median wall time of each command (name: argv), the commands run in turns."""
+    walls = {name: [] for name in commands}
     for _ in range(repeat):
-        t0 = time.perf_counter()
-        subprocess.run(argv, check=True, capture_output=True)
-        walls.append(time.perf_counter() - t0)
-    return statistics.median(walls)
+        for name, argv in commands.items():
+            t0 = time.perf_counter()
+            subprocess.run(argv, check=True, capture_output=True)
+            walls[name].append(time.perf_counter() - t0)
+    return {name: statistics.median(w) for name, w in walls.items()}
 
 
 def main():
@@ -49,13 +62,16 @@ def main():
         run = [py, "-m", "stzfield", "run", "paper_fig4_unvibrated", "-o", out, "--force",
                "--quiet"]
         subprocess.run(run, check=True, capture_output=True)  # warm the kernel cache
-        rows = [("python -c pass", clock([py, "-c", "pass"], args.repeat)),
-                ("import stzfield", clock([py, "-c", "import stzfield"], args.repeat)),
-                ("stzfield run paper_fig4_unvibrated (whole process)", clock(run, args.repeat)),
-                ("plain scipy LSODA script, same equations", clock(
-                    [py, "-c", SCIPY.format(tests=tests)], args.repeat))]
+        rows = clock({
+            "python -c pass": [py, "-c", "pass"],
+            "import stzfield": [py, "-c", "import stzfield"],
+            "stzfield run paper_fig4_unvibrated (whole process)": run,
+            "the same, numba's BLAS probe importing all of scipy.linalg": [
+                py, "-c", NO_SHORTCUT.format(args=run[3:])],
+            "plain scipy LSODA script, same equations": [py, "-c", SCIPY.format(tests=tests)]},
+            args.repeat)
     print("| process | wall [s] |\n|---|---|")
-    for name, wall in rows:
+    for name, wall in rows.items():
         print(f"| {name} | {wall:.2f} |")
 
 

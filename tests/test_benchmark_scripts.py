@@ -64,3 +64,18 @@ def test_band_convergence_refuses_a_foreign_results_file(tmp_path):
     assert p.returncode != 0 and "not a results file" in p.stderr
     assert sorted(x.name for x in tmp_path.iterdir()) == ["runs"]
     assert (runs / "results.json").read_text() == '{"something": "else"}'
+
+
+def test_band_convergence_keeps_a_study_with_other_set_values_apart(tmp_path):
+    runs = tmp_path / "runs"
+    runs.mkdir()
+    text = json.dumps({"results": [{"scene": "shear_band_seeded", "overrides": ["x.y=1"]}],
+                       "check": {}})
+    (runs / "results.json").write_text(text)
+    for extra in ([], ["--report-only"]):
+        p = subprocess.run([sys.executable, str(BENCH / "band_convergence.py"), "--runs",
+                            str(runs), "--out", str(tmp_path / "t.md"), *extra],
+                           capture_output=True, text=True)
+        assert p.returncode != 0 and "other --set values" in p.stderr
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["runs"]
+    assert (runs / "results.json").read_text() == text

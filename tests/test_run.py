@@ -295,3 +295,24 @@ def test_a_second_ctrl_c_resumes_with_the_checkpoints_statistics(tmp_path, monke
         np.testing.assert_array_equal(done[key], ref[key], err_msg=key)
     for key in ("solver_steps", "solver_rejected"):
         assert done["attrs"][key] == ref["attrs"][key], key
+
+
+def test_a_command_line_run_does_not_import_scipy_linalg(tmp_path):
+    """The command line loads the one extension numba's BLAS probe imports
+    (``cli._load_cython_blas_alone``): numba still finds a BLAS, scipy.linalg's __init__ is
+    not run, and importing scipy.linalg afterwards in the same process still works."""
+    import subprocess
+    import sys
+
+    code = ("import sys\n"
+            "sys.argv = ['stzfield', 'run', '--set', 'loading.duration=1e-3', '-o', sys.argv[1],"
+            " '--quiet']\n"
+            "import stzfield.cli as cli\n"
+            "try:\n    cli.console()\nexcept SystemExit as e:\n    assert e.code == 0, e.code\n"
+            "import numba.np.arraymath as am\n"
+            "print('scipy.linalg' in sys.modules, am._HAVE_BLAS)\n"
+            "import numpy as np, scipy.linalg\n"
+            "print(scipy.linalg.solve(np.eye(2), np.ones(2)).tolist())\n")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "r.h5")],
+                         capture_output=True, text=True, check=True).stdout.split("\n")
+    assert out[-3:] == ["False True", "[1.0, 1.0]", ""]

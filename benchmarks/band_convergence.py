@@ -152,6 +152,32 @@ def table(results, check):
     return "\n".join(lines)
 
 
+def same_cell_table(results):
+    """Each refined run (but the reference) beside the uniform run with the same smallest
+    cell (within 10 %): walls, the largest event-time error of events 1-3, and the ratio
+    of the walls."""
+    lines = ["| scene | refined N | smallest cell [µm] | wall [s] | max event-time error, "
+             "events 1–3 [s] | uniform N, same cell | wall [s] | its error [s] | "
+             "uniform / refined wall |", "|---|---|---|---|---|---|---|---|---|"]
+    for scene in dict.fromkeys(r["scene"] for r in results):
+        runs = [r for r in results if r["scene"] == scene]
+        ref = max((r for r in runs if r["spacing"] == "refined"), key=lambda r: r["n"])
+        for r in sorted((r for r in runs if r["spacing"] == "refined"), key=lambda r: r["n"]):
+            same = [u for u in runs if u["spacing"] == "uniform"
+                    and abs(u["dz_min"] / r["dz_min"] - 1) < 0.1]
+            if not same:
+                continue
+            u = same[0]
+
+            def err(x):
+                return ("(reference)" if x is ref else
+                        f"{max(_error(x, ref, k, 'time', False) for k in range(EVENTS)):.2g}")
+            lines.append(f"| {scene} | {r['n']} | {r['dz_min'] * 1e6:.3g} | "
+                         f"{r['solver_wall']:.2f} | {err(r)} | {u['n']} | {u['solver_wall']:.2f} | "
+                         f"{err(u)} | {u['solver_wall'] / r['solver_wall']:.1f} |")
+    return "\n".join(lines)
+
+
 def plot(results, path):
     import matplotlib
 
@@ -229,7 +255,8 @@ def main():
     check = kept_check | {r["scene"]: r for r in done[: len(checks)]}
     order = list(LADDERS)
     results = sorted(kept + done[len(checks):], key=lambda r: order.index(r["scene"]))
-    text = table(results, check)
+    text = (table(results, check) + "\n### Refined against uniform at the same smallest cell\n\n"
+            + same_cell_table(results) + "\n")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     command = "python benchmarks/band_convergence.py" + "".join(f" --set {kv}" for kv in args.set)

@@ -7,7 +7,7 @@ Times (medians of --repeat processes, warm numba cache): ``import stzfield``; a 
 interpreter start, imports, kernel loading, integration and the output file; and, for
 scale, a plain scipy script that solves the same two ODEs with LSODA at the same
 tolerance and does nothing else (no file, no checks); and the same run with numba's BLAS
-probe importing the whole of scipy.linalg (``cli._load_cython_blas_alone`` switched off, as
+probe importing the whole of scipy.linalg (``_cache.load_cython_blas_alone`` switched off, as
 before it was added). The processes are run in turns, --repeat rounds. Prints a table.
 """
 
@@ -34,8 +34,9 @@ assert sol.success
 NO_SHORTCUT = """
 import sys
 sys.argv = ["stzfield", *{args!r}]
+import stzfield._cache as cache
 import stzfield.cli as cli
-cli._load_cython_blas_alone = lambda: None
+cache.load_cython_blas_alone = lambda: None
 cli.console()
 """
 

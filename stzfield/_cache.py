@@ -11,7 +11,9 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from pathlib import Path
+
 
 def kernel_modules() -> list[Path]:
     """Every module of the package that compiles cached kernels (it calls ``begin()``)."""
@@ -30,6 +32,41 @@ def kernel_cache_dir() -> Path:
 
 _depth = 0
 _saved = None
+FAST_BLAS_PROBE = False
+
+
+def load_cython_blas_alone():
+    """Load scipy's ``scipy.linalg.cython_blas`` extension from its own file, without running
+    ``scipy/linalg/__init__.py``.
+
+    numba probes for a BLAS the first time it compiles or loads a cached kernel, by importing
+    that module, and Python then imports the whole of scipy.linalg first (about 0.2 s, most
+    of it scipy's array-API layer), which a run of the command line never uses: stzfield's
+    kernels call no BLAS. Done, by ``begin`` before the first kernel module is compiled or
+    loaded, only where ``FAST_BLAS_PROBE`` is set: by the command line for its own process
+    (``cli.console``), where nothing reads the attribute ``scipy.linalg.cython_blas``
+    (``import scipy.linalg`` later still works and uses this module; only that attribute is
+    missing). Commands that load no kernel (``--help``, ``scenes``, ``keys``) never pay for
+    it. A missing file or a failed load leaves the import to numba, as before.
+    """
+    if "scipy.linalg" in sys.modules or "scipy.linalg.cython_blas" in sys.modules:
+        return
+    try:
+        import importlib.machinery
+        import importlib.util
+
+        spec = importlib.util.find_spec("scipy")
+        folder = Path(spec.submodule_search_locations[0]) / "linalg"
+        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+            if (folder / f"cython_blas{suffix}").is_file():
+                blas = importlib.util.spec_from_file_location(
+                    "scipy.linalg.cython_blas", folder / f"cython_blas{suffix}")
+                module = importlib.util.module_from_spec(blas)
+                blas.loader.exec_module(module)
+                sys.modules["scipy.linalg.cython_blas"] = module
+                return
+    except Exception:  # noqa: BLE001 - an optimisation only
+        sys.modules.pop("scipy.linalg.cython_blas", None)
 
 
 def begin():
@@ -40,6 +77,8 @@ def begin():
     import numba
 
     if _depth == 0:
+        if FAST_BLAS_PROBE:
+            load_cython_blas_alone()
         _saved = numba.config.CACHE_DIR
         path = kernel_cache_dir()
         try:

@@ -746,37 +746,6 @@ def _fit(args, given) -> int:
     return 0
 
 
-def _load_cython_blas_alone():
-    """Load scipy's ``scipy.linalg.cython_blas`` extension from its own file, without running
-    ``scipy/linalg/__init__.py``.
-
-    numba probes for a BLAS the first time it compiles or loads a cached kernel, by importing
-    that module, and Python then imports the whole of scipy.linalg first (about 0.2 s, most
-    of it scipy's array-API layer), which a run of the command line never uses: stzfield's
-    kernels call no BLAS. Done for the command's own process only, where nothing reads the
-    attribute ``scipy.linalg.cython_blas`` (``import scipy.linalg`` later still works and
-    uses this module). Anything unexpected leaves the import to numba, as before.
-    """
-    if "scipy.linalg" in sys.modules or "scipy.linalg.cython_blas" in sys.modules:
-        return
-    try:
-        import importlib.machinery
-        import importlib.util
-
-        spec = importlib.util.find_spec("scipy")
-        folder = Path(spec.submodule_search_locations[0]) / "linalg"
-        for suffix in importlib.machinery.EXTENSION_SUFFIXES:
-            if (folder / f"cython_blas{suffix}").is_file():
-                blas = importlib.util.spec_from_file_location(
-                    "scipy.linalg.cython_blas", folder / f"cython_blas{suffix}")
-                module = importlib.util.module_from_spec(blas)
-                blas.loader.exec_module(module)
-                sys.modules["scipy.linalg.cython_blas"] = module
-                return
-    except Exception:  # noqa: BLE001 - an optimisation only
-        sys.modules.pop("scipy.linalg.cython_blas", None)
-
-
 def console():
     """Entry point of the ``stzfield`` command: ``main``, then exit; a signal that comes
     after the work is done changes nothing."""
@@ -785,7 +754,9 @@ def console():
     from .errors import redeliver_swallowed_interrupts
 
     redeliver_swallowed_interrupts()
-    _load_cython_blas_alone()
+    from . import _cache
+
+    _cache.FAST_BLAS_PROBE = True  # the command's own process: see _cache.load_cython_blas_alone
 
     def terminated(signum, frame):  # before a run takes over: a clean exit, no traceback
         raise RunInterrupted("terminated by SIGTERM outside a run's integration (before it "

@@ -299,7 +299,7 @@ def test_a_second_ctrl_c_resumes_with_the_checkpoints_statistics(tmp_path, monke
 
 def test_a_command_line_run_does_not_import_scipy_linalg(tmp_path):
     """The command line loads the one extension numba's BLAS probe imports
-    (``cli._load_cython_blas_alone``): numba still finds a BLAS, scipy.linalg's __init__ is
+    (``_cache.load_cython_blas_alone``): numba still finds a BLAS, scipy.linalg's __init__ is
     not run, and importing scipy.linalg afterwards in the same process still works."""
     import subprocess
     import sys

@@ -534,21 +534,30 @@ class Cache:
         self.path = Path(path) if path else None
         self.rows = {}
         if self.path and self.path.exists():
-            text = self.path.read_text()
-            lines = text.splitlines()
+            data = self.path.read_bytes()
+            lines = data.split(b"\n")  # the last item: what follows the last newline
+            torn = False
             for k, line in enumerate(lines, 1):
+                last = k == len(lines)
+                if last and not line.strip():
+                    break
                 try:
                     row = json.loads(line)
                     self.rows[json.dumps(row["job"])] = row["result"]
                 except (ValueError, KeyError, TypeError):
-                    if k == len(lines) and not text.endswith("\n"):  # a write cut by a kill
-                        print(f"--cache {self.path}: its last line is cut off (a killed run); "
-                              "dropped, that run is done again", file=sys.stderr)
-                        with self.path.open("r+") as f:
-                            f.truncate(len(text.encode()) - len(line.encode()))
+                    if last and k > 1 and line.startswith(b'{"job": '):
+                        # a write cut by a kill: every line before it is a result line
+                        print(f"--cache {self.path}: its last line is cut off (a killed "
+                              "run); dropped, that run is done again", file=sys.stderr)
+                        with self.path.open("r+b") as f:
+                            f.truncate(len(data) - len(line))
+                        torn = True
                         break
                     _refuse(f"--cache {self.path}: line {k} is not a result line (a damaged or "
                             "foreign file); delete that line or give another file")
+            if not torn and lines[-1].strip():  # a whole last row without its newline
+                with self.path.open("ab") as f:
+                    f.write(b"\n")
 
     def get(self, job):
         return self.rows.get(json.dumps(list(job)))

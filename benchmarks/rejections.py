@@ -24,6 +24,11 @@ from stzfield.integrators.rodas4 import Rodas4
 from stzfield.runner import build_model, initial_vector
 
 
+def quantiles(x, fmt):
+    """The 10/50/90 % quantiles of x, or "none" for no values."""
+    return " / ".join(fmt.format(q) for q in np.quantile(x, [0.1, 0.5, 0.9])) if len(x) else "none"
+
+
 def report(scene, rtol):
     """The printed statistics of one scene (a ``Scene``) at rtol, as lines."""
     model = build_model(scene)
@@ -51,9 +56,9 @@ def report(scene, rtol):
     print(f"accepted attempts that switch a cell: {sum(r[3] > 0 for r in acc)} of {len(acc)}")
     print(f"rejected attempts that switch a cell: {sum(r[3] > 0 for r in rej)} of {len(rej)}")
     print("error norm of rejected attempts, 10/50/90 %: "
-          + " / ".join(f"{q:.3g}" for q in np.quantile(err, [0.1, 0.5, 0.9])))
+          + quantiles(err, "{:.3g}"))
     print("next step / rejected step, 10/50/90 %: "
-          + " / ".join(f"{q:.2f}" for q in np.quantile(ratios, [0.1, 0.5, 0.9])))
+          + quantiles(ratios, "{:.2f}"))
     tries, growth, h_acc, i = {}, [], None, 0
     while i < len(log):  # the attempts of one step share its start time
         j = i
@@ -67,7 +72,7 @@ def report(scene, rtol):
     print("steps by rejected attempts before the accepted one: "
           + ", ".join(f"{k}: {v}" for k, v in sorted(tries.items())))
     print("first rejected attempt / the step accepted before it, 10/50/90 %: "
-          + " / ".join(f"{q:.2f}" for q in np.quantile(growth, [0.1, 0.5, 0.9])))
+          + quantiles(growth, "{:.2f}"))
     njev = integ.stats["njev"]
     print(f"Jacobian evaluations: {njev} for {len(log)} attempts "
           f"({100 * (1 - njev / len(log)):.0f} % fewer than one per attempt)")
@@ -87,6 +92,8 @@ def main():
             scenes.append(stzfield.load_scene(name, [f"grid.n={n}"] if n else []))
     except stzfield.errors.SceneError as err:
         raise SystemExit(str(err)) from None
+    if args.out and not Path(args.out).resolve().parent.is_dir():
+        raise SystemExit(f"--out {args.out}: its folder does not exist")
     text = []
     for scene in scenes:
         lines = report(scene, args.rtol)

@@ -30,9 +30,24 @@ def test_cache_drops_a_last_line_cut_by_a_kill(cache_class, tmp_path, capsys):
     assert cache_class(path).rows == {"[1, 2]": {"a": 1}, "[3, 4]": {"b": 2}}
 
 
+def test_cache_mends_a_last_row_without_its_newline_and_reads_crlf(cache_class, tmp_path):
+    path = tmp_path / "c.jsonl"
+    rows = [json.dumps({"job": [k], "result": k}) for k in range(3)]
+    path.write_bytes(("\r\n".join(rows[:2]) + "\r\n" + rows[2]).encode())
+    assert len(cache_class(path).rows) == 3
+    cache_class(path).put((3,), 3)
+    assert len(cache_class(path).rows) == 4
+    path.write_bytes(("\r\n".join(rows) + "\r\n" + '{"job": [9], "res').encode())
+    assert len(cache_class(path).rows) == 3
+    assert len(cache_class(path).rows) == 3  # a second load loses nothing
+    assert path.read_bytes() == ("\r\n".join(rows) + "\r\n").encode()
+
+
 @pytest.mark.parametrize("text", ["garbage\n" + json.dumps({"job": [1], "result": 1}) + "\n",
                                   json.dumps({"job": [1], "result": 1}) + "\nnot json\n",
-                                  json.dumps({"nojob": 1}) + "\n"])
+                                  json.dumps({"nojob": 1}) + "\n",
+                                  '{"something": "else"}',
+                                  json.dumps({"job": [1], "result": 1}) + '\n{"other": 1'])
 def test_cache_refuses_a_damaged_or_foreign_file(cache_class, tmp_path, text):
     path = tmp_path / "c.jsonl"
     path.write_text(text)
@@ -45,6 +60,10 @@ def test_cache_refuses_a_damaged_or_foreign_file(cache_class, tmp_path, text):
     (["band_convergence.py", "--scenes", "nosuch"], "has no ladder"),
     (["band_convergence.py", "--set", "effects.diffusion.D0=-1"], "effects.diffusion.D0"),
     (["rejections.py", "--scenes", "shear_band_seeded:0"], "grid.n"),
+    (["rejections.py", "--scenes", "paper_fig4_vibrated", "--out", "/nonexistent/r.md"],
+     "does not exist"),
+    (["band_convergence.py", "--set", "grid.n=5"], "set that key themselves"),
+    (["band_convergence.py", "--set", "grid.refine_factor=4"], "set that key themselves"),
 ])
 def test_scripts_refuse_bad_input_in_one_line(tmp_path, args, says):
     runs = ["--runs", str(tmp_path / "runs")] if args[0] == "band_convergence.py" else []

@@ -353,6 +353,7 @@ def _main(argv) -> int:
     given = {a.split("=", 1)[0] for a in argv if a.startswith("--")}
     if getattr(args, "out", None) == "" and args.cmd != "run":  # (run names the file: its error)
         raise UsageError("-o '': an empty name (leave -o out for the default)")
+    _refuse_repeated_sets(getattr(args, "set", None))
     if args.cmd == "keys":
         from .scene import schema_table
 
@@ -744,6 +745,16 @@ def _fit(args, given) -> int:
         raise RunInterrupted("interrupted after the fit was complete; its report is written",
                              got["signum"])
     return 0
+
+
+def _refuse_repeated_sets(assignments):
+    """UsageError if a --set key is given twice (the last would silently win)."""
+    seen = {}
+    for a in assignments or ():
+        key = a.split("=", 1)[0].strip()
+        if key in seen:
+            raise UsageError(f"--set {key}: given twice ({seen[key]!r} and {a!r}); give it once")
+        seen[key] = a
 
 
 def console():

@@ -688,7 +688,9 @@ def repair(path) -> bool:
             k = info["n_samples"]
             for name, ds in src.items():
                 if ds.ndim and ds.maxshape[0] is None:
-                    dst.create_dataset(name, data=ds[:k], maxshape=ds.maxshape, chunks=ds.chunks)
+                    dst.create_dataset(name, data=ds[:k], maxshape=ds.maxshape, chunks=ds.chunks,
+                                       compression=ds.compression,
+                                       compression_opts=ds.compression_opts, shuffle=ds.shuffle)
                 else:
                     dst.create_dataset(name, data=ds[()])
                 dst[name].attrs.update({a: v for a, v in ds.attrs.items()

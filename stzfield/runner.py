@@ -407,6 +407,13 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
     if wall_limit is not None and not (isinstance(wall_limit, (int, float))
                                        and math.isfinite(wall_limit) and wall_limit > 0):
         raise SceneError(f"wall_limit = {wall_limit!r}: a number of seconds > 0, or None")
+    for name, value in (("overwrite", overwrite), ("allow_large", allow_large),
+                        ("accuracy", accuracy), ("progress", progress)):
+        if not isinstance(value, (bool, np.bool_)):
+            raise SceneError(f"{name} = {value!r}: True or False")
+    if resume is not None and (scene is not None or out is not None or overwrite):
+        raise SceneError("resume=FILE continues FILE with its stored scene: give no scene, out "
+                         "or overwrite with it")
     started = time.monotonic()
     checkpoint = None
     if resume is not None:

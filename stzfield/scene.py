@@ -359,9 +359,19 @@ def parse_set(assignment: str) -> tuple[str, Any]:
 
 
 def as_pairs(overrides) -> list[tuple[str, Any]]:
-    """Overrides as (key, value) pairs; 'section.key=value' strings are parsed."""
-    if isinstance(overrides, (str, bytes)):
+    """Overrides as (key, value) pairs: 'section.key=value' strings (parsed), (key, value)
+    pairs, or a {key: value} dict; None for none."""
+    if overrides is None:
+        return []
+    if isinstance(overrides, dict):
+        overrides = list(overrides.items())
+    if isinstance(overrides, (str, bytes)) or (isinstance(overrides, tuple) and len(overrides) == 2
+                                               and isinstance(overrides[0], str)
+                                               and "=" not in overrides[0]):
         overrides = [overrides]
+    if not isinstance(overrides, (list, tuple)):
+        raise SceneError(f"overrides = {overrides!r}: a list of 'section.key=value' strings or "
+                         "(key, value) pairs, or a {key: value} dict")
     out = []
     for o in overrides:
         if isinstance(o, str):

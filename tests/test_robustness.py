@@ -648,7 +648,9 @@ def test_ctrl_c_on_a_sweep_stops_every_case_truthfully_and_the_rerun_resumes(tmp
 
     from stzfield.sweep import read_summary
 
-    (tmp_path / "long.toml").write_text(LONG)
+    # 0.3 s simulated (about 4 s of integration): a case must outlast the writers' first
+    # flush (1 s), when the loop below first sees samples (with 0.1 s one case could finish)
+    (tmp_path / "long.toml").write_text(LONG.replace("duration = 0.1", "duration = 0.3"))
     argv = [sys.executable, "-m", "stzfield", "sweep", "--quiet", str(tmp_path / "long.toml"),
             "--vary", "initial.chi=0.18,0.19", "-o", str(tmp_path / "sw"), "--workers", "2"]
     # as from a terminal: a suite started in the background (`pytest &`) ignores SIGINT, and

@@ -1,5 +1,7 @@
 """Runs end to end: output layout, slip identity, event sampling, methods, hard scenes, CLI."""
 
+import re
+
 import h5py
 import numpy as np
 import pytest
@@ -316,3 +318,37 @@ def test_a_command_line_run_does_not_import_scipy_linalg(tmp_path):
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "r.h5")],
                          capture_output=True, text=True, check=True).stdout.split("\n")
     assert out[-3:] == ["False True", "[1.0, 1.0]", ""]
+
+
+@pytest.mark.parametrize("kwargs, says", [
+    ({"overwrite": "no"}, "overwrite = 'no': True or False"),
+    ({"allow_large": 1}, "allow_large = 1: True or False"),
+    ({"scene": "x.toml", "resume": "y.h5"}, "give no scene, out or overwrite"),
+    ({"out": "o.h5", "resume": "y.h5"}, "give no scene, out or overwrite"),
+])
+def test_run_refuses_flags_that_are_not_bools_and_resume_with_a_target(tmp_path, monkeypatch,
+                                                                        kwargs, says):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(stzfield.SceneError, match=re.escape(says)):
+        stzfield.run(**kwargs)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_overrides_as_none_dict_or_pair_and_a_wrong_type_refused():
+    assert stzfield.load_scene(None, None)["loading.v"] == stzfield.load_scene(None)["loading.v"]
+    assert stzfield.load_scene(None, {"loading.v": 0.5})["loading.v"] == 0.5
+    assert stzfield.load_scene(None, ("loading.v", 0.7))["loading.v"] == 0.7
+    assert stzfield.load_scene(None, ("loading.v=0.2", "grid.n=8"))["grid.n"] == 8
+    with pytest.raises(stzfield.SceneError, match="overrides = 5"):
+        stzfield.load_scene(None, 5)
+
+
+def test_a_set_key_given_twice_is_refused(tmp_path):
+    import subprocess
+    import sys
+
+    p = subprocess.run([sys.executable, "-m", "stzfield", "run", "--set", "loading.v=1",
+                        "--set", "loading.v = 2", "-o", str(tmp_path / "x.h5")],
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and p.stderr.count("\n") == 1 and "given twice" in p.stderr
+    assert list(tmp_path.iterdir()) == []

@@ -139,8 +139,10 @@ def test_sigkill_after_a_known_number_of_samples(tmp_path, ref):
         h5py.File(out, "r")  # before the repair, only a SWMR reader can open it ...
     d = read_output(out)
     assert d["t"].size > 300 and d["attrs"]["status"] == "killed"
-    with h5py.File(out, "r") as f:  # ... after it, anyone
+    with h5py.File(out, "r") as f:  # ... after it, anyone, and still compressed
         assert f["t"].shape[0] == d["t"].size
+        for name in ("chi", "gamma_pl"):
+            assert (f[name].compression, f[name].shuffle) == ("gzip", True), name
     assert_prefix(d, r, complete=False)
     stzfield.run(resume=out, progress=False)
     assert_prefix(read_output(out), r, complete=True)

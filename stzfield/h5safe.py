@@ -102,7 +102,14 @@ def open_read(path) -> tuple[h5py.File, bool]:
                             fapl=fapl)
     except OSError:
         raise OutputError(f"'{path}' is damaged and cannot be opened ({_reason(plain)})") from None
-    return h5py.File(fid), True
+    f = h5py.File(fid)
+    status = f.attrs.get("status", b"")
+    if "truncated file" in str(plain) and (status.decode() if isinstance(status, bytes)
+                                           else str(status)) == "complete":
+        f.close()  # a writer that closed it complete left it whole: cut short since
+        raise OutputError(f"'{path}' is damaged: shorter than its HDF5 superblock says "
+                          "(truncated after it was written complete)")
+    return f, True
 
 
 def _reason(err: Exception) -> str:

@@ -742,6 +742,25 @@ def test_a_truncated_killed_file_is_damaged_not_zeros(cli, tmp_path):
     assert tree(tmp_path) == before
 
 
+@pytest.mark.parametrize("cut", [1, 2, 3])
+def test_a_complete_file_cut_short_by_a_few_bytes_is_damaged_and_left_alone(cli, tmp_path, cut):
+    """Cut short by fewer bytes than a checksum covers, a complete file opens only as a
+    SWMR reader; it was once taken for a killed one and rewritten ("repaired") by info."""
+    (tmp_path / "s.toml").write_text(SMALL)
+    rc, _ = cli("run", tmp_path / "s.toml", "-o", tmp_path / "c.h5")
+    assert rc == 0
+    data = (tmp_path / "c.h5").read_bytes()
+    (tmp_path / "c.h5").write_bytes(data[:-cut])
+    before = tree(tmp_path)
+    for argv in (["info", tmp_path / "c.h5"], ["plot", tmp_path / "c.h5"],
+                 ["run", "--resume", tmp_path / "c.h5"]):
+        rc, err = cli(*argv)
+        assert rc == 2 and "damaged" in err, (argv, err)
+    with pytest.raises(stzfield.OutputError, match="damaged"):
+        stzfield.read_output(tmp_path / "c.h5")
+    assert tree(tmp_path) == before
+
+
 def test_pipes_and_devices_are_refused_at_once(tmp_path):
     fifo = tmp_path / "fifo.h5"
     os.mkfifo(fifo)

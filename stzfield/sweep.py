@@ -15,6 +15,8 @@ resumed from its checkpoint; a case file holding another run (another base scene
 stzfield version) is replaced only with ``overwrite=True`` (``--force``): refused before
 any case runs otherwise; so is a summary.csv that lists a case this sweep does not have
 (the summary of another sweep; a sweep that adds cases to a folder keeps the old ones).
+A summary.csv or summary.h5 that is not a stzfield sweep's is never replaced, not even
+with ``overwrite``.
 
 Cases run on a Dask cluster: a local one (2 workers by default) or an existing one given
 by its scheduler address. Each case is its own ``stzfield run`` process, in its own
@@ -275,6 +277,11 @@ def sweep(scene: Scene, vary: dict, out_dir: str | Path | None = None, *, zip_va
     rows = plan_cases(scene, vary, out, zip_values)
     keys = list(vary)
     baseline = _baseline(baseline, rows, keys)
+    for summary in (out / "summary.csv", out / "summary.h5"):  # not ours: never replaced
+        if os.path.lexists(summary) and not _summary_cases(summary):  # a sweep has a case
+            raise OutputError(f"'{summary}' is not the summary of a stzfield sweep (even "
+                              "--force replaces only those); move it away or choose another "
+                              "folder")
     if not overwrite:
         _check_replacements(rows, out)
     # an existing scheduler must be reachable before any file is made; a local cluster
@@ -333,11 +340,9 @@ def _check_replacements(rows, out):
     summary = next((s for s in (out / "summary.csv", out / "summary.h5") if s.exists()), None)
     if summary is None:
         return
-    cases = _summary_cases(summary)
-    dropped = cases - {row["case"] for row in rows} if cases else None  # none: foreign
-    if dropped is None or dropped:
-        what = (f"cases this sweep does not have, e.g. {sorted(dropped)[0]}" if dropped
-                else "not a summary this sweep can read")
+    dropped = _summary_cases(summary) - {row["case"] for row in rows}
+    if dropped:
+        what = f"cases this sweep does not have, e.g. {sorted(dropped)[0]}"
         raise OutputError(f"'{summary}' is the summary of another sweep ({what}); pass "
                           "--force (overwrite=True) to replace it, or choose another folder")
 

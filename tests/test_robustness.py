@@ -535,7 +535,7 @@ def test_a_sweep_does_not_replace_another_sweeps_summary(cli, tmp_path):
     (tmp_path / "other" / "summary.csv").write_bytes(b"\x00\x01not a summary")
     rc, err = cli("sweep", "s.toml", "-o", "other", "--workers", "1", "--quiet", "--vary",
                   "loading.v=0.1")
-    assert rc == 2 and "not a summary this sweep can read" in err
+    assert rc == 2 and "not the summary of a stzfield sweep" in err
     assert (tmp_path / "other" / "summary.csv").read_bytes() == b"\x00\x01not a summary"
 
 
@@ -556,11 +556,19 @@ def test_a_foreign_summary_h5_alone_is_not_replaced(cli, tmp_path):
     (tmp_path / "other" / "summary.h5").write_bytes(b"precious")
     rc, err = cli("sweep", "s.toml", "-o", "other", "--workers", "1", "--quiet", "--vary",
                   "loading.v=0.1")
-    assert rc == 2 and "not a summary this sweep can read" in err, err
+    assert rc == 2 and "not the summary of a stzfield sweep" in err, err
     assert (tmp_path / "other" / "summary.h5").read_bytes() == b"precious"
     assert not (tmp_path / "other" / "cases").exists()
-    assert cli("sweep", "s.toml", "-o", "other", "--workers", "1", "--quiet", "--force",
-               "--vary", "loading.v=0.1")[0] == 0
+    rc, err = cli("sweep", "s.toml", "-o", "other", "--workers", "1", "--quiet", "--force",
+                  "--vary", "loading.v=0.1")  # --force replaces stzfield's summaries only
+    assert rc == 2 and "not the summary of a stzfield sweep" in err, err
+    assert (tmp_path / "other" / "summary.h5").read_bytes() == b"precious"
+    (tmp_path / "other" / "summary.csv").write_text("mine\n")  # a CSV that is not ours either
+    (tmp_path / "other" / "summary.h5").unlink()
+    rc, err = cli("sweep", "s.toml", "-o", "other", "--workers", "1", "--quiet", "--force",
+                  "--vary", "loading.v=0.1")
+    assert rc == 2 and "not the summary of a stzfield sweep" in err, err
+    assert (tmp_path / "other" / "summary.csv").read_text() == "mine\n"
 
 
 def test_the_python_sweep_may_vary_a_key_the_scene_sets_on_top():

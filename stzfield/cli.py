@@ -17,7 +17,7 @@ from ._version import __version__
 from .errors import RunInterrupted, SceneError, StzfieldError
 
 EPILOG = ("exit status: 0 done, 2 bad input or file, 3 solver failed, 4 sweep cases failed, "
-          "5 complete but above its accuracy.target, 124 wall-time limit, 130 SIGINT, "
+          "5 complete but above its accuracy.target, 124 wall-time or output size limit, 130 SIGINT, "
           "143 SIGTERM, 1 internal error")
 
 

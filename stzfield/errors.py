@@ -7,7 +7,7 @@
 | ``SolverError`` | 3 | the integrator could not continue (the message says when and where) |
 | ``SweepError`` | 4 | a sweep finished but some of its cases did not complete |
 | ``AccuracyError`` | 5 | a run is complete but its estimated error is above accuracy.target |
-| ``RunInterrupted`` | 130 / 143 / 124 | SIGINT / SIGTERM / a wall-time limit or tracker stopped a run |
+| ``RunInterrupted`` | 130 / 143 / 124 | SIGINT / SIGTERM / a wall-time limit, the output size limit or a tracker stopped a run |
 
 Every message is one line that names what was wrong, the value and what is allowed.
 """

@@ -17,6 +17,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import os
 import signal
 import sys
 import threading
@@ -46,6 +47,8 @@ from .stepper import Stepper, grow
 from .scene import Scene, as_pairs, load_scene, variant_name
 from .integrators.segmented import Segmented
 from .vibration import Vibration
+
+RUN_SIZE_LIMIT = LARGE_BYTES  # [bytes] a run stops (resumably) once its file passes this
 
 RESUMABLE = ("solver.method", "solver.rtol", "solver.atol", "output.dt", "output.dmu",
              "output.dlog_rate", "output.profile_dt")
@@ -446,7 +449,8 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
             _check_target(path, scene, overwrite)
         else:
             path, scene, checkpoint = _resume_source(resume, overrides)
-        _solve(scene, path, model, vib, y0, checkpoint, tables, progress, trackers, stop)
+        _solve(scene, path, model, vib, y0, checkpoint, tables, progress, trackers, stop,
+               None if allow_large else RUN_SIZE_LIMIT)
         if stop.signum is not None:  # it came after the last step, while the file was finished
             later = (f"; its error estimate did not start: stzfield estimate {path}" if accuracy
                      and (scene["accuracy.estimate"] or scene["accuracy.target"] > 0) else "")
@@ -592,7 +596,10 @@ def simulate(scene: Scene | str, times, wall_limit: float | None = None,
             **({"extrema": ext[:pos[1]].T.copy()} if extrema else {})}
 
 
-def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
+def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop, size_limit=None):
+    """Integrate and write ``path``; the run stops (resumably, as at a wall-time limit) once
+    the file passes ``size_limit`` [bytes], which the estimate before the run cannot
+    promise: event sampling stores a sample per step while the slip rate jumps."""
     T = scene["loading.duration"]
     t0, y_start = (ck.t, ck.y) if ck else (0.0, y0)
     integ = segmented(scene, model, vib, t0, y_start, ck.h_next if ck else None)
@@ -636,6 +643,12 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop):
             ck = checkpoint()
             writer.flush(ck)
             state["last"] = ck  # only once it is on disk
+            if size_limit is not None and integ.t < T and os.path.getsize(path) > size_limit:
+                stop.reason = (f"the output size limit: '{path}' passed {_bytes(size_limit)} "
+                               "(resume with --allow-large, allow_large=True, or raise "
+                               "output.dt, output.dmu or output.dlog_rate in a new run)")
+                stop.shielded = True
+                raise _Stopped
         if stop.requested() and integ.t < T:  # after the last step the run is complete
             stop.shielded = True  # from here a second SIGINT waits until the file is whole
             raise _Stopped

@@ -352,3 +352,27 @@ def test_a_set_key_given_twice_is_refused(tmp_path):
                        capture_output=True, text=True)
     assert p.returncode == 2 and p.stderr.count("\n") == 1 and "given twice" in p.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_run_stops_resumably_once_its_file_passes_the_size_limit(tmp_path, monkeypatch):
+    """The 2 GB limit (here 100 kB) also holds while a run writes, where event sampling can
+    outgrow the estimate: interrupted (exit 124) at the first flush past it, the file
+    truthful, and a resume with allow_large=True ends as the run uninterrupted does."""
+    from stzfield import output, runner
+
+    scene = stzfield.load_scene("shear_band_seeded", ["grid.n=64", "loading.duration=0.006"])
+    whole = read_output(stzfield.run(scene, tmp_path / "whole.h5", progress=False))
+    monkeypatch.setattr(runner, "RUN_SIZE_LIMIT", 100e3)
+    monkeypatch.setattr(output.OutputWriter, "flush_due", lambda self: self.nblock >= 200)
+    with pytest.raises(stzfield.RunInterrupted, match="output size limit") as err:
+        stzfield.run(scene, tmp_path / "cut.h5", progress=False)
+    assert err.value.exit_code == 124
+    info = stzfield.file_info(tmp_path / "cut.h5")
+    assert info["status"] == "interrupted" and 0 < info["t_reached"] < 0.006
+    assert (tmp_path / "cut.h5").stat().st_size > 100e3
+    monkeypatch.undo()
+    stzfield.run(resume=tmp_path / "cut.h5", progress=False, allow_large=True)
+    done = read_output(tmp_path / "cut.h5")
+    assert done["attrs"]["status"] == "complete"
+    for name in ("t", "mu", "chi", "slip_rate"):
+        assert np.array_equal(done[name], whole[name], equal_nan=True), name

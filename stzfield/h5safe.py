@@ -12,6 +12,7 @@ cannot be found (not Linux), SWMR reads keep HDF5's default.
 from __future__ import annotations
 
 import ctypes
+import errno
 import functools
 import os
 import stat
@@ -76,6 +77,12 @@ def checked_path(path) -> Path:
         raise OutputError(f"file name {text!r}: contains a NUL character")
     if any(len(part.encode()) > 255 for part in Path(text).parts) or len(text.encode()) > 4000:
         raise OutputError(f"file name '{text[:60]}...': too long for the file system")
+    if os.path.islink(text):
+        try:
+            os.path.realpath(text, strict=True)
+        except OSError as err:
+            if err.errno == errno.ELOOP:
+                raise OutputError(f"'{text}' is a symlink loop (it never reaches a file)") from None
     real = real_path(text)
     if real != Path(text) and not real.parent.is_dir():  # a link into a folder that is not there
         raise OutputError(f"'{text}' is a symlink to '{real}', whose folder does not exist")

@@ -10,6 +10,7 @@ allowed. ``python -m stzfield.scene`` prints the schema as a table.
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -622,6 +623,9 @@ def load_scene(path: str | Path | None = None, overrides=()) -> Scene:
     strings or (key, value) pairs. Paths in the file (output.path and tables) are
     relative to the file's folder; paths in overrides are relative to the current folder.
     """
+    if path is not None and not isinstance(path, (str, os.PathLike)) or path == "":
+        raise SceneError(f"scene {path!r}: a TOML file's path or a shipped scene's name "
+                         "(stzfield scenes), or None for the default scene")
     if path is not None and not Path(path).exists() and not str(path).endswith(".toml") \
             and Path(path).name == str(path) and (shipped_scenes() / f"{path}.toml").is_file():
         path = shipped_scenes() / f"{path}.toml"
@@ -637,7 +641,9 @@ def load_scene(path: str | Path | None = None, overrides=()) -> Scene:
         try:
             text = path.read_text(encoding="utf-8-sig")  # an editor's BOM is not TOML
         except OSError as err:
-            raise SceneError(f"cannot read scene file '{path}': {err.strerror}") from None
+            shipped = (", nor a shipped scene (stzfield scenes lists them)"
+                       if not path.exists() and path.name == str(path) else "")
+            raise SceneError(f"cannot read scene file '{path}': {err.strerror}{shipped}") from None
         except UnicodeDecodeError as err:
             raise SceneError(f"scene file '{path}' is not UTF-8 text (byte {err.start}); "
                              "a scene is a TOML file") from None

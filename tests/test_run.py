@@ -376,3 +376,23 @@ def test_a_run_stops_resumably_once_its_file_passes_the_size_limit(tmp_path, mon
     assert done["attrs"]["status"] == "complete"
     for name in ("t", "mu", "chi", "slip_rate"):
         assert np.array_equal(done[name], whole[name], equal_nan=True), name
+
+
+@pytest.mark.parametrize("bad, says", [("", "a TOML file's path"), (b"x.toml", "a TOML file's path"),
+                                       (5, "a TOML file's path"),
+                                       ("paper_fig99", "nor a shipped scene")])
+def test_load_scene_names_what_a_scene_can_be(bad, says):
+    with pytest.raises(stzfield.SceneError, match=re.escape(says)):
+        stzfield.load_scene(bad)
+
+
+def test_a_symlink_loop_as_output_is_refused_and_left_alone(tmp_path):
+    import os
+
+    (tmp_path / "a.h5").symlink_to("b.h5")
+    (tmp_path / "b.h5").symlink_to("a.h5")
+    with pytest.raises(stzfield.OutputError, match="symlink loop"):
+        stzfield.run(stzfield.load_scene(None, ["loading.duration=1e-3"]), tmp_path / "a.h5",
+                     progress=False)
+    assert os.readlink(tmp_path / "a.h5") == "b.h5" and os.readlink(tmp_path / "b.h5") == "a.h5"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["a.h5", "b.h5"]

@@ -75,6 +75,11 @@ def checked_path(path) -> Path:
         raise OutputError("an empty file name")
     if "\x00" in text:
         raise OutputError(f"file name {text!r}: contains a NUL character")
+    if any(ord(c) < 32 or ord(c) == 127 for c in text):
+        raise OutputError(f"file name {text!r}: contains a control character (a newline?)")
+    if text.endswith(("/", os.sep)):
+        raise OutputError(f"file name '{text}': ends with '/', which names a folder; give a "
+                          "file name")
     if any(len(part.encode()) > 255 for part in Path(text).parts) or len(text.encode()) > 4000:
         raise OutputError(f"file name '{text[:60]}...': too long for the file system")
     if os.path.islink(text):

@@ -262,7 +262,9 @@ KEYS: tuple[Key, ...] = (
     _r("solver.rtol", 1e-6, "-", "relative tolerance", 1e-13, 0.01),
     _r("solver.atol", 1e-9, "-", "absolute tolerance on χ and μ (slip: atol·h [m])", 1e-20, 1e-4),
     Key("output.path", "", "-", "output HDF5 file (.h5 or .hdf5), relative to the scene file; "
-        "empty: output/<scene name>[__<--set values>].h5", str, None, "a string"),
+        "empty: output/<scene name>[__<--set values>].h5", str,
+        lambda v: not v.endswith(("/", "\\")) and v.replace("\x00", "").isprintable(),
+        "a file name (not ending in '/', no control characters)"),
     _r("output.dt", 0.0, "s", "regular sampling interval (<= loading.duration); 0: duration/1000",
        0.0, 1e6),
     _r("output.dmu", 0.01, "-", "also sample when μ changed by this much since the last sample",
@@ -291,8 +293,14 @@ def _absolute(key, value):
     """A path given on the command line, made absolute (relative to the current folder),
     so it means the same in a case file of a sweep; other values pass."""
     if key in PATH_KEYS and isinstance(value, str) and value and "\x00" not in value:
-        return str(Path(value).absolute())
+        return _as_given(value, Path(value).absolute())
     return value
+
+
+def _as_given(value: str, path: Path) -> str:
+    """``path`` as text, with the trailing '/' of ``value`` kept (a folder's name, which the
+    key's check refuses; Path would drop it)."""
+    return str(path) + "/" if value.endswith("/") else str(path)
 
 
 def _check(key: Key, value):
@@ -659,8 +667,8 @@ def load_scene(path: str | Path | None = None, overrides=()) -> Scene:
                 d = data
                 for part in sections:
                     d = d[part]
-                d[leaf] = str((path.parent / value).absolute()) if not Path(value).is_absolute() \
-                    else value
+                d[leaf] = _as_given(value, (path.parent / value).absolute()) \
+                    if not Path(value).is_absolute() else value
     return make_scene(data, overrides, name)
 
 

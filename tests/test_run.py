@@ -396,3 +396,16 @@ def test_a_symlink_loop_as_output_is_refused_and_left_alone(tmp_path):
                      progress=False)
     assert os.readlink(tmp_path / "a.h5") == "b.h5" and os.readlink(tmp_path / "b.h5") == "a.h5"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.h5", "b.h5"]
+
+
+@pytest.mark.parametrize("how", ["-o", "--set"])
+@pytest.mark.parametrize("name, says", [("x.h5/", "'/'"), ("a\nb.h5", "control character")])
+def test_an_output_name_ending_in_a_slash_or_with_a_newline_is_refused(tmp_path, how, name, says):
+    import subprocess
+    import sys
+
+    arg = ["-o", name] if how == "-o" else ["--set", f"output.path={name!r}".replace("'", '"')]
+    p = subprocess.run([sys.executable, "-m", "stzfield", "run", "--set", "loading.duration=1e-3",
+                        *arg], capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 2 and says in p.stderr, p.stderr
+    assert list(tmp_path.iterdir()) == []

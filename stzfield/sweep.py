@@ -4,8 +4,11 @@
 product) of the varied keys, or with ``zip_values=True`` the listed combinations. Each
 case is written as ``<out>/cases/<case>.toml`` (the keys it sets) and run into
 ``<out>/cases/<case>.h5``; then ``<out>/summary.csv`` and ``<out>/summary.h5`` get one
-row per case: the varied values, status, error, and the event metrics of
-``diagnostics.event_summary`` (clock advance against the baseline case).
+row per case: the varied values, status, error, ``skipped`` (the case file was complete
+and reused), ``wall_time`` [s] (what this sweep spent on the case: 0 for a reused one, the
+resumed part for a resumed one; the case file's ``solver_wall_time`` has the whole run's),
+and the event metrics of ``diagnostics.event_summary`` (clock advance against the baseline
+case).
 
 Everything is checked before any case runs: the keys and every value of every case, no
 two identical cases, the baseline, the number of workers and the scheduler. A case file

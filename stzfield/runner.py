@@ -352,10 +352,17 @@ class _Stop:
 
 class _Progress:
     """A bar in simulated time: t / duration [ms], elapsed and remaining wall time, and the
-    layer's current slip rate; redrawn at most 5 times a second (tqdm on stderr)."""
+    layer's current slip rate; redrawn at most 5 times a second (tqdm on stderr). Once, a
+    line if the pace of the last ``SLOW_AFTER`` seconds would need more than ``SLOW_LEFT``
+    seconds to finish (a scene whose steps have become tiny looks stalled)."""
+
+    SLOW_AFTER, SLOW_LEFT = 60.0, 86400.0
 
     def __init__(self, enabled, t0, T, name):
         self.bar = None
+        self.T, self.warned = T, False
+        self.started = time.monotonic()
+        self.marks = [(self.started, t0)]  # (wall, t) about every SLOW_AFTER / 10
         if enabled:
             from tqdm import tqdm
 
@@ -371,6 +378,21 @@ class _Progress:
         self.last = time.monotonic()
         self.bar.n = t * 1e3
         self.bar.set_postfix_str(f"slip rate {rate:.3g} m/s", refresh=True)
+        if self.warned:
+            return
+        if self.last - self.marks[-1][0] >= self.SLOW_AFTER / 10:
+            self.marks.append((self.last, t))
+        while len(self.marks) > 1 and self.last - self.marks[1][0] >= self.SLOW_AFTER:
+            self.marks.pop(0)  # the oldest mark still SLOW_AFTER or more ago
+        since, t_then = self.marks[0]
+        spent = self.last - since
+        if spent >= self.SLOW_AFTER:
+            left = (self.T - t) * spent / (t - t_then) if t > t_then else math.inf
+            if left > self.SLOW_LEFT:
+                self.warned = True
+                self.bar.write(f"stzfield: at its pace of the last {spent:.0f} s this run "
+                               f"needs about {left / 3600:.3g} h more (t = {t:.6g} s); Ctrl-C "
+                               "or --wall-limit stops it resumably", file=sys.stderr)
 
     def close(self, t=None, rate=None):
         if self.bar is not None:

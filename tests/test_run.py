@@ -409,3 +409,17 @@ def test_an_output_name_ending_in_a_slash_or_with_a_newline_is_refused(tmp_path,
                         *arg], capture_output=True, text=True, cwd=tmp_path)
     assert p.returncode == 2 and says in p.stderr, p.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_run_whose_pace_would_take_too_long_says_so_once(tmp_path, monkeypatch, capsys):
+    """The progress bar's one-line notice of a run that would need longer than SLOW_LEFT at
+    its pace after SLOW_AFTER seconds (here both 0: every run is slow); no notice when quiet."""
+    from stzfield import runner
+
+    monkeypatch.setattr(runner._Progress, "SLOW_AFTER", 0.0)
+    monkeypatch.setattr(runner._Progress, "SLOW_LEFT", 0.0)
+    scene = stzfield.load_scene(None, ["loading.duration=2e-3"])
+    stzfield.run(scene, tmp_path / "a.h5", progress=True)
+    assert capsys.readouterr().err.count("at its pace of the last") == 1
+    stzfield.run(scene, tmp_path / "b.h5", progress=False)
+    assert "at its pace of the last" not in capsys.readouterr().err

@@ -65,8 +65,8 @@ def load_cython_blas_alone():
                 blas.loader.exec_module(module)
                 sys.modules["scipy.linalg.cython_blas"] = module
                 return
-    except Exception:  # noqa: BLE001 - an optimisation only
-        sys.modules.pop("scipy.linalg.cython_blas", None)
+    except Exception:  # noqa: BLE001 - an optimisation only: numba then imports it itself
+        pass
 
 
 def begin():

@@ -749,9 +749,13 @@ def _fit(args, given) -> int:
 
 def _refuse_repeated_sets(assignments):
     """UsageError if a --set key is given twice (the last would silently win)."""
+    if not assignments:
+        return
+    from .scene import parse_set
+
     seen = {}
-    for a in assignments or ():
-        key = a.split("=", 1)[0].strip()
+    for a in assignments:
+        key = parse_set(a)[0]
         if key in seen:
             raise UsageError(f"--set {key}: given twice ({seen[key]!r} and {a!r}); give it once")
         seen[key] = a

@@ -347,7 +347,8 @@ class _Stop:
         self.signum = signum
 
     def requested(self) -> bool:
-        return self.signum is not None or time.monotonic() > self.deadline
+        return (self.signum is not None or self.reason is not None
+                or time.monotonic() > self.deadline)
 
 
 class _Progress:
@@ -361,8 +362,7 @@ class _Progress:
     def __init__(self, enabled, t0, T, name):
         self.bar = None
         self.T, self.warned = T, False
-        self.started = time.monotonic()
-        self.marks = [(self.started, t0)]  # (wall, t) about every SLOW_AFTER / 10
+        self.marks = [(time.monotonic(), t0)]  # (wall, t) about every SLOW_AFTER / 10
         if enabled:
             from tqdm import tqdm
 
@@ -665,12 +665,10 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop, si
             ck = checkpoint()
             writer.flush(ck)
             state["last"] = ck  # only once it is on disk
-            if size_limit is not None and integ.t < T and os.path.getsize(path) > size_limit:
+            if size_limit is not None and os.path.getsize(path) > size_limit:
                 stop.reason = (f"the output size limit: '{path}' passed {_bytes(size_limit)} "
                                "(resume with --allow-large, allow_large=True, or raise "
                                "output.dt, output.dmu or output.dlog_rate in a new run)")
-                stop.shielded = True
-                raise _Stopped
         if stop.requested() and integ.t < T:  # after the last step the run is complete
             stop.shielded = True  # from here a second SIGINT waits until the file is whole
             raise _Stopped

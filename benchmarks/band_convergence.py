@@ -92,6 +92,11 @@ QUANTITIES = (("time", "Δt [s]", False), ("peak_slip_rate", "peak v", True),
               ("band_width", "width", True))
 
 
+def reference(runs):
+    """The finest refined run of one scene's runs: what the others are compared with."""
+    return max((r for r in runs if r["spacing"] == "refined"), key=lambda r: r["n"])
+
+
 def _error(r, ref, k, q, rel):
     if k >= len(r["events"]) or k >= len(ref["events"]):
         return math.inf
@@ -117,7 +122,7 @@ def table(results, check):
     for r in results:
         by_scene.setdefault(r["scene"], []).append(r)
     for scene, runs in by_scene.items():
-        ref = max((r for r in runs if r["spacing"] == "refined"), key=lambda r: r["n"])
+        ref = reference(runs)
         versions = ", ".join(sorted({r.get("version", "?") for r in runs}))
         lines += [f"### {scene}", "",
                   f"Run on stzfield {versions}. Reference: refined N = {ref['n']} (smallest cell {ref['dz_min'] * 1e6:.3g} µm), "
@@ -162,17 +167,17 @@ def same_cell_table(results):
              "uniform / refined wall |", "|---|---|---|---|---|---|---|---|---|"]
     for scene in dict.fromkeys(r["scene"] for r in results):
         runs = [r for r in results if r["scene"] == scene]
-        ref = max((r for r in runs if r["spacing"] == "refined"), key=lambda r: r["n"])
+        ref = reference(runs)
+
+        def err(x):
+            return ("(reference)" if x is ref else
+                    f"{max(_error(x, ref, k, 'time', False) for k in range(EVENTS)):.2g}")
         for r in sorted((r for r in runs if r["spacing"] == "refined"), key=lambda r: r["n"]):
             same = [u for u in runs if u["spacing"] == "uniform"
                     and abs(u["dz_min"] / r["dz_min"] - 1) < 0.1]
             if not same:
                 continue
             u = same[0]
-
-            def err(x):
-                return ("(reference)" if x is ref else
-                        f"{max(_error(x, ref, k, 'time', False) for k in range(EVENTS)):.2g}")
             lines.append(f"| {scene} | {r['n']} | {r['dz_min'] * 1e6:.3g} | "
                          f"{r['solver_wall']:.2f} | {err(r)} | {u['n']} | {u['solver_wall']:.2f} | "
                          f"{err(u)} | {u['solver_wall'] / r['solver_wall']:.1f} |")
@@ -189,7 +194,7 @@ def plot(results, path):
     fig, axs = plt.subplots(1, len(scenes), figsize=(4.5 * len(scenes), 3.8), squeeze=False)
     for ax, scene in zip(axs[0], scenes):
         runs = [r for r in results if r["scene"] == scene]
-        ref = max((r for r in runs if r["spacing"] == "refined"), key=lambda r: r["n"])
+        ref = reference(runs)
         for spacing, marker in (("uniform", "o-"), ("refined", "s-")):
             ladder = sorted((r for r in runs if r["spacing"] == spacing and r is not ref),
                             key=lambda r: r["n"])
@@ -219,8 +224,8 @@ def main():
                     "(--scenes and --rtol are then not used)")
     args = ap.parse_args()
     scenes = list(dict.fromkeys(args.scenes.split(",")))
-    fixed = [kv for kv in args.set if kv.split("=")[0].strip() in LADDER_KEYS
-             or kv.split("=")[0].strip().startswith("grid.refine_")]
+    fixed = [kv for kv in args.set if (key := kv.split("=")[0].strip()) in LADDER_KEYS
+             or key.startswith("grid.refine_")]
     if fixed:
         raise SystemExit(f"--set {fixed[0]}: the ladders set that key themselves; allowed: any "
                          f"other scene key (not {', '.join(LADDER_KEYS)}, grid.refine_*)")
@@ -272,9 +277,9 @@ def main():
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     def given(flag, value, default):
-        if Path(value).resolve() == Path(default).resolve():
-            return ""
         path = Path(value).resolve()
+        if path == Path(default).resolve():
+            return ""
         return f" {flag} {path.relative_to(ROOT) if path.is_relative_to(ROOT) else path}"
 
     command = ("python benchmarks/band_convergence.py" + "".join(f" --set {kv}" for kv in args.set)

@@ -52,12 +52,12 @@ def report(scene, rtol):
     err = np.array([r[2] for r in rej])
     out = [f"{scene.name}, N = {scene['grid.n']}, rtol {rtol:g}: {len(log)} attempts, "
            f"{len(rej)} rejected ({100 * len(rej) / len(log):.0f} %)"]
-    print = out.append
-    print(f"accepted attempts that switch a cell: {sum(r[3] > 0 for r in acc)} of {len(acc)}")
-    print(f"rejected attempts that switch a cell: {sum(r[3] > 0 for r in rej)} of {len(rej)}")
-    print("error norm of rejected attempts, 10/50/90 %: "
+    say = out.append
+    say(f"accepted attempts that switch a cell: {sum(r[3] > 0 for r in acc)} of {len(acc)}")
+    say(f"rejected attempts that switch a cell: {sum(r[3] > 0 for r in rej)} of {len(rej)}")
+    say("error norm of rejected attempts, 10/50/90 %: "
           + quantiles(err, "{:.3g}"))
-    print("next step / rejected step, 10/50/90 %: "
+    say("next step / rejected step, 10/50/90 %: "
           + quantiles(ratios, "{:.2f}"))
     tries, growth, h_acc, i = {}, [], None, 0
     while i < len(log):  # the attempts of one step share its start time
@@ -69,12 +69,12 @@ def report(scene, rtol):
         if nrej and h_acc:
             growth.append(log[i][1] / h_acc)
         h_acc, i = log[j - 1][1], j
-    print("steps by rejected attempts before the accepted one: "
+    say("steps by rejected attempts before the accepted one: "
           + ", ".join(f"{k}: {v}" for k, v in sorted(tries.items())))
-    print("first rejected attempt / the step accepted before it, 10/50/90 %: "
+    say("first rejected attempt / the step accepted before it, 10/50/90 %: "
           + quantiles(growth, "{:.2f}"))
     njev = integ.stats["njev"]
-    print(f"Jacobian evaluations: {njev} for {len(log)} attempts "
+    say(f"Jacobian evaluations: {njev} for {len(log)} attempts "
           f"({100 * (1 - njev / len(log)):.0f} % fewer than one per attempt)")
     return out
 

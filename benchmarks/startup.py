@@ -8,10 +8,14 @@ interpreter start, imports, kernel loading, integration and the output file; and
 scale, a plain scipy script that solves the same two ODEs with LSODA at the same
 tolerance and does nothing else (no file, no checks); and the same run with numba's BLAS
 probe importing the whole of scipy.linalg (``_cache.load_cython_blas_alone`` switched off, as
-before it was added). The processes are run in turns, --repeat rounds. Prints a table.
+before it was added); and the same run ending through the interpreter's teardown
+(``cli._nothing_left_open`` switched off, as before the command left with ``os._exit``). The processes are run in turns, --repeat rounds, with Python's
+bytecode cache on (``PYTHONDONTWRITEBYTECODE`` removed from their environment, as a user's
+pip-installed package has its bytecode). Prints a table.
 """
 
 import argparse
+import os
 import statistics
 import subprocess
 import sys
@@ -41,13 +45,25 @@ cli.console()
 """
 
 
+ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
+
+
+TEARDOWN = """
+import sys
+sys.argv = ["stzfield", *{args!r}]
+import stzfield.cli as cli
+cli._nothing_left_open = lambda: False
+cli.console()
+"""
+
+
 def clock(commands, repeat):
     """Median wall time of each command (name: argv), the commands run in turns."""
     walls = {name: [] for name in commands}
     for _ in range(repeat):
         for name, argv in commands.items():
             t0 = time.perf_counter()
-            subprocess.run(argv, check=True, capture_output=True)
+            subprocess.run(argv, check=True, capture_output=True, env=ENV)
             walls[name].append(time.perf_counter() - t0)
     return {name: statistics.median(w) for name, w in walls.items()}
 
@@ -62,13 +78,15 @@ def main():
         out = str(Path(tmp) / "h.h5")
         run = [py, "-m", "stzfield", "run", "paper_fig4_unvibrated", "-o", out, "--force",
                "--quiet"]
-        subprocess.run(run, check=True, capture_output=True)  # warm the kernel cache
+        subprocess.run(run, check=True, capture_output=True, env=ENV)  # warm both caches
         rows = clock({
             "python -c pass": [py, "-c", "pass"],
             "import stzfield": [py, "-c", "import stzfield"],
             "stzfield run paper_fig4_unvibrated (whole process)": run,
             "the same, numba's BLAS probe importing all of scipy.linalg": [
                 py, "-c", NO_SHORTCUT.format(args=run[3:])],
+            "the same, ending through the interpreter's teardown": [
+                py, "-c", TEARDOWN.format(args=run[3:])],
             "plain scipy LSODA script, same equations": [py, "-c", SCIPY.format(tests=tests)]},
             args.repeat)
     print("| process | wall [s] |\n|---|---|")

@@ -783,10 +783,58 @@ def console():
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM):
         signal.signal(sig, signal.SIG_IGN)
     if getattr(sys.modules.get("stzfield.output"), "WRITE_FAILED", False):
-        sys.stdout.flush()  # HDF5 can crash while closing a file whose writes failed:
-        sys.stderr.flush()  # the file is as safe as it gets, so skip HDF5's clean-up
-        os._exit(code)
+        _flush_std()  # HDF5 can crash while closing a file whose writes failed: the
+        os._exit(code)  # file is as safe as it gets, so skip HDF5's clean-up
+    if _nothing_left_open():
+        import atexit
+
+        atexit._run_exitfuncs()  # what a plain exit runs: logging, finalizers, h5py's own
+        _flush_std()
+        os._exit(code)  # skips only the interpreter's teardown (see _nothing_left_open)
     sys.exit(code)
+
+
+def _flush_std():
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError, AttributeError):  # closed, a broken pipe, or None
+            pass
+
+
+def _nothing_left_open() -> bool:
+    """True when a process may end without the interpreter's teardown: no HDF5 file open,
+    no Python file open for writing but the standard streams, no thread but the main one
+    and daemons. The teardown then only frees memory, and with numba's and LLVM's
+    objects loaded that takes 0.2-0.3 s, a fifth of a whole short run (measured by
+    ``benchmarks/startup.py``)."""
+    import atexit
+    import gc
+    import io
+    import itertools
+    import threading
+
+    if not hasattr(atexit, "_run_exitfuncs"):
+        return False
+    if any(t is not threading.main_thread() and not t.daemon and t.is_alive()
+           for t in threading.enumerate()):
+        return False
+    h5py = sys.modules.get("h5py")
+    if h5py is not None and h5py.h5f.get_obj_count(h5py.h5f.OBJ_ALL, h5py.h5f.OBJ_FILE):
+        return False
+    std = {id(s) for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__)
+           for s in (stream, getattr(stream, "buffer", None))}
+    buffered = {io.TextIOWrapper, io.BufferedWriter, io.BufferedRandom}
+    objects = gc.get_objects()
+    files = itertools.compress(objects, map(buffered.__contains__, map(type, objects)))
+    return not any(id(f) not in std and _open_for_writing(f) for f in files)
+
+
+def _open_for_writing(f) -> bool:
+    try:
+        return not f.closed and f.writable()
+    except ValueError:  # a detached wrapper: its buffer is looked at on its own
+        return False
 
 
 if __name__ == "__main__":

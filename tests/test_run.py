@@ -306,15 +306,17 @@ def test_a_command_line_run_does_not_import_scipy_linalg(tmp_path):
     import subprocess
     import sys
 
-    code = ("import sys\n"
+    code = ("import atexit, sys\n"
             "sys.argv = ['stzfield', 'run', '--set', 'loading.duration=1e-3', '-o', sys.argv[1],"
             " '--quiet']\n"
+            "def after():\n"  # the command ends the process: look at it in an exit handler
+            "    import numba.np.arraymath as am\n"
+            "    print('scipy.linalg' in sys.modules, am._HAVE_BLAS)\n"
+            "    import numpy as np, scipy.linalg\n"
+            "    print(scipy.linalg.solve(np.eye(2), np.ones(2)).tolist())\n"
+            "atexit.register(after)\n"
             "import stzfield.cli as cli\n"
-            "try:\n    cli.console()\nexcept SystemExit as e:\n    assert e.code == 0, e.code\n"
-            "import numba.np.arraymath as am\n"
-            "print('scipy.linalg' in sys.modules, am._HAVE_BLAS)\n"
-            "import numpy as np, scipy.linalg\n"
-            "print(scipy.linalg.solve(np.eye(2), np.ones(2)).tolist())\n")
+            "cli.console()\n")
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path / "r.h5")],
                          capture_output=True, text=True, check=True).stdout.split("\n")
     assert out[-3:] == ["False True", "[1.0, 1.0]", ""]
@@ -423,3 +425,53 @@ def test_a_run_whose_pace_would_take_too_long_says_so_once(tmp_path, monkeypatch
     assert capsys.readouterr().err.count("at its pace of the last") == 1
     stzfield.run(scene, tmp_path / "b.h5", progress=False)
     assert "at its pace of the last" not in capsys.readouterr().err
+
+
+_ENDING = """
+import os, sys
+real_exit = os._exit
+def exit_now(code):
+    print("os._exit", code, flush=True)
+    real_exit(code)
+os._exit = exit_now
+out, other = sys.argv[1:]
+sys.argv = ["stzfield", "run", "--set", "loading.duration=1e-3", "-o", out, "--quiet"]
+import stzfield.cli as cli
+{before}
+cli.console()
+"""
+
+
+@pytest.mark.parametrize("before, quick, left", [
+    ("", True, None),
+    ("import atexit\natexit.register(lambda: open(other, 'w').write('handler ran'))",
+     True, "handler ran"),
+    ("f = open(other, 'w')\nf.write('still buffered')", False, "still buffered"),
+    ("import h5py\nf = h5py.File(other, 'w')\nf['x'] = [1.5, 2.5]", False, [1.5, 2.5]),
+    ("import threading, time\nended = threading.Event()\nmain = cli.main\n"
+     "def main_then_set():\n    try:\n        return main()\n    finally:\n        ended.set()\n"
+     "cli.main = main_then_set\n"
+     "def late():\n    ended.wait()\n    time.sleep(0.3)\n    open(other, 'w').write('thread done')\n"
+     "threading.Thread(target=late).start()", False, "thread done"),
+], ids=["plain", "exit-handler", "open-file", "open-hdf5", "thread"])
+def test_the_command_skips_the_teardown_only_when_nothing_is_left_open(tmp_path, before,
+                                                                       quick, left):
+    """``cli.console`` ends with ``os._exit`` after the exit handlers (the interpreter's
+    teardown costs 0.2-0.3 s with numba loaded) only when no file is left open for writing
+    and no other thread runs; otherwise the plain exit flushes and closes what is open."""
+    import subprocess
+    import sys
+
+    import h5py
+
+    out, other = tmp_path / "r.h5", tmp_path / "other"
+    done = subprocess.run([sys.executable, "-c", _ENDING.format(before=before), str(out),
+                           str(other)], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert ("os._exit 0" in done.stdout) == quick
+    assert read_output(out)["attrs"]["status"] == "complete"
+    if isinstance(left, str):
+        assert other.read_text() == left
+    elif left is not None:
+        with h5py.File(other, "r") as f:
+            assert f["x"][()].tolist() == left

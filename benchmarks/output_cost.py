@@ -1,9 +1,11 @@
 """What a run's output costs next to its integration, per accepted step, and the file size.
 
-    python benchmarks/output_cost.py [--repeat 3]
+    python benchmarks/output_cost.py [--repeat 3] [--n N]
 
-For the homogeneous paper scene (N = 1) and the h = 1 mm band scene at N = 128 and 1024
-(each also with profiles every millisecond, ``output.profile_dt = 1e-3``) it times, warm
+For the homogeneous paper scene (N = 1; also over 0.2 s, ten times its duration, sampled as densely, where the
+output of its 15,000 more steps stands out of the timings' scatter) and the h = 1 mm band
+scene at N = 128 and 1024 (each also with profiles every millisecond,
+``output.profile_dt = 1e-3``) it times (only the cases of N cells with --n), warm
 kernel cache, the best of --repeat:
 
 - the whole ``stzfield.run`` call (model, integration, sampling, writer, file), over the
@@ -31,7 +33,8 @@ from stzfield import runner
 from stzfield.integrators.base import integrate
 from stzfield.vibration import Vibration
 
-CASES = [("paper_fig4_unvibrated", []), ("shear_band_h1mm", []),
+CASES = [("paper_fig4_unvibrated", []), ("paper_fig4_unvibrated", ["loading.duration=0.2", "output.dt=2e-5"]),
+         ("shear_band_h1mm", []),
          ("shear_band_h1mm", ["output.profile_dt=1e-3"]), ("shear_band_h1mm", ["grid.n=1024"]),
          ("shear_band_h1mm", ["grid.n=1024", "output.profile_dt=1e-3"])]
 
@@ -72,6 +75,7 @@ def timed(scene, folder, repeat):
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--n", type=int, help="only the cases with this many cells")
     args = ap.parse_args()
     print(f"stzfield {stzfield.__version__} ({Path(stzfield.__file__).parent})\n")
     print("| scene | options | N | steps | fixed: run over T/10 [ms] | run [µs/step] "
@@ -83,6 +87,8 @@ def main():
                 scene = stzfield.load_scene(name, overrides=over)
             except stzfield.SceneError as err:
                 print(f"| {name} | {' '.join(over)} | skipped: {err} |")
+                continue
+            if args.n is not None and scene["grid.n"] != args.n:
                 continue
             T = scene["loading.duration"]
             short = scene.derive([f"loading.duration={T / 10!r}",

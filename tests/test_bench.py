@@ -129,3 +129,18 @@ def test_cvode_runs_one_openmp_thread_unless_told():
         out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True,
                              text=True, timeout=300, check=True).stdout
         assert out.split()[-1] == expect
+
+
+@pytest.mark.parametrize("method", ["cvode", "cvode-sparse", "cvode-dense"])
+def test_cvode_set_ups_warn_of_nothing(tmp_path, method):
+    """A CVODE run says nothing beyond its own output: scikit-sundae's warning that a
+    sparsity pattern given with a Jacobian function is not used for finite differences
+    (what stzfield wants) is not shown to the user."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        stzfield.run(None, tmp_path / "c.h5", progress=False,
+                     overrides=[f"solver.method={method}", "loading.duration=2e-4",
+                                "grid.n=16"])
+    assert stzfield.read_output(tmp_path / "c.h5")["attrs"]["status"] == "complete"

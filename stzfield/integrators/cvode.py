@@ -10,6 +10,7 @@ set it yourself before importing sksundae to choose otherwise.
 from __future__ import annotations
 
 import os
+import warnings
 
 import numpy as np
 
@@ -82,7 +83,12 @@ class CvodeIntegrator(Integrator):
 
             opts.update(linsolver=linsolver, jacfn=jacfn,
                         **({"sparsity": sparsity} if linsolver == "sparse" else {}))
-        self._s = sun.cvode.CVODE(rhsfn, **opts)
+        with warnings.catch_warnings():  # scikit-sundae warns that a sparsity pattern given
+            # with jacfn does not drive a finite-difference Jacobian: none is wanted, and its
+            # sparse solver still takes its structure from the pattern
+            warnings.filterwarnings("ignore", "Custom sparse Jacobian approximation",
+                                    UserWarning)
+            self._s = sun.cvode.CVODE(rhsfn, **opts)
         self._s.init_step(t0, self.y.copy())
         self.f = self._rate(self.t, self.y)
 

@@ -1,4 +1,5 @@
-"""Writing a small file whole or not at all: ``replace_file``.
+"""Writing a small file whole or not at all: ``replace_file``; and the one rule for the
+name of a file the package writes: ``name_fault``.
 
 The HDF5 output has its own protocol (``output``, ``h5safe``); this is for the files
 around it (plots, scene files, caches), written in one go.
@@ -10,6 +11,25 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
+
+
+NAME_RULE = "a file name (not ending in '/', no NUL or other control character)"
+
+
+def name_fault(text: str) -> str | None:
+    """What is wrong with ``text`` as the name of a file to write, or None: the same rule
+    for ``-o`` and ``output.path``."""
+    if not text:
+        return "an empty file name"
+    if "\x00" in text:
+        return f"file name {text!r}: contains a NUL character"
+    if any(ord(c) < 32 or ord(c) == 127 for c in text):
+        return f"file name {text!r}: contains a control character (a newline?)"
+    if text.endswith(("/", os.sep)):
+        return f"file name '{text}': ends with '/', which names a folder; give a file name"
+    if any(len(part.encode()) > 255 for part in Path(text).parts) or len(text.encode()) > 4000:
+        return f"file name '{text[:60]}...': too long for the file system"
+    return None
 
 
 def replace_file(path, write, suffix=".tmp", keep_mode=True) -> Path:

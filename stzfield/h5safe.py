@@ -21,6 +21,7 @@ from pathlib import Path
 import h5py
 
 from .errors import OutputError
+from .files import name_fault
 from .lock import real_path
 
 SIGNATURE = b"\x89HDF\r\n\x1a\n"
@@ -68,20 +69,12 @@ def check_hdf5(path) -> Path:
 
 
 def checked_path(path) -> Path:
-    """``path`` as a Path, with symlinks resolved (``lock.real_path``); OutputError for an
-    empty name, a NUL character or a name the system cannot take."""
+    """``path`` as a Path, with symlinks resolved (``lock.real_path``); OutputError for a
+    name that ``files.name_fault`` refuses or a symlink that leads nowhere."""
     text = str(path)
-    if not text:
-        raise OutputError("an empty file name")
-    if "\x00" in text:
-        raise OutputError(f"file name {text!r}: contains a NUL character")
-    if any(ord(c) < 32 or ord(c) == 127 for c in text):
-        raise OutputError(f"file name {text!r}: contains a control character (a newline?)")
-    if text.endswith(("/", os.sep)):
-        raise OutputError(f"file name '{text}': ends with '/', which names a folder; give a "
-                          "file name")
-    if any(len(part.encode()) > 255 for part in Path(text).parts) or len(text.encode()) > 4000:
-        raise OutputError(f"file name '{text[:60]}...': too long for the file system")
+    fault = name_fault(text)
+    if fault:
+        raise OutputError(fault)
     if os.path.islink(text):
         try:
             os.path.realpath(text, strict=True)

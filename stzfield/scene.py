@@ -20,6 +20,7 @@ import tomli_w
 
 
 from .errors import SceneError  # noqa: F401  (re-exported)
+from .files import NAME_RULE, name_fault
 
 
 @dataclass(frozen=True)
@@ -263,8 +264,7 @@ KEYS: tuple[Key, ...] = (
     _r("solver.atol", 1e-9, "-", "absolute tolerance on χ and μ (slip: atol·h [m])", 1e-20, 1e-4),
     Key("output.path", "", "-", "output HDF5 file (.h5 or .hdf5), relative to the scene file; "
         "empty: output/<scene name>[__<--set values>].h5", str,
-        lambda v: not v.endswith(("/", "\\")) and v.replace("\x00", "").isprintable(),
-        "a file name (not ending in '/', no control characters)"),
+        lambda v: v == "" or name_fault(v) is None, "'' or " + NAME_RULE),
     _r("output.dt", 0.0, "s", "regular sampling interval (<= loading.duration); 0: duration/1000",
        0.0, 1e6),
     _r("output.dmu", 0.01, "-", "also sample when μ changed by this much since the last sample",

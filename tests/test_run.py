@@ -475,3 +475,18 @@ def test_the_command_skips_the_teardown_only_when_nothing_is_left_open(tmp_path,
     elif left is not None:
         with h5py.File(other, "r") as f:
             assert f["x"][()].tolist() == left
+
+
+@pytest.mark.parametrize("how", ["-o", "--set"])
+def test_one_rule_for_output_names_given_either_way(tmp_path, how):
+    """``-o`` and ``output.path`` take the same names (``files.name_fault``): a name with a
+    no-break space, which Python does not call printable, is a file name like any other."""
+    import subprocess
+    import sys
+
+    name = "n\u00a0b.h5"
+    arg = ["-o", name] if how == "-o" else ["--set", f'output.path="{name}"']
+    p = subprocess.run([sys.executable, "-m", "stzfield", "run", "--set", "loading.duration=1e-3",
+                        "--quiet", *arg], capture_output=True, text=True, cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert read_output(tmp_path / name)["attrs"]["status"] == "complete"

@@ -785,29 +785,35 @@ def console():
     if getattr(sys.modules.get("stzfield.output"), "WRITE_FAILED", False):
         _flush_std()  # HDF5 can crash while closing a file whose writes failed: the
         os._exit(code)  # file is as safe as it gets, so skip HDF5's clean-up
-    if _nothing_left_open():
+    if _nothing_left_open() and _flush_std():
         import atexit
 
         atexit._run_exitfuncs()  # what a plain exit runs: logging, finalizers, h5py's own
-        _flush_std()
-        os._exit(code)  # skips only the interpreter's teardown (see _nothing_left_open)
-    sys.exit(code)
+        if _flush_std():
+            os._exit(code)  # skips only the interpreter's teardown (see _nothing_left_open)
+    sys.exit(code)  # also where the standard streams could not be written: Python says so
 
 
-def _flush_std():
+def _flush_std() -> bool:
+    """Flush stdout and stderr; False if either could not be written (a full disk, a closed
+    pipe), which the plain exit then reports as it always did (exit status 120)."""
+    ok = True
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.flush()
-        except (OSError, ValueError, AttributeError):  # closed, a broken pipe, or None
+        except (OSError, ValueError):
+            ok = False
+        except AttributeError:  # None: no stream to flush
             pass
+    return ok
 
 
 def _nothing_left_open() -> bool:
-    """True when a process may end without the interpreter's teardown: no HDF5 file open,
+    """True when a process may end without the interpreter's teardown: no HDF5 object open,
     no Python file open for writing but the standard streams, no thread but the main one
-    and daemons. The teardown then only frees memory, and with numba's and LLVM's
-    objects loaded that takes 0.2-0.3 s, a fifth of a whole short run (measured by
-    ``benchmarks/startup.py``)."""
+    and daemons, and no profiler, tracer or interactive prompt waiting for the end. The
+    teardown then only frees memory, and with numba's and LLVM's objects loaded that takes
+    0.3-0.4 s, a third of a whole short run (measured by ``benchmarks/startup.py``)."""
     import atexit
     import gc
     import io
@@ -816,12 +822,17 @@ def _nothing_left_open() -> bool:
 
     if not hasattr(atexit, "_run_exitfuncs"):
         return False
+    if sys.flags.inspect or os.environ.get("PYTHONINSPECT") or sys.getprofile() or sys.gettrace():
+        return False  # python -i; a profiler (cProfile writes its file at the plain exit)
     if any(t is not threading.main_thread() and not t.daemon and t.is_alive()
            for t in threading.enumerate()):
         return False
     h5py = sys.modules.get("h5py")
-    if h5py is not None and h5py.h5f.get_obj_count(h5py.h5f.OBJ_ALL, h5py.h5f.OBJ_FILE):
-        return False
+    if h5py is not None:  # a file is open while any of its files, groups, datasets or
+        h5f = h5py.h5f  # attributes is (h5py keeps some datatypes open for good)
+        if h5f.get_obj_count(h5f.OBJ_ALL, h5f.OBJ_FILE | h5f.OBJ_GROUP | h5f.OBJ_DATASET
+                             | h5f.OBJ_ATTR):
+            return False
     std = {id(s) for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__)
            for s in (stream, getattr(stream, "buffer", None))}
     buffered = {io.TextIOWrapper, io.BufferedWriter, io.BufferedRandom}

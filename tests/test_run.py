@@ -1,6 +1,7 @@
 """Runs end to end: output layout, slip identity, event sampling, methods, hard scenes, CLI."""
 
 import re
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -453,7 +454,14 @@ cli.console()
      "cli.main = main_then_set\n"
      "def late():\n    ended.wait()\n    time.sleep(0.3)\n    open(other, 'w').write('thread done')\n"
      "threading.Thread(target=late).start()", False, "thread done"),
-], ids=["plain", "exit-handler", "open-file", "open-hdf5", "thread"])
+    ("import h5py\nf = h5py.File(other, 'w')\n"
+     "ds = f.create_dataset('x', data=[1.5, 2.5], maxshape=(None,))\ndel f\n"
+     "ds.resize((3,))\nds[2] = 3.5", False, [1.5, 2.5, 3.5]),
+    ("main = cli.main\n"
+     "def main_then_profile():\n    code = main()\n    sys.setprofile(lambda *a: None)\n"
+     "    return code\ncli.main = main_then_profile", False, None),
+], ids=["plain", "exit-handler", "open-file", "open-hdf5", "thread", "hdf5-dataset-only",
+        "profiler"])
 def test_the_command_skips_the_teardown_only_when_nothing_is_left_open(tmp_path, before,
                                                                        quick, left):
     """``cli.console`` ends with ``os._exit`` after the exit handlers (the interpreter's
@@ -490,3 +498,25 @@ def test_one_rule_for_output_names_given_either_way(tmp_path, how):
                         "--quiet", *arg], capture_output=True, text=True, cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     assert read_output(tmp_path / name)["attrs"]["status"] == "complete"
+
+
+def test_a_command_whose_output_cannot_be_written_still_fails(tmp_path):
+    """Output that only the last flush writes, onto a full device: exit status 120 and
+    Python's message, as before the command left with os._exit; and a profiler given the
+    whole command still writes its file."""
+    import os
+    import subprocess
+    import sys
+
+    if not Path("/dev/full").exists():
+        pytest.skip("no /dev/full")
+    with open("/dev/full", "w") as full:  # prints one line: the file's name
+        p = subprocess.run([sys.executable, "-m", "stzfield", "run", "--set",
+                            "loading.duration=1e-3", "-o", str(tmp_path / "f.h5"), "--quiet"],
+                           stdout=full, stderr=subprocess.PIPE, text=True,
+                           env={k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"})
+    assert p.returncode == 120 and "No space left on device" in p.stderr, p.stderr
+    subprocess.run([sys.executable, "-m", "cProfile", "-o", str(tmp_path / "prof"), "-m",
+                    "stzfield", "run", "--set", "loading.duration=1e-3", "-o",
+                    str(tmp_path / "r.h5"), "--quiet"], check=True, capture_output=True)
+    assert (tmp_path / "prof").stat().st_size > 0

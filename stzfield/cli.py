@@ -813,7 +813,7 @@ def _nothing_left_open() -> bool:
     no Python file open for writing but the standard streams, no thread but the main one
     and daemons, and no profiler, tracer or interactive prompt waiting for the end. The
     teardown then only frees memory, and with numba's and LLVM's objects loaded that takes
-    0.3-0.4 s, a third of a whole short run (measured by ``benchmarks/startup.py``)."""
+    0.25-0.45 s, a third of a whole short run (measured by ``benchmarks/startup.py``)."""
     import atexit
     import gc
     import io

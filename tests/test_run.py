@@ -465,7 +465,7 @@ cli.console()
 def test_the_command_skips_the_teardown_only_when_nothing_is_left_open(tmp_path, before,
                                                                        quick, left):
     """``cli.console`` ends with ``os._exit`` after the exit handlers (the interpreter's
-    teardown costs 0.2-0.3 s with numba loaded) only when no file is left open for writing
+    teardown costs 0.25-0.45 s with numba loaded) only when no file is left open for writing
     and no other thread runs; otherwise the plain exit flushes and closes what is open."""
     import subprocess
     import sys

@@ -811,7 +811,8 @@ def _flush_std() -> bool:
 def _nothing_left_open() -> bool:
     """True when a process may end without the interpreter's teardown: no HDF5 object open,
     no Python file open for writing but the standard streams, no thread but the main one
-    and daemons, and no profiler, tracer or interactive prompt waiting for the end. The
+    and daemons, and no profiler, tracer or interactive prompt waiting for the end, in the
+    command's own process (``stzfield`` or ``python -m stzfield``). The
     teardown then only frees memory, and with numba's and LLVM's objects loaded that takes
     0.25-0.45 s, a third of a whole short run (measured by ``benchmarks/startup.py``)."""
     import atexit
@@ -821,6 +822,10 @@ def _nothing_left_open() -> bool:
     import threading
 
     if not hasattr(atexit, "_run_exitfuncs"):
+        return False
+    own = Path(sys.argv[0]).name == "stzfield" or Path(sys.argv[0]) == Path(__file__).with_name(
+        "__main__.py")
+    if not own:  # console() called by another program (a notebook kernel): it goes on
         return False
     if sys.flags.inspect or os.environ.get("PYTHONINSPECT") or sys.getprofile() or sys.gettrace():
         return False  # python -i; a profiler (cProfile writes its file at the plain exit)

@@ -460,13 +460,15 @@ cli.console()
     ("main = cli.main\n"
      "def main_then_profile():\n    code = main()\n    sys.setprofile(lambda *a: None)\n"
      "    return code\ncli.main = main_then_profile", False, None),
+    ("sys.argv[0] = 'kernel_launcher.py'", False, None),
 ], ids=["plain", "exit-handler", "open-file", "open-hdf5", "thread", "hdf5-dataset-only",
-        "profiler"])
+        "profiler", "another-program"])
 def test_the_command_skips_the_teardown_only_when_nothing_is_left_open(tmp_path, before,
                                                                        quick, left):
     """``cli.console`` ends with ``os._exit`` after the exit handlers (the interpreter's
-    teardown costs 0.25-0.45 s with numba loaded) only when no file is left open for writing
-    and no other thread runs; otherwise the plain exit flushes and closes what is open."""
+    teardown costs 0.25-0.45 s with numba loaded) only in the command's own process, when
+    no file is left open for writing, no other thread runs and no profiler waits; otherwise
+    the plain exit flushes and closes what is open (or raises SystemExit to its caller)."""
     import subprocess
     import sys
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -10,6 +11,7 @@ import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib import ticker  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -59,9 +61,34 @@ def _plot(path) -> bool:
     return head.startswith(b"\x89PNG") and (MARK in head or LEGACY in head)
 
 
+class _PlainLogFormatter(ticker.LogFormatterSciNotation):
+    """matplotlib's labels of log axes (10⁻³, 2×10⁻³) as plain text, not mathtext, whose
+    parser (pyparsing) made a whole ``stzfield plot`` of the default scene's file take
+    2.25 s instead of 1.77 s (medians of 7 processes in turns). Same labels, same places."""
+
+    _SUP = str.maketrans("-0123456789", "⁻⁰¹²³⁴⁵⁶⁷⁸⁹")
+
+    def __call__(self, x, pos=None):
+        text = super().__call__(x, pos)
+        inner = re.fullmatch(r"\$\\mathdefault\{(.*)\}\$", text)
+        if inner is None:
+            return text
+        return re.sub(r"\^\{(-?\d+)\}", lambda m: m.group(1).translate(self._SUP),
+                      inner.group(1).replace("\\times", "×")).replace("-", "−")
+
+
+def _plain_log_labels(fig):
+    for ax in fig.axes:  # colour bars included
+        for axis in (ax.xaxis, ax.yaxis):
+            for f in (axis.get_major_formatter(), axis.get_minor_formatter()):
+                if type(f) is ticker.LogFormatterSciNotation:
+                    f.__class__ = _PlainLogFormatter  # keeps the formatter's own settings
+
+
 def savefig(fig, out, dpi) -> Path:
     """Write ``fig`` as a PNG marked as stzfield's, whole or not at all
     (``files.replace_file``: a link at ``out`` is replaced, not followed)."""
+    _plain_log_labels(fig)
     fig.tight_layout()
     try:
         return replace_file(out, lambda tmp: fig.savefig(

@@ -117,6 +117,27 @@ def test_failure_keeps_file_readable(tmp_path, monkeypatch):
     assert d["t"].size > 1 and np.all(np.isfinite(d["mu"]))
 
 
+def test_log_axes_are_labelled_without_mathtext():
+    """``plots._plain_log_labels`` turns matplotlib's mathtext labels of log axes (and of
+    log colour bars) into the same text without mathtext: 10⁻³, 2×10⁻³, −10⁻³."""
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    from stzfield import plots
+
+    fig, (ax, kym) = plt.subplots(1, 2)
+    ax.semilogy([0, 1], [2e-3, 3e2])
+    fig.colorbar(kym.pcolormesh(np.logspace(-4, 1, 4).reshape(2, 2), norm=LogNorm()), ax=kym)
+    plots._plain_log_labels(fig)
+    fig.canvas.draw()
+    labels = [t.get_text() for a in fig.axes for t in a.get_yticklabels() if t.get_text()]
+    plt.close(fig)
+    assert labels and not any("$" in t for t in labels)
+    assert {"10⁻²", "10⁰", "10²"} <= set(labels)
+    f = plots._PlainLogFormatter()
+    assert [f(x) for x in (1e-3, 2e-3, -1e-3, 1.0)] == ["10⁻³", "2×10⁻³", "−10⁻³", "10⁰"]
+
+
 def test_cli_run_and_plot(tmp_path, capsys):
     out = tmp_path / "c.h5"
     assert main(["run", "--quiet", "-o", str(out), "--set", "loading.duration=0.006",

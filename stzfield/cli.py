@@ -789,14 +789,15 @@ def console():
         import atexit
 
         atexit._run_exitfuncs()  # what a plain exit runs: logging, finalizers, h5py's own
-        if _flush_std():
+        if _flush_std() and _nothing_left_open(files=False):  # what the handlers left
             os._exit(code)  # skips only the interpreter's teardown (see _nothing_left_open)
     sys.exit(code)  # also where the standard streams could not be written: Python says so
 
 
 def _flush_std() -> bool:
-    """Flush stdout and stderr; False if either could not be written (a full disk, a closed
-    pipe), which the plain exit then reports as it always did (exit status 120)."""
+    """Flush stdout and stderr, and C's stdio buffers; False if stdout or stderr could not
+    be written (a full disk, a closed pipe), which the plain exit then reports as it always
+    did (exit status 120)."""
     ok = True
     for stream in (sys.stdout, sys.stderr):
         try:
@@ -805,16 +806,32 @@ def _flush_std() -> bool:
             ok = False
         except AttributeError:  # None: no stream to flush
             pass
+    try:
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)  # what a C library printed (os._exit does not flush it)
+    except (OSError, AttributeError):
+        return False
     return ok
 
 
-def _nothing_left_open() -> bool:
-    """True when a process may end without the interpreter's teardown: no HDF5 object open,
-    no Python file open for writing but the standard streams, no thread but the main one
-    and daemons, and no profiler, tracer or interactive prompt waiting for the end, in the
-    command's own process (``stzfield`` or ``python -m stzfield``). The
-    teardown then only frees memory, and with numba's and LLVM's objects loaded that takes
-    0.25-0.45 s, a third of a whole short run (measured by ``benchmarks/startup.py``)."""
+def _nothing_left_open(files: bool = True) -> bool:
+    """True when a process may end without the interpreter's teardown: in the command's own
+    process (``stzfield`` or ``python -m stzfield``), no HDF5 object open, no Python file
+    open for writing but the standard streams, no thread but the main one and daemons, and
+    no profiler, tracer or interactive prompt waiting for the end. The teardown then only
+    frees memory, and with numba's and LLVM's objects loaded that takes about 0.2-0.45 s, a
+    fifth to a third of a whole short run (measured by ``benchmarks/startup.py``). Any
+    doubt (an error while looking) is a False: the plain exit is always right. Objects that
+    ``gc.freeze()`` took out of the collector's sight are not looked at; the command
+    freezes none. ``files=False`` leaves out the look at Python's files (about 20 ms)."""
+    try:
+        return _nothing_open(files)
+    except Exception:
+        return False
+
+
+def _nothing_open(files: bool) -> bool:
     import atexit
     import gc
     import io
@@ -823,27 +840,32 @@ def _nothing_left_open() -> bool:
 
     if not hasattr(atexit, "_run_exitfuncs"):
         return False
-    own = Path(sys.argv[0]).name == "stzfield" or Path(sys.argv[0]) == Path(__file__).with_name(
-        "__main__.py")
-    if not own:  # console() called by another program (a notebook kernel): it goes on
-        return False
+    arg0 = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path()
+    if arg0.name != "stzfield" and arg0 != Path(__file__).with_name("__main__.py"):
+        return False  # console() called by another program (a notebook kernel): it goes on
     if sys.flags.inspect or os.environ.get("PYTHONINSPECT") or sys.getprofile() or sys.gettrace():
         return False  # python -i; a profiler (cProfile writes its file at the plain exit)
     if any(t is not threading.main_thread() and not t.daemon and t.is_alive()
            for t in threading.enumerate()):
         return False
     h5py = sys.modules.get("h5py")
-    if h5py is not None:  # a file is open while any of its files, groups, datasets or
-        h5f = h5py.h5f  # attributes is (h5py keeps some datatypes open for good)
+    if h5py is not None:  # a file is open while any of its files, groups, datasets,
+        h5f = h5py.h5f  # attributes or committed datatypes is (h5py keeps some transient
         if h5f.get_obj_count(h5f.OBJ_ALL, h5f.OBJ_FILE | h5f.OBJ_GROUP | h5f.OBJ_DATASET
-                             | h5f.OBJ_ATTR):
+                             | h5f.OBJ_ATTR):  # datatypes open for good)
             return False
+        if any(t.committed() for t in h5f.get_obj_ids(h5f.OBJ_ALL, h5f.OBJ_DATATYPE)):
+            return False
+    if not files:
+        return True
     std = {id(s) for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__)
            for s in (stream, getattr(stream, "buffer", None))}
-    buffered = {io.TextIOWrapper, io.BufferedWriter, io.BufferedRandom}
+    kinds = (io.TextIOWrapper, io.BufferedWriter, io.BufferedRandom, io.BufferedRWPair)
     objects = gc.get_objects()
-    files = itertools.compress(objects, map(buffered.__contains__, map(type, objects)))
-    return not any(id(f) not in std and _open_for_writing(f) for f in files)
+    of = list(map(type, objects))
+    wanted = {t for t in set(of) if issubclass(t, kinds)}  # subclasses too
+    found = itertools.compress(objects, map(wanted.__contains__, of))
+    return not any(id(f) not in std and _open_for_writing(f) for f in found)
 
 
 def _open_for_writing(f) -> bool:
@@ -851,6 +873,8 @@ def _open_for_writing(f) -> bool:
         return not f.closed and f.writable()
     except ValueError:  # a detached wrapper: its buffer is looked at on its own
         return False
+    except Exception:  # an odd stream: count it as open
+        return True
 
 
 if __name__ == "__main__":

@@ -10,10 +10,11 @@ from __future__ import annotations
 import os
 import shutil
 import tempfile
+import unicodedata
 from pathlib import Path
 
 
-NAME_RULE = "a file name (not ending in '/', no NUL or other control character)"
+NAME_RULE = "a file name (UTF-8 text, not ending in '/', no NUL or other control character)"
 
 
 def name_fault(text: str) -> str | None:
@@ -23,12 +24,16 @@ def name_fault(text: str) -> str | None:
         return "an empty file name"
     if "\x00" in text:
         return f"file name {text!r}: contains a NUL character"
-    if any(ord(c) < 32 or ord(c) == 127 for c in text):
+    if any(unicodedata.category(c) == "Cc" for c in text):  # C0, DEL and C1
         return f"file name {text!r}: contains a control character (a newline?)"
     if text.endswith(("/", os.sep)):
-        return f"file name '{text}': ends with '/', which names a folder; give a file name"
-    if any(len(part.encode()) > 255 for part in Path(text).parts) or len(text.encode()) > 4000:
-        return f"file name '{text[:60]}...': too long for the file system"
+        return f"file name {text!r}: ends with '/', which names a folder; give a file name"
+    try:
+        size = [len(part.encode()) for part in Path(text).parts]
+    except UnicodeError:  # bytes no character stands for (a run records its names as text)
+        return f"file name {text!r}: not UTF-8 text"
+    if max(size, default=0) > 255 or sum(size) > 4000:
+        return f"file name {text[:60]!r}...: too long for the file system"
     return None
 
 

@@ -334,9 +334,14 @@ def _check(key: Key, value):
         fail()
     if key.check is not None and not key.check(value):
         fail()
-    if key.name in PATH_KEYS and ("\x00" in value or len(value.encode()) > 4000):
-        raise SceneError(f"scene key '{key.name}': a path without NUL characters, at most 4000 "
-                         "bytes long")
+    if key.name in PATH_KEYS:
+        try:
+            size = len(value.encode())
+        except UnicodeError:  # bytes no character stands for: a run records its scene as text
+            size = math.inf
+        if "\x00" in value or size > 4000:
+            raise SceneError(f"scene key '{key.name}': a path in UTF-8 text without NUL "
+                             "characters, at most 4000 bytes long")
     return value
 
 

@@ -1,6 +1,9 @@
 """Runs end to end: output layout, slip identity, event sampling, methods, hard scenes, CLI."""
 
+import json
+import os
 import re
+import sys
 from pathlib import Path
 
 import h5py
@@ -423,12 +426,13 @@ def test_a_symlink_loop_as_output_is_refused_and_left_alone(tmp_path):
 
 
 @pytest.mark.parametrize("how", ["-o", "--set"])
-@pytest.mark.parametrize("name, says", [("x.h5/", "'/'"), ("a\nb.h5", "control character")])
+@pytest.mark.parametrize("name, says", [("x.h5/", "'/'"), ("a\nb.h5", "control character"),
+                                        ("a\x85b.h5", "control character")])
 def test_an_output_name_ending_in_a_slash_or_with_a_newline_is_refused(tmp_path, how, name, says):
     import subprocess
     import sys
 
-    arg = ["-o", name] if how == "-o" else ["--set", f"output.path={name!r}".replace("'", '"')]
+    arg = ["-o", name] if how == "-o" else ["--set", f"output.path={json.dumps(name)}"]
     p = subprocess.run([sys.executable, "-m", "stzfield", "run", "--set", "loading.duration=1e-3",
                         *arg], capture_output=True, text=True, cwd=tmp_path)
     assert p.returncode == 2 and says in p.stderr, p.stderr
@@ -482,8 +486,12 @@ cli.console()
      "def main_then_profile():\n    code = main()\n    sys.setprofile(lambda *a: None)\n"
      "    return code\ncli.main = main_then_profile", False, None),
     ("sys.argv[0] = 'kernel_launcher.py'", False, None),
+    ("import h5py, numpy as np\nf = h5py.File(other, 'w')\nf['x'] = [1.5]\n"
+     "f['t'] = np.dtype('f8')\nt = f['t']\ndel f\nt.attrs['late'] = 2.5", False, [1.5]),
+    ("import atexit\nkept = open(other + '.open', 'w')\n"
+     "atexit.register(lambda: open(other, 'w').write('handler ran'))", False, "handler ran"),
 ], ids=["plain", "exit-handler", "open-file", "open-hdf5", "thread", "hdf5-dataset-only",
-        "profiler", "another-program"])
+        "profiler", "another-program", "hdf5-committed-type-only", "exit-handler-plain-exit"])
 def test_the_command_skips_the_teardown_only_when_nothing_is_left_open(tmp_path, before,
                                                                        quick, left):
     """``cli.console`` ends with ``os._exit`` after the exit handlers (the interpreter's
@@ -506,6 +514,16 @@ def test_the_command_skips_the_teardown_only_when_nothing_is_left_open(tmp_path,
     elif left is not None:
         with h5py.File(other, "r") as f:
             assert f["x"][()].tolist() == left
+            assert "t" not in f or f["t"].attrs["late"] == 2.5
+
+
+def test_the_exit_check_never_raises(monkeypatch):
+    """With no argv at all (a program that calls console() itself) the check says 'plain
+    exit' instead of failing after the work is done."""
+    from stzfield import cli
+
+    monkeypatch.setattr(sys, "argv", [])
+    assert cli._nothing_left_open() is False
 
 
 @pytest.mark.parametrize("how", ["-o", "--set"])
@@ -543,3 +561,17 @@ def test_a_command_whose_output_cannot_be_written_still_fails(tmp_path):
                     "stzfield", "run", "--set", "loading.duration=1e-3", "-o",
                     str(tmp_path / "r.h5"), "--quiet"], check=True, capture_output=True)
     assert (tmp_path / "prof").stat().st_size > 0
+
+
+@pytest.mark.parametrize("how", ["-o", "--set"])
+def test_an_output_name_that_is_not_utf8_is_refused(tmp_path, how):
+    """A name holding a byte that is no UTF-8 character (the file records its scene as text)
+    is refused in one line before any compute, given either way."""
+    import subprocess
+
+    name = os.fsdecode(b"\xff.h5")
+    arg = ["-o", name] if how == "-o" else ["--set", f"output.path={name}"]
+    p = subprocess.run([sys.executable, "-m", "stzfield", "run", "--set", "loading.duration=1e-3",
+                        "--quiet", *arg], capture_output=True, cwd=tmp_path)
+    assert p.returncode == 2 and b"traceback" not in p.stderr.lower(), p.stderr
+    assert len(p.stderr.strip().splitlines()) == 1 and list(tmp_path.iterdir()) == []

@@ -1,6 +1,7 @@
 """What a run's output costs next to its integration, per accepted step, and the file size.
 
     python benchmarks/output_cost.py [--repeat 3] [--n N]
+    python benchmarks/output_cost.py --compression [--repeat 7]
 
 For the homogeneous paper scene (N = 1; also over 0.2 s, ten times its duration, sampled as densely, where the
 output of its 15,000 more steps stands out of the timings' scatter) and the h = 1 mm band
@@ -20,6 +21,9 @@ per accepted step there; its share of the integration is per step too; the file 
 per simulated second. Run it with ``PYTHONPATH=<an older checkout>`` to measure that
 version the same way (before the compiled stepper the integration alone is the Python
 loop of ``integrators.base.integrate``; cases with keys it does not know are skipped).
+
+``--compression`` instead times whole runs of shear_band_h1mm with the profiles stored
+under gzip level 4 (the default), level 1 and no compression, and gives the file sizes.
 """
 
 import argparse
@@ -76,20 +80,28 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--n", type=int, help="only the cases with this many cells")
+    ap.add_argument("--compression", action="store_true",
+                    help="instead: shear_band_h1mm's whole run with the profiles' gzip level "
+                         "4 (the default), level 1 and no compression, in turns")
     args = ap.parse_args()
     print(f"stzfield {stzfield.__version__} ({Path(stzfield.__file__).parent})\n")
+    if args.compression:
+        return compression(args.repeat)
     print("| scene | options | N | steps | fixed: run over T/10 [ms] | run [µs/step] "
           "| integration alone [µs/step] | output [µs/step] | output / integration "
           "| file [MB per simulated s] |\n|---|---|---|---|---|---|---|---|---|---|")
+    done = 0
     with tempfile.TemporaryDirectory() as tmp:
         for name, over in CASES:
             try:
                 scene = stzfield.load_scene(name, overrides=over)
             except stzfield.SceneError as err:
-                print(f"| {name} | {' '.join(over)} | skipped: {err} |")
+                if args.n is None:
+                    print(f"| {name} | {' '.join(over)} | skipped: {err} |")
                 continue
             if args.n is not None and scene["grid.n"] != args.n:
                 continue
+            done += 1
             T = scene["loading.duration"]
             short = scene.derive([f"loading.duration={T / 10!r}",
                                   f"output.dt={scene['output.dt'] or T / 1000!r}"])
@@ -106,6 +118,40 @@ def main():
                   f"{1e3 * run_s:.1f} | {run_us:.1f} | {int_us:.1f} | {run_us - int_us:.1f} | "
                   f"{(run_us - int_us) / int_us:.2f} | "
                   f"{size / 1e6 / T:.1f} |", flush=True)
+    if not done:
+        print(f"(no case has N = {args.n})")
+
+
+def compression(repeat):
+    """The least wall time of ``repeat`` whole runs of shear_band_h1mm per setting of
+    ``output.COMPRESSION``, the settings in turns, and the file size."""
+    from stzfield import output
+
+    default = dict(output.COMPRESSION)
+    settings = {"gzip 4 + shuffle (default)": default,
+                "gzip 1 + shuffle": dict(default, compression_opts=1), "none": {}}
+    scene = stzfield.load_scene("shear_band_h1mm")
+    walls = {k: [] for k in settings}
+    sizes = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        stzfield.run(scene, Path(tmp) / "warm.h5", progress=False)
+        try:
+            for _ in range(repeat):
+                for k, opts in settings.items():
+                    output.COMPRESSION.clear()
+                    output.COMPRESSION.update(opts)
+                    path = Path(tmp) / "c.h5"
+                    t0 = time.perf_counter()
+                    stzfield.run(scene, path, progress=False, overwrite=True)
+                    walls[k].append(time.perf_counter() - t0)
+                    sizes[k] = path.stat().st_size
+        finally:
+            output.COMPRESSION.clear()
+            output.COMPRESSION.update(default)
+    print(f"shear_band_h1mm, N = {scene['grid.n']}, whole runs, least of {repeat}\n")
+    print("| χ(z, t), γ̇pl(z, t) stored with | run [ms] | file [MB] |\n|---|---|---|")
+    for k in settings:
+        print(f"| {k} | {1e3 * min(walls[k]):.0f} | {sizes[k] / 1e6:.2f} |")
 
 
 if __name__ == "__main__":

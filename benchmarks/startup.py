@@ -9,7 +9,10 @@ scale, a plain scipy script that solves the same two ODEs with LSODA at the same
 tolerance and does nothing else (no file, no checks); and the same run with numba's BLAS
 probe importing the whole of scipy.linalg (``_cache.load_cython_blas_alone`` switched off, as
 before it was added); and the same run ending through the interpreter's teardown
-(``cli._nothing_left_open`` switched off, as before the command left with ``os._exit``). The processes are run in turns, --repeat rounds, with Python's
+(``cli._nothing_left_open`` switched off, as before the command left with ``os._exit``),
+also with ``gc.freeze()`` called by an exit handler (what a Python script can do); and the
+same run with Python's cyclic garbage collector on from the start
+(``cli._quiet_collector`` switched off). The processes are run in turns, --repeat rounds, with Python's
 bytecode cache on (``PYTHONDONTWRITEBYTECODE`` removed from their environment, as a user's
 pip-installed package has its bytecode). Prints a table.
 """
@@ -48,12 +51,21 @@ cli.console()
 ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 
 
-TEARDOWN = """
+COLLECTOR = """
 import sys
 sys.argv = ["stzfield", *{args!r}]
 import stzfield.cli as cli
-cli._nothing_left_open = lambda: False
+cli._quiet_collector = lambda: None
 cli.console()
+"""
+
+
+TEARDOWN = """
+import atexit, gc, sys
+sys.argv = ["stzfield", *{args!r}]
+import stzfield.cli as cli
+cli._nothing_left_open = lambda *a: False
+{freeze}cli.console()
 """
 
 
@@ -85,8 +97,12 @@ def main():
             "stzfield run paper_fig4_unvibrated (whole process)": run,
             "the same, numba's BLAS probe importing all of scipy.linalg": [
                 py, "-c", NO_SHORTCUT.format(args=run[3:])],
+            "the same, with the cyclic collector on from the start": [
+                py, "-c", COLLECTOR.format(args=run[3:])],
             "the same, ending through the interpreter's teardown": [
-                py, "-c", TEARDOWN.format(args=run[3:])],
+                py, "-c", TEARDOWN.format(args=run[3:], freeze="")],
+            "the same, through the teardown after an exit handler calling gc.freeze()": [
+                py, "-c", TEARDOWN.format(args=run[3:], freeze="atexit.register(gc.freeze)\n")],
             "plain scipy LSODA script, same equations": [py, "-c", SCIPY.format(tests=tests)]},
             args.repeat)
     print("| process | wall [s] |\n|---|---|")

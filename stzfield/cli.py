@@ -769,6 +769,7 @@ def console():
     from .errors import redeliver_swallowed_interrupts
 
     redeliver_swallowed_interrupts()
+    _quiet_collector()
     from . import _cache
 
     _cache.FAST_BLAS_PROBE = True  # the command's own process: see _cache.load_cython_blas_alone
@@ -779,17 +780,18 @@ def console():
                              "(stzfield info FILE)", signal.SIGTERM)
 
     signal.signal(signal.SIGTERM, terminated)
+    inherited = _written_descriptors()
     code = main()
     for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM):
         signal.signal(sig, signal.SIG_IGN)
     if getattr(sys.modules.get("stzfield.output"), "WRITE_FAILED", False):
         _flush_std()  # HDF5 can crash while closing a file whose writes failed: the
         os._exit(code)  # file is as safe as it gets, so skip HDF5's clean-up
-    if _nothing_left_open() and _flush_std():
+    if _nothing_left_open(inherited) and _flush_std():
         import atexit
 
         atexit._run_exitfuncs()  # what a plain exit runs: logging, finalizers, h5py's own
-        if _flush_std() and _nothing_left_open(files=False):  # what the handlers left
+        if _flush_std() and _nothing_left_open(inherited):  # nor what the handlers left
             os._exit(code)  # skips only the interpreter's teardown (see _nothing_left_open)
     sys.exit(code)  # also where the standard streams could not be written: Python says so
 
@@ -815,66 +817,91 @@ def _flush_std() -> bool:
     return ok
 
 
-def _nothing_left_open(files: bool = True) -> bool:
-    """True when a process may end without the interpreter's teardown: in the command's own
-    process (``stzfield`` or ``python -m stzfield``), no HDF5 object open, no Python file
-    open for writing but the standard streams, no thread but the main one and daemons, and
-    no profiler, tracer or interactive prompt waiting for the end. The teardown then only
-    frees memory, and with numba's and LLVM's objects loaded that takes about 0.2-0.45 s, a
-    fifth to a third of a whole short run (measured by ``benchmarks/startup.py``). Any
-    doubt (an error while looking) is a False: the plain exit is always right. Objects that
-    ``gc.freeze()`` took out of the collector's sight are not looked at; the command
-    freezes none. ``files=False`` leaves out the look at Python's files (about 20 ms)."""
+GC_AFTER = 2.0  # s of the command's process without the cyclic garbage collector
+
+
+def _quiet_collector():
+    """The command's first GC_AFTER seconds run without Python's cyclic garbage collector:
+    start-up (numba's registries, the kernels) allocates hundreds of thousands of objects
+    and frees almost none, and the collector's full passes over them took about 0.1 s of a
+    0.6-0.9 s run (``benchmarks/startup.py``); a run itself leaves almost no cyclic garbage
+    (0 to 20 objects per run, measured with ``gc.collect()``). A daemon timer turns the
+    collector on again, and so does a fork."""
+    import gc
+    import threading
+
+    if not gc.isenabled() or not _own_process():
+        return
+    gc.disable()
+    os.register_at_fork(after_in_child=gc.enable)
+    timer = threading.Timer(GC_AFTER, gc.enable)
+    timer.daemon = True
+    timer.start()
+
+
+def _own_process() -> bool:
+    """Whether this process is the command's (``stzfield`` or ``python -m stzfield``), not
+    another program that called ``console()`` (a notebook kernel), which goes on after it."""
     try:
-        return _nothing_open(files)
+        arg0 = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path()
+        return arg0.name == "stzfield" or arg0 == Path(__file__).with_name("__main__.py")
     except Exception:
         return False
 
 
-def _nothing_open(files: bool) -> bool:
+def _written_descriptors():
+    """The file descriptors above 2 that this process holds open for writing, or None where
+    the system does not list them (then the plain exit is taken)."""
+    import fcntl
+
+    for folder in ("/proc/self/fd", "/dev/fd"):
+        try:
+            fds = [int(name) for name in os.listdir(folder)]
+        except (OSError, ValueError):
+            continue
+        out = set()
+        for fd in fds:
+            try:
+                if fd > 2 and fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE != os.O_RDONLY:
+                    out.add((fd, os.fstat(fd).st_ino))
+            except OSError:  # the listing's own descriptor, closed by now
+                pass
+        return out
+    return None
+
+
+def _nothing_left_open(inherited) -> bool:
+    """True when the command's process may end without the interpreter's teardown: it is
+    the command's own (``stzfield`` or ``python -m stzfield``, not a program that called
+    ``console()``); it holds no file descriptor open for writing that it did not inherit
+    (``inherited``, from ``_written_descriptors``): no HDF5 file, no Python file and no file
+    of a C library, whose buffers the teardown would flush; no thread runs but the main one
+    and daemons; no profiler, tracer or interactive prompt waits for the end. The teardown
+    then only frees memory, and with numba's and LLVM's objects loaded that takes about
+    0.1-0.45 s, up to a third of a whole short run (measured by
+    ``benchmarks/startup.py``). Any doubt (an error while looking) is a False: the plain
+    exit is always right."""
+    try:
+        return _nothing_open(inherited)
+    except Exception:
+        return False
+
+
+def _nothing_open(inherited) -> bool:
     import atexit
-    import gc
-    import io
-    import itertools
     import threading
 
-    if not hasattr(atexit, "_run_exitfuncs"):
+    if inherited is None or not hasattr(atexit, "_run_exitfuncs"):
         return False
-    arg0 = Path(sys.argv[0]) if sys.argv and sys.argv[0] else Path()
-    if arg0.name != "stzfield" and arg0 != Path(__file__).with_name("__main__.py"):
-        return False  # console() called by another program (a notebook kernel): it goes on
+    if not _own_process():
+        return False
     if sys.flags.inspect or os.environ.get("PYTHONINSPECT") or sys.getprofile() or sys.gettrace():
         return False  # python -i; a profiler (cProfile writes its file at the plain exit)
     if any(t is not threading.main_thread() and not t.daemon and t.is_alive()
            for t in threading.enumerate()):
         return False
-    h5py = sys.modules.get("h5py")
-    if h5py is not None:  # a file is open while any of its files, groups, datasets,
-        h5f = h5py.h5f  # attributes or committed datatypes is (h5py keeps some transient
-        if h5f.get_obj_count(h5f.OBJ_ALL, h5f.OBJ_FILE | h5f.OBJ_GROUP | h5f.OBJ_DATASET
-                             | h5f.OBJ_ATTR):  # datatypes open for good)
-            return False
-        if any(t.committed() for t in h5f.get_obj_ids(h5f.OBJ_ALL, h5f.OBJ_DATATYPE)):
-            return False
-    if not files:
-        return True
-    std = {id(s) for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__)
-           for s in (stream, getattr(stream, "buffer", None))}
-    kinds = (io.TextIOWrapper, io.BufferedWriter, io.BufferedRandom, io.BufferedRWPair)
-    objects = gc.get_objects()
-    of = list(map(type, objects))
-    wanted = {t for t in set(of) if issubclass(t, kinds)}  # subclasses too
-    found = itertools.compress(objects, map(wanted.__contains__, of))
-    return not any(id(f) not in std and _open_for_writing(f) for f in found)
-
-
-def _open_for_writing(f) -> bool:
-    try:
-        return not f.closed and f.writable()
-    except ValueError:  # a detached wrapper: its buffer is looked at on its own
-        return False
-    except Exception:  # an odd stream: count it as open
-        return True
+    now = _written_descriptors()
+    return now is not None and now <= inherited
 
 
 if __name__ == "__main__":

@@ -329,9 +329,10 @@ def test_plot_argument_errors(cli, files):
 
 # A band run of a few seconds, long enough to be caught running by signals, kills, locks
 # and limits on any machine.
-LONG = ("[loading]\nv = 1.0\nh = 0.01\nduration = 0.1\n[initial]\nprofile = 'gaussian'\n"
-        "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 128\n"
-        "[effects.diffusion]\nenabled = true\nlength = 3.5e-4\n")
+LONG = (  # outlasts the writer's first flush (1 s) on a fast machine: about 2.5 s of integration
+    "[loading]\nv = 1.0\nh = 0.01\nduration = 0.25\n[initial]\nprofile = 'gaussian'\n"
+    "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 128\n"
+    "[effects.diffusion]\nenabled = true\nlength = 3.5e-4\n")
 
 
 def start_run(scene, out, *extra):

@@ -463,49 +463,64 @@ os._exit = exit_now
 out, other = sys.argv[1:]
 sys.argv = ["stzfield", "run", "--set", "loading.duration=1e-3", "-o", out, "--quiet"]
 import stzfield.cli as cli
-{before}
+run = cli.main
+kept = []
+def main():  # the command, then what it leaves behind
+    code = run()
+    leave()
+    return code
+def leave():
+{leave}
+cli.main = main
 cli.console()
 """
 
 
-@pytest.mark.parametrize("before, quick, left", [
-    ("", True, None),
+@pytest.mark.parametrize("leave, quick, left", [
+    ("pass", True, None),
     ("import atexit\natexit.register(lambda: open(other, 'w').write('handler ran'))",
      True, "handler ran"),
-    ("f = open(other, 'w')\nf.write('still buffered')", False, "still buffered"),
-    ("import h5py\nf = h5py.File(other, 'w')\nf['x'] = [1.5, 2.5]", False, [1.5, 2.5]),
-    ("import threading, time\nended = threading.Event()\nmain = cli.main\n"
-     "def main_then_set():\n    try:\n        return main()\n    finally:\n        ended.set()\n"
-     "cli.main = main_then_set\n"
-     "def late():\n    ended.wait()\n    time.sleep(0.3)\n    open(other, 'w').write('thread done')\n"
-     "threading.Thread(target=late).start()", False, "thread done"),
+    ("f = open(other, 'w')\nf.write('still buffered')\nkept.append(f)", False,
+     "still buffered"),
+    ("import h5py\nf = h5py.File(other, 'w')\nf['x'] = [1.5, 2.5]\nkept.append(f)", False,
+     [1.5, 2.5]),
+    ("import threading, time\ndef late():\n    time.sleep(0.3)\n"
+     "    open(other, 'w').write('thread done')\nthreading.Thread(target=late).start()", False,
+     "thread done"),
     ("import h5py\nf = h5py.File(other, 'w')\n"
      "ds = f.create_dataset('x', data=[1.5, 2.5], maxshape=(None,))\ndel f\n"
-     "ds.resize((3,))\nds[2] = 3.5", False, [1.5, 2.5, 3.5]),
-    ("main = cli.main\n"
-     "def main_then_profile():\n    code = main()\n    sys.setprofile(lambda *a: None)\n"
-     "    return code\ncli.main = main_then_profile", False, None),
+     "ds.resize((3,))\nds[2] = 3.5\nkept.append(ds)", False, [1.5, 2.5, 3.5]),
+    ("sys.setprofile(lambda *a: None)", False, None),
     ("sys.argv[0] = 'kernel_launcher.py'", False, None),
     ("import h5py, numpy as np\nf = h5py.File(other, 'w')\nf['x'] = [1.5]\n"
-     "f['t'] = np.dtype('f8')\nt = f['t']\ndel f\nt.attrs['late'] = 2.5", False, [1.5]),
-    ("import atexit\nkept = open(other + '.open', 'w')\n"
+     "f['t'] = np.dtype('f8')\nt = f['t']\ndel f\nt.attrs['late'] = 2.5\nkept.append(t)",
+     False, [1.5]),
+    ("import atexit\nkept.append(open(other + '.open', 'w'))\n"
      "atexit.register(lambda: open(other, 'w').write('handler ran'))", False, "handler ran"),
+    ("import atexit\natexit.register(lambda: kept.append(open(other, 'w')) or "
+     "kept[-1].write('left by a handler'))", False, "left by a handler"),
+    ("import ctypes\nlibc = ctypes.CDLL(None)\nlibc.fopen.restype = ctypes.c_void_p\n"
+     "fp = libc.fopen(other.encode(), b'w')\n"
+     "libc.fputs(b'C stdio', ctypes.c_void_p(fp))", False, "C stdio"),
 ], ids=["plain", "exit-handler", "open-file", "open-hdf5", "thread", "hdf5-dataset-only",
-        "profiler", "another-program", "hdf5-committed-type-only", "exit-handler-plain-exit"])
-def test_the_command_skips_the_teardown_only_when_nothing_is_left_open(tmp_path, before,
+        "profiler", "another-program", "hdf5-committed-type-only", "exit-handler-plain-exit",
+        "file-left-by-an-exit-handler", "c-library-file"])
+def test_the_command_skips_the_teardown_only_when_nothing_is_left_open(tmp_path, leave,
                                                                        quick, left):
     """``cli.console`` ends with ``os._exit`` after the exit handlers (the interpreter's
-    teardown costs 0.25-0.45 s with numba loaded) only in the command's own process, when
-    no file is left open for writing, no other thread runs and no profiler waits; otherwise
-    the plain exit flushes and closes what is open (or raises SystemExit to its caller)."""
+    teardown costs about 0.1-0.45 s with numba loaded) only in the command's own process,
+    when the command left no file open for writing (Python's, HDF5's or a C library's, also
+    after the exit handlers), no other thread runs and no profiler waits; otherwise the
+    plain exit flushes and closes what is open (or raises SystemExit to its caller)."""
     import subprocess
     import sys
 
     import h5py
 
     out, other = tmp_path / "r.h5", tmp_path / "other"
-    done = subprocess.run([sys.executable, "-c", _ENDING.format(before=before), str(out),
-                           str(other)], capture_output=True, text=True)
+    code = _ENDING.format(leave="\n".join("    " + line for line in leave.split("\n")))
+    done = subprocess.run([sys.executable, "-c", code, str(out), str(other)],
+                          capture_output=True, text=True)
     assert done.returncode == 0, done.stderr
     assert ("os._exit 0" in done.stdout) == quick
     assert read_output(out)["attrs"]["status"] == "complete"
@@ -523,7 +538,7 @@ def test_the_exit_check_never_raises(monkeypatch):
     from stzfield import cli
 
     monkeypatch.setattr(sys, "argv", [])
-    assert cli._nothing_left_open() is False
+    assert cli._nothing_left_open(cli._written_descriptors()) is False
 
 
 @pytest.mark.parametrize("how", ["-o", "--set"])
@@ -575,3 +590,33 @@ def test_an_output_name_that_is_not_utf8_is_refused(tmp_path, how):
                         "--quiet", *arg], capture_output=True, cwd=tmp_path)
     assert p.returncode == 2 and b"traceback" not in p.stderr.lower(), p.stderr
     assert len(p.stderr.strip().splitlines()) == 1 and list(tmp_path.iterdir()) == []
+
+
+def test_the_command_starts_without_the_cyclic_collector_for_a_while(monkeypatch):
+    """``cli._quiet_collector``: in the command's own process the collector is off at once,
+    on again after GC_AFTER seconds, and on in a forked child; another program's process
+    keeps it on."""
+    import gc
+    import time
+
+    from stzfield import cli
+
+    monkeypatch.setattr(cli, "GC_AFTER", 0.2)
+    assert gc.isenabled()
+    monkeypatch.setattr(sys, "argv", ["kernel_launcher.py"])  # another program's process
+    cli._quiet_collector()
+    assert gc.isenabled()
+    monkeypatch.setattr(sys, "argv", ["stzfield", "run"])
+    try:
+        cli._quiet_collector()
+        assert not gc.isenabled()
+        pid = os.fork()
+        if pid == 0:
+            os._exit(0 if gc.isenabled() else 1)
+        assert os.waitpid(pid, 0)[1] == 0
+        deadline = time.monotonic() + 10
+        while not gc.isenabled() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert gc.isenabled()
+    finally:
+        gc.enable()

@@ -850,8 +850,9 @@ def _own_process() -> bool:
 
 
 def _written_descriptors():
-    """The file descriptors above 2 that this process holds open for writing, or None where
-    the system does not list them (then the plain exit is taken)."""
+    """The file descriptors (with their inodes) that this process holds open for writing, or
+    None where the system does not list them (then the plain exit is taken). 0-2 count too:
+    with a standard stream closed at the start, a file opened later takes its number."""
     import fcntl
 
     for folder in ("/proc/self/fd", "/dev/fd"):
@@ -862,7 +863,7 @@ def _written_descriptors():
         out = set()
         for fd in fds:
             try:
-                if fd > 2 and fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE != os.O_RDONLY:
+                if fcntl.fcntl(fd, fcntl.F_GETFL) & os.O_ACCMODE != os.O_RDONLY:
                     out.add((fd, os.fstat(fd).st_ino))
             except OSError:  # the listing's own descriptor, closed by now
                 pass

@@ -881,7 +881,8 @@ def _nothing_left_open(inherited) -> bool:
     then only frees memory, and with numba's and LLVM's objects loaded that takes about
     0.1-0.45 s, up to a third of a whole short run (measured by
     ``benchmarks/startup.py``). Any doubt (an error while looking) is a False: the plain
-    exit is always right."""
+    exit is always right. Not seen: a Python buffered writer around a descriptor the
+    process inherited (``os.fdopen(3, "w")``); the command makes none."""
     try:
         return _nothing_open(inherited)
     except Exception:

@@ -526,9 +526,8 @@ def test_the_command_skips_the_teardown_only_when_nothing_is_left_open(tmp_path,
     if not quick and left is not None:  # the same with stdin closed: a file left open takes
         other.unlink()  # descriptor 0, which must count too
         out.unlink()
-        done = subprocess.run([sys.executable, "-c", code, str(out), str(other)],
-                              capture_output=True, text=True, stdin=subprocess.DEVNULL,
-                              preexec_fn=lambda: os.close(0))
+        done = subprocess.run(["sh", "-c", 'exec "$0" "$@" <&-', sys.executable, "-c", code,
+                               str(out), str(other)], capture_output=True, text=True)
         assert done.returncode == 0 and "os._exit 0" not in done.stdout, done.stderr
         assert other.exists()
     assert read_output(out)["attrs"]["status"] == "complete"

@@ -38,35 +38,17 @@ assert sol.success
 """
 
 
-NO_SHORTCUT = """
-import sys
-sys.argv = ["stzfield", *{args!r}]
-import stzfield._cache as cache
-import stzfield.cli as cli
-cache.load_cython_blas_alone = lambda: None
-cli.console()
-"""
-
-
 ENV = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
 
 
-COLLECTOR = """
-import sys
-sys.argv = ["stzfield", *{args!r}]
-import stzfield.cli as cli
-cli._quiet_collector = lambda: None
-cli.console()
-"""
-
-
-TEARDOWN = """
+VARIANT = """
 import atexit, gc, sys
 sys.argv = ["stzfield", *{args!r}]
+import stzfield._cache as cache
 import stzfield.cli as cli
-cli._nothing_left_open = lambda *a: False
-{freeze}cli.console()
-"""
+{patch}
+cli.console()
+"""  # the command with one of its start-up or exit shortcuts switched off
 
 
 def clock(commands, repeat):
@@ -91,18 +73,22 @@ def main():
         run = [py, "-m", "stzfield", "run", "paper_fig4_unvibrated", "-o", out, "--force",
                "--quiet"]
         subprocess.run(run, check=True, capture_output=True, env=ENV)  # warm both caches
+
+        def variant(patch):
+            return [py, "-c", VARIANT.format(args=run[3:], patch=patch)]
+
         rows = clock({
             "python -c pass": [py, "-c", "pass"],
             "import stzfield": [py, "-c", "import stzfield"],
             "stzfield run paper_fig4_unvibrated (whole process)": run,
-            "the same, numba's BLAS probe importing all of scipy.linalg": [
-                py, "-c", NO_SHORTCUT.format(args=run[3:])],
-            "the same, with the cyclic collector on from the start": [
-                py, "-c", COLLECTOR.format(args=run[3:])],
-            "the same, ending through the interpreter's teardown": [
-                py, "-c", TEARDOWN.format(args=run[3:], freeze="")],
-            "the same, through the teardown after an exit handler calling gc.freeze()": [
-                py, "-c", TEARDOWN.format(args=run[3:], freeze="atexit.register(gc.freeze)\n")],
+            "the same, numba's BLAS probe importing all of scipy.linalg":
+                variant("cache.load_cython_blas_alone = lambda: None"),
+            "the same, with the cyclic collector on from the start":
+                variant("cli._quiet_collector = lambda: None"),
+            "the same, ending through the interpreter's teardown":
+                variant("cli._nothing_left_open = lambda *a: False"),
+            "the same, through the teardown after an exit handler calling gc.freeze()":
+                variant("cli._nothing_left_open = lambda *a: False\natexit.register(gc.freeze)"),
             "plain scipy LSODA script, same equations": [py, "-c", SCIPY.format(tests=tests)]},
             args.repeat)
     print("| process | wall [s] |\n|---|---|")

@@ -883,27 +883,22 @@ def _nothing_left_open(inherited) -> bool:
     ``benchmarks/startup.py``). Any doubt (an error while looking) is a False: the plain
     exit is always right. Not seen: a Python buffered writer around a descriptor the
     process inherited (``os.fdopen(3, "w")``); the command makes none."""
-    try:
-        return _nothing_open(inherited)
-    except Exception:
-        return False
-
-
-def _nothing_open(inherited) -> bool:
     import atexit
     import threading
 
-    if inherited is None or not hasattr(atexit, "_run_exitfuncs"):
+    try:
+        if inherited is None or not hasattr(atexit, "_run_exitfuncs") or not _own_process():
+            return False
+        if (sys.flags.inspect or os.environ.get("PYTHONINSPECT") or sys.getprofile()
+                or sys.gettrace()):
+            return False  # python -i; a profiler (cProfile writes its file at the plain exit)
+        if any(t is not threading.main_thread() and not t.daemon and t.is_alive()
+               for t in threading.enumerate()):
+            return False
+        now = _written_descriptors()
+        return now is not None and now <= inherited
+    except Exception:
         return False
-    if not _own_process():
-        return False
-    if sys.flags.inspect or os.environ.get("PYTHONINSPECT") or sys.getprofile() or sys.gettrace():
-        return False  # python -i; a profiler (cProfile writes its file at the plain exit)
-    if any(t is not threading.main_thread() and not t.daemon and t.is_alive()
-           for t in threading.enumerate()):
-        return False
-    now = _written_descriptors()
-    return now is not None and now <= inherited
 
 
 if __name__ == "__main__":

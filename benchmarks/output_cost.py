@@ -2,6 +2,7 @@
 
     python benchmarks/output_cost.py [--repeat 3] [--n N]
     python benchmarks/output_cost.py --compression [--repeat 7]
+    python benchmarks/output_cost.py --thread [--repeat 7]
 
 For the homogeneous paper scene (N = 1; also over 0.2 s, ten times its duration, sampled as densely, where the
 output of its 15,000 more steps stands out of the timings' scatter) and the h = 1 mm band
@@ -24,9 +25,15 @@ loop of ``integrators.base.integrate``; cases with keys it does not know are ski
 
 ``--compression`` instead times whole runs of shear_band_h1mm with the profiles stored
 under gzip level 4 (the default), level 1 and no compression, and gives the file sizes.
+``--thread`` times whole runs with the writer thread (the default) and with the writer
+alone in the run's thread, and the CPU time that each costs the machine (a sweep that keeps
+every core busy pays the CPU time, not the wall time).
 """
 
 import argparse
+import contextlib
+import functools
+import resource
 import shutil
 import tempfile
 import time
@@ -41,6 +48,10 @@ CASES = [("paper_fig4_unvibrated", []), ("paper_fig4_unvibrated", ["loading.dura
          ("shear_band_h1mm", []),
          ("shear_band_h1mm", ["output.profile_dt=1e-3"]), ("shear_band_h1mm", ["grid.n=1024"]),
          ("shear_band_h1mm", ["grid.n=1024", "output.profile_dt=1e-3"])]
+THREAD_CASES = [("paper_fig4_unvibrated", ["loading.duration=0.2", "output.dt=2e-5"]),
+                ("shear_band_seeded", []), ("shear_band_h1mm", []),
+                ("shear_band_h1mm", ["grid.n=1024"]), ("vibration_bottom_L0.2mm", []),
+                ("shear_band_h1mm", ["grid.n=64", "solver.method='radau'"])]
 
 
 def integration_alone(scene):
@@ -83,10 +94,15 @@ def main():
     ap.add_argument("--compression", action="store_true",
                     help="instead: shear_band_h1mm's whole run with the profiles' gzip level "
                          "4 (the default), level 1 and no compression, in turns")
+    ap.add_argument("--thread", action="store_true",
+                    help="instead: whole runs with the writer thread and with the writer "
+                         "alone, in turns, with their CPU time")
     args = ap.parse_args()
     print(f"stzfield {stzfield.__version__} ({Path(stzfield.__file__).parent})\n")
     if args.compression:
         return compression(args.repeat)
+    if args.thread:
+        return thread(args.repeat)
     print("| scene | options | N | steps | fixed: run over T/10 [ms] | run [µs/step] "
           "| integration alone [µs/step] | output [µs/step] | output / integration "
           "| file [MB per simulated s] |\n|---|---|---|---|---|---|---|---|---|---|")
@@ -122,36 +138,75 @@ def main():
         print(f"(no case has N = {args.n})")
 
 
+def in_turns(scene, settings, repeat):
+    """{setting: (least wall [s], least CPU time of the process [s], file size [bytes])} of
+    ``repeat`` whole runs of ``scene`` per setting, the settings in turns; each setting is a
+    context manager that patches the package for the runs made under it."""
+    walls, cpus, sizes = ({k: [] for k in settings} for _ in range(3))
+    with tempfile.TemporaryDirectory() as tmp:
+        stzfield.run(scene, Path(tmp) / "warm.h5", progress=False)
+        for _ in range(repeat):
+            for k, patch in settings.items():
+                path = Path(tmp) / "c.h5"
+                with patch():
+                    c0, t0 = _cpu(), time.perf_counter()
+                    stzfield.run(scene, path, progress=False, overwrite=True)
+                    walls[k].append(time.perf_counter() - t0)
+                    cpus[k].append(_cpu() - c0)
+                sizes[k] = path.stat().st_size
+    return {k: (min(walls[k]), min(cpus[k]), sizes[k]) for k in settings}
+
+
+def _cpu():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+@contextlib.contextmanager
+def _patched(obj, name, value):
+    old = getattr(obj, name)
+    setattr(obj, name, value)
+    try:
+        yield
+    finally:
+        setattr(obj, name, old)
+
+
 def compression(repeat):
-    """The least wall time of ``repeat`` whole runs of shear_band_h1mm per setting of
-    ``output.COMPRESSION``, the settings in turns, and the file size."""
+    """shear_band_h1mm per setting of ``output.COMPRESSION``."""
     from stzfield import output
 
-    default = dict(output.COMPRESSION)
+    default = output.COMPRESSION
     settings = {"gzip 4 + shuffle (default)": default,
                 "gzip 1 + shuffle": dict(default, compression_opts=1), "none": {}}
     scene = stzfield.load_scene("shear_band_h1mm")
-    walls = {k: [] for k in settings}
-    sizes = {}
-    with tempfile.TemporaryDirectory() as tmp:
-        stzfield.run(scene, Path(tmp) / "warm.h5", progress=False)
-        try:
-            for _ in range(repeat):
-                for k, opts in settings.items():
-                    output.COMPRESSION.clear()
-                    output.COMPRESSION.update(opts)
-                    path = Path(tmp) / "c.h5"
-                    t0 = time.perf_counter()
-                    stzfield.run(scene, path, progress=False, overwrite=True)
-                    walls[k].append(time.perf_counter() - t0)
-                    sizes[k] = path.stat().st_size
-        finally:
-            output.COMPRESSION.clear()
-            output.COMPRESSION.update(default)
+    res = in_turns(scene, {k: functools.partial(_patched, output, "COMPRESSION", v)
+                           for k, v in settings.items()}, repeat)
     print(f"shear_band_h1mm, N = {scene['grid.n']}, whole runs, least of {repeat}\n")
     print("| χ(z, t), γ̇pl(z, t) stored with | run [ms] | file [MB] |\n|---|---|---|")
-    for k in settings:
-        print(f"| {k} | {1e3 * min(walls[k]):.0f} | {sizes[k] / 1e6:.2f} |")
+    for k, (wall, _, size) in res.items():
+        print(f"| {k} | {1e3 * wall:.0f} | {size / 1e6:.2f} |")
+
+
+def thread(repeat):
+    """Whole runs with the writer thread (the default) and with the writer alone
+    (``OutputWriter.stream = False``)."""
+    from stzfield import output
+
+    print(f"whole runs, least of {repeat}, in turns; CPU: user + system time of the process, "
+          "both threads\n")
+    print("| scene | options | N | steps | run, thread [ms] | run, writer alone [ms] | ratio "
+          "| CPU, thread [ms] | CPU, alone [ms] |\n|---|---|---|---|---|---|---|---|---|")
+    for name, over in THREAD_CASES:
+        scene = stzfield.load_scene(name, overrides=over)
+        res = in_turns(scene, {v: functools.partial(_patched, output.OutputWriter, "stream", v)
+                               for v in (True, False)}, repeat)
+        (w1, c1, _), (w0, c0, _) = res[True], res[False]
+        with tempfile.TemporaryDirectory() as tmp:
+            steps = stzfield.read_output(stzfield.run(scene, Path(tmp) / "s.h5", progress=False))[
+                "attrs"]["solver_steps"]
+        print(f"| {name} | {' '.join(over) or '-'} | {scene['grid.n']} | {steps} | {1e3 * w1:.0f} "
+              f"| {1e3 * w0:.0f} | {w1 / w0:.2f} | {1e3 * c1:.0f} | {1e3 * c0:.0f} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -44,6 +44,7 @@ import functools
 import json
 import math
 import os
+import threading
 import time
 import zlib
 from dataclasses import dataclass, field
@@ -93,6 +94,7 @@ PROFILES = ("rho_profile", "dz")  # one value per cell, fixed in time
 # χ(z, t) and γ̇pl(z, t) are stored with byte shuffling and gzip level 4, lossless and read by
 # any HDF5 reader (h5py, xarray, netCDF): 4-5 times smaller on band runs (docs/output.md)
 COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+CHUNK_VALUES = 65536  # values per chunk of χ(z, t) and γ̇pl(z, t) (at most 1024 rows)
 STATS = ("steps", "rejected", "nfev", "njev", "nlu", "nsolve", "wall_time")
 SAMPLER_SLOTS = ("sample_k", "sample_last_t", "sample_last_mu", "sample_last_lr",
                  "sample_end_slope", "sample_end_trend")
@@ -203,6 +205,8 @@ class OutputWriter:
     samples of the file OLD (usually the same path) and continues it.
     """
 
+    stream = True  # write samples in a writer thread (_stream)
+
     def __init__(self, path, scene, model, rho_profile, attrs=None, resume=None,
                  flush_seconds=1.0, max_buffer_bytes=32e6):
         self.path = Path(path)
@@ -216,6 +220,8 @@ class OutputWriter:
         self.blocks: list = []  # (t, Y, G, g, p, profile) arrays, in order
         self.nblock = 0  # rows in blocks
         self.last_flush = time.monotonic()
+        self.chunk_rows = max(1, min(1024, CHUNK_VALUES // n))  # one chunk of the profiles
+        self._job = None  # the block being written by a writer thread (see _stream)
         self.seq = 0
         self.t_reached = 0.0
         _silence_h5py()
@@ -235,7 +241,7 @@ class OutputWriter:
                 f.create_dataset(name, (0,), maxshape=(None,), chunks=(1024,), dtype="f8")
             for name in FIELDS:
                 f.create_dataset(name, (0, n), maxshape=(None, n), dtype="f8",
-                                 chunks=(max(1, min(1024, 65536 // n)), n), **COMPRESSION)
+                                 chunks=(self.chunk_rows, n), **COMPRESSION)
             f["z"] = model.layout.z
             f["dz"] = model.layout.dz
             f["rho_profile"] = rho_profile
@@ -247,6 +253,8 @@ class OutputWriter:
             f["slot"] = np.arange(2)
             f["entry"] = np.arange(len(SLOTS) + n + 2)
             _dimensions(f)
+            # Held open: in SWMR mode a lookup by name takes 0.5-1 ms (f.close() closes them).
+            self.ds = {name: f[name] for name in (*SERIES, *FIELDS, "checkpoint")}
             f.attrs.update({"stzfield_format": FORMAT, "scene": scene.to_toml(),
                             "scene_name": scene.name, "version": __version__,
                             "dependencies": _dependency_versions(), "status": "running",
@@ -274,7 +282,7 @@ class OutputWriter:
             ck, self.seq = found
             k = ck.n_samples
             for name in (*SERIES, *FIELDS):
-                ds = self.f[name]
+                ds = self.ds[name]
                 ds.resize(k, axis=0)
                 if name == "p" and name not in src:  # written before normal-stress schedules
                     ds[:] = self.p0
@@ -283,7 +291,7 @@ class OutputWriter:
                     ds[a: a + block] = src[name][a: min(k, a + block)]
             self.count = k
             ck.status = "running"  # killed before its first flush, the resumed run is 'killed'
-            self.f["checkpoint"][ck_slot(self.seq)] = ck.row(self.seq)
+            self.ds["checkpoint"][ck_slot(self.seq)] = ck.row(self.seq)
             self.f.attrs["resumes"] = json.dumps(
                 json.loads(src.attrs.get("resumes", "[]") or "[]")
                 + [{"t": ck.t, "version": __version__,
@@ -294,15 +302,18 @@ class OutputWriter:
     @property
     def total(self) -> int:
         """Samples stored so far, buffered ones included."""
-        return self.count + self.nblock + len(self.buf)
+        return self.count + self._writing + self.nblock + len(self.buf)
+
+    @property
+    def _writing(self) -> int:
+        return self._job.rows if self._job is not None else 0
 
     def append(self, t, y, gpl, g, p, profile=True):
         """Buffer the sample (t, y) with its γ̇pl(z) [1/s], schedule value g(t) and normal
         stress p [Pa]; ``profile=False`` stores NaN rows for its χ(z) and γ̇pl(z) (their
         localization diagnostics are still computed)."""
         self.buf.append((t, y.copy(), gpl.copy(), g, p, profile))
-        if self.total - self.count >= self.max_rows:
-            self._write_samples()
+        self._after_append()
 
     def append_rows(self, t, Y, G, g, p, profile):
         """``append`` for k samples at once: arrays of k rows (copied)."""
@@ -310,8 +321,44 @@ class OutputWriter:
         block = tuple(np.array(a) for a in (t, Y, G, g, p, profile))
         self.blocks.append(block)
         self.nblock += len(block[0])
+        self._after_append()
+
+    def _after_append(self):
         if self.total - self.count >= self.max_rows:
             self._write_samples()
+        elif (self.stream and self.nblock + len(self.buf) >= self.chunk_rows
+              and not (self._job is not None and self._job.is_alive())):
+            self._stream()
+
+    def _stream(self):
+        """Write the buffered samples up to the last whole chunk of the profiles in a writer
+        thread, while the run steps on.
+
+        HDF5 writes and compresses with the GIL released, and so does the compiled stepper
+        (``stepper.advance``), so on a second core the samples go to the file while the next
+        steps integrate (whole chunks: each is compressed once). One block is in flight at
+        a time and every other access to the file waits for it first (``_settle``), so the
+        order on disk stays samples, then checkpoint."""
+        self._settle()
+        c, start = self.chunk_rows, self.count
+        rows = (start + self.nblock + len(self.buf)) // c * c - start
+        self._job = _Job(self, self._take(rows), start)
+        self._job.start()
+
+    def _settle(self):
+        """Wait for the writer thread's block; raise its error, if any."""
+        job = self._job
+        if job is None:
+            return
+        if job.ident is None:  # a second Ctrl-C came before it started
+            job.run()
+        else:
+            job.join()
+        self._job = None
+        if job.error is not None:
+            raise job.error
+        self._check_freed()
+        self.count += job.rows
 
     def _seal(self):
         """The single rows buffered so far as one block."""
@@ -323,26 +370,43 @@ class OutputWriter:
             self.nblock += len(b)
             self.buf = []
 
+    def _take(self, rows) -> list:
+        """The first ``rows`` buffered samples as blocks, out of the buffer."""
+        self._seal()
+        first, rest, left = [], [], rows
+        for block in self.blocks:
+            k = len(block[0])
+            if left >= k:
+                first.append(block)
+            elif left > 0:
+                first.append(tuple(a[:left] for a in block))
+                rest.append(tuple(a[left:] for a in block))
+            else:
+                rest.append(block)
+            left -= k
+        self.blocks = rest
+        self.nblock = sum(len(b[0]) for b in rest)
+        return first
+
     def _truncate(self, rows):
         """Keep the first ``rows`` buffered samples."""
-        self._seal()
-        kept, left = [], rows
-        for block in self.blocks:
-            if left <= 0:
-                break
-            kept.append(tuple(a[:left] for a in block))
-            left -= len(block[0])
-        self.blocks = kept
-        self.nblock = sum(len(b[0]) for b in kept)
+        self.blocks = self._take(rows)
+        self.nblock = sum(len(b[0]) for b in self.blocks)
 
     def flush_due(self) -> bool:
         return time.monotonic() - self.last_flush >= self.flush_seconds
 
     def _write_samples(self):
-        self._seal()
-        if not self.blocks:
-            return
-        t, Y, G, g, p, keep = (np.concatenate(c) for c in zip(*self.blocks))
+        self._settle()
+        blocks = self._take(self.nblock + len(self.buf))
+        if blocks:
+            k = self._write(blocks, self.count)
+            self._check_freed()
+            self.count += k
+
+    def _write(self, blocks, start) -> int:
+        """Write ``blocks`` as rows ``start``... of every series and field; returns the rows."""
+        t, Y, G, g, p, keep = (np.concatenate(c) for c in zip(*blocks))
         k = len(t)
         lay = self.layout
         cols = {"mu": lay.mu(Y), "slip_rate": self.h * lay.mean(G), "slip": lay.slip(Y),
@@ -354,18 +418,16 @@ class OutputWriter:
         cols.update(chi=chi, gamma_pl=G, t=t)
         try:
             for name, data in cols.items():  # "t" last
-                ds = self.f[name]
-                ds.resize(self.count + k, axis=0)
-                ds[self.count:] = data
+                ds = self.ds[name]
+                ds.resize(start + k, axis=0)
+                ds[start:] = data
             for name in cols:
-                self.f[name].flush()
+                self.ds[name].flush()
         except (OSError, RuntimeError) as err:
             _failed()
             raise OutputError(f"cannot write '{self.path}': {_reason(err)}; the file keeps "
                               f"every sample up to t = {self.t_reached:.9g} s") from None
-        self._check_freed()
-        self.count += k
-        self.blocks, self.nblock = [], 0
+        return k
 
     def _check_freed(self):
         if len(H5PY_ERRORS) > self.errors_seen:
@@ -379,6 +441,7 @@ class OutputWriter:
         """Write the buffered samples, then (if given) the checkpoint; a checkpoint covers
         only the first ``checkpoint.n_samples`` samples (later ones are dropped)."""
         self.last_flush = time.monotonic()
+        self._settle()
         if checkpoint is not None:
             self._truncate(max(0, checkpoint.n_samples - self.count))
         self._write_samples()
@@ -386,10 +449,9 @@ class OutputWriter:
             return
         self.seq += 1
         try:
-            ds = self.f["checkpoint"]
+            ds = self.ds["checkpoint"]
             ds[ck_slot(self.seq)] = checkpoint.row(self.seq)
             ds.flush()
-            del ds
             self._check_freed()
         except OutputError:
             raise
@@ -423,11 +485,31 @@ class OutputWriter:
         flushed readable."""
         _failed()
         try:
+            self._settle()
+        except Exception:  # noqa: BLE001  as below
+            pass
+        try:
             if checkpoint is not None:
-                self.f["checkpoint"][ck_slot(self.seq + 1)] = checkpoint.row(self.seq + 1)
-                self.f["checkpoint"].flush()
+                self.ds["checkpoint"][ck_slot(self.seq + 1)] = checkpoint.row(self.seq + 1)
+                self.ds["checkpoint"].flush()
         except Exception:  # noqa: BLE001  the file is already in trouble; its last checkpoint stands
             pass
+
+
+class _Job(threading.Thread):
+    """One block of samples written by ``OutputWriter._write`` in a daemon thread."""
+
+    def __init__(self, writer, blocks, start):
+        super().__init__(name="stzfield-writer", daemon=True)
+        self.writer, self.blocks, self.start_row = writer, blocks, start
+        self.rows = sum(len(b[0]) for b in blocks)
+        self.error = None
+
+    def run(self):
+        try:
+            self.writer._write(self.blocks, self.start_row)
+        except BaseException as err:  # noqa: BLE001  raised in the run's thread by _settle
+            self.error = err
 
 
 def _slots(ds) -> tuple:

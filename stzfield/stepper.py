@@ -246,7 +246,7 @@ def _step(ist, stats, y, y_old, y_new, rtol, atol, max_step, min_step, ctl, td, 
     return STEPS_DONE
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, nogil=True)  # the writer thread writes meanwhile (output._stream)
 def advance(ist, stats, y, y_old, y_new, t_bound, rtol, atol, max_step, min_step, ctl, td,
             P, C, prof, X, geo, J, jac, fy, gy, LU, ipiv, scal, gpl, k, kd, f0, fu, ft,
             s, sp, dz, out_t, out_y, out_g, out_prof, out_rho, out_p, wt, wf, u, g, tmp,

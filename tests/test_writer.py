@@ -1,0 +1,97 @@
+"""The writer thread (``OutputWriter._stream``): whole chunks of samples go to the file while
+the run steps on. Files must be what the writer stores alone, bit for bit, and a write
+error in the thread must fail the run as one in the run's own thread does."""
+
+import functools
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import stzfield
+from stzfield import output, stepper
+from test_stepper import SCENES, assert_same_files
+
+CASES = ["homogeneous", "band", "band, profiles every ms", "vibration ramp (Python)"]
+
+
+def _run(path, scene, monkeypatch, stream, jobs):
+    with monkeypatch.context() as mp:
+        mp.setattr(output.OutputWriter, "stream", stream)
+        start = output._Job.start
+
+        def counted(job):
+            jobs.append((job.start_row, job.rows))
+            start(job)
+
+        mp.setattr(output._Job, "start", counted)
+        after = output.OutputWriter._after_append
+
+        def joined(writer):  # each block done before the next append: blocks at every chunk
+            if writer._job is not None:
+                writer._job.join()
+            after(writer)
+
+        mp.setattr(output.OutputWriter, "_after_append", joined)
+        mp.setattr(stepper.Stepper, "chunk", functools.partialmethod(stepper.Stepper.chunk,
+                                                                     budget=1e-6))
+        stzfield.run(scene, path, progress=False)
+    return path
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_the_writer_thread_stores_what_the_writer_alone_stores(tmp_path, monkeypatch, case):
+    """Chunks of 8 rows, compiled calls of a step or two, and each block finished before the
+    next sample comes, so that dozens of blocks are written in the thread; each ends on a
+    chunk's end. (How blocks in flight meet checkpoints and signals: tests/test_signals.py.)"""
+    name, over = SCENES[case]
+    scene = stzfield.load_scene(name, over)
+    monkeypatch.setattr(output, "CHUNK_VALUES", 8 * scene["grid.n"])
+    jobs, none = [], []
+    threaded = _run(tmp_path / "threaded.h5", scene, monkeypatch, True, jobs)
+    alone = _run(tmp_path / "alone.h5", scene, monkeypatch, False, none)
+    assert_same_files(threaded, alone)
+    assert none == [] and len(jobs) >= 10
+    assert all((a + k) % 8 == 0 for a, k in jobs)
+    starts = [a for a, _ in jobs]
+    assert starts == sorted(starts) and len(set(starts)) == len(starts)
+
+
+def test_a_write_error_in_the_writer_thread_fails_the_run_truthfully(tmp_path):
+    """The third block the thread writes meets a full disk: one line, exit 2, the file
+    failed and readable up to its last checkpoint, and a resume ends as the run whole."""
+    (tmp_path / "s.toml").write_text(
+        "[loading]\nv = 1.0\nh = 0.01\nduration = 0.02\n[initial]\nprofile = 'gaussian'\n"
+        "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 64\n"
+        "[effects.diffusion]\nenabled = true\nlength = 3.5e-4\n[output]\ndt = 2e-5\n")
+    whole = stzfield.read_output(stzfield.run(tmp_path / "s.toml", tmp_path / "whole.h5",
+                                              progress=False))
+    code = ("import errno, functools, sys, threading, h5py; import stzfield.output as o\n"
+            "o.CHUNK_VALUES = 64 * 16; seen = []; setitem = h5py.Dataset.__setitem__\n"
+            "def full(self, key, value):\n"
+            "    if threading.current_thread().name == 'stzfield-writer':\n"
+            "        seen.append(1)\n"
+            "        if len(seen) > 2 * len(o.SERIES + o.FIELDS):\n"
+            "            raise OSError(errno.ENOSPC, 'No space left on device')\n"
+            "    setitem(self, key, value)\n"
+            "h5py.Dataset.__setitem__ = full\n"
+            "o.OutputWriter.__init__ = functools.partialmethod(o.OutputWriter.__init__, "
+            "flush_seconds=0.05)\n"
+            "from stzfield.cli import console; sys.argv = ['stzfield'] + sys.argv[1:]; console()")
+    out = tmp_path / "full.h5"
+    proc = subprocess.run([sys.executable, "-c", code, "run", "--quiet", str(tmp_path / "s.toml"),
+                           "-o", str(out)], capture_output=True, timeout=300)
+    err = proc.stderr.decode()
+    assert proc.returncode == 2 and "Traceback" not in err and err.count("\n") == 1, err
+    assert f"cannot write '{out}'" in err and "No space left on device" in err
+    d = stzfield.read_output(out)
+    assert d["attrs"]["status"] == "failed" and d["attrs"]["t_reached"] < 0.02
+    assert d["t"][-1] <= d["attrs"]["t_reached"]
+    for name in ("t", "mu", "chi", "slip_rate"):
+        assert np.array_equal(d[name], whole[name][:d["t"].size], equal_nan=True), name
+    stzfield.run(resume=out, progress=False)
+    done = stzfield.read_output(out)
+    assert done["attrs"]["status"] == "complete"
+    for name in ("t", "mu", "chi", "slip_rate", "band_width"):
+        assert np.array_equal(done[name], whole[name], equal_nan=True), name

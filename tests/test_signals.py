@@ -45,11 +45,19 @@ STATUS = {signal.SIGINT: "interrupted", signal.SIGTERM: "interrupted", signal.SI
 MOMENTS = np.random.default_rng(20261214).uniform(0.3, 2.4, size=(3, 20))
 
 
+# a child whose profiles are stored in chunks of 4 rows: the writer thread has a block in
+# flight most of the time, whenever the signal comes
+SMALL_CHUNKS = ("import sys; import stzfield.output as o; o.CHUNK_VALUES = 512; "
+                "from stzfield.cli import console; sys.argv = ['stzfield'] + sys.argv[1:]; console()")
+
+
 def cases():
     for i, sig in enumerate((signal.SIGINT, signal.SIGTERM, signal.SIGKILL)):
         for j, delay in enumerate(MOMENTS[i]):
             marks = () if j < 2 else (pytest.mark.slow,)
-            yield pytest.param(sig, float(delay), id=f"{sig.name}-{delay:.2f}s", marks=marks)
+            yield pytest.param(sig, float(delay), None, id=f"{sig.name}-{delay:.2f}s", marks=marks)
+        delay = float(MOMENTS[i][-1])
+        yield pytest.param(sig, delay, SMALL_CHUNKS, id=f"{sig.name}-{delay:.2f}s-small-chunks")
 
 
 @pytest.fixture(scope="module")
@@ -69,8 +77,9 @@ def assert_prefix(d, ref, complete):
         assert n == ref["t"].size
 
 
-def interrupt(scene, out, sig, delay):
-    proc = subprocess.Popen([sys.executable, "-m", "stzfield", "run", "--quiet", str(scene),
+def interrupt(scene, out, sig, delay, code=None):
+    start = ["-c", code] if code else ["-m", "stzfield"]
+    proc = subprocess.Popen([sys.executable, *start, "run", "--quiet", str(scene),
                              "-o", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     time.sleep(delay)
     proc.send_signal(sig)
@@ -78,11 +87,11 @@ def interrupt(scene, out, sig, delay):
     return proc.returncode, err.decode()
 
 
-@pytest.mark.parametrize("sig,delay", list(cases()))
-def test_signal_leaves_a_truthful_file_that_resumes_exactly(tmp_path, ref, sig, delay):
+@pytest.mark.parametrize("sig,delay,code", list(cases()))
+def test_signal_leaves_a_truthful_file_that_resumes_exactly(tmp_path, ref, sig, delay, code):
     scene, r = ref
     out = tmp_path / "run.h5"
-    rc, err = interrupt(scene, out, sig, delay)
+    rc, err = interrupt(scene, out, sig, delay, code)
     assert "Traceback" not in err
     if rc == 0:  # finished before the signal: then it is the whole run
         assert_prefix(read_output(out), r, complete=True)

@@ -25,9 +25,10 @@ loop of ``integrators.base.integrate``; cases with keys it does not know are ski
 
 ``--compression`` instead times whole runs of shear_band_h1mm with the profiles stored
 under gzip level 4 (the default), level 1 and no compression, and gives the file sizes.
-``--thread`` times whole runs with the writer thread (the default) and with the writer
-alone in the run's thread, and the CPU time that each costs the machine (a sweep that keeps
-every core busy pays the CPU time, not the wall time).
+``--thread`` times whole runs with the writer thread (the default), with the writer alone
+in the run's thread, and alone with its datasets looked up by name at every write (the
+writer of 0.3.5), and the CPU time that each costs the machine (a sweep that keeps every
+core busy pays the CPU time, not the wall time).
 """
 
 import argparse
@@ -188,25 +189,55 @@ def compression(repeat):
         print(f"| {k} | {1e3 * wall:.0f} | {size / 1e6:.2f} |")
 
 
-def thread(repeat):
-    """Whole runs with the writer thread (the default) and with the writer alone
-    (``OutputWriter.stream = False``)."""
+class _ByName:
+    """``OutputWriter.ds`` as 0.3.5 had it: each dataset looked up by name when used."""
+
+    def __init__(self, f):
+        self.f = f
+
+    def __getitem__(self, name):
+        return self.f[name]
+
+
+@contextlib.contextmanager
+def _by_name():
     from stzfield import output
 
+    init = output.OutputWriter.__init__
+
+    def looked_up(self, *a, **k):
+        init(self, *a, **k)
+        self.ds = _ByName(self.f)
+
+    with _patched(output.OutputWriter, "stream", False), \
+            _patched(output.OutputWriter, "__init__", looked_up):
+        yield
+
+
+def thread(repeat):
+    """Whole runs with the writer thread (the default), with the writer alone
+    (``OutputWriter.stream = False``), and alone with its datasets looked up by name at
+    every write (as 0.3.5)."""
+    from stzfield import output
+
+    settings = {"thread": functools.partial(_patched, output.OutputWriter, "stream", True),
+                "alone": functools.partial(_patched, output.OutputWriter, "stream", False),
+                "by name": _by_name}
     print(f"whole runs, least of {repeat}, in turns; CPU: user + system time of the process, "
           "both threads\n")
-    print("| scene | options | N | steps | run, thread [ms] | run, writer alone [ms] | ratio "
-          "| CPU, thread [ms] | CPU, alone [ms] |\n|---|---|---|---|---|---|---|---|---|")
+    print("| scene | options | N | steps | run: thread [ms] | writer alone [ms] | alone, "
+          "by name (0.3.5) [ms] | thread / 0.3.5 | CPU: thread [ms] | alone [ms] | by name "
+          "[ms] |\n|---|---|---|---|---|---|---|---|---|---|---|")
     for name, over in THREAD_CASES:
         scene = stzfield.load_scene(name, overrides=over)
-        res = in_turns(scene, {v: functools.partial(_patched, output.OutputWriter, "stream", v)
-                               for v in (True, False)}, repeat)
-        (w1, c1, _), (w0, c0, _) = res[True], res[False]
+        res = in_turns(scene, settings, repeat)
         with tempfile.TemporaryDirectory() as tmp:
             steps = stzfield.read_output(stzfield.run(scene, Path(tmp) / "s.h5", progress=False))[
                 "attrs"]["solver_steps"]
-        print(f"| {name} | {' '.join(over) or '-'} | {scene['grid.n']} | {steps} | {1e3 * w1:.0f} "
-              f"| {1e3 * w0:.0f} | {w1 / w0:.2f} | {1e3 * c1:.0f} | {1e3 * c0:.0f} |", flush=True)
+        walls = " | ".join(f"{1e3 * res[k][0]:.0f}" for k in settings)
+        cpus = " | ".join(f"{1e3 * res[k][1]:.0f}" for k in settings)
+        print(f"| {name} | {' '.join(over) or '-'} | {scene['grid.n']} | {steps} | {walls} | "
+              f"{res['thread'][0] / res['by name'][0]:.2f} | {cpus} |", flush=True)
 
 
 if __name__ == "__main__":

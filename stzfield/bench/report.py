@@ -17,6 +17,9 @@ from .measure import FIRST_EVENT
 ERR_KEYS = ("final_chi", "final_mu", "series_mu", "t_event", "mu_peak", "stress_drop")
 
 
+_OMP = os.environ.get("OMP_NUM_THREADS")  # as the user set it, before CVODE's default
+
+
 def _machine():
     try:
         cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo")
@@ -24,7 +27,8 @@ def _machine():
     except (OSError, StopIteration):
         cpu = platform.processor()
     return f"{cpu}, {os.cpu_count()} cores, Python {platform.python_version()}, " \
-           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}"
+           f"OPENBLAS_NUM_THREADS={os.environ.get('OPENBLAS_NUM_THREADS', 'unset')}, " \
+           f"OMP_NUM_THREADS={_OMP or 'unset (so 1 for CVODE)'}"
 
 
 def equal_error_walls(rows, key, target):

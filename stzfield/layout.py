@@ -24,6 +24,8 @@ of ``layer``), all exactly 1 on a uniform grid; Python code uses the views below
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 
@@ -34,6 +36,11 @@ def _log_cosh(x):
 
 def refined_edges(n, h, a, b, factor, ramp=0.0) -> np.ndarray:
     """The N + 1 cell edges [m] of the refined grid (module docstring); ramp 0: (b - a)/4."""
+    return _refined_edges(int(n), float(h), float(a), float(b), float(factor), float(ramp)).copy()
+
+
+@functools.lru_cache(maxsize=16)  # a run builds its layout three times (model, profile, ρ(z))
+def _refined_edges(n, h, a, b, factor, ramp):
     delta = ramp if ramp > 0 else (b - a) / 4.0
 
     def W(z):  # ∫_0^z w dz'

@@ -327,7 +327,7 @@ class OutputWriter:
         if self.total - self.count >= self.max_rows:
             self._write_samples()
         elif (self.stream and self.nblock + len(self.buf) >= self.chunk_rows
-              and not (self._job is not None and self._job.is_alive())):
+              and not (self._job is not None and not self._job.done.is_set())):
             self._stream()
 
     def _stream(self):
@@ -343,17 +343,17 @@ class OutputWriter:
         c, start = self.chunk_rows, self.count
         rows = (start + self.nblock + len(self.buf)) // c * c - start
         self._job = _Job(self, self._take(rows), start)
-        self._job.start()
+        try:
+            self._job.start()
+        except RuntimeError:  # no thread to be had: _settle writes the block
+            pass
 
     def _settle(self):
         """Wait for the writer thread's block; raise its error, if any."""
         job = self._job
         if job is None:
             return
-        if job.ident is None:  # a second Ctrl-C came before it started
-            job.run()
-        else:
-            job.join()
+        job.wait()
         self._job = None
         if job.error is not None:
             raise job.error
@@ -497,19 +497,36 @@ class OutputWriter:
 
 
 class _Job(threading.Thread):
-    """One block of samples written by ``OutputWriter._write`` in a daemon thread."""
+    """One block of samples written by ``OutputWriter._write`` in a daemon thread, or by
+    ``wait`` in the run's thread if the thread has not begun it: a second Ctrl-C can stop
+    ``start()`` before or after the thread exists, so whoever takes ``claim`` first writes
+    the block, once."""
 
     def __init__(self, writer, blocks, start):
         super().__init__(name="stzfield-writer", daemon=True)
         self.writer, self.blocks, self.start_row = writer, blocks, start
         self.rows = sum(len(b[0]) for b in blocks)
         self.error = None
+        self.claim, self.done = threading.Lock(), threading.Event()
 
     def run(self):
+        if self.claim.acquire(blocking=False):
+            self._write()
+
+    def _write(self):
         try:
             self.writer._write(self.blocks, self.start_row)
         except BaseException as err:  # noqa: BLE001  raised in the run's thread by _settle
             self.error = err
+        finally:
+            self.done.set()
+
+    def wait(self):
+        """Until the block is written (here, if the thread has not begun it)."""
+        if self.claim.acquire(blocking=False):
+            self._write()
+        else:
+            self.done.wait()
 
 
 def _slots(ds) -> tuple:

@@ -5,6 +5,7 @@ error in the thread must fail the run as one in the run's own thread does."""
 import functools
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -30,7 +31,7 @@ def _run(path, scene, monkeypatch, stream, jobs):
 
         def joined(writer):  # each block done before the next append: blocks at every chunk
             if writer._job is not None:
-                writer._job.join()
+                writer._job.done.wait()
             after(writer)
 
         mp.setattr(output.OutputWriter, "_after_append", joined)
@@ -95,3 +96,42 @@ def test_a_write_error_in_the_writer_thread_fails_the_run_truthfully(tmp_path):
     assert done["attrs"]["status"] == "complete"
     for name in ("t", "mu", "chi", "slip_rate", "band_width"):
         assert np.array_equal(done[name], whole[name], equal_nan=True), name
+
+
+@pytest.mark.parametrize("when", ["before", "half-started", "after"])
+def test_a_second_ctrl_c_out_of_the_threads_start(tmp_path, monkeypatch, when):
+    """KeyboardInterrupt (a second Ctrl-C) raised by Thread.start() before the thread runs,
+    while it is half started (it has an ident but is not marked started: join() would
+    raise) or once it runs: the block is written once, by one side, without a traceback;
+    the file is interrupted, holds a prefix of the run and resumes to the whole run."""
+    name, over = SCENES["band"]
+    scene = stzfield.load_scene(name, over)
+    whole = stzfield.read_output(stzfield.run(scene, tmp_path / "whole.h5", progress=False))
+    monkeypatch.setattr(output, "CHUNK_VALUES", 8 * scene["grid.n"])
+    start, fired = output._Job.start, []
+
+    def interrupted(job):
+        if not fired:
+            fired.append(job.rows)
+            if when == "after":
+                start(job)
+                job.done.wait()
+            elif when == "half-started":
+                job._ident = threading.get_ident()
+            raise KeyboardInterrupt
+        start(job)
+
+    monkeypatch.setattr(output._Job, "start", interrupted)
+    with pytest.raises(stzfield.RunInterrupted, match="second SIGINT"):
+        stzfield.run(scene, tmp_path / "cut.h5", progress=False)
+    monkeypatch.undo()
+    assert fired
+    cut = stzfield.read_output(tmp_path / "cut.h5")
+    assert cut["attrs"]["status"] == "interrupted"
+    for key in ("t", "mu", "chi", "gamma_pl"):
+        assert np.array_equal(cut[key], whole[key][:cut["t"].size], equal_nan=True), key
+    stzfield.run(resume=tmp_path / "cut.h5", progress=False)
+    done = stzfield.read_output(tmp_path / "cut.h5")
+    assert done["attrs"]["status"] == "complete"
+    for key in ("t", "mu", "chi", "gamma_pl", "band_width"):
+        assert np.array_equal(done[key], whole[key], equal_nan=True), key

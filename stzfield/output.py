@@ -47,7 +47,7 @@ import os
 import threading
 import time
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import h5py
@@ -224,6 +224,7 @@ class OutputWriter:
         self._job = None  # the block being written by a writer thread (see _stream)
         self.seq = 0
         self.t_reached = 0.0
+        self.written: Checkpoint | None = None  # the last checkpoint on disk
         _silence_h5py()
         self.errors_seen = len(H5PY_ERRORS)
         # The file is built under a hidden name and moved into place once it holds its
@@ -291,6 +292,7 @@ class OutputWriter:
                     ds[a: a + block] = src[name][a: min(k, a + block)]
             self.count = k
             ck.status = "running"  # killed before its first flush, the resumed run is 'killed'
+            self.written = ck
             self.ds["checkpoint"][ck_slot(self.seq)] = ck.row(self.seq)
             self.f.attrs["resumes"] = json.dumps(
                 json.loads(src.attrs.get("resumes", "[]") or "[]")
@@ -459,27 +461,60 @@ class OutputWriter:
             _failed()
             raise OutputError(f"cannot write '{self.path}': {_reason(err)}") from None
         self.t_reached = checkpoint.t
+        self.written = checkpoint
         if self._pending is not None:
             self.f.flush()
             self._publish()
 
     def finish(self, checkpoint: Checkpoint, stats: dict, error: str = ""):
         """Final flush, close, then the status, error and solver statistics as attributes.
-        If the attributes cannot be written (a full disk), the checkpoint written first
-        still tells the status."""
+        A write error (OutputError) leaves the file open for ``abandon`` to mark it failed;
+        the file's metadata is flushed before it is closed, so that a full disk shows there
+        and not in the close, after which HDF5 leaves a file that only its own tools
+        reopen. If the attributes cannot be written, the checkpoint written first still
+        tells the status."""
         try:
             self.flush(checkpoint)
-        finally:
+            self.f.flush()
+        except OutputError:
+            raise
+        except (OSError, RuntimeError) as err:
+            _failed()
+            raise OutputError(f"cannot write '{self.path}': {_reason(err)}") from None
+        except BaseException:
             self.f.close()
-        with h5py.File(self.path, "r+") as f:
-            f.attrs.update({f"solver_{k}": v for k, v in stats.items()})
-            f.attrs["t_reached"] = checkpoint.t
-            f.attrs["error"] = error
-            f.attrs["status"] = checkpoint.status
+            raise
+        try:
+            self.f.close()
+        except (OSError, RuntimeError) as err:
+            _failed()
+            raise OutputError(f"cannot close '{self.path}': {_reason(err)}") from None
+        # The attributes grow the file. HDF5 marks a file it opens for writing and unmarks
+        # it when it closes; a close that fails (a full disk) leaves the mark, and then only
+        # HDF5's h5clear opens the file. So they are written only where there is room, and
+        # otherwise the closed file's checkpoint tells the status.
+        short = _no_room(self.path, FINAL_ROOM)
+        if short:
+            raise OutputError(f"cannot write the final attributes of '{self.path}': {short}; "
+                              f"its samples up to t = {checkpoint.t:.9g} s and its checkpoint "
+                              f"('{checkpoint.status}') are written and the file is closed")
+        try:
+            with h5py.File(self.path, "r+") as f:
+                f.attrs.update({f"solver_{k}": v for k, v in stats.items()})
+                f.attrs["t_reached"] = checkpoint.t
+                f.attrs["error"] = error
+                f.attrs["status"] = checkpoint.status
+        except (OSError, RuntimeError) as err:
+            _failed()
+            raise OutputError(f"cannot write the final attributes of '{self.path}': "
+                              f"{_reason(err)}; HDF5 may have left it marked open: "
+                              f"clear that with 'h5clear -s {self.path}'") from None
 
     def abandon(self, checkpoint: Checkpoint | None = None, error: str = ""):
-        """After a write error: mark the checkpoint 'failed' (written in place, so it needs
-        no new space) and leave the file as it is. HDF5 can crash when it closes a file
+        """After a write error: mark the last checkpoint on disk 'failed' (``checkpoint``
+        if there is none yet; written in place, so it needs no new space) and leave the
+        file as it is: a checkpoint whose samples did not all reach the file must not
+        vouch for them. HDF5 can crash when it closes a file
         whose writes failed, so the file is not closed here; the command line exits
         without HDF5's clean-up (``cli.console``), and the file's SWMR layout keeps what was
         flushed readable."""
@@ -488,6 +523,8 @@ class OutputWriter:
             self._settle()
         except Exception:  # noqa: BLE001  as below
             pass
+        if self.written is not None:
+            checkpoint = replace(self.written, status="failed")
         try:
             if checkpoint is not None:
                 self.ds["checkpoint"][ck_slot(self.seq + 1)] = checkpoint.row(self.seq + 1)
@@ -634,6 +671,27 @@ def ck_slot(seq: int) -> int:
     return seq % 2
 
 
+FINAL_ROOM = 1 << 20  # bytes free that the final attributes need, with a wide margin
+
+
+def _no_room(path, need) -> str:
+    """Why ``need`` more bytes may not fit in the file ``path`` (its disk's free space, the
+    process's file-size limit), or ""."""
+    import resource
+
+    try:
+        st = os.statvfs(path)
+        size = os.path.getsize(path)
+    except OSError:
+        return ""
+    if st.f_bavail * st.f_frsize < need:
+        return f"only {st.f_bavail * st.f_frsize} bytes are free on its disk"
+    soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if soft != resource.RLIM_INFINITY and size + need > soft:
+        return f"the process's file-size limit ({soft} bytes) is near"
+    return ""
+
+
 def _reason(err: Exception) -> str:
     """The useful part of an HDF5 error message, on one line."""
     import re
@@ -727,7 +785,11 @@ def _state(path, f, attrs) -> tuple[str, Checkpoint | None]:
     if status == "running" and ck is not None and ck.status != "running":
         status = ck.status  # the final attributes could not be written (a write error)
         attrs.setdefault("error", "")
-        if not attrs["error"]:
+        if not attrs["error"] and ck.status == "complete":
+            attrs["error"] = ("the run is complete, but its final attributes could not be "
+                              "written (see its log); every sample is stored, and the "
+                              "solver statistics are those of its checkpoint")
+        elif not attrs["error"]:
             attrs["error"] = (f"the run stopped on an error while writing this file (see its "
                               f"log); every sample up to t = {ck.t:.9g} s is stored; continue "
                               f"with: stzfield run --resume {path}")

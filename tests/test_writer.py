@@ -59,34 +59,58 @@ def test_the_writer_thread_stores_what_the_writer_alone_stores(tmp_path, monkeyp
     assert starts == sorted(starts) and len(set(starts)) == len(starts)
 
 
-def test_a_write_error_in_the_writer_thread_fails_the_run_truthfully(tmp_path):
-    """The third block the thread writes meets a full disk: one line, exit 2, the file
-    failed and readable up to its last checkpoint, and a resume ends as the run whole."""
-    (tmp_path / "s.toml").write_text(
-        "[loading]\nv = 1.0\nh = 0.01\nduration = 0.02\n[initial]\nprofile = 'gaussian'\n"
-        "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 64\n"
-        "[effects.diffusion]\nenabled = true\nlength = 3.5e-4\n[output]\ndt = 2e-5\n")
+SCENE = ("[loading]\nv = 1.0\nh = 0.01\nduration = 0.02\n[initial]\nprofile = 'gaussian'\n"
+         "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 64\n"
+         "[effects.diffusion]\nenabled = true\nlength = 3.5e-4\n[output]\ndt = 2e-5\n")
+FULL = ("import errno, functools, sys, threading, h5py; import stzfield.output as o\n"
+        "o.CHUNK_VALUES = 64 * 16; seen = []; setitem = h5py.Dataset.__setitem__\n"
+        "def full(self, key, value):\n"
+        "    if {when}:\n"
+        "        raise OSError(errno.ENOSPC, 'No space left on device')\n"
+        "    setitem(self, key, value)\n"
+        "h5py.Dataset.__setitem__ = full\n"
+        "finish = o.OutputWriter.finish\n"
+        "def finishing(self, *a):\n"
+        "    seen.append('finish')\n"
+        "    return finish(self, *a)\n"
+        "o.OutputWriter.finish = finishing\n"
+        "o.OutputWriter.__init__ = functools.partialmethod(o.OutputWriter.__init__, "
+        "flush_seconds=0.05)\n"
+        "from stzfield.cli import console; sys.argv = ['stzfield'] + sys.argv[1:]; console()")
+# when the disk is full: the thread's third block; every write of the final flush (the
+# block in flight or the rows after it); no room left for the final attributes
+WHEN = {"third block": "threading.current_thread().name == 'stzfield-writer' and "
+                       "(seen.append(1) or len(seen) > 2 * len(o.SERIES + o.FIELDS))",
+        "final flush": "'finish' in seen and self.name != '/checkpoint'",  # in place: room
+        "final attributes": "o.__dict__.update(FINAL_ROOM=1 << 62)"}
+
+
+@pytest.mark.parametrize("when", WHEN)
+def test_a_full_disk_fails_the_run_truthfully(tmp_path, when):
+    """A full disk: one line, exit 2, and a file readable up to the last checkpoint that
+    reached it, marked failed (a complete run whose final attributes found no room: complete,
+    with its statistics from the checkpoint); a resume ends as the whole run."""
+    (tmp_path / "s.toml").write_text(SCENE)
     whole = stzfield.read_output(stzfield.run(tmp_path / "s.toml", tmp_path / "whole.h5",
                                               progress=False))
-    code = ("import errno, functools, sys, threading, h5py; import stzfield.output as o\n"
-            "o.CHUNK_VALUES = 64 * 16; seen = []; setitem = h5py.Dataset.__setitem__\n"
-            "def full(self, key, value):\n"
-            "    if threading.current_thread().name == 'stzfield-writer':\n"
-            "        seen.append(1)\n"
-            "        if len(seen) > 2 * len(o.SERIES + o.FIELDS):\n"
-            "            raise OSError(errno.ENOSPC, 'No space left on device')\n"
-            "    setitem(self, key, value)\n"
-            "h5py.Dataset.__setitem__ = full\n"
-            "o.OutputWriter.__init__ = functools.partialmethod(o.OutputWriter.__init__, "
-            "flush_seconds=0.05)\n"
-            "from stzfield.cli import console; sys.argv = ['stzfield'] + sys.argv[1:]; console()")
     out = tmp_path / "full.h5"
-    proc = subprocess.run([sys.executable, "-c", code, "run", "--quiet", str(tmp_path / "s.toml"),
-                           "-o", str(out)], capture_output=True, timeout=300)
+    proc = subprocess.run([sys.executable, "-c", FULL.format(when=WHEN[when]), "run", "--quiet",
+                           str(tmp_path / "s.toml"), "-o", str(out)], capture_output=True,
+                          timeout=300)
     err = proc.stderr.decode()
     assert proc.returncode == 2 and "Traceback" not in err and err.count("\n") == 1, err
-    assert f"cannot write '{out}'" in err and "No space left on device" in err
     d = stzfield.read_output(out)
+    if when == "final attributes":
+        assert "cannot write the final attributes" in err and "file is closed" in err
+        assert d["attrs"]["status"] == "complete" and "final attributes" in d["attrs"]["error"]
+        info = subprocess.run([sys.executable, "-m", "stzfield", "info", str(out)],
+                              capture_output=True, text=True)
+        assert info.returncode == 0 and f"{out}: complete" in info.stdout, info
+        assert f"{whole['attrs']['solver_steps']} steps" in info.stdout, info.stdout
+        for name in ("t", "mu", "chi", "slip_rate", "band_width"):
+            assert np.array_equal(d[name], whole[name], equal_nan=True), name
+        return
+    assert f"cannot write '{out}'" in err and "No space left on device" in err
     assert d["attrs"]["status"] == "failed" and d["attrs"]["t_reached"] < 0.02
     assert d["t"][-1] <= d["attrs"]["t_reached"]
     for name in ("t", "mu", "chi", "slip_rate"):

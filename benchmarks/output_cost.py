@@ -2,7 +2,7 @@
 
     python benchmarks/output_cost.py [--repeat 3] [--n N]
     python benchmarks/output_cost.py --compression [--repeat 7]
-    python benchmarks/output_cost.py --thread [--repeat 7]
+    python benchmarks/output_cost.py --thread [--repeat 5]
 
 For the homogeneous paper scene (N = 1; also over 0.2 s, ten times its duration, sampled as densely, where the
 output of its 15,000 more steps stands out of the timings' scatter) and the h = 1 mm band
@@ -174,7 +174,8 @@ def _patched(obj, name, value):
 
 
 def compression(repeat):
-    """shear_band_h1mm per setting of ``output.COMPRESSION``."""
+    """Whole runs of shear_band_h1mm with the profiles under gzip level 4 (the default),
+    level 1 and no compression (``output.COMPRESSION``), in turns, and the file sizes."""
     from stzfield import output
 
     default = output.COMPRESSION

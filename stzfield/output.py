@@ -225,6 +225,7 @@ class OutputWriter:
         self.seq = 0
         self.t_reached = 0.0
         self.written: Checkpoint | None = None  # the last checkpoint on disk
+        self.closed = False
         _silence_h5py()
         self.errors_seen = len(H5PY_ERRORS)
         # The file is built under a hidden name and moved into place once it holds its
@@ -254,7 +255,7 @@ class OutputWriter:
             f["slot"] = np.arange(2)
             f["entry"] = np.arange(len(SLOTS) + n + 2)
             _dimensions(f)
-            # Held open: in SWMR mode a lookup by name takes 0.5-1 ms (f.close() closes them).
+            # Held open: a lookup by name between writes took about 0.3 ms (f.close() closes them).
             self.ds = {name: f[name] for name in (*SERIES, *FIELDS, "checkpoint")}
             f.attrs.update({"stzfield_format": FORMAT, "scene": scene.to_toml(),
                             "scene_name": scene.name, "version": __version__,
@@ -292,7 +293,7 @@ class OutputWriter:
                     ds[a: a + block] = src[name][a: min(k, a + block)]
             self.count = k
             ck.status = "running"  # killed before its first flush, the resumed run is 'killed'
-            self.written = ck
+            self.written, self.t_reached = ck, ck.t
             self.ds["checkpoint"][ck_slot(self.seq)] = ck.row(self.seq)
             self.f.attrs["resumes"] = json.dumps(
                 json.loads(src.attrs.get("resumes", "[]") or "[]")
@@ -329,7 +330,7 @@ class OutputWriter:
         if self.total - self.count >= self.max_rows:
             self._write_samples()
         elif (self.stream and self.nblock + len(self.buf) >= self.chunk_rows
-              and not (self._job is not None and not self._job.done.is_set())):
+              and (self._job is None or self._job.done.is_set())):
             self._stream()
 
     def _stream(self):
@@ -468,10 +469,10 @@ class OutputWriter:
 
     def finish(self, checkpoint: Checkpoint, stats: dict, error: str = ""):
         """Final flush, close, then the status, error and solver statistics as attributes.
-        A write error (OutputError) leaves the file open for ``abandon`` to mark it failed;
-        the file's metadata is flushed before it is closed, so that a full disk shows there
-        and not in the close, after which HDF5 leaves a file that only its own tools
-        reopen. If the attributes cannot be written, the checkpoint written first still
+        A write error before the close (OutputError) leaves the file open for ``abandon``
+        to mark it failed; the file's metadata is flushed before it is closed, so that a
+        full disk shows there and not in the close, after which HDF5 leaves a file that
+        only its own tools reopen. If the attributes cannot be written, the checkpoint written first still
         tells the status."""
         try:
             self.flush(checkpoint)
@@ -482,8 +483,10 @@ class OutputWriter:
             _failed()
             raise OutputError(f"cannot write '{self.path}': {_reason(err)}") from None
         except BaseException:
+            self.closed = True
             self.f.close()
             raise
+        self.closed = True
         try:
             self.f.close()
         except (OSError, RuntimeError) as err:
@@ -510,25 +513,27 @@ class OutputWriter:
                               f"{_reason(err)}; HDF5 may have left it marked open: "
                               f"clear that with 'h5clear -s {self.path}'") from None
 
-    def abandon(self, checkpoint: Checkpoint | None = None, error: str = ""):
-        """After a write error: mark the last checkpoint on disk 'failed' (``checkpoint``
-        if there is none yet; written in place, so it needs no new space) and leave the
-        file as it is: a checkpoint whose samples did not all reach the file must not
-        vouch for them. HDF5 can crash when it closes a file
-        whose writes failed, so the file is not closed here; the command line exits
+    def abandon(self):
+        """After a write error: mark the last checkpoint on disk 'failed' (written in place,
+        so it needs no new space; a checkpoint whose samples did not all reach the file must
+        not vouch for them) and leave the file as it is. HDF5 can crash when it closes a
+        file whose writes failed, so the file is not closed here; the command line exits
         without HDF5's clean-up (``cli.console``), and the file's SWMR layout keeps what was
-        flushed readable."""
+        flushed readable. A closed file (the error came after its close) is left alone:
+        its last checkpoint is whole."""
         _failed()
+        if self.closed:
+            return
         try:
             self._settle()
         except Exception:  # noqa: BLE001  as below
             pass
-        if self.written is not None:
-            checkpoint = replace(self.written, status="failed")
+        if self.written is None:  # the file is still the hidden .NAME.new
+            return
         try:
-            if checkpoint is not None:
-                self.ds["checkpoint"][ck_slot(self.seq + 1)] = checkpoint.row(self.seq + 1)
-                self.ds["checkpoint"].flush()
+            self.ds["checkpoint"][ck_slot(self.seq + 1)] = replace(
+                self.written, status="failed").row(self.seq + 1)
+            self.ds["checkpoint"].flush()
         except Exception:  # noqa: BLE001  the file is already in trouble; its last checkpoint stands
             pass
 
@@ -544,7 +549,7 @@ class _Job(threading.Thread):
         self.writer, self.blocks, self.start_row = writer, blocks, start
         self.rows = sum(len(b[0]) for b in blocks)
         self.error = None
-        self.claim, self.done = threading.Lock(), threading.Event()
+        self.claim, self.done = threading.RLock(), threading.Event()
 
     def run(self):
         if self.claim.acquire(blocking=False):
@@ -559,11 +564,12 @@ class _Job(threading.Thread):
             self.done.set()
 
     def wait(self):
-        """Until the block is written (here, if the thread has not begun it)."""
-        if self.claim.acquire(blocking=False):
+        """Until the block is written (here, if the thread has not begun it, or if a
+        second Ctrl-C stopped this thread between taking the claim and writing: the same
+        rows again at the same place, harmless)."""
+        if not self.done.is_set() and self.claim.acquire(blocking=False):
             self._write()
-        else:
-            self.done.wait()
+        self.done.wait()
 
 
 def _slots(ds) -> tuple:
@@ -684,7 +690,7 @@ def _no_room(path, need) -> str:
         size = os.path.getsize(path)
     except OSError:
         return ""
-    if st.f_bavail * st.f_frsize < need:
+    if st.f_blocks and st.f_bavail * st.f_frsize < need:  # 0 blocks: sizes not reported
         return f"only {st.f_bavail * st.f_frsize} bytes are free on its disk"
     soft = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
     if soft != resource.RLIM_INFINITY and size + need > soft:
@@ -789,6 +795,10 @@ def _state(path, f, attrs) -> tuple[str, Checkpoint | None]:
             attrs["error"] = ("the run is complete, but its final attributes could not be "
                               "written (see its log); every sample is stored, and the "
                               "solver statistics are those of its checkpoint")
+        elif not attrs["error"] and ck.status == "interrupted":
+            attrs["error"] = (f"the run was interrupted, and its final attributes could not "
+                              f"be written (see its log); every sample up to t = {ck.t:.9g} s "
+                              f"is stored; continue with: stzfield run --resume {path}")
         elif not attrs["error"]:
             attrs["error"] = (f"the run stopped on an error while writing this file (see its "
                               f"log); every sample up to t = {ck.t:.9g} s is stored; continue "

@@ -679,8 +679,8 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop, si
         st = dict(final.stats, t_reached=final.t, method=scene["solver.method"])
         try:
             writer.finish(final, st, error)
-        except OutputError as err:
-            writer.abandon(replace(final, status="failed"), str(err))
+        except OutputError:
+            writer.abandon()
             raise
 
     hint = (f"continue with: stzfield run --resume {path}")
@@ -724,9 +724,9 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop, si
                "[--set solver.rtol=... --set solver.method=radau]")
         finish(final, msg)
         raise SolverError(msg) from None
-    except OutputError as err:
+    except OutputError:
         bar.close()
-        writer.abandon(on_disk("failed"), str(err))
+        writer.abandon()
         raise
     except BaseException as err:  # a bug: say so in the file, keep what is consistent
         stop.shielded = True

@@ -31,7 +31,7 @@ def _run(path, scene, monkeypatch, stream, jobs):
 
         def joined(writer):  # each block done before the next append: blocks at every chunk
             if writer._job is not None:
-                writer._job.done.wait()
+                assert writer._job.done.wait(60)
             after(writer)
 
         mp.setattr(output.OutputWriter, "_after_append", joined)
@@ -62,8 +62,8 @@ def test_the_writer_thread_stores_what_the_writer_alone_stores(tmp_path, monkeyp
 SCENE = ("[loading]\nv = 1.0\nh = 0.01\nduration = 0.02\n[initial]\nprofile = 'gaussian'\n"
          "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 64\n"
          "[effects.diffusion]\nenabled = true\nlength = 3.5e-4\n[output]\ndt = 2e-5\n")
-FULL = ("import errno, functools, sys, threading, h5py; import stzfield.output as o\n"
-        "o.CHUNK_VALUES = 64 * 16; seen = []; setitem = h5py.Dataset.__setitem__\n"
+FULL = ("import errno, functools, sys, threading, time, h5py; import stzfield.output as o\n"
+        "o.CHUNK_VALUES = 64 * 16; seen = []; setitem = h5py.Dataset.__setitem__\n{setup}\n"
         "def full(self, key, value):\n"
         "    if {when}:\n"
         "        raise OSError(errno.ENOSPC, 'No space left on device')\n"
@@ -75,14 +75,22 @@ FULL = ("import errno, functools, sys, threading, h5py; import stzfield.output a
         "    return finish(self, *a)\n"
         "o.OutputWriter.finish = finishing\n"
         "o.OutputWriter.__init__ = functools.partialmethod(o.OutputWriter.__init__, "
-        "flush_seconds=0.05)\n"
+        "flush_seconds={flush})\n"
         "from stzfield.cli import console; sys.argv = ['stzfield'] + sys.argv[1:]; console()")
-# when the disk is full: the thread's third block; every write of the final flush (the
-# block in flight or the rows after it); no room left for the final attributes
-WHEN = {"third block": "threading.current_thread().name == 'stzfield-writer' and "
-                       "(seen.append(1) or len(seen) > 2 * len(o.SERIES + o.FIELDS))",
-        "final flush": "'finish' in seen and self.name != '/checkpoint'",  # in place: room
-        "final attributes": "o.__dict__.update(FINAL_ROOM=1 << 62)"}
+# when the disk is full (a condition on the write, set-up lines, the flush interval): the
+# thread's third block, with checkpoints every 50 ms; the thread's block in flight when the
+# run ends (each block waits for the final flush); the final flush without the thread
+# (the checkpoint is written in place, so it finds room); no room for the final attributes
+IN_THREAD = "threading.current_thread().name == 'stzfield-writer'"
+WHEN = {"third block": (f"{IN_THREAD} and (seen.append(1) or len(seen) > 2 * len(o.SERIES "
+                        "+ o.FIELDS))", "", 0.05),
+        "block in flight at the end": (
+            f"{IN_THREAD} and 'finish' in seen",
+            "write = o._Job._write\ndef late(job):\n    while 'finish' not in seen:\n"
+            "        time.sleep(0.001)\n    write(job)\no._Job._write = late", 100),
+        "final flush": ("'finish' in seen and self.name != '/checkpoint'",
+                        "o.OutputWriter.stream = False", 100),
+        "final attributes": ("False", "o.FINAL_ROOM = 1 << 62", 0.05)}
 
 
 @pytest.mark.parametrize("when", WHEN)
@@ -94,7 +102,9 @@ def test_a_full_disk_fails_the_run_truthfully(tmp_path, when):
     whole = stzfield.read_output(stzfield.run(tmp_path / "s.toml", tmp_path / "whole.h5",
                                               progress=False))
     out = tmp_path / "full.h5"
-    proc = subprocess.run([sys.executable, "-c", FULL.format(when=WHEN[when]), "run", "--quiet",
+    cond, setup, flush = WHEN[when]
+    code = FULL.format(when=cond, setup=setup, flush=flush)
+    proc = subprocess.run([sys.executable, "-c", code, "run", "--quiet",
                            str(tmp_path / "s.toml"), "-o", str(out)], capture_output=True,
                           timeout=300)
     err = proc.stderr.decode()
@@ -113,6 +123,7 @@ def test_a_full_disk_fails_the_run_truthfully(tmp_path, when):
     assert f"cannot write '{out}'" in err and "No space left on device" in err
     assert d["attrs"]["status"] == "failed" and d["attrs"]["t_reached"] < 0.02
     assert d["t"][-1] <= d["attrs"]["t_reached"]
+    assert f"up to t = {d['attrs']['t_reached']:.9g} s" in err
     for name in ("t", "mu", "chi", "slip_rate"):
         assert np.array_equal(d[name], whole[name][:d["t"].size], equal_nan=True), name
     stzfield.run(resume=out, progress=False)
@@ -122,11 +133,12 @@ def test_a_full_disk_fails_the_run_truthfully(tmp_path, when):
         assert np.array_equal(done[name], whole[name], equal_nan=True), name
 
 
-@pytest.mark.parametrize("when", ["before", "half-started", "after"])
+@pytest.mark.parametrize("when", ["before", "half-started", "racing", "after"])
 def test_a_second_ctrl_c_out_of_the_threads_start(tmp_path, monkeypatch, when):
     """KeyboardInterrupt (a second Ctrl-C) raised by Thread.start() before the thread runs,
     while it is half started (it has an ident but is not marked started: join() would
-    raise) or once it runs: the block is written once, by one side, without a traceback;
+    raise), at once after it starts (the thread and the run race for the block) or once it
+    has written it: the block is written once, by one side, without a traceback;
     the file is interrupted, holds a prefix of the run and resumes to the whole run."""
     name, over = SCENES["band"]
     scene = stzfield.load_scene(name, over)
@@ -139,7 +151,9 @@ def test_a_second_ctrl_c_out_of_the_threads_start(tmp_path, monkeypatch, when):
             fired.append(job.rows)
             if when == "after":
                 start(job)
-                job.done.wait()
+                assert job.done.wait(60)
+            elif when == "racing":
+                start(job)
             elif when == "half-started":
                 job._ident = threading.get_ident()
             raise KeyboardInterrupt

@@ -400,12 +400,12 @@ class OutputWriter:
         return time.monotonic() - self.last_flush >= self.flush_seconds
 
     def _write_samples(self):
+        """Write every buffered sample here and now (a job that is not started)."""
         self._settle()
         blocks = self._take(self.nblock + len(self.buf))
         if blocks:
-            k = self._write(blocks, self.count)
-            self._check_freed()
-            self.count += k
+            self._job = _Job(self, blocks, self.count)
+            self._settle()
 
     def _write(self, blocks, start) -> int:
         """Write ``blocks`` as rows ``start``... of every series and field; returns the rows."""

@@ -86,7 +86,8 @@ WHEN = {"third block": (f"{IN_THREAD} and (seen.append(1) or len(seen) > 2 * len
                         "+ o.FIELDS))", "", 0.05),
         "block in flight at the end": (
             f"{IN_THREAD} and 'finish' in seen",
-            "write = o._Job._write\ndef late(job):\n    while 'finish' not in seen:\n"
+            "write = o._Job._write\ndef late(job):\n"
+            f"    while {IN_THREAD} and 'finish' not in seen:\n"
             "        time.sleep(0.001)\n    write(job)\no._Job._write = late", 100),
         "final flush": ("'finish' in seen and self.name != '/checkpoint'",
                         "o.OutputWriter.stream = False", 100),

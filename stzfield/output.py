@@ -255,7 +255,7 @@ class OutputWriter:
             f["slot"] = np.arange(2)
             f["entry"] = np.arange(len(SLOTS) + n + 2)
             _dimensions(f)
-            # Held open: a lookup by name between writes took about 0.3 ms (f.close() closes them).
+            # Held open rather than looked up by name at each write (f.close() closes them).
             self.ds = {name: f[name] for name in (*SERIES, *FIELDS, "checkpoint")}
             f.attrs.update({"stzfield_format": FORMAT, "scene": scene.to_toml(),
                             "scene_name": scene.name, "version": __version__,

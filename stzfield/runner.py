@@ -627,6 +627,9 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop, si
     integ = segmented(scene, model, vib, t0, y_start, ck.h_next if ck else None)
     writer = OutputWriter(path, scene, model, vib.rho_w * vib.profile,
                           attrs={"tables": tables}, resume=path if ck else None)
+    # the writer thread pays beside compiled steps only, which release the GIL; beside
+    # Python's steps (other methods, py-pde) it made runs 1-6 % slower (docs/solvers.md)
+    writer.stream = writer.stream and scene["solver.method"] == "rodas4" and not trackers
     dt = scene["output.dt"] or T / 1000
     sampler = Sampler(writer, model, vib, dt, scene["output.dmu"], scene["output.dlog_rate"],
                       state=ck.sampler if ck else None, t0=t0,

@@ -59,6 +59,17 @@ def test_the_writer_thread_stores_what_the_writer_alone_stores(tmp_path, monkeyp
     assert starts == sorted(starts) and len(set(starts)) == len(starts)
 
 
+def test_no_writer_thread_beside_python_steps(tmp_path, monkeypatch):
+    """Another method's steps are Python's and hold the GIL: the run writes its samples
+    itself (with the thread such runs were 1-6 % slower)."""
+    scene = stzfield.load_scene("shear_band_h1mm", ["grid.n=32", "loading.duration=0.004",
+                                                    "solver.method='radau'"])
+    monkeypatch.setattr(output, "CHUNK_VALUES", 8 * 32)
+    jobs = []
+    d = stzfield.read_output(_run(tmp_path / "r.h5", scene, monkeypatch, True, jobs))
+    assert jobs == [] and d["t"].size > 80 and d["attrs"]["status"] == "complete"
+
+
 SCENE = ("[loading]\nv = 1.0\nh = 0.01\nduration = 0.02\n[initial]\nprofile = 'gaussian'\n"
          "amplitude = 0.002\ncenter = 0.005\nwidth = 5e-4\n[grid]\nn = 64\n"
          "[effects.diffusion]\nenabled = true\nlength = 3.5e-4\n[output]\ndt = 2e-5\n")

@@ -23,7 +23,8 @@ Layout (SI units; each dataset carries a ``units`` attribute):
            tables (JSON: path, sha256 and text of every table file the scene reads),
            version, dependencies (JSON of library versions), status, error,
            t_reached [s], solver_* statistics (steps, rejected, nfev, njev, nlu, nsolve,
-           wall_time [s], method).
+           wall_time [s], method; ``read_output`` gives those of the last checkpoint for a
+           file without them: running, killed, or whose final attributes found no room).
 
 Status: 'running' while a live process writes the file (it holds the writer lock,
 ``lock``); 'complete' only when the integrator reached loading.duration; 'interrupted'
@@ -912,6 +913,9 @@ def read_output(path, repair_killed: bool = True, as_xarray: bool = False):
     attrs = dict(info["attrs"])
     attrs["status"] = info["status"]
     attrs.setdefault("t_reached", info["t_reached"])
+    if info["checkpoint"] is not None:  # a file whose final attributes were not written
+        for k, v in info["checkpoint"].stats.items():
+            attrs.setdefault(f"solver_{k}", v)
     if info["status"] == "killed" and not attrs.get("error"):
         attrs["error"] = KILLED.format(t=info["t_reached"], path=path)
     out["attrs"] = attrs

@@ -129,6 +129,7 @@ def test_a_full_disk_fails_the_run_truthfully(tmp_path, when):
                               capture_output=True, text=True)
         assert info.returncode == 0 and f"{out}: complete" in info.stdout, info
         assert f"{whole['attrs']['solver_steps']} steps" in info.stdout, info.stdout
+        assert d["attrs"]["solver_steps"] == whole["attrs"]["solver_steps"]
         for name in ("t", "mu", "chi", "slip_rate", "band_width"):
             assert np.array_equal(d[name], whole[name], equal_nan=True), name
         return

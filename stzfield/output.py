@@ -408,8 +408,8 @@ class OutputWriter:
             self._job = _Job(self, blocks, self.count)
             self._settle()
 
-    def _write(self, blocks, start) -> int:
-        """Write ``blocks`` as rows ``start``... of every series and field; returns the rows."""
+    def _write(self, blocks, start):
+        """Write ``blocks`` as rows ``start``... of every series and field."""
         t, Y, G, g, p, keep = (np.concatenate(c) for c in zip(*blocks))
         k = len(t)
         lay = self.layout
@@ -431,7 +431,6 @@ class OutputWriter:
             _failed()
             raise OutputError(f"cannot write '{self.path}': {_reason(err)}; the file keeps "
                               f"every sample up to t = {self.t_reached:.9g} s") from None
-        return k
 
     def _check_freed(self):
         if len(H5PY_ERRORS) > self.errors_seen:
@@ -473,8 +472,8 @@ class OutputWriter:
         A write error before the close (OutputError) leaves the file open for ``abandon``
         to mark it failed; the file's metadata is flushed before it is closed, so that a
         full disk shows there and not in the close, after which HDF5 leaves a file that
-        only its own tools reopen. If the attributes cannot be written, the checkpoint written first still
-        tells the status."""
+        only its own tools reopen. If the attributes cannot be written, the checkpoint
+        written first still tells the status."""
         try:
             self.flush(checkpoint)
             self.f.flush()

@@ -1,4 +1,5 @@
-"""O(N) solves of the bordered tridiagonal systems of a stiff step.
+"""O(N) solves of the bordered tridiagonal systems of a stiff step (and of the moving
+mesh's bordered band systems: ``gbtrf``, ``gbtrs``).
 
 The Newton-type matrix of an implicit step for y = [χ_0..χ_{N-1}, μ, s] is
 
@@ -184,6 +185,69 @@ def _solve(rhs, crow, LU, ipiv, scal, out):
     out[n] = ymu
     out[n + 1] = gdt * (rhs[n + 1] - h_over_Gp * (cx + j_mu * ymu))
     return out
+
+
+@nb.njit(cache=True)
+def gbtrf(kl, ku, AB, ipiv):
+    """LU factorisation with partial pivoting of a band matrix, in place (LAPACK's dgbtf2,
+    unblocked). AB holds the matrix in LAPACK band storage with kl extra rows for the
+    fill-in: A[i, j] at AB[kl + ku + i - j, j], rows 0 … kl - 1 zero on entry. Returns the
+    index of the first zero pivot, or -1. Written by hand for the moving mesh's banded
+    systems, for the reason given at the top of this module."""
+    n = AB.shape[1]
+    kv = ku + kl
+    ju = 0
+    bad = -1
+    for j in range(n):
+        km = min(kl, n - 1 - j)
+        jp = 0
+        big = abs(AB[kv, j])
+        for r in range(1, km + 1):
+            if abs(AB[kv + r, j]) > big:
+                big, jp = abs(AB[kv + r, j]), r
+        ipiv[j] = j + jp
+        if AB[kv + jp, j] == 0.0:
+            if bad < 0:
+                bad = j
+            continue
+        ju = max(ju, min(j + ku + jp, n - 1))
+        if jp != 0:
+            for c in range(j, ju + 1):
+                a, b = kv + j + jp - c, kv + j - c
+                AB[a, c], AB[b, c] = AB[b, c], AB[a, c]
+        piv = AB[kv, j]
+        for r in range(1, km + 1):
+            AB[kv + r, j] /= piv
+        for c in range(j + 1, ju + 1):
+            u = AB[kv + j - c, c]
+            if u != 0.0:
+                for r in range(1, km + 1):
+                    AB[kv + j + r - c, c] -= AB[kv + r, j] * u
+    return bad
+
+
+@nb.njit(cache=True)
+def gbtrs(kl, ku, AB, ipiv, b):
+    """Solve A x = b in place with the factors of ``gbtrf`` (LAPACK's dgbtrs, no
+    transpose)."""
+    n = AB.shape[1]
+    kv = ku + kl
+    for j in range(n - 1):
+        lm = min(kl, n - 1 - j)
+        p = ipiv[j]
+        if p != j:
+            b[p], b[j] = b[j], b[p]
+        bj = b[j]
+        if bj != 0.0:
+            for r in range(1, lm + 1):
+                b[j + r] -= AB[kv + r, j] * bj
+    for j in range(n - 1, -1, -1):
+        if b[j] != 0.0:
+            b[j] /= AB[kv, j]
+            bj = b[j]
+            for i in range(max(0, j - kv), j):
+                b[i] -= AB[kv + i - j, j] * bj
+    return b
 
 
 _cache.end()

@@ -1,0 +1,590 @@
+"""A grid that moves with the shear band (r-adaptivity): the right side, its Jacobian, the
+bordered band solves and the RODAS4 steps of the moving-mesh layer, compiled.
+
+State, interleaved so that the Jacobian is banded (half-bandwidth ``KL``):
+
+    y = [χ_0, x_1, χ_1, x_2, …, x_{N-1}, χ_{N-1}, μ, s]
+
+N cells between the nodes 0 = x_0 < x_1 < … < x_N = h [m] (the walls hold still), widths
+Δ_i = x_{i+1} − x_i [m] and centres c_i [m].
+
+Mesh: the moving-mesh PDE MMPDE5 with a local normalisation (Huang & Russell, *Adaptive
+Moving Mesh Methods*, 2011, ch. 2), relaxing in τ [s] towards equidistribution of M Δ,
+
+    ẋ_j = N²/(π² τ) (M_j Δ_j − M_{j−1} Δ_{j−1}) / ((M_j + M_{j−1})/2),   j = 1 … N−1,
+
+with the monitor M_i = min(1 + h |∂zχ|_i / β, cap) (|∂zχ|_i the difference over the cells
+i ± 1), smoothed once by (1, 2, 1)/4: β sets how strongly the cells gather where χ is
+steep, cap how much narrower than h/N they may become.
+
+χ, in its finite-volume form on moving cells (Reynolds transport):
+
+    χ̇_i = S_i + [F_{i+1} − F_i + ẋ_{i+1}(χ̂_{i+1} − χ_i) − ẋ_i(χ̂_i − χ_i)] / Δ_i,
+    F_j = D_j (χ_j − χ_{j−1}) / (c_j − c_{j−1}),  D_j = D0 + ℓ²(|γ̇pl_{j−1}| + |γ̇pl_j|)/2,
+
+F and ẋ zero at the walls; χ̂_j, the χ a moving node sweeps over, is the upwind cell's
+minmod-limited linear reconstruction at the node (MUSCL: TVD, second order where χ is
+smooth; the upwind cell's own value gives only first order after the first slip event).
+S_i and γ̇pl_i are the package's local rates (``terms.local_rate``). μ̇ = (G/p)(v/h −
+Σ Δ_i γ̇pl_i / h) [− μṗ/p] and ṡ = Σ Δ_i γ̇pl_i. With the nodes at rest on the uniform
+grid this is ``layer.layer_rhs`` up to round-off (tests/test_moving.py); Σ χ_i Δ_i changes
+by Σ Δ_i S_i alone (the flux and swept terms telescope).
+
+The Jacobian: the local rates' derivatives are analytic; the transport part (the flux, swept
+and mesh terms, which hold no transcendental call) by coloured central differences over
+2 KL + 1 groups of columns (a Rosenbrock step needs J itself: with one-sided differences
+the event times moved with the difference step), a χ column carrying its γ̇pl along its analytic derivative; the μ and s
+rows, which see every cell, analytic. Not in ``runner.run`` yet: ``simulate`` is the way
+in (``benchmarks/band_moving_mesh.py``).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numba as nb
+import numpy as np
+
+from . import _cache
+from .errors import SceneError, SolverError
+from .integrators.rodas4 import Rodas4
+from .layer import (C_D0, C_ELL2, C_FLAGS, C_G1, C_GP, C_H, C_P1, C_PDOT, C_V1, C_VA,
+                    load_point_velocity, pressure_at)
+from .linalg import gbtrf, gbtrs
+from .rodas import A, C_, CT, D, GAMMA, H, INVALID, SINGULAR
+from .terms import DIFFUSION, STAGED_MIN, VIBRATION, local_rate, local_rates
+
+_cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
+
+KL = 7  # a band row depends on the columns within 7 of its own (tested)
+DELTA = 1e-5  # relative step of the coloured (central) differences
+M_TAU, M_BETA, M_CAP = range(3)  # slots of the mesh parameters ``mp``
+
+
+@nb.njit(cache=True)
+def _rates(t, y, n, P, C, chi, zero, r):
+    """The local rates of every cell into r[0:6] (S, ∂S/∂μ, ∂S/∂χ, γ̇pl, ∂γ̇pl/∂μ,
+    ∂γ̇pl/∂χ), at ρ = 0."""
+    pressure_at(t, P, C)
+    effects = int(C[C_FLAGS])
+    mu = y[2 * n - 1]
+    for i in range(n):
+        chi[i] = y[2 * i]
+    if n >= STAGED_MIN:
+        local_rates(mu, chi, zero, zero, P, effects, r)
+    else:
+        for i in range(n):
+            q = local_rate(mu, chi[i], 0.0, 0.0, P, effects)
+            for k in range(6):
+                r[k, i] = q[k]
+
+
+@nb.njit(cache=True)
+def _minmod_slope(y, cen, i, n):
+    """The minmod of the one-sided slopes of χ at cell i (0 in the walls' cells)."""
+    if i == 0 or i == n - 1:
+        return 0.0
+    a = (y[2 * i] - y[2 * i - 2]) / (cen[i] - cen[i - 1])
+    b = (y[2 * i + 2] - y[2 * i]) / (cen[i + 1] - cen[i])
+    if a * b <= 0.0:
+        return 0.0
+    return a if abs(a) < abs(b) else b
+
+
+@nb.njit(cache=True)
+def transport(y, g, n, C, mp, ws, out):
+    """The band rows of f less the local source (module docstring): ẋ_j in the node rows,
+    the flux and swept terms over Δ_i in the χ rows; g: γ̇pl of the cells [1/s]. Leaves
+    the nodes, widths and centres in ws[0:n+1], ws[n+1:2n+1], ws[2n+1:3n+1]; ws: at least
+    9 (n + 1) floats."""
+    h = C[C_H]
+    X, dz, cen = ws[0:n + 1], ws[n + 1:2 * n + 1], ws[2 * n + 1:3 * n + 1]
+    M0, M = ws[3 * n + 1:4 * n + 1], ws[4 * n + 1:5 * n + 1]
+    xd, F, hat = ws[5 * n + 1:6 * n + 2], ws[6 * n + 2:7 * n + 3], ws[7 * n + 3:8 * n + 4]
+    X[0], X[n] = 0.0, h
+    for j in range(1, n):
+        X[j] = y[2 * j - 1]
+    for i in range(n):
+        dz[i] = X[i + 1] - X[i]
+        cen[i] = 0.5 * (X[i + 1] + X[i])
+    tau, beta, cap = mp[M_TAU], mp[M_BETA], mp[M_CAP]
+    for i in range(n):
+        a, b = max(i - 1, 0), min(i + 1, n - 1)
+        grad = abs(y[2 * b] - y[2 * a]) / (cen[b] - cen[a]) if b > a else 0.0
+        M0[i] = min(1.0 + h * grad / beta, cap)
+    for i in range(n):
+        M[i] = 0.25 * (M0[max(i - 1, 0)] + 2.0 * M0[i] + M0[min(i + 1, n - 1)])
+    k = n * n / (math.pi ** 2 * tau) if tau > 0.0 else 0.0
+    diffusion = int(C[C_FLAGS]) & DIFFUSION
+    D0, ell2 = C[C_D0], C[C_ELL2]
+    xd[0] = xd[n] = F[0] = F[n] = hat[0] = hat[n] = 0.0
+    for j in range(1, n):
+        xd[j] = k * (M[j] * dz[j] - M[j - 1] * dz[j - 1]) / (0.5 * (M[j] + M[j - 1]))
+        if diffusion:
+            F[j] = ((D0 + 0.5 * ell2 * (abs(g[j - 1]) + abs(g[j])))
+                    * (y[2 * j] - y[2 * j - 2]) / (cen[j] - cen[j - 1]))
+        else:
+            F[j] = 0.0
+        up = j if xd[j] > 0.0 else j - 1
+        hat[j] = y[2 * up] + (X[j] - cen[up]) * _minmod_slope(y, cen, up, n)
+    for i in range(n):
+        c = y[2 * i]
+        out[2 * i] = (F[i + 1] - F[i] + xd[i + 1] * (hat[i + 1] - c)
+                      - xd[i] * (hat[i] - c)) / dz[i]
+    for j in range(1, n):
+        out[2 * j - 1] = xd[j]
+
+
+def ws_floats(n: int) -> int:
+    """The work space the kernels take: the transport's 9 (n + 1) floats, then χ, zeros (ρ),
+    y + dy, γ̇pl + dγ̇pl and two rows of transport terms."""
+    return 18 * n + 12
+
+
+@nb.njit(cache=True)
+def rhs(t, y, P, C, mp, ws, r, f):
+    """f = dy/dt at time t (module docstring); r[0:6] the cells' local rates (``_rates``)."""
+    n = (y.size - 1) // 2
+    o_chi, o_zero = 9 * (n + 1), 9 * (n + 1) + n
+    zero = ws[o_zero:o_zero + n]
+    zero[:] = 0.0
+    _rates(t, y, n, P, C, ws[o_chi:o_chi + n], zero, r)
+    transport(y, r[3], n, C, mp, ws, f)
+    dz = ws[n + 1:2 * n + 1]
+    total = 0.0
+    for i in range(n):
+        f[2 * i] += r[0, i]
+        total += dz[i] * r[3, i]
+    h = C[C_H]
+    f[2 * n - 1] = C[C_GP] * (load_point_velocity(t, C) / h - total / h)
+    if C[C_P1] != 0.0:
+        f[2 * n - 1] -= y[2 * n - 1] * C[C_PDOT]
+    f[2 * n] = total
+    return f
+
+
+@nb.njit(cache=True)
+def jacobian(t, y, P, C, mp, ws, r, f, Jb, bord, jm):
+    """f at (t, y) and the Jacobian (module docstring): Jb the band part in LAPACK band
+    storage (∂f_row/∂y_col at Jb[KL + row − col, col]); bord rows ∂f_band/∂μ, ∂μ̇/∂y_band,
+    ∂ṡ/∂y_band; jm = (∂μ̇/∂μ, ∂ṡ/∂μ)."""
+    n = (y.size - 1) // 2
+    nb_ = 2 * n - 1
+    h = C[C_H]
+    rhs(t, y, P, C, mp, ws, r, f)
+    a = 9 * (n + 1)
+    yp, gp = ws[a + 2 * n:a + 4 * n + 1], ws[a + 4 * n + 1:a + 5 * n + 1]
+    T0, T1 = ws[a + 5 * n + 1:a + 7 * n + 2], ws[a + 7 * n + 2:a + 9 * n + 3]
+    g = r[3]
+    transport(y, g, n, C, mp, ws, T0)
+    dz = ws[n + 1:2 * n + 1]
+    bcol, crow, srow = bord[0], bord[1], bord[2]
+    sdmu = 0.0
+    for i in range(n):
+        srow[2 * i] = dz[i] * r[5, i]
+        sdmu += dz[i] * r[4, i]
+    for j in range(1, n):
+        srow[2 * j - 1] = g[j - 1] - g[j]
+    Gp = C[C_GP]
+    for c in range(nb_):
+        crow[c] = -Gp / h * srow[c]
+    jm[1] = sdmu
+    jm[0] = -Gp / h * sdmu - (C[C_PDOT] if C[C_P1] != 0.0 else 0.0)
+    Jb[:, :] = 0.0
+    K = 2 * KL + 1
+    Tm, step = np.empty(nb_ + 2), np.empty(nb_)
+    for colour in range(min(K, nb_)):
+        for side in (1.0, -1.0):
+            yp[:] = y
+            gp[:] = g
+            for c in range(colour, nb_, K):
+                if c % 2 == 0:
+                    yp[c] += side * DELTA * max(abs(y[c]), 1e-3)
+                    gp[c // 2] += r[5, c // 2] * (yp[c] - y[c])
+                else:
+                    yp[c] += side * DELTA * h / n
+                step[c] = yp[c] - y[c] if side > 0.0 else step[c] + (y[c] - yp[c])
+            transport(yp, gp, n, C, mp, ws, T1 if side > 0.0 else Tm)
+        for c in range(colour, nb_, K):
+            for row in range(max(0, c - KL), min(nb_, c + KL + 1)):
+                Jb[KL + row - c, c] = (T1[row] - Tm[row]) / step[c]
+            if c % 2 == 0:
+                Jb[KL, c] += r[2, c // 2]
+    mu = y[2 * n - 1]
+    dmu = (mu + DELTA * max(abs(mu), 1e-3)) - mu
+    for i in range(n):
+        gp[i] = g[i] + r[4, i] * dmu
+    transport(y, gp, n, C, mp, ws, T1)
+    for row in range(nb_):
+        bcol[row] = (T1[row] - T0[row]) / dmu
+    for i in range(n):
+        bcol[2 * i] += r[1, i]
+    transport(y, g, n, C, mp, ws, T1)  # leaves the geometry of y in ws
+
+
+@nb.njit(cache=True)
+def factor(Jb, bord, jm, gdt, AB, ipiv, w, sc):
+    """Factorise M = I/(γΔt) − J (band part by ``linalg.gbtrf``; w = B⁻¹ ∂f_band/∂μ and the
+    Schur complement of μ in sc[0]). Returns the index of a zero pivot, or −1."""
+    nb_ = Jb.shape[1]
+    inv = 1.0 / gdt
+    AB[:KL, :] = 0.0
+    for q in range(2 * KL + 1):
+        for c in range(nb_):
+            AB[KL + q, c] = -Jb[q, c]
+    for c in range(nb_):
+        AB[2 * KL, c] += inv
+    bad = gbtrf(KL, KL, AB, ipiv)
+    if bad >= 0:
+        return bad
+    w[:] = bord[0]
+    gbtrs(KL, KL, AB, ipiv, w)
+    cw = 0.0
+    for c in range(nb_):
+        cw += bord[1, c] * w[c]
+    sc[0] = inv - jm[0] - cw
+    sc[1] = gdt
+    return nb_ if sc[0] == 0.0 else -1
+
+
+@nb.njit(cache=True)
+def solve(b, bord, jm, AB, ipiv, w, sc, out):
+    """out = M⁻¹ b with the factors of ``factor``: band part, μ by its Schur complement,
+    s by its row."""
+    nb_ = w.size
+    for c in range(nb_):
+        out[c] = b[c]
+    gbtrs(KL, KL, AB, ipiv, out[:nb_])
+    cu = 0.0
+    for c in range(nb_):
+        cu += bord[1, c] * out[c]
+    zmu = (b[nb_] + cu) / sc[0]
+    sx = 0.0
+    for c in range(nb_):
+        out[c] += w[c] * zmu
+        sx += bord[2, c] * out[c]
+    out[nb_] = zmu
+    out[nb_ + 1] = sc[1] * (b[nb_ + 1] + sx + jm[1] * zmu)
+    return out
+
+
+@nb.njit(cache=True)
+def error_norm(err, y, y_new, rtol, atol, h):
+    """RMS with equal weight for χ(z), the nodes, μ and s; weights atol + rtol max(|y|,
+    |y_new|) (atol·h [m] on the nodes and the slip)."""
+    m = y.size
+    nb_ = m - 2
+    n = (m - 1) // 2
+    e = np.zeros(4)
+    for j in range(m):
+        node = j < nb_ and j % 2 == 1
+        sc = (atol * h if node or j == nb_ + 1 else atol) + rtol * max(abs(y[j]), abs(y_new[j]))
+        q = err[j] / sc
+        e[0 if j < nb_ and not node else (1 if node else j - nb_ + 2)] += q * q
+    if n == 1:
+        return math.sqrt((e[0] + e[2] + e[3]) / 3.0)
+    return math.sqrt((e[0] / n + e[1] / (n - 1) + e[2] + e[3]) / 4.0)
+
+
+@nb.njit(cache=True)
+def valid(y, h):
+    """Finite, χ > 0 in every cell and the nodes in order strictly inside (0, h)."""
+    m = y.size
+    n = (m - 1) // 2
+    for j in range(m):
+        if not math.isfinite(y[j]):
+            return False
+    for i in range(n):
+        if y[2 * i] <= 0.0:
+            return False
+    last = 0.0
+    for j in range(1, n):
+        if not y[2 * j - 1] > last:
+            return False
+        last = y[2 * j - 1]
+    return last < h
+
+
+@nb.njit(cache=True)
+def attempt(t, y, dt, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv, w, sc, k, kd,
+            f0, u, ft, y_new, t_new, eager):
+    """One RODAS4 step of size dt from (t, y): ``rodas.attempt``'s stages with this module's
+    right side and solves (numba binds the functions a kernel calls when it compiles it,
+    so the stage loop is repeated here). jm[2] = 1 marks Jb, bord, jm, fy as evaluated at
+    (t, y). Returns the error norm, SINGULAR or INVALID (``valid``)."""
+    if jm[2] != 1.0:
+        jacobian(t, y, P, C, mp, ws, r, fy, Jb, bord, jm)
+        jm[2] = 1.0
+    m = y.size
+    h = C[C_H]
+    for j in range(m):
+        f0[j] = fy[j]
+    td = C[C_G1] != 0.0 or C[C_V1] != 0.0 or C[C_VA] != 0.0 or C[C_P1] != 0.0
+    if td:
+        dtf = (t + 1e-7 * max(dt, 1e-12)) - t
+        if dtf == 0.0:
+            dtf = np.nextafter(t, math.inf) - t
+        rhs(t + dtf, y, P, C, mp, ws, r, ft)
+        for j in range(m):
+            ft[j] = (ft[j] - fy[j]) / dtf
+            f0[j] += dt * D[0] * ft[j]
+    if factor(Jb, bord, jm, GAMMA * dt, AB, ipiv, w, sc) >= 0:
+        return SINGULAR
+    solve(f0, bord, jm, AB, ipiv, w, sc, k[0])
+    for i in range(1, 6):
+        for j in range(m):
+            acc = y[j]
+            for s in range(i):
+                acc += A[i, s] * k[s, j]
+            u[j] = acc
+        if not valid(u, h):  # a stage state with χ <= 0 or crossed nodes
+            return INVALID
+        rhs(t + CT[i] * dt, u, P, C, mp, ws, r, f0)
+        for j in range(m):
+            acc = f0[j]
+            for s in range(i):
+                acc += C_[i, s] / dt * k[s, j]
+            if td and D[i] != 0.0:
+                acc += dt * D[i] * ft[j]
+            f0[j] = acc
+        solve(f0, bord, jm, AB, ipiv, w, sc, k[i])
+    for j in range(m):
+        y_new[j] = u[j] + k[5, j]
+    if not valid(y_new, h):
+        return INVALID
+    for q in range(2):
+        for j in range(m):
+            acc = 0.0
+            for s in range(5):
+                acc += H[q, s] * k[s, j]
+            kd[q, j] = acc
+    e = error_norm(k[5], y, y_new, rtol, atol, h)
+    if e <= 1.0:
+        jm[2] = 0.0
+        if eager:
+            jacobian(t_new, y_new, P, C, mp, ws, r, fy, Jb, bord, jm)
+            jm[2] = 1.0
+    return e
+
+
+_cache.end()
+
+
+class MeshLayout:
+    """The views of a moving-mesh state (``layout.Layout``'s methods, for y of this module)."""
+
+    def __init__(self, n: int, h: float):
+        self.n, self.h = int(n), float(h)
+        self.size = 2 * self.n + 1
+
+    def chi(self, y):
+        """χ of the cells [-]."""
+        return y[..., 0:2 * self.n:2]
+
+    def nodes(self, y):
+        """All N + 1 node positions x_0 = 0 … x_N = h [m]."""
+        y = np.asarray(y)
+        inner = y[..., 1:2 * self.n - 1:2]
+        shape = inner.shape[:-1] + (1,)
+        return np.concatenate([np.zeros(shape), inner, np.full(shape, self.h)], axis=-1)
+
+    def dz(self, y):
+        """Cell widths Δ_i [m]."""
+        return np.diff(self.nodes(y), axis=-1)
+
+    def z(self, y):
+        """Cell centres c_i [m]."""
+        x = self.nodes(y)
+        return 0.5 * (x[..., 1:] + x[..., :-1])
+
+    def mu(self, y):
+        """μ [-]."""
+        return y[..., 2 * self.n - 1]
+
+    def slip(self, y):
+        """slip s [m]."""
+        return y[..., 2 * self.n]
+
+    def pack(self, chi, mu, slip=0.0, nodes=None) -> np.ndarray:
+        """The state of χ(z), μ, s on the given nodes (None: N uniform cells)."""
+        n = self.n
+        x = np.linspace(0.0, self.h, n + 1) if nodes is None else np.asarray(nodes, float)
+        y = np.empty(self.size)
+        y[0:2 * n:2] = np.broadcast_to(chi, (n,))
+        y[1:2 * n - 1:2] = x[1:n]
+        y[2 * n - 1], y[2 * n] = mu, slip
+        return y
+
+
+class MeshModel:
+    """The moving-mesh layer of a scene: its kernels' arguments and work space.
+
+    tau [s]: relaxation time of the mesh (0 holds it still); beta [-]: how strongly the cells
+    gather where χ is steep (smaller: more); cap [-]: at most about this many times narrower
+    than h/N. Scenes with vibration, friction noise off or on, and forcing without switches:
+    ``simulate`` checks."""
+
+    def __init__(self, scene, tau=1e-4, beta=4.0, cap=32.0):
+        from .runner import build_model
+
+        layer = build_model(scene.derive(["grid.spacing='uniform'"])
+                            if scene["grid.spacing"] != "uniform" else scene)
+        self.layer = layer
+        self.n, self.h = layer.n, layer.h
+        self.layout = MeshLayout(self.n, self.h)
+        self.P, self.C = layer.P, layer.C
+        self.mp = np.array([float(tau), float(beta), float(cap)])
+        self.ws = np.zeros(ws_floats(self.n))
+        self.r = np.zeros((8, self.n))
+        self.time_dependent = bool(self.C[C_G1] != 0.0 or self.C[C_V1] != 0.0
+                                   or self.C[C_VA] != 0.0 or self.C[C_P1] != 0.0)
+
+    @property
+    def args(self):
+        return self.P, self.C, self.mp, self.ws, self.r
+
+    def rhs(self, y, out=None, t=0.0):
+        """dy/dt at (t, y)."""
+        return rhs(t, np.asarray(y, float), *self.args,
+                   np.empty(self.layout.size) if out is None else out)
+
+    def plastic_rate(self, y, t=0.0):
+        """γ̇pl of the cells [1/s]."""
+        rhs(t, np.asarray(y, float), *self.args, np.empty(self.layout.size))
+        return self.r[3].copy()
+
+    def jacobian_dense(self, y, t=0.0) -> np.ndarray:
+        """The whole Jacobian as a dense matrix (for tests)."""
+        m = self.layout.size
+        nb_ = m - 2
+        Jb, bord, jm = np.zeros((2 * KL + 1, nb_)), np.zeros((3, nb_)), np.zeros(3)
+        jacobian(t, np.asarray(y, float), *self.args, np.empty(m), Jb, bord, jm)
+        J = np.zeros((m, m))
+        for c in range(nb_):
+            for row in range(max(0, c - KL), min(nb_, c + KL + 1)):
+                J[row, c] = Jb[KL + row - c, c]
+        J[:nb_, nb_] = bord[0]
+        J[nb_, :nb_], J[nb_ + 1, :nb_] = bord[1], bord[2]
+        J[nb_, nb_], J[nb_ + 1, nb_] = jm[0], jm[1]
+        return J
+
+    def initial_state(self, scene) -> np.ndarray:
+        """χ(z, 0) of the scene on N uniform cells, μ(0), s = 0."""
+        from .profiles import initial_chi
+
+        return self.layout.pack(initial_chi(scene), scene["initial.mu"])
+
+
+class MovingRodas4(Rodas4):
+    """RODAS4 (``integrators.rodas4``) on the moving mesh: the same step-size control and
+    continuous extension, this module's compiled attempt."""
+
+    def __init__(self, model, t0, y0, t_bound, rtol=1e-6, atol=1e-9, first_step=None,
+                 max_step=np.inf, min_step=1e-18):
+        from .integrators.base import Integrator, StepSizeController
+
+        Integrator.__init__(self, model, t0, y0, t_bound, rtol, atol)
+        self.max_step, self.min_step = float(max_step), float(min_step)
+        m = model.layout.size
+        nb_ = m - 2
+        self.Jb, self.bord, self.jm = np.zeros((2 * KL + 1, nb_)), np.zeros((3, nb_)), np.zeros(3)
+        self.AB, self.ipiv = np.zeros((3 * KL + 1, nb_)), np.zeros(nb_, np.int64)
+        self.w, self.sc = np.zeros(nb_), np.zeros(2)
+        self.k, self.kd = np.zeros((6, m)), np.zeros((2, m))
+        self.f0, self.fu, self.ft, self.fy = (np.empty(m) for _ in range(4))
+        self.control = StepSizeController(order=4)
+        self.h = first_step if first_step else self._initial_step()
+
+    def _initial_step(self):
+        f = self.model.rhs(self.y, t=self.t)
+        self.stats["nfev"] += 1
+        if not np.all(np.isfinite(f)):
+            raise SolverError(f"the right side is not finite at t = {self.t:.9g} s; state at "
+                              f"{self.where(self.y)}")
+        h_ = self.model.h
+        d0 = error_norm(self.y, self.y, self.y, self.rtol, self.atol, h_)
+        d1 = error_norm(f, self.y, self.y, self.rtol, self.atol, h_)
+        h = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
+        return min(h, self.t_bound - self.t, self.max_step) if self.t_bound > self.t else h
+
+    def _attempt(self, h, t_new, eager):
+        m = self.model
+        y_new = np.empty_like(self.y)
+        fresh = self.jm[2] == 1.0
+        e = attempt(self.t, self.y, h, *m.args, self.rtol, self.atol, self.Jb, self.bord,
+                    self.jm, self.fy, self.AB, self.ipiv, self.w, self.sc, self.k, self.kd,
+                    self.f0, self.fu, self.ft, y_new, t_new, eager)
+        st = self.stats
+        jacs = (not fresh) + (eager and 0.0 <= e <= 1.0)
+        st["njev"] += jacs
+        st["nlu"] += 1
+        st["nfev"] += (6 if m.time_dependent else 5) + jacs * (2 * KL + 4)
+        st["nsolve"] += 6
+        return None if e < 0 else (y_new, e)
+
+    def plastic_rate_now(self):
+        return None
+
+    def where(self, y) -> str:
+        lay = self.model.layout
+        chi, z = lay.chi(y), lay.z(y)
+        bad = ~np.isfinite(chi) | (chi <= 0)
+        i = int(np.argmax(bad)) if bad.any() else int(np.argmin(chi))
+        return (f"cell {i} (z = {z[i]:.4g} m, width {lay.dz(y)[i]:.3g} m), χ = {chi[i]:.4g}, "
+                f"μ = {lay.mu(y):.4g}")
+
+    def collapsed(self, h):
+        raise SolverError(f"step size collapsed to {h:.3g} s at t = {self.t:.9g} s on the moving "
+                          f"mesh; last state at {self.where(self.y)}. Try a larger mesh.tau or "
+                          "a smaller mesh.cap.")
+
+
+def check_scene(scene):
+    """SceneError for what the moving mesh does not simulate yet: vibration and switches of
+    the forcing (``runner.segmented`` would have to restart it)."""
+    from .loading import Loading
+
+    if scene["effects.vibration.enabled"]:
+        raise SceneError("scene key 'effects.vibration.enabled' = true: the moving mesh needs "
+                         "ρ(z) on moving cells, not built yet; use false")
+    T = scene["loading.duration"]
+    if Loading(scene).breaks(0.0, T):
+        raise SceneError("scene keys 'loading.*': the moving mesh runs forcing without switches "
+                         "only (no steps, holds or schedules) for now")
+
+
+def simulate(scene, tau=1e-4, beta=4.0, cap=32.0, on_step=None) -> dict:
+    """Run a scene on the moving mesh from t = 0 to loading.duration at solver.rtol,
+    solver.atol; on_step(integ) after every accepted step (``MovingRodas4``: ``t``, ``y``,
+    ``interpolate``, ``mu_cubic``). Returns the final state, the stress extrema located
+    on the continuous extension (times [s] and μ of every local maximum and minimum), the
+    solver statistics, the smallest cell met [m] and the wall time [s]."""
+    from .scene import load_scene
+
+    scene = load_scene(scene) if not hasattr(scene, "derive") else scene
+    check_scene(scene)
+    model = MeshModel(scene, tau, beta, cap)
+    y0 = model.initial_state(scene)
+    t0 = time.perf_counter()
+    integ = MovingRodas4(model, 0.0, y0, scene["loading.duration"], scene["solver.rtol"],
+                         scene["solver.atol"])
+    t_ext, mu_ext, kind = [], [], []
+    smallest = model.h / model.n
+    from .sampling import critical_points
+
+    while integ.t < integ.t_bound:
+        integ.step()
+        c0, c1, c2, c3 = integ.mu_cubic()
+        nc, a, b = critical_points(c1, 2.0 * c2, 3.0 * c3)
+        for th in (a, b)[:nc]:
+            t_ext.append(integ.t_old + th * (integ.t - integ.t_old))
+            mu_ext.append(((c3 * th + c2) * th + c1) * th + c0)
+            kind.append(1.0 if 2.0 * c2 + 6.0 * c3 * th < 0.0 else -1.0)
+        smallest = min(smallest, float(model.layout.dz(integ.y).min()))
+        if on_step is not None:
+            on_step(integ)
+    return {"t": integ.t, "y": integ.y, "extrema_t": np.array(t_ext),
+            "extrema_mu": np.array(mu_ext), "extrema_kind": np.array(kind),
+            "stats": dict(integ.stats), "smallest_cell": smallest,
+            "wall": time.perf_counter() - t0, "model": model}

@@ -215,9 +215,9 @@ def gbtrf(kl, ku, AB, ipiv):
             for c in range(j, ju + 1):
                 a, b = kv + j + jp - c, kv + j - c
                 AB[a, c], AB[b, c] = AB[b, c], AB[a, c]
-        piv = AB[kv, j]
+        piv = 1.0 / AB[kv, j]  # a reciprocal, as dgbtf2 scales
         for r in range(1, km + 1):
-            AB[kv + r, j] /= piv
+            AB[kv + r, j] *= piv
         for c in range(j + 1, ju + 1):
             u = AB[kv + j - c, c]
             if u != 0.0:

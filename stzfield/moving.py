@@ -81,6 +81,15 @@ def _rates(t, y, n, P, C, chi, zero, r):
 
 
 @nb.njit(cache=True)
+def uniform(y, n):
+    """χ the same in every cell (to the bit)."""
+    for i in range(1, n):
+        if y[2 * i] != y[0]:
+            return False
+    return True
+
+
+@nb.njit(cache=True)
 def _minmod_slope(y, cen, i, n):
     """The minmod of the one-sided slopes of χ at cell i (0 in the walls' cells)."""
     if i == 0 or i == n - 1:
@@ -115,7 +124,7 @@ def transport(y, g, n, C, mp, ws, out):
         M0[i] = min(1.0 + h * grad / beta, cap)
     for i in range(n):
         M[i] = 0.25 * (M0[max(i - 1, 0)] + 2.0 * M0[i] + M0[min(i + 1, n - 1)])
-    k = n * n / (math.pi ** 2 * tau) if tau > 0.0 else 0.0
+    k = n * n / (math.pi ** 2 * tau) if tau > 0.0 and not uniform(y, n) else 0.0
     diffusion = int(C[C_FLAGS]) & DIFFUSION
     D0, ell2 = C[C_D0], C[C_ELL2]
     xd[0] = xd[n] = F[0] = F[n] = hat[0] = hat[n] = 0.0
@@ -168,7 +177,8 @@ def rhs(t, y, P, C, mp, ws, r, f):
 def jacobian(t, y, P, C, mp, ws, r, f, Jb, bord, jm):
     """f at (t, y) and the Jacobian (module docstring): Jb the band part in LAPACK band
     storage (∂f_row/∂y_col at Jb[KL + row − col, col]); bord rows ∂f_band/∂μ, ∂μ̇/∂y_band,
-    ∂ṡ/∂y_band; jm = (∂μ̇/∂μ, ∂ṡ/∂μ)."""
+    ∂ṡ/∂y_band; jm[0:2] = (∂μ̇/∂μ, ∂ṡ/∂μ), jm[3:5] = cell 0's ∂S/∂χ, ∂S/∂μ (jm[2]:
+    ``attempt``'s mark)."""
     n = (y.size - 1) // 2
     nb_ = 2 * n - 1
     h = C[C_H]
@@ -190,6 +200,7 @@ def jacobian(t, y, P, C, mp, ws, r, f, Jb, bord, jm):
     for c in range(nb_):
         crow[c] = -Gp / h * srow[c]
     jm[1] = sdmu
+    jm[3], jm[4] = r[2, 0], r[1, 0]  # for a uniform layer (``solve``)
     jm[0] = -Gp / h * sdmu - (C[C_PDOT] if C[C_P1] != 0.0 else 0.0)
     Jb[:, :] = 0.0
     K = 2 * KL + 1
@@ -224,10 +235,17 @@ def jacobian(t, y, P, C, mp, ws, r, f, Jb, bord, jm):
 
 
 @nb.njit(cache=True)
-def factor(Jb, bord, jm, gdt, AB, ipiv, w, sc):
+def factor(y, Jb, bord, jm, gdt, AB, ipiv, w, sc):
     """Factorise M = I/(γΔt) − J (band part by ``linalg.gbtrf``; w = B⁻¹ ∂f_band/∂μ and the
-    Schur complement of μ in sc[0]). Returns the index of a zero pivot, or −1."""
+    Schur complement of μ in sc[0]). Returns the index of a zero pivot, or −1.
+
+    A uniform layer: where χ is the same in every cell the nodes hold still (``transport``)
+    and a stage whose right side is uniform too is solved on that invariant subspace
+    (χ, μ, s; sc[2:5]), because the band elimination would return cell-to-cell round-off,
+    which the localisation instability of a slip event amplifies into a spurious band
+    (as ``_factor`` of the fixed grid does)."""
     nb_ = Jb.shape[1]
+    n = (nb_ + 1) // 2
     inv = 1.0 / gdt
     AB[:KL, :] = 0.0
     for q in range(2 * KL + 1):
@@ -235,6 +253,13 @@ def factor(Jb, bord, jm, gdt, AB, ipiv, w, sc):
             AB[KL + q, c] = -Jb[q, c]
     for c in range(nb_):
         AB[2 * KL, c] += inv
+    sc[1] = gdt
+    alpha = inv - jm[3]
+    csum = 0.0
+    for i in range(n):
+        csum += bord[1, 2 * i]
+    sc[2] = 1.0 if uniform(y, n) and alpha != 0.0 and alpha * (inv - jm[0]) != csum * jm[4] else 0.0
+    sc[3], sc[4] = alpha, csum
     bad = gbtrf(KL, KL, AB, ipiv)
     if bad >= 0:
         return bad
@@ -244,15 +269,39 @@ def factor(Jb, bord, jm, gdt, AB, ipiv, w, sc):
     for c in range(nb_):
         cw += bord[1, c] * w[c]
     sc[0] = inv - jm[0] - cw
-    sc[1] = gdt
     return nb_ if sc[0] == 0.0 else -1
+
+
+@nb.njit(cache=True)
+def _uniform_rhs(b, n):
+    for i in range(n):
+        if b[2 * i] != b[0]:
+            return False
+    for j in range(1, n):
+        if b[2 * j - 1] != 0.0:
+            return False
+    return True
 
 
 @nb.njit(cache=True)
 def solve(b, bord, jm, AB, ipiv, w, sc, out):
     """out = M⁻¹ b with the factors of ``factor``: band part, μ by its Schur complement,
-    s by its row."""
+    s by its row (on a uniform layer with a uniform b: the three unknowns χ, μ, s)."""
     nb_ = w.size
+    n = (nb_ + 1) // 2
+    if sc[2] == 1.0 and _uniform_rhs(b, n):
+        alpha, csum, bmu = sc[3], sc[4], jm[4]
+        zmu = (b[nb_] + csum * b[0] / alpha) / (1.0 / sc[1] - jm[0] - csum * bmu / alpha)
+        zc = (b[0] + bmu * zmu) / alpha
+        ssum = 0.0
+        for i in range(n):
+            out[2 * i] = zc
+            ssum += bord[2, 2 * i]
+        for j in range(1, n):
+            out[2 * j - 1] = 0.0
+        out[nb_] = zmu
+        out[nb_ + 1] = sc[1] * (b[nb_ + 1] + ssum * zc + jm[1] * zmu)
+        return out
     for c in range(nb_):
         out[c] = b[c]
     gbtrs(KL, KL, AB, ipiv, out[:nb_])
@@ -329,7 +378,7 @@ def attempt(t, y, dt, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv, w
         for j in range(m):
             ft[j] = (ft[j] - fy[j]) / dtf
             f0[j] += dt * D[0] * ft[j]
-    if factor(Jb, bord, jm, GAMMA * dt, AB, ipiv, w, sc) >= 0:
+    if factor(y, Jb, bord, jm, GAMMA * dt, AB, ipiv, w, sc) >= 0:
         return SINGULAR
     solve(f0, bord, jm, AB, ipiv, w, sc, k[0])
     for i in range(1, 6):
@@ -458,7 +507,7 @@ class MeshModel:
         """The whole Jacobian as a dense matrix (for tests)."""
         m = self.layout.size
         nb_ = m - 2
-        Jb, bord, jm = np.zeros((2 * KL + 1, nb_)), np.zeros((3, nb_)), np.zeros(3)
+        Jb, bord, jm = np.zeros((2 * KL + 1, nb_)), np.zeros((3, nb_)), np.zeros(5)
         jacobian(t, np.asarray(y, float), *self.args, np.empty(m), Jb, bord, jm)
         J = np.zeros((m, m))
         for c in range(nb_):
@@ -488,9 +537,9 @@ class MovingRodas4(Rodas4):
         self.max_step, self.min_step = float(max_step), float(min_step)
         m = model.layout.size
         nb_ = m - 2
-        self.Jb, self.bord, self.jm = np.zeros((2 * KL + 1, nb_)), np.zeros((3, nb_)), np.zeros(3)
+        self.Jb, self.bord, self.jm = np.zeros((2 * KL + 1, nb_)), np.zeros((3, nb_)), np.zeros(5)
         self.AB, self.ipiv = np.zeros((3 * KL + 1, nb_)), np.zeros(nb_, np.int64)
-        self.w, self.sc = np.zeros(nb_), np.zeros(2)
+        self.w, self.sc = np.zeros(nb_), np.zeros(5)
         self.k, self.kd = np.zeros((6, m)), np.zeros((2, m))
         self.f0, self.fu, self.ft, self.fy = (np.empty(m) for _ in range(4))
         self.control = StepSizeController(order=4)

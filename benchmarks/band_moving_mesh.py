@@ -367,6 +367,61 @@ def solve(job):
             "min_chi": float(chi.min()), "v_peaks": v_peaks, "widths": widths}
 
 
+def solve_compiled(job):
+    """The same run by the package's compiled moving mesh (``stzfield.moving``: RODAS4 with
+    banded solves; MUSCL only). Slip-rate peaks from the accepted steps: ṡ at each step's
+    end, the profile kept at every local maximum of ṡ above 5 % of the largest so far (the
+    steps there are 1e-8 s or shorter)."""
+    from stzfield import moving
+
+    scene_name, n, tau, beta, cap, face, rtol, duration, _ = job
+    base = {"n": n, "tau": tau, "beta": beta, "cap": cap, "face": face, "engine": "compiled"}
+    if face != "muscl":
+        return dict(base, wall=0.0, failed="the compiled mesh has MUSCL swept values only",
+                    times=[])
+    scene = scene_of(scene_name, "uniform", n, rtol, duration)
+    ts, mus, snaps, last = [], [], [], []
+    state = {"vmax": 0.0, "min_chi": math.inf}
+
+    def on_step(integ):
+        lay = integ.model.layout
+        v = integ.out[8] if math.isfinite(integ.out[8]) else integ.model.rhs(integ.y, t=integ.t)[-1]
+        v = float(v)
+        ts.append(integ.t)
+        mus.append(float(lay.mu(integ.y)))
+        state["min_chi"] = min(state["min_chi"], float(lay.chi(integ.y).min()))
+        last.append((integ.t, v, integ.y))
+        del last[:-3]
+        if len(last) == 3 and last[0][1] < last[1][1] >= last[2][1] \
+                and last[1][1] >= 0.05 * state["vmax"]:
+            snaps.append(last[1])
+        state["vmax"] = max(state["vmax"], v)
+
+    try:
+        r = moving.simulate(scene, tau, beta, cap, on_step=on_step)
+    except stzfield.SolverError as e:
+        return dict(base, wall=0.0, failed=str(e), times=[])
+    t = np.concatenate([ts, r["extrema_t"]])
+    mu = np.concatenate([mus, r["extrema_mu"]])
+    order = np.argsort(t, kind="stable")
+    t, mu = t[order], mu[order]
+    peaks, mins = stress_events(t, mu)
+    model, h = r["model"], scene["loading.h"]
+    v_peaks, widths = [], []
+    for a, b in zip(t[peaks][:3], t[mins][:3]):
+        inside = [sn for sn in snaps if a <= sn[0] <= b]
+        if not inside:
+            break
+        ts_, v, y = max(inside, key=lambda sn: sn[1])
+        v_peaks.append(v)
+        widths.append(float(localization(model.plastic_rate(y), h, model.layout.dz(y))[1]))
+    return dict(base, wall=r["wall"], nfev=r["stats"]["nfev"], steps=r["stats"]["steps"],
+                rejected=r["stats"]["rejected"], times=t[peaks].tolist(),
+                mu_peaks=mu[peaks][:3].tolist(), mu_mins=mu[mins][:3].tolist(),
+                min_cell=r["smallest_cell"], min_chi=state["min_chi"], v_peaks=v_peaks,
+                widths=widths)
+
+
 def slip_peaks(prob, sol, t_peaks, t_mins):
     """The largest slip rate v = ṡ between each μ peak and the following trough, from the
     dense output (400 samples, then a bounded scalar search between the neighbours of the
@@ -444,8 +499,8 @@ def _matches(r, ref):
 
 def table(runs, uniform, ref, rtol):
     """Markdown tables of the (job, result) pairs ``runs`` beside the uniform runs."""
-    res = [dict(r, label=f"moving, {r['face']}" + (f", rtol {j[6]:g}" if j[6] != rtol else ""))
-           for j, r in runs]
+    res = [dict(r, label=f"moving, {r['face']}" + (f", rtol {j[6]:g}" if j[6] != rtol else "")
+                + (", compiled" if len(j) > 8 else "")) for j, r in runs]
     lines = ["| grid | τ [s] | β | cap | N | wall [s] | smallest cell [µm] | events | "
              "t_1 - ref [s] | t_2 - ref [s] | t_3 - ref [s] | Δμ_2 - ref | Δμ_3 - ref |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -498,7 +553,8 @@ def peak_table(runs, uniform, ref, check, rtol):
     the reference's, and their observed orders; runs cached before these were measured
     are left out."""
     res = [dict(r, label=f"moving, {r['face']}" + (f", rtol {j[6]:g}" if j[6] != rtol else "")
-                + f", β {r['beta']:g}, cap {r['cap']:g}")
+                + (", compiled" if len(j) > 8 else "") + f", τ {r['tau']:g}, β {r['beta']:g}, "
+                f"cap {r['cap']:g}")
            for j, r in runs if "v_peaks" in r]
     rows = [dict(r, label="uniform (package)") for r in sorted(uniform, key=lambda r: r["n"])]
     rows += sorted(res, key=lambda r: (r["label"], r["n"]))
@@ -574,10 +630,12 @@ def scene_jobs(scene_name, args):
     many cells and the package's uniform runs."""
     ladder, ref_n, duration, faces = SCENES[scene_name]
     ns = [int(x) for x in args.n.split(",")] if args.n else ladder
-    jobs = [(scene_name, n, float(tau), float(beta), float(cap), face, args.rtol, duration)
+    tail = ("compiled",) if args.engine == "compiled" else ()
+    jobs = [(scene_name, n, float(tau), float(beta), float(cap), face, args.rtol, duration, *tail)
             for n in ns for tau in args.tau.split(",") for beta in args.beta.split(",")
-            for cap in args.cap.split(",") for face in (args.faces or faces).split(",")]
-    if not args.n:
+            for cap in args.cap.split(",")
+            for face in (args.faces or ("muscl" if tail else faces)).split(",")]
+    if not args.n and args.engine == "scipy":
         jobs += [(scene_name, n, 1e-4, beta, cap, face, rtol or args.rtol, duration)
                  for n, beta, cap, face, rtol in EXTRA[scene_name]]
     ref_job = ("reference", scene_name, ref_n, args.rtol, duration)
@@ -612,7 +670,7 @@ def run_scene(scene_name, args, cache, ex):
         if cache.get(j) is None or "v_peaks" not in cache.get(j):
             futures[j] = ex.submit(package_uniform, j[1:])
     for j in sorted(todo, key=lambda j: -j[1]):
-        futures[j] = ex.submit(solve, j)
+        futures[j] = ex.submit(solve_compiled if len(j) > 8 else solve, j)
     jobs_of = {fut: j for j, fut in futures.items()}
     for fut in as_completed(jobs_of):  # each kept as it ends: an interrupt loses only the rest
         j = jobs_of[fut]
@@ -645,6 +703,9 @@ def main():
     ap.add_argument("--cap", default="32")
     ap.add_argument("--faces", default=None, help="default: each scene's (SCENES)")
     ap.add_argument("--rtol", type=float, default=1e-8)
+    ap.add_argument("--engine", default="scipy", choices=("scipy", "compiled"),
+                    help="the moving mesh under scipy's Radau (this script's right side) or "
+                    "the package's compiled stzfield.moving (MUSCL only)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--cache", default=None,
                     help="JSON-lines file of results: runs found there are not repeated")
@@ -722,7 +783,8 @@ def _run(args, scenes):
         Path(args.out).write_text(
             "# A moving mesh for shear bands after the first event\n\nGenerated by "
             f"`{cmd}` on stzfield {stzfield.__version__} (walls: the moving mesh under scipy's "
-            "Radau, the package's rodas4 for the uniform rows; two runs at a time).\n\n"
+            "Radau, or compiled (stzfield.moving, RODAS4) where the row says so, the "
+            "package's rodas4 for the uniform rows; two runs at a time).\n\n"
             f"{text}\n")
 
 

@@ -53,7 +53,8 @@ from .layer import (C_D0, C_ELL2, C_FLAGS, C_G1, C_GP, C_H, C_P1, C_PDOT, C_V1, 
                     load_point_velocity, pressure_at)
 from .linalg import gbtrf, gbtrs
 from .rodas import A, C_, CT, D, GAMMA, H, INVALID, SINGULAR
-from .terms import DIFFUSION, STAGED_MIN, VIBRATION, local_rate, local_rates
+from .sampling import critical_points
+from .terms import DIFFUSION, STAGED_MIN, local_rate, local_rates
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
@@ -417,6 +418,81 @@ def attempt(t, y, dt, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv, w
     return e
 
 
+
+IST_T, IST_T_OLD, IST_H, IST_LAST, IST_BOUND, IST_MAX, IST_MIN = range(7)  # slots of ist
+
+
+@nb.njit(cache=True)
+def step(ist, y, y_old, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv, w, sc, k,
+         kd, f0, u, ft, y_new, stats, out):
+    """One accepted step, as ``Rodas4.step`` takes it with its ``StepSizeController``
+    (order 4, safety 0.9, factors within [0.2, 6], no growth right after a rejection, a
+    failed attempt divides the step by 4), in one compiled call. ist: t, t_old, next step
+    size, last step size, t_bound, max_step, min_step; stats: ``base.STATS`` counters. out:
+    the extrema of μ inside the step from its continuous extension (count, then t, μ and
+    +1 for a maximum or −1 for a minimum of each), the smallest cell [m] and ṡ [m/s] at
+    the step's end (NaN after the last step, which evaluates no Jacobian). Returns 0, or 1
+    if the step size collapsed (its size in ist[IST_LAST])."""
+    t, bound = ist[IST_T], ist[IST_BOUND]
+    h = min(ist[IST_H], ist[IST_MAX])
+    m = y.size
+    rejected = False
+    td = C[C_G1] != 0.0 or C[C_V1] != 0.0 or C[C_VA] != 0.0 or C[C_P1] != 0.0
+    while True:
+        last = t + h >= bound or bound - (t + h) < 1e-3 * h
+        if last:
+            h = bound - t
+        if not h >= ist[IST_MIN] * max(1.0, abs(t)):
+            ist[IST_LAST] = h
+            return 1
+        fresh = jm[2] == 1.0
+        e = attempt(t, y, h, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv, w, sc,
+                    k, kd, f0, u, ft, y_new, bound if last else t + h, not last)
+        jacs = (0 if fresh else 1) + (1 if (not last) and 0.0 <= e <= 1.0 else 0)
+        stats[2] += (6 if td else 5) + jacs  # right sides (a Jacobian's transport passes aside)
+        stats[3] += jacs
+        stats[4] += 1
+        stats[5] += 6
+        if e < 0.0 or not math.isfinite(e):
+            stats[1] += 1
+            h = 0.25 * h
+            rejected = True
+            continue
+        if e <= 1.0:
+            break
+        stats[1] += 1
+        fac = 0.9 * e ** -0.25 if e > 0.0 else 6.0
+        h = h * min(1.0, max(0.2, fac))
+        rejected = True
+    fac = 0.9 * e ** -0.25 if e > 0.0 else 6.0
+    ist[IST_T_OLD] = t
+    ist[IST_T] = bound if last else t + h
+    ist[IST_H] = h * (min(1.0, fac) if rejected else min(6.0, max(0.2, fac)))
+    ist[IST_LAST] = h
+    stats[0] += 1
+    n = (m - 1) // 2
+    imu = 2 * n - 1
+    c0 = y[imu]
+    for j in range(m):
+        y_old[j] = y[j]
+        y[j] = y_new[j]
+    a, b = kd[0, imu], kd[1, imu]  # μ(θ) = c0 + c1 θ + c2 θ² + c3 θ³ (``Rodas4.mu_cubic``)
+    c1, c2, c3 = (y[imu] - c0) + a, b - a, -b
+    nc, th1, th2 = critical_points(c1, 2.0 * c2, 3.0 * c3)
+    out[0] = nc
+    for q in range(nc):
+        th = th1 if q == 0 else th2
+        out[1 + 3 * q] = t + th * (ist[IST_T] - t)
+        out[2 + 3 * q] = ((c3 * th + c2) * th + c1) * th + c0
+        out[3 + 3 * q] = 1.0 if 2.0 * c2 + 6.0 * c3 * th < 0.0 else -1.0
+    small = min(y[1], C[C_H] - y[2 * n - 3]) if n > 1 else C[C_H]
+    for j in range(1, n - 1):
+        small = min(small, y[2 * j + 1] - y[2 * j - 1])
+    out[7] = small
+    out[8] = fy[m - 1] if jm[2] == 1.0 else math.nan
+    return 0
+
+
 _cache.end()
 
 
@@ -527,27 +603,44 @@ class MeshModel:
 
 class MovingRodas4(Rodas4):
     """RODAS4 (``integrators.rodas4``) on the moving mesh: the same step-size control and
-    continuous extension, this module's compiled attempt."""
+    continuous extension; each accepted step is one compiled call (``step``). ``out``
+    after a step: ``step``'s extrema of μ, smallest cell and ṡ."""
 
     def __init__(self, model, t0, y0, t_bound, rtol=1e-6, atol=1e-9, first_step=None,
                  max_step=np.inf, min_step=1e-18):
-        from .integrators.base import Integrator, StepSizeController
+        from .integrators.base import STATS, Integrator
 
         Integrator.__init__(self, model, t0, y0, t_bound, rtol, atol)
-        self.max_step, self.min_step = float(max_step), float(min_step)
         m = model.layout.size
         nb_ = m - 2
         self.Jb, self.bord, self.jm = np.zeros((2 * KL + 1, nb_)), np.zeros((3, nb_)), np.zeros(5)
         self.AB, self.ipiv = np.zeros((3 * KL + 1, nb_)), np.zeros(nb_, np.int64)
         self.w, self.sc = np.zeros(nb_), np.zeros(5)
         self.k, self.kd = np.zeros((6, m)), np.zeros((2, m))
-        self.f0, self.fu, self.ft, self.fy = (np.empty(m) for _ in range(4))
-        self.control = StepSizeController(order=4)
-        self.h = first_step if first_step else self._initial_step()
+        self.f0, self.fu, self.ft, self.fy, self.y_new = (np.empty(m) for _ in range(5))
+        self.counts, self.out = np.zeros(len(STATS), np.int64), np.zeros(9)
+        self.ist = np.array([self.t, self.t, 0.0, math.nan, self.t_bound, float(max_step),
+                             float(min_step)])
+        self.ist[IST_H] = first_step if first_step else self._initial_step()
+
+    @property
+    def stats(self) -> dict:
+        from .integrators.base import STATS
+
+        return {name: int(c) for name, c in zip(STATS, self.counts)}
+
+    @stats.setter
+    def stats(self, value):
+        if hasattr(self, "counts"):
+            self.counts[:] = [value[name] for name in value]
+
+    @property
+    def h(self) -> float:
+        return float(self.ist[IST_H])
 
     def _initial_step(self):
         f = self.model.rhs(self.y, t=self.t)
-        self.stats["nfev"] += 1
+        self.counts[2] += 1
         if not np.all(np.isfinite(f)):
             raise SolverError(f"the right side is not finite at t = {self.t:.9g} s; state at "
                               f"{self.where(self.y)}")
@@ -555,22 +648,20 @@ class MovingRodas4(Rodas4):
         d0 = error_norm(self.y, self.y, self.y, self.rtol, self.atol, h_)
         d1 = error_norm(f, self.y, self.y, self.rtol, self.atol, h_)
         h = 1e-6 if d0 < 1e-5 or d1 < 1e-5 else 0.01 * d0 / d1
-        return min(h, self.t_bound - self.t, self.max_step) if self.t_bound > self.t else h
+        return min(h, self.t_bound - self.t, self.ist[IST_MAX]) if self.t_bound > self.t else h
 
-    def _attempt(self, h, t_new, eager):
-        m = self.model
-        y_new = np.empty_like(self.y)
-        fresh = self.jm[2] == 1.0
-        e = attempt(self.t, self.y, h, *m.args, self.rtol, self.atol, self.Jb, self.bord,
-                    self.jm, self.fy, self.AB, self.ipiv, self.w, self.sc, self.k, self.kd,
-                    self.f0, self.fu, self.ft, y_new, t_new, eager)
-        st = self.stats
-        jacs = (not fresh) + (eager and 0.0 <= e <= 1.0)
-        st["njev"] += jacs
-        st["nlu"] += 1
-        st["nfev"] += (6 if m.time_dependent else 5) + jacs * (2 * KL + 4)
-        st["nsolve"] += 6
-        return None if e < 0 else (y_new, e)
+    def step(self):
+        ist = self.ist
+        ist[IST_BOUND] = self.t_bound
+        if step(ist, self.y, self.y_old, *self.model.args, self.rtol, self.atol, self.Jb,
+                self.bord, self.jm, self.fy, self.AB, self.ipiv, self.w, self.sc, self.k,
+                self.kd, self.f0, self.fu, self.ft, self.y_new, self.counts, self.out):
+            self.collapsed(ist[IST_LAST])
+        self.t, self.t_old, self.last_step = ist[IST_T], ist[IST_T_OLD], ist[IST_LAST]
+
+    @property
+    def next_step(self) -> float:
+        return float(self.ist[IST_H])
 
     def plastic_rate_now(self):
         return None
@@ -620,17 +711,14 @@ def simulate(scene, tau=1e-4, beta=4.0, cap=32.0, on_step=None) -> dict:
                          scene["solver.atol"])
     t_ext, mu_ext, kind = [], [], []
     smallest = model.h / model.n
-    from .sampling import critical_points
-
+    out = integ.out
     while integ.t < integ.t_bound:
         integ.step()
-        c0, c1, c2, c3 = integ.mu_cubic()
-        nc, a, b = critical_points(c1, 2.0 * c2, 3.0 * c3)
-        for th in (a, b)[:nc]:
-            t_ext.append(integ.t_old + th * (integ.t - integ.t_old))
-            mu_ext.append(((c3 * th + c2) * th + c1) * th + c0)
-            kind.append(1.0 if 2.0 * c2 + 6.0 * c3 * th < 0.0 else -1.0)
-        smallest = min(smallest, float(model.layout.dz(integ.y).min()))
+        for q in range(int(out[0])):
+            t_ext.append(out[1 + 3 * q])
+            mu_ext.append(out[2 + 3 * q])
+            kind.append(out[3 + 3 * q])
+        smallest = min(smallest, out[7])
         if on_step is not None:
             on_step(integ)
     return {"t": integ.t, "y": integ.y, "extrema_t": np.array(t_ext),

@@ -390,7 +390,7 @@ def solve_compiled(job):
         ts.append(integ.t)
         mus.append(float(lay.mu(integ.y)))
         state["min_chi"] = min(state["min_chi"], float(lay.chi(integ.y).min()))
-        last.append((integ.t, v, integ.y))
+        last.append((integ.t, v, integ.y.copy()))  # the step updates y in place
         del last[:-3]
         if len(last) == 3 and last[0][1] < last[1][1] >= last[2][1] \
                 and last[1][1] >= 0.05 * state["vmax"]:
@@ -514,7 +514,8 @@ def table(runs, uniform, ref, rtol):
         if "failed" in r:
             lines.append(head + f"| {r['wall']:.0f} | - | failed: {r['failed']} | | | | | |")
         else:
-            lines.append(head + f"| {r['wall']:.0f} | {1e6 * r['min_cell']:.2f} | "
+            lines.append(head + f"| {r['wall']:.{1 if r.get('engine') else 0}f} | "
+                         f"{1e6 * r['min_cell']:.2f} | "
                          f"{len(r['times'])} | " + " | ".join(_errors(r, ref)) + " |")
     lines += ["", "Observed orders log2(|q_N - q_2N| / |q_2N - q_4N|) by the middle N, of the "
               "event times t_k and the stress drops Δμ_k, for triples whose runs all have the "

@@ -543,18 +543,20 @@ class MeshLayout:
 
 
 class MeshModel:
-    """The moving-mesh layer of a scene: its kernels' arguments and work space.
+    """The moving-mesh layer of a scene (``check_scene``): its kernels' arguments and work
+    space. tau [s]: relaxation time of the mesh (0 holds it still); beta [-]: how strongly
+    the cells gather where χ is steep (smaller: more); cap [-]: cells at most about this many
+    times narrower than h/N."""
 
-    tau [s]: relaxation time of the mesh (0 holds it still); beta [-]: how strongly the cells
-    gather where χ is steep (smaller: more); cap [-]: at most about this many times narrower
-    than h/N. Scenes with vibration, friction noise off or on, and forcing without switches:
-    ``simulate`` checks."""
-
-    def __init__(self, scene, tau=1e-4, beta=4.0, cap=32.0):
+    def __init__(self, scene, tau=1e-3, beta=4.0, cap=16.0):
         from .runner import build_model
 
-        layer = build_model(scene.derive(["grid.spacing='uniform'"])
-                            if scene["grid.spacing"] != "uniform" else scene)
+        check_scene(scene)
+        for name, x, ok, allowed in (("tau", tau, tau >= 0, ">= 0 s"), ("beta", beta, beta > 0, "> 0"),
+                                     ("cap", cap, cap >= 1, ">= 1")):
+            if not (ok and math.isfinite(x) or name == "cap" and x == math.inf):
+                raise SceneError(f"moving mesh: {name} = {x!r} is not allowed; use {allowed}")
+        layer = build_model(scene)
         self.layer = layer
         self.n, self.h = layer.n, layer.h
         self.layout = MeshLayout(self.n, self.h)
@@ -681,9 +683,13 @@ class MovingRodas4(Rodas4):
 
 
 def check_scene(scene):
-    """SceneError for what the moving mesh does not simulate yet: vibration and switches of
-    the forcing (``runner.segmented`` would have to restart it)."""
+    """SceneError for what the moving mesh does not simulate yet: vibration, switches of
+    the forcing (``runner.segmented`` would have to restart it) and a refined start."""
     from .loading import Loading
+
+    if scene["grid.spacing"] != "uniform":
+        raise SceneError(f"scene key 'grid.spacing' = {scene['grid.spacing']!r}: the moving "
+                         "mesh starts from N uniform cells; use 'uniform'")
 
     if scene["effects.vibration.enabled"]:
         raise SceneError("scene key 'effects.vibration.enabled' = true: the moving mesh needs "
@@ -694,7 +700,7 @@ def check_scene(scene):
                          "only (no steps, holds or schedules) for now")
 
 
-def simulate(scene, tau=1e-4, beta=4.0, cap=32.0, on_step=None) -> dict:
+def simulate(scene, tau=1e-3, beta=4.0, cap=16.0, on_step=None) -> dict:
     """Run a scene on the moving mesh from t = 0 to loading.duration at solver.rtol,
     solver.atol; on_step(integ) after every accepted step (``MovingRodas4``: ``t``, ``y``,
     ``interpolate``, ``mu_cubic``). Returns the final state, the stress extrema located
@@ -703,7 +709,6 @@ def simulate(scene, tau=1e-4, beta=4.0, cap=32.0, on_step=None) -> dict:
     from .scene import load_scene
 
     scene = load_scene(scene) if not hasattr(scene, "derive") else scene
-    check_scene(scene)
     model = MeshModel(scene, tau, beta, cap)
     y0 = model.initial_state(scene)
     t0 = time.perf_counter()

@@ -189,3 +189,11 @@ def test_scenes_it_cannot_run_are_refused_before_compute():
         moving.simulate(stzfield.load_scene("vibration_bottom_L0.2mm"))
     with pytest.raises(SceneError, match="loading"):
         moving.simulate(stzfield.load_scene("lab_velocity_step"))
+    with pytest.raises(SceneError, match="grid.spacing"):
+        moving.simulate(stzfield.load_scene("shear_band_h1mm"))
+
+
+@pytest.mark.parametrize("bad", [{"tau": -1.0}, {"beta": 0.0}, {"cap": 0.5}, {"tau": float("nan")}])
+def test_mesh_parameters_are_checked(bad):
+    with pytest.raises(SceneError, match=next(iter(bad))):
+        moving.MeshModel(scene(8), **bad)

@@ -385,7 +385,9 @@ def solve_compiled(job):
 
     def on_step(integ):
         lay = integ.model.layout
-        v = integ.out[8] if math.isfinite(integ.out[8]) else integ.model.rhs(integ.y, t=integ.t)[-1]
+        v = integ.out[moving.OUT_SDOT]
+        if not math.isfinite(v):
+            v = integ.model.rhs(integ.y, t=integ.t)[-1]
         v = float(v)
         ts.append(integ.t)
         mus.append(float(lay.mu(integ.y)))

@@ -419,7 +419,8 @@ def attempt(t, y, dt, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv, w
 
 
 
-IST_T, IST_T_OLD, IST_H, IST_LAST, IST_BOUND, IST_MAX, IST_MIN = range(7)  # slots of ist
+IST_T, IST_T_OLD, IST_H, IST_LAST, IST_BOUND, IST_MAX, IST_MIN, IST_DEND = range(8)  # ist slots
+OUT_SMALL, OUT_SDOT = 10, 11  # slots of ``step``'s out after the extrema
 
 
 @nb.njit(cache=True)
@@ -429,10 +430,13 @@ def step(ist, y, y_old, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv,
     (order 4, safety 0.9, factors within [0.2, 6], no growth right after a rejection, a
     failed attempt divides the step by 4), in one compiled call. ist: t, t_old, next step
     size, last step size, t_bound, max_step, min_step; stats: ``base.STATS`` counters. out:
-    the extrema of μ inside the step from its continuous extension (count, then t, μ and
-    +1 for a maximum or −1 for a minimum of each), the smallest cell [m] and ṡ [m/s] at
-    the step's end (NaN after the last step, which evaluates no Jacobian). Returns 0, or 1
-    if the step size collapsed (its size in ist[IST_LAST])."""
+    the extrema of μ (count, then t, μ and +1 for a maximum or −1 for a minimum of each, at
+    most three): one at the step's start where μ' changes sign across it (the sampler's
+    ``peak_at_start``; μ'(1) of the step before in ist[IST_DEND], 0 before the first), then
+    those inside the step on its continuous extension; out[OUT_SMALL] the smallest cell [m]
+    and out[OUT_SDOT] ṡ [m/s] at the step's end (NaN after the last step, which evaluates
+    no Jacobian). Returns 0, or 1 if the step size collapsed (its size in
+    ist[IST_LAST])."""
     t, bound = ist[IST_T], ist[IST_BOUND]
     h = min(ist[IST_H], ist[IST_MAX])
     m = y.size
@@ -478,18 +482,25 @@ def step(ist, y, y_old, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv,
         y[j] = y_new[j]
     a, b = kd[0, imu], kd[1, imu]  # μ(θ) = c0 + c1 θ + c2 θ² + c3 θ³ (``Rodas4.mu_cubic``)
     c1, c2, c3 = (y[imu] - c0) + a, b - a, -b
+    q = 0
+    end_d1 = ist[IST_DEND]
+    if c1 * end_d1 < 0.0:
+        out[1], out[2], out[3] = t, c0, 1.0 if end_d1 > 0.0 else -1.0
+        q = 1
     nc, th1, th2 = critical_points(c1, 2.0 * c2, 3.0 * c3)
-    out[0] = nc
-    for q in range(nc):
-        th = th1 if q == 0 else th2
+    for p in range(nc):
+        th = th1 if p == 0 else th2
         out[1 + 3 * q] = t + th * (ist[IST_T] - t)
         out[2 + 3 * q] = ((c3 * th + c2) * th + c1) * th + c0
         out[3 + 3 * q] = 1.0 if 2.0 * c2 + 6.0 * c3 * th < 0.0 else -1.0
+        q += 1
+    out[0] = q
+    ist[IST_DEND] = c1 + 2.0 * c2 + 3.0 * c3
     small = min(y[1], C[C_H] - y[2 * n - 3]) if n > 1 else C[C_H]
     for j in range(1, n - 1):
         small = min(small, y[2 * j + 1] - y[2 * j - 1])
-    out[7] = small
-    out[8] = fy[m - 1] if jm[2] == 1.0 else math.nan
+    out[OUT_SMALL] = small
+    out[OUT_SDOT] = fy[m - 1] if jm[2] == 1.0 else math.nan
     return 0
 
 
@@ -552,10 +563,18 @@ class MeshModel:
         from .runner import build_model
 
         check_scene(scene)
-        for name, x, ok, allowed in (("tau", tau, tau >= 0, ">= 0 s"), ("beta", beta, beta > 0, "> 0"),
-                                     ("cap", cap, cap >= 1, ">= 1")):
-            if not (ok and math.isfinite(x) or name == "cap" and x == math.inf):
+        for name, x, lo, allowed in (("tau", tau, 0.0, "a number >= 0 [s]"),
+                                     ("beta", beta, None, "a number > 0"),
+                                     ("cap", cap, 1.0, "a number >= 1 (or inf)")):
+            try:
+                v = float(x)
+            except (TypeError, ValueError):
+                v = math.nan
+            ok = v >= lo if lo is not None else v > 0
+            if not (ok and (math.isfinite(v) or name == "cap" and v == math.inf)) \
+                    or isinstance(x, (bool, str)):
                 raise SceneError(f"moving mesh: {name} = {x!r} is not allowed; use {allowed}")
+        tau, beta, cap = float(tau), float(beta), float(cap)
         layer = build_model(scene)
         self.layer = layer
         self.n, self.h = layer.n, layer.h
@@ -620,9 +639,9 @@ class MovingRodas4(Rodas4):
         self.w, self.sc = np.zeros(nb_), np.zeros(5)
         self.k, self.kd = np.zeros((6, m)), np.zeros((2, m))
         self.f0, self.fu, self.ft, self.fy, self.y_new = (np.empty(m) for _ in range(5))
-        self.counts, self.out = np.zeros(len(STATS), np.int64), np.zeros(9)
+        self.counts, self.out = np.zeros(len(STATS), np.int64), np.zeros(12)
         self.ist = np.array([self.t, self.t, 0.0, math.nan, self.t_bound, float(max_step),
-                             float(min_step)])
+                             float(min_step), 0.0])
         self.ist[IST_H] = first_step if first_step else self._initial_step()
 
     @property
@@ -676,10 +695,16 @@ class MovingRodas4(Rodas4):
         return (f"cell {i} (z = {z[i]:.4g} m, width {lay.dz(y)[i]:.3g} m), χ = {chi[i]:.4g}, "
                 f"μ = {lay.mu(y):.4g}")
 
+    def check(self, y, when):
+        """SolverError unless y is a valid state (``valid``)."""
+        if not valid(np.asarray(y, float), self.model.h):
+            raise SolverError(f"the moving mesh produced χ ≤ 0, crossed nodes or a non-finite "
+                              f"state at t = {when:.9g} s: {self.where(y)}")
+
     def collapsed(self, h):
         raise SolverError(f"step size collapsed to {h:.3g} s at t = {self.t:.9g} s on the moving "
-                          f"mesh; last state at {self.where(self.y)}. Try a larger mesh.tau or "
-                          "a smaller mesh.cap.")
+                          f"mesh; last state at {self.where(self.y)}. Try a larger tau or a "
+                          "smaller cap (moving.simulate's arguments).")
 
 
 def check_scene(scene):
@@ -723,7 +748,7 @@ def simulate(scene, tau=1e-3, beta=4.0, cap=16.0, on_step=None) -> dict:
             t_ext.append(out[1 + 3 * q])
             mu_ext.append(out[2 + 3 * q])
             kind.append(out[3 + 3 * q])
-        smallest = min(smallest, out[7])
+        smallest = min(smallest, out[OUT_SMALL])
         if on_step is not None:
             on_step(integ)
     return {"t": integ.t, "y": integ.y, "extrema_t": np.array(t_ext),

@@ -170,13 +170,20 @@ def test_uniform_layer_on_a_moving_mesh_is_the_homogeneous_model():
 
 
 def test_band_run_keeps_its_cells_ordered_and_gathers_them_at_the_band():
-    """Through the first slip event of the seeded band at N = 24: every accepted state is
-    valid (``moving.valid``), and at the event's end the narrowest cells sit in the band."""
+    """Through the first slip event of the seeded band at N = 24: every accepted state has
+    its nodes in order and χ > 0, the smallest cell reported is the smallest met, and at the
+    event's end the narrowest cells sit in the band."""
     sc = scene(24, **{"loading.duration": 0.0047, "solver.rtol": 1e-6})
-    seen = []
-    out = moving.simulate(sc, on_step=lambda integ: seen.append(
-        moving.valid(integ.y, integ.model.h)))
+    seen, widths = [], []
+
+    def on_step(integ):
+        x = integ.model.layout.nodes(integ.y)
+        seen.append(np.all(np.diff(x) > 0) and np.all(integ.model.layout.chi(integ.y) > 0))
+        widths.append(np.diff(x).min())
+
+    out = moving.simulate(sc, on_step=on_step)
     assert all(seen) and len(seen) > 100
+    assert out["smallest_cell"] == min(min(widths), sc["loading.h"] / 24)
     lay = out["model"].layout
     dz, z = lay.dz(out["y"]), lay.z(out["y"])
     h = sc["loading.h"]
@@ -193,7 +200,127 @@ def test_scenes_it_cannot_run_are_refused_before_compute():
         moving.simulate(stzfield.load_scene("shear_band_h1mm"))
 
 
-@pytest.mark.parametrize("bad", [{"tau": -1.0}, {"beta": 0.0}, {"cap": 0.5}, {"tau": float("nan")}])
+@pytest.mark.parametrize("bad", [{"tau": -1.0}, {"beta": 0.0}, {"cap": 0.5}, {"tau": float("nan")},
+                                 {"tau": "1e-3"}, {"beta": None}, {"cap": True}])
 def test_mesh_parameters_are_checked(bad):
     with pytest.raises(SceneError, match=next(iter(bad))):
         moving.MeshModel(scene(8), **bad)
+
+
+def numpy_transport(y, g, model):
+    """The module docstring's flux, swept and mesh terms, written again in numpy."""
+    n, h = model.n, model.h
+    tau, beta, cap = model.mp
+    C = model.C
+    chi = y[0:2 * n:2]
+    X = np.r_[0.0, y[1:2 * n - 1:2], h]
+    dz, c = np.diff(X), 0.5 * (X[1:] + X[:-1])
+    lo, hi = np.maximum(np.arange(n) - 1, 0), np.minimum(np.arange(n) + 1, n - 1)
+    M0 = np.minimum(1.0 + h * np.abs(chi[hi] - chi[lo]) / (c[hi] - c[lo]) / beta, cap)
+    M = 0.25 * (M0[lo] + 2.0 * M0 + M0[hi])
+    xd = np.zeros(n + 1)
+    xd[1:n] = n * n / (np.pi ** 2 * tau) * (M[1:] * dz[1:] - M[:-1] * dz[:-1]) \
+        / (0.5 * (M[1:] + M[:-1]))
+    slope = np.zeros(n)
+    for i in range(1, n - 1):
+        a = (chi[i] - chi[i - 1]) / (c[i] - c[i - 1])
+        b = (chi[i + 1] - chi[i]) / (c[i + 1] - c[i])
+        slope[i] = 0.0 if a * b <= 0 else (a if abs(a) < abs(b) else b)
+    F, hat = np.zeros(n + 1), np.zeros(n + 1)
+    D0, ell2 = C[3], C[4]
+    for j in range(1, n):
+        F[j] = (D0 + 0.5 * ell2 * (abs(g[j - 1]) + abs(g[j]))) * (chi[j] - chi[j - 1]) / (c[j] - c[j - 1])
+        up = j if xd[j] > 0 else j - 1
+        hat[j] = chi[up] + (X[j] - c[up]) * slope[up]
+    out = np.empty(2 * n - 1)
+    out[0:2 * n:2] = (F[1:] - F[:-1] + xd[1:] * (hat[1:] - chi) - xd[:-1] * (hat[:-1] - chi)) / dz
+    out[1:2 * n - 1:2] = xd[1:n]
+    return out
+
+
+def test_transport_is_the_documented_scheme():
+    """Against an independent numpy transcription on moved meshes with χ in steps and
+    ramps, so that nodes move both ways and the limiter takes both slopes and zero."""
+    model = moving.MeshModel(scene(20), tau=1e-4)
+    rng = np.random.default_rng(7)
+    for _ in range(4):
+        y = moved_state(model, rng, 0.45)
+        n = model.n
+        y[0:2 * n:2] = np.where(np.arange(n) % 7 < 3, 0.3, 0.9) + 0.05 * rng.random(n)
+        g = model.plastic_rate(y)
+        mine = np.empty(2 * n - 1)
+        moving.transport(y, g, n, model.C, model.mp, model.ws, mine)
+        ref = numpy_transport(y, g, model)
+        xd = ref[1:2 * n - 1:2]
+        assert (xd > 0).any() and (xd < 0).any()
+        assert np.abs(mine - ref).max() <= 1e-12 * np.abs(ref).max()
+
+
+def test_compiled_step_is_the_package_controller():
+    """``moving.step`` takes the steps that ``moving.attempt`` under the package's
+    ``StepSizeController`` takes (Rodas4.step's loop written again here): the same times,
+    states and counters."""
+    from stzfield.integrators.base import StepSizeController
+
+    sc = scene(16, **{"loading.duration": 0.0046, "solver.rtol": 1e-5})
+    model = moving.MeshModel(sc)
+    a = moving.MovingRodas4(model, 0.0, model.initial_state(sc), 0.0046, 1e-5, 1e-9)
+    b = moving.MovingRodas4(moving.MeshModel(sc), 0.0, model.initial_state(sc), 0.0046, 1e-5,
+                            1e-9)
+    control, t, h, y = StepSizeController(order=4), 0.0, b.next_step, b.y.copy()
+    steps = rejected = 0
+    while a.t < a.t_bound:
+        a.step()
+        rej = False
+        while True:
+            last = t + h >= b.t_bound or b.t_bound - (t + h) < 1e-3 * h
+            if last:
+                h = b.t_bound - t
+            y_new = np.empty_like(y)
+            e = moving.attempt(t, y, h, *b.model.args, b.rtol, b.atol, b.Jb, b.bord, b.jm, b.fy,
+                               b.AB, b.ipiv, b.w, b.sc, b.k, b.kd, b.f0, b.fu, b.ft, y_new,
+                               b.t_bound if last else t + h, not last)
+            if e < 0 or not np.isfinite(e):
+                rejected += 1
+                h, rej = control.after_failure(h), True
+                continue
+            if e <= 1.0:
+                break
+            rejected += 1
+            h, rej = control.after_rejection(h, e), True
+        t, y = (b.t_bound if last else t + h), y_new
+        h = control.after_accept(h, e, rej)
+        steps += 1
+        assert a.t == t and np.array_equal(a.y, y) and a.next_step == h
+    assert a.stats["steps"] == steps > 50 and a.stats["rejected"] == rejected
+
+
+def test_every_extremum_of_mu_is_reported_in_turn():
+    """Maxima and minima alternate, also where one falls on a step's boundary (loose
+    tolerance: long steps), and those inside a step are the roots of its μ cubic."""
+    from stzfield.sampling import critical_points
+
+    sc = scene(24, **{"loading.duration": 0.005, "solver.rtol": 1e-3})
+    inside = []
+
+    def on_step(integ):
+        c0, c1, c2, c3 = integ.mu_cubic()
+        nc, r1, r2 = critical_points(c1, 2.0 * c2, 3.0 * c3)
+        inside.extend(integ.t_old + r * (integ.t - integ.t_old) for r in (r1, r2)[:nc])
+
+    out = moving.simulate(sc, on_step=on_step)
+    kind = out["extrema_kind"]
+    assert kind.size >= 6 and kind[0] == 1.0 and np.all(kind[1:] != kind[:-1])
+    assert set(inside) <= set(out["extrema_t"].tolist()) and len(inside) < kind.size
+
+
+def test_a_bad_state_is_a_solver_error():
+    from stzfield.errors import SolverError
+
+    model = moving.MeshModel(scene(8))
+    integ = moving.MovingRodas4(model, 0.0, model.initial_state(scene(8)), 1e-3)
+    crossed = integ.y.copy()
+    crossed[1], crossed[3] = crossed[3], crossed[1]
+    for y in (np.full_like(integ.y, -1.0), crossed):
+        with pytest.raises(SolverError, match="moving mesh produced"):
+            integ.check(y, 0.0)

@@ -204,7 +204,7 @@ def test_scenes_it_cannot_run_are_refused_before_compute():
                                  {"tau": "1e-3"}, {"beta": None}, {"cap": True}])
 def test_mesh_parameters_are_checked(bad):
     with pytest.raises(SceneError, match=next(iter(bad))):
-        moving.MeshModel(scene(8), **bad)
+        moving.MeshModel(scene(16), **bad)
 
 
 def numpy_transport(y, g, model):
@@ -317,8 +317,8 @@ def test_every_extremum_of_mu_is_reported_in_turn():
 def test_a_bad_state_is_a_solver_error():
     from stzfield.errors import SolverError
 
-    model = moving.MeshModel(scene(8))
-    integ = moving.MovingRodas4(model, 0.0, model.initial_state(scene(8)), 1e-3)
+    model = moving.MeshModel(scene(16))
+    integ = moving.MovingRodas4(model, 0.0, model.initial_state(scene(16)), 1e-3)
     crossed = integ.y.copy()
     crossed[1], crossed[3] = crossed[3], crossed[1]
     for y in (np.full_like(integ.y, -1.0), crossed):

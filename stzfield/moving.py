@@ -35,13 +35,14 @@ and mesh terms, which hold no transcendental call) by coloured central differenc
 2 KL + 1 groups of columns (a Rosenbrock step needs J itself: with one-sided differences
 the event times moved with the difference step), a χ column carrying its γ̇pl along its analytic derivative; the μ and s
 rows, which see every cell, analytic. Not in ``runner.run`` yet: ``simulate`` is the way
-in (``benchmarks/band_moving_mesh.py``).
+in (``benchmarks/band_moving_mesh.py``), ``plot_kymograph`` draws its χ(z, t) and γ̇pl(z, t).
 """
 
 from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import numba as nb
 import numpy as np
@@ -725,23 +726,36 @@ def check_scene(scene):
                          "only (no steps, holds or schedules) for now")
 
 
-def simulate(scene, tau=1e-3, beta=4.0, cap=16.0, on_step=None) -> dict:
+def simulate(scene, tau=1e-3, beta=4.0, cap=16.0, on_step=None, times=None) -> dict:
     """Run a scene on the moving mesh from t = 0 to loading.duration at solver.rtol,
     solver.atol; on_step(integ) after every accepted step (``MovingRodas4``: ``t``, ``y``,
-    ``interpolate``, ``mu_cubic``). Returns the final state, the stress extrema located
-    on the continuous extension (times [s] and μ of every local maximum and minimum), the
-    solver statistics, the smallest cell met [m] and the wall time [s]."""
+    ``interpolate``, ``mu_cubic``; ``y`` is updated in place). Returns ``t``, ``y`` (the
+    final state), the extrema of μ located on the continuous extension (``extrema_t`` [s],
+    ``extrema_mu``, ``extrema_kind``: +1 maximum, −1 minimum), the solver ``stats``, the
+    ``smallest_cell`` met [m], the ``wall`` time [s] and the ``model``; with ``times`` [s]
+    (sorted, within the run) also ``times`` and ``states``, the states there from the
+    continuous extension (``model.layout`` reads χ, the nodes, μ and s from them)."""
     from .scene import load_scene
 
     scene = load_scene(scene) if not hasattr(scene, "derive") else scene
+    T = scene["loading.duration"]
+    if times is not None:
+        times = np.asarray(times, dtype=float)
+        if times.ndim != 1 or times.size == 0 or not np.all(np.isfinite(times)) or \
+                np.any(np.diff(times) < 0) or times[0] < 0 or times[-1] > T:
+            raise SceneError(f"moving.simulate: times must be a sorted 1-D array within [0, "
+                             f"loading.duration = {T!r} s]")
     model = MeshModel(scene, tau, beta, cap)
     y0 = model.initial_state(scene)
     t0 = time.perf_counter()
-    integ = MovingRodas4(model, 0.0, y0, scene["loading.duration"], scene["solver.rtol"],
-                         scene["solver.atol"])
+    integ = MovingRodas4(model, 0.0, y0, T, scene["solver.rtol"], scene["solver.atol"])
     t_ext, mu_ext, kind = [], [], []
     smallest = model.h / model.n
     out = integ.out
+    states, k = (None, 0) if times is None else (np.empty((times.size, y0.size)), 0)
+    while times is not None and k < times.size and times[k] <= 0.0:
+        states[k] = y0
+        k += 1
     while integ.t < integ.t_bound:
         integ.step()
         for q in range(int(out[0])):
@@ -749,9 +763,57 @@ def simulate(scene, tau=1e-3, beta=4.0, cap=16.0, on_step=None) -> dict:
             mu_ext.append(out[2 + 3 * q])
             kind.append(out[3 + 3 * q])
         smallest = min(smallest, out[OUT_SMALL])
+        while times is not None and k < times.size and times[k] <= integ.t:
+            states[k] = integ.y if times[k] == integ.t else integ.interpolate(times[k])
+            k += 1
         if on_step is not None:
             on_step(integ)
-    return {"t": integ.t, "y": integ.y, "extrema_t": np.array(t_ext),
-            "extrema_mu": np.array(mu_ext), "extrema_kind": np.array(kind),
-            "stats": dict(integ.stats), "smallest_cell": smallest,
-            "wall": time.perf_counter() - t0, "model": model}
+    res = {"t": integ.t, "y": integ.y, "extrema_t": np.array(t_ext),
+           "extrema_mu": np.array(mu_ext), "extrema_kind": np.array(kind),
+           "stats": dict(integ.stats), "smallest_cell": smallest,
+           "wall": time.perf_counter() - t0, "model": model}
+    if times is not None:
+        res.update(times=times, states=states)
+    return res
+
+
+def plot_kymograph(res, out, field="chi") -> Path:
+    """A PNG of χ(z, t) (``field="chi"``) or γ̇pl(z, t) [1/s] (``"gamma_pl"``, log colours)
+    on the moving cells of a ``simulate(..., times=...)`` result, with every eighth node's
+    path drawn over it."""
+    from pathlib import Path
+
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    from .plots import savefig
+
+    if "states" not in res or field not in ("chi", "gamma_pl"):
+        raise ValueError("plot_kymograph needs simulate(..., times=...) and field 'chi' or "
+                         "'gamma_pl'")
+    model, t, Y = res["model"], res["times"], res["states"]
+    lay = model.layout
+    nodes = lay.nodes(Y)
+    if field == "chi":
+        values, norm, label = lay.chi(Y), None, "χ [-]"
+    else:
+        values = np.array([model.plastic_rate(y) for y in Y])
+        top = values.max()
+        values = np.where(values > 0, values, np.nan)
+        norm, label = (LogNorm(vmin=max(top * 1e-4, 1e-12), vmax=top) if top > 0 else None,
+                       "γ̇pl [1/s]")
+    T = np.repeat(1e3 * t[:, None], nodes.shape[1], axis=1)
+    te = np.r_[t[0], 0.5 * (t[1:] + t[:-1]), t[-1]] * 1e3
+    Te = np.repeat(te[:, None], nodes.shape[1], axis=1)
+    Ze = np.vstack([nodes[:1], 0.5 * (nodes[1:] + nodes[:-1]), nodes[-1:]]) * 1e3
+    fig, ax = plt.subplots(figsize=(8, 4.2))
+    mesh = ax.pcolormesh(Te, Ze, values, norm=norm, shading="flat", cmap="viridis")
+    ax.plot(T[:, ::8], 1e3 * nodes[:, ::8], color="w" if field == "chi" else "k", lw=0.4,
+            alpha=0.6 if field == "chi" else 0.3)
+    fig.colorbar(mesh, ax=ax, label=label)
+    ax.set_xlabel("t [ms]")
+    ax.set_ylabel("z [mm]")
+    ax.set_title(f"moving mesh, N = {model.n} (lines: every 8th node)")
+    return savefig(fig, Path(out), dpi=120)

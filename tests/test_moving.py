@@ -324,3 +324,24 @@ def test_a_bad_state_is_a_solver_error():
     for y in (np.full_like(integ.y, -1.0), crossed):
         with pytest.raises(SolverError, match="moving mesh produced"):
             integ.check(y, 0.0)
+
+
+def test_states_at_requested_times_and_their_kymographs(tmp_path):
+    """``times``: t = 0 is the initial state, a time on a step's end that step's state, the
+    last the final state, the others the continuous extension; the plots are PNG files."""
+    sc = scene(16, **{"loading.duration": 0.0046, "solver.rtol": 1e-5})
+    ends = []
+    first = moving.simulate(sc, on_step=lambda integ: ends.append((integ.t, integ.y.copy())))
+    t_mid, y_mid = ends[len(ends) // 2]
+    res = moving.simulate(sc, times=[0.0, 0.001, t_mid, 0.0046])
+    model = res["model"]
+    assert np.array_equal(res["states"][0], model.initial_state(sc))
+    assert np.array_equal(res["states"][2], y_mid)
+    assert np.array_equal(res["states"][3], first["y"])
+    for field in ("chi", "gamma_pl"):
+        path = moving.plot_kymograph(res, tmp_path / f"{field}.png", field)
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with pytest.raises(ValueError, match="field"):
+        moving.plot_kymograph(res, tmp_path / "x.png", "mu")
+    with pytest.raises(SceneError, match="times"):
+        moving.simulate(sc, times=[0.002, 0.001])

@@ -64,8 +64,9 @@ def test_cache_refuses_a_damaged_or_foreign_file(cache_class, tmp_path, text):
      "does not exist"),
     (["band_convergence.py", "--set", "grid.n=5"], "set that key themselves"),
     (["band_convergence.py", "--set", "grid.refine_factor=4"], "set that key themselves"),
-    (["moving_figures.py", "--scene", "vibration_uniform"], "effects.vibration.enabled"),
-    (["moving_figures.py", "--samples", "1"], "--samples"),
+    (["moving_figures.py", "--scene", "vibration_uniform", "--out", "."],
+     "effects.vibration.enabled"),
+    (["moving_figures.py", "--samples", "1", "--out", "."], "--samples"),
     (["moving_figures.py", "--out", "/nonexistent/img"], "no such folder"),
 ])
 def test_scripts_refuse_bad_input_in_one_line(tmp_path, args, says):

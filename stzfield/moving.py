@@ -53,7 +53,8 @@ from .integrators.rodas4 import Rodas4
 from .layer import (C_D0, C_ELL2, C_FLAGS, C_G1, C_GP, C_H, C_P1, C_PDOT, C_V1, C_VA,
                     load_point_velocity, pressure_at)
 from .linalg import gbtrf, gbtrs
-from .rodas import A, C_, CT, D, GAMMA, H, INVALID, SINGULAR
+from .rodas import (CT, D, GAMMA, INVALID, SINGULAR, controller_factor, count_attempt, dense,
+                    stage_rhs, stage_state)
 from .sampling import critical_points
 from .terms import DIFFUSION, STAGED_MIN, local_rate, local_rates
 
@@ -360,9 +361,8 @@ def valid(y, h):
 @nb.njit(cache=True)
 def attempt(t, y, dt, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv, w, sc, k, kd,
             f0, u, ft, y_new, t_new, eager):
-    """One RODAS4 step of size dt from (t, y): ``rodas.attempt``'s stages with this module's
-    right side and solves (numba binds the functions a kernel calls when it compiles it,
-    so the stage loop is repeated here). jm[2] = 1 marks Jb, bord, jm, fy as evaluated at
+    """One RODAS4 step of size dt from (t, y): ``rodas.attempt``'s stages (its stage
+    helpers) with this module's right side and solves. jm[2] = 1 marks Jb, bord, jm, fy as evaluated at
     (t, y). Returns the error norm, SINGULAR or INVALID (``valid``)."""
     if jm[2] != 1.0:
         jacobian(t, y, P, C, mp, ws, r, fy, Jb, bord, jm)
@@ -384,32 +384,17 @@ def attempt(t, y, dt, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv, w
         return SINGULAR
     solve(f0, bord, jm, AB, ipiv, w, sc, k[0])
     for i in range(1, 6):
-        for j in range(m):
-            acc = y[j]
-            for s in range(i):
-                acc += A[i, s] * k[s, j]
-            u[j] = acc
+        stage_state(y, k, i, u)
         if not valid(u, h):  # a stage state with χ <= 0 or crossed nodes
             return INVALID
         rhs(t + CT[i] * dt, u, P, C, mp, ws, r, f0)
-        for j in range(m):
-            acc = f0[j]
-            for s in range(i):
-                acc += C_[i, s] / dt * k[s, j]
-            if td and D[i] != 0.0:
-                acc += dt * D[i] * ft[j]
-            f0[j] = acc
+        stage_rhs(f0, k, i, dt, td, ft)
         solve(f0, bord, jm, AB, ipiv, w, sc, k[i])
     for j in range(m):
         y_new[j] = u[j] + k[5, j]
     if not valid(y_new, h):
         return INVALID
-    for q in range(2):
-        for j in range(m):
-            acc = 0.0
-            for s in range(5):
-                acc += H[q, s] * k[s, j]
-            kd[q, j] = acc
+    dense(k, kd)
     e = error_norm(k[5], y, y_new, rtol, atol, h)
     if e <= 1.0:
         jm[2] = 0.0
@@ -426,10 +411,10 @@ OUT_SMALL, OUT_SDOT = 10, 11  # slots of ``step``'s out after the extrema
 
 @nb.njit(cache=True)
 def step(ist, y, y_old, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv, w, sc, k,
-         kd, f0, u, ft, y_new, stats, out):
-    """One accepted step, as ``Rodas4.step`` takes it with its ``StepSizeController``
-    (order 4, safety 0.9, factors within [0.2, 6], no growth right after a rejection, a
-    failed attempt divides the step by 4), in one compiled call. ist: t, t_old, next step
+         kd, f0, u, ft, y_new, stats, ctl, out):
+    """One accepted step, as ``Rodas4.step`` takes it with its ``StepSizeController`` (ctl =
+    its safety, exponent, fmin, fmax; no growth right after a rejection, a failed attempt
+    divides the step by 4), in one compiled call. ist: t, t_old, next step
     size, last step size, t_bound, max_step, min_step; stats: ``base.STATS`` counters. out:
     the extrema of μ (count, then t, μ and +1 for a maximum or −1 for a minimum of each, at
     most three): one at the step's start where μ' changes sign across it (the sampler's
@@ -453,11 +438,9 @@ def step(ist, y, y_old, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv,
         fresh = jm[2] == 1.0
         e = attempt(t, y, h, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv, w, sc,
                     k, kd, f0, u, ft, y_new, bound if last else t + h, not last)
-        jacs = (0 if fresh else 1) + (1 if (not last) and 0.0 <= e <= 1.0 else 0)
-        stats[2] += (6 if td else 5) + jacs  # right sides (a Jacobian's transport passes aside)
-        stats[3] += jacs
-        stats[4] += 1
-        stats[5] += 6
+        # nfev: right sides (a Jacobian's transport passes aside)
+        count_attempt(stats, (0 if fresh else 1) + (1 if (not last) and 0.0 <= e <= 1.0 else 0),
+                      td)
         if e < 0.0 or not math.isfinite(e):
             stats[1] += 1
             h = 0.25 * h
@@ -466,13 +449,12 @@ def step(ist, y, y_old, P, C, mp, ws, r, rtol, atol, Jb, bord, jm, fy, AB, ipiv,
         if e <= 1.0:
             break
         stats[1] += 1
-        fac = 0.9 * e ** -0.25 if e > 0.0 else 6.0
-        h = h * min(1.0, max(0.2, fac))
+        h = h * min(1.0, max(ctl[2], controller_factor(e, ctl)))
         rejected = True
-    fac = 0.9 * e ** -0.25 if e > 0.0 else 6.0
+    fac = controller_factor(e, ctl)
     ist[IST_T_OLD] = t
     ist[IST_T] = bound if last else t + h
-    ist[IST_H] = h * (min(1.0, fac) if rejected else min(6.0, max(0.2, fac)))
+    ist[IST_H] = h * (min(1.0, fac) if rejected else min(ctl[3], max(ctl[2], fac)))
     ist[IST_LAST] = h
     stats[0] += 1
     n = (m - 1) // 2
@@ -630,7 +612,7 @@ class MovingRodas4(Rodas4):
 
     def __init__(self, model, t0, y0, t_bound, rtol=1e-6, atol=1e-9, first_step=None,
                  max_step=np.inf, min_step=1e-18):
-        from .integrators.base import STATS, Integrator
+        from .integrators.base import STATS, Integrator, StepSizeController
 
         Integrator.__init__(self, model, t0, y0, t_bound, rtol, atol)
         m = model.layout.size
@@ -641,6 +623,8 @@ class MovingRodas4(Rodas4):
         self.k, self.kd = np.zeros((6, m)), np.zeros((2, m))
         self.f0, self.fu, self.ft, self.fy, self.y_new = (np.empty(m) for _ in range(5))
         self.counts, self.out = np.zeros(len(STATS), np.int64), np.zeros(12)
+        c = StepSizeController(order=4)
+        self.ctl = np.array([c.safety, c.exponent, c.fmin, c.fmax])
         self.ist = np.array([self.t, self.t, 0.0, math.nan, self.t_bound, float(max_step),
                              float(min_step), 0.0])
         self.ist[IST_H] = first_step if first_step else self._initial_step()
@@ -677,7 +661,7 @@ class MovingRodas4(Rodas4):
         ist[IST_BOUND] = self.t_bound
         if step(ist, self.y, self.y_old, *self.model.args, self.rtol, self.atol, self.Jb,
                 self.bord, self.jm, self.fy, self.AB, self.ipiv, self.w, self.sc, self.k,
-                self.kd, self.f0, self.fu, self.ft, self.y_new, self.counts, self.out):
+                self.kd, self.f0, self.fu, self.ft, self.y_new, self.counts, self.ctl, self.out):
             self.collapsed(ist[IST_LAST])
         self.t, self.t_old, self.last_step = ist[IST_T], ist[IST_T_OLD], ist[IST_LAST]
 

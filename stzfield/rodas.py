@@ -71,6 +71,54 @@ def error_norm(err, y, y_new, rtol, atol, h):
     return math.sqrt((e_chi / n + e_mu + e_s) / 3.0)
 
 
+@nb.njit(cache=True, inline="always")
+def stage_state(y, k, i, u):
+    """u = y + Σ_{s<i} a_is k_s, the state of stage i."""
+    for j in range(y.size):
+        acc = y[j]
+        for s in range(i):
+            acc += A[i, s] * k[s, j]
+        u[j] = acc
+
+
+@nb.njit(cache=True, inline="always")
+def stage_rhs(f, k, i, dt, td, ft):
+    """f += Σ_{s<i} (c_is/Δt) k_s [+ γ_i Δt ∂f/∂t]: the right side of stage i's solve."""
+    for j in range(f.size):
+        acc = f[j]
+        for s in range(i):
+            acc += C_[i, s] / dt * k[s, j]
+        if td and D[i] != 0.0:
+            acc += dt * D[i] * ft[j]
+        f[j] = acc
+
+
+@nb.njit(cache=True, inline="always")
+def dense(k, kd):
+    """The continuous extension's coefficients d_1, d_2 from the stages."""
+    for r in range(2):
+        for j in range(kd.shape[1]):
+            acc = 0.0
+            for s in range(5):
+                acc += H[r, s] * k[s, j]
+            kd[r, j] = acc
+
+
+@nb.njit(cache=True, inline="always")
+def count_attempt(stats, jacs, td):
+    """``base.STATS`` counters of one attempt that evaluated ``jacs`` Jacobians."""
+    stats[3] += jacs
+    stats[4] += 1
+    stats[2] += (6 if td else 5) + jacs
+    stats[5] += 6
+
+
+@nb.njit(cache=True, inline="always")
+def controller_factor(e, ctl):
+    """``StepSizeController.factor``: ctl = (safety, exponent, fmin, fmax)."""
+    return ctl[0] * e ** ctl[1] if e > 0 else ctl[3]
+
+
 @nb.njit(cache=True)
 def jacobian(t, y, P, C, prof, X, geo, J, fy, gy, jac):
     """What every attempted step from (t, y) shares: the Jacobian rows J, fy = f(t, y),
@@ -118,19 +166,9 @@ def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, jac, fy, gy, LU, ipiv, 
         return SINGULAR
     _solve(f0, J[4], LU, ipiv, scal, k[0])
     for i in range(1, 6):
-        for j in range(m):
-            acc = y[j]
-            for s in range(i):
-                acc += A[i, s] * k[s, j]
-            u[j] = acc
+        stage_state(y, k, i, u)
         layer_rhs(t + CT[i] * dt, u, P, C, prof, X, geo, f0, gpl)
-        for j in range(m):
-            acc = f0[j]
-            for s in range(i):
-                acc += C_[i, s] / dt * k[s, j]
-            if td and D[i] != 0.0:
-                acc += dt * D[i] * ft[j]
-            f0[j] = acc
+        stage_rhs(f0, k, i, dt, td, ft)
         _solve(f0, J[4], LU, ipiv, scal, k[i])
     valid = True
     for j in range(m):
@@ -139,12 +177,7 @@ def attempt(t, y, dt, P, C, prof, X, geo, rtol, atol, J, jac, fy, gy, LU, ipiv, 
             valid = False
     if not valid:
         return INVALID
-    for r in range(2):
-        for j in range(m):
-            acc = 0.0
-            for s in range(5):
-                acc += H[r, s] * k[s, j]
-            kd[r, j] = acc
+    dense(k, kd)
     e = error_norm(k[5], y, y_new, rtol, atol, h)
     if e <= 1.0:
         jac[3] = 0.0

@@ -33,7 +33,7 @@ from .laws import plastic_rate
 from .layer import C_G0, C_G1, C_P0, C_P1, C_PREF, pressure_at
 from .integrators.base import STATS
 from .integrators.rodas4 import Rodas4
-from .rodas import attempt
+from .rodas import attempt, controller_factor, count_attempt
 from .sampling import critical_points, log10_rate, peak_at_start, profile_at, trend_at_end
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
@@ -207,7 +207,7 @@ def _step(ist, stats, y, y_old, y_new, rtol, atol, max_step, min_step, ctl, td, 
     checks): y_old, y, kd, ist and stats updated; STEPS_DONE, or COLLAPSED (ist[4] the
     collapsed step size)."""
     n = y.size - 2
-    safety, expo, fmin, fmax = ctl[0], ctl[1], ctl[2], ctl[3]
+    fmin, fmax = ctl[2], ctl[3]
     t = ist[0]
     h = min(ist[2], max_step)
     rejected = False
@@ -218,11 +218,7 @@ def _step(ist, stats, y, y_old, y_new, rtol, atol, max_step, min_step, ctl, td, 
         fresh = jac[3] == 1.0
         e = attempt(t, y, h, P, C, prof, X, geo, rtol, atol, J, jac, fy, gy, LU, ipiv,
                     scal, gpl, k, kd, f0, fu, ft, y_new, t + h, eager)
-        jacs = (0 if fresh else 1) + (1 if 0.0 <= e <= 1.0 else 0)
-        stats[3] += jacs
-        stats[4] += 1
-        stats[2] += (6 if td else 5) + jacs
-        stats[5] += 6
+        count_attempt(stats, (0 if fresh else 1) + (1 if 0.0 <= e <= 1.0 else 0), td)
         if e < 0.0 or not math.isfinite(e):
             stats[1] += 1
             h = 0.25 * h
@@ -231,13 +227,12 @@ def _step(ist, stats, y, y_old, y_new, rtol, atol, max_step, min_step, ctl, td, 
         if e <= 1.0:
             break
         stats[1] += 1
-        fac = safety * e ** expo if e > 0 else fmax
-        h = h * min(1.0, max(fmin, fac))
+        h = h * min(1.0, max(fmin, controller_factor(e, ctl)))
         rejected = True
     for j in range(n + 2):
         y_old[j] = y[j]
         y[j] = y_new[j]
-    fac = safety * e ** expo if e > 0 else fmax
+    fac = controller_factor(e, ctl)
     ist[0] = t + h
     ist[1] = t
     ist[3] = h

@@ -44,6 +44,7 @@ def main():
         if not (args.samples >= 2 and 0 <= args.start < scene["loading.duration"]):
             raise stzfield.SceneError(f"--samples {args.samples} (>= 2) and --from {args.start} "
                                       f"(in [0, {scene['loading.duration']}) s) are required")
+        moving.check_scene(scene)
     except stzfield.SceneError as e:
         print(f"moving_figures: {e}", file=sys.stderr)
         raise SystemExit(2) from None
@@ -54,6 +55,9 @@ def main():
         for field in ("chi", "gamma_pl"):
             name = f"moving_{Path(args.scene).stem}_{field}.png"
             written.append(moving.plot_kymograph(res, out / name, field))
+    except stzfield.SolverError as e:
+        print(f"moving_figures: {e}", file=sys.stderr)
+        raise SystemExit(1) from None
     except KeyboardInterrupt:
         done = f"only {written[0]} written" if written else "no figure written"
         print(f"moving_figures: interrupted; {done}", file=sys.stderr)

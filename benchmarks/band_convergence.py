@@ -44,10 +44,11 @@ WINDOWS = {  # for scenes shipped on a uniform grid: the band's whole path with 
 
 def band_scene(scene_name, spacing, n, rtol, overrides=()):
     """The shipped scene, with ``overrides`` ("KEY=VALUE"), on N cells of the given spacing
-    (its refined window kept, or dropped for a uniform grid) at rtol (atol = rtol/1000)."""
+    (its refined window kept, or dropped for a uniform or moving grid) at rtol (atol =
+    rtol/1000)."""
     given = stzfield.load_scene(scene_name, list(overrides)).to_dict(only_given=True)
     grid = given.setdefault("grid", {})
-    if spacing == "uniform":
+    if spacing in ("uniform", "moving"):
         for key in [k for k in grid if k.startswith("refine_")]:
             del grid[key]
     elif "refine_from" not in grid:

@@ -316,10 +316,13 @@ def package_events(scene):
         wall = time.perf_counter() - t0
     ev = slip_events(d)
     peaks = event_peaks(d, ev)
+    cells = np.diff(d["z_edges"], axis=1) if "z_edges" in d else d["dz"]
     return {"times": ev["peak_times"][:3].tolist(), "mu_peaks": ev["peak_mu"][:3].tolist(),
             "mu_mins": ev["min_mu"][:3].tolist(),
             "v_peaks": [r["peak_slip_rate"] for r in peaks],
-            "widths": [r["band_width"] for r in peaks]}, wall
+            "widths": [r["band_width"] for r in peaks], "min_cell": float(cells.min()),
+            "steps": int(d["attrs"]["solver_steps"]),
+            "rejected": int(d["attrs"]["solver_rejected"])}, wall
 
 
 def reference(scene_name, n, rtol, duration):
@@ -424,6 +427,25 @@ def solve_compiled(job):
                 widths=widths)
 
 
+def solve_run(job):
+    """The same run as ``solve_compiled`` through ``stzfield.run`` with grid.spacing =
+    'moving': the wall includes sampling and writing the file; events, peak slip rates and
+    band widths are read from the stored samples (``package_events``; the smallest cell
+    over the stored samples, not every step)."""
+    scene_name, n, tau, beta, cap, face, rtol, duration, _ = job
+    base = {"n": n, "tau": tau, "beta": beta, "cap": cap, "face": face, "engine": "run"}
+    if face != "muscl":
+        return dict(base, wall=0.0, failed="the compiled mesh has MUSCL swept values only",
+                    times=[])
+    scene = scene_of(scene_name, "moving", n, rtol, duration).derive(
+        [f"grid.mesh_tau={tau!r}", f"grid.mesh_beta={beta!r}", f"grid.mesh_cap={cap!r}"])
+    try:
+        events, wall = package_events(scene)
+    except stzfield.SolverError as e:
+        return dict(base, wall=0.0, failed=str(e), times=[])
+    return dict(base, wall=wall, **events)
+
+
 def slip_peaks(prob, sol, t_peaks, t_mins):
     """The largest slip rate v = ṡ between each μ peak and the following trough, from the
     dense output (400 samples, then a bounded scalar search between the neighbours of the
@@ -502,7 +524,7 @@ def _matches(r, ref):
 def table(runs, uniform, ref, rtol):
     """Markdown tables of the (job, result) pairs ``runs`` beside the uniform runs."""
     res = [dict(r, label=f"moving, {r['face']}" + (f", rtol {j[6]:g}" if j[6] != rtol else "")
-                + (", compiled" if len(j) > 8 else "")) for j, r in runs]
+                + (f", {j[8]}" if len(j) > 8 else "")) for j, r in runs]
     lines = ["| grid | τ [s] | β | cap | N | wall [s] | smallest cell [µm] | events | "
              "t_1 - ref [s] | t_2 - ref [s] | t_3 - ref [s] | Δμ_2 - ref | Δμ_3 - ref |",
              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
@@ -556,7 +578,7 @@ def peak_table(runs, uniform, ref, check, rtol):
     the reference's, and their observed orders; runs cached before these were measured
     are left out."""
     res = [dict(r, label=f"moving, {r['face']}" + (f", rtol {j[6]:g}" if j[6] != rtol else "")
-                + (", compiled" if len(j) > 8 else "") + f", τ {r['tau']:g}, β {r['beta']:g}, "
+                + (f", {j[8]}" if len(j) > 8 else "") + f", τ {r['tau']:g}, β {r['beta']:g}, "
                 f"cap {r['cap']:g}")
            for j, r in runs if "v_peaks" in r]
     rows = [dict(r, label="uniform (package)") for r in sorted(uniform, key=lambda r: r["n"])]
@@ -633,7 +655,7 @@ def scene_jobs(scene_name, args):
     many cells and the package's uniform runs."""
     ladder, ref_n, duration, faces = SCENES[scene_name]
     ns = [int(x) for x in args.n.split(",")] if args.n else ladder
-    tail = ("compiled",) if args.engine == "compiled" else ()
+    tail = (args.engine,) if args.engine != "scipy" else ()
     jobs = [(scene_name, n, float(tau), float(beta), float(cap), face, args.rtol, duration, *tail)
             for n in ns for tau in args.tau.split(",") for beta in args.beta.split(",")
             for cap in args.cap.split(",")
@@ -673,7 +695,8 @@ def run_scene(scene_name, args, cache, ex):
         if cache.get(j) is None or "v_peaks" not in cache.get(j):
             futures[j] = ex.submit(package_uniform, j[1:])
     for j in sorted(todo, key=lambda j: -j[1]):
-        futures[j] = ex.submit(solve_compiled if len(j) > 8 else solve, j)
+        futures[j] = ex.submit({"compiled": solve_compiled, "run": solve_run}.get(
+            j[8] if len(j) > 8 else "", solve), j)
     jobs_of = {fut: j for j, fut in futures.items()}
     for fut in as_completed(jobs_of):  # each kept as it ends: an interrupt loses only the rest
         j = jobs_of[fut]
@@ -706,9 +729,10 @@ def main():
     ap.add_argument("--cap", default="32")
     ap.add_argument("--faces", default=None, help="default: each scene's (SCENES)")
     ap.add_argument("--rtol", type=float, default=1e-8)
-    ap.add_argument("--engine", default="scipy", choices=("scipy", "compiled"),
-                    help="the moving mesh under scipy's Radau (this script's right side) or "
-                    "the package's compiled stzfield.moving (MUSCL only)")
+    ap.add_argument("--engine", default="scipy", choices=("scipy", "compiled", "run"),
+                    help="the moving mesh under scipy's Radau (this script's right side), "
+                    "the package's compiled stzfield.moving (MUSCL only), or the same "
+                    "through stzfield.run with grid.spacing = 'moving' (its file included)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--cache", default=None,
                     help="JSON-lines file of results: runs found there are not repeated")
@@ -786,7 +810,8 @@ def _run(args, scenes):
         Path(args.out).write_text(
             "# A moving mesh for shear bands after the first event\n\nGenerated by "
             f"`{cmd}` on stzfield {stzfield.__version__} (walls: the moving mesh under scipy's "
-            "Radau, or compiled (stzfield.moving, RODAS4) where the row says so, the "
+            "Radau, or compiled (stzfield.moving, RODAS4) or run (the same through "
+            "stzfield.run, its output file included) where the row says so, the "
             "package's rodas4 for the uniform rows; two runs at a time).\n\n"
             f"{text}\n")
 

@@ -75,6 +75,18 @@ def _coarsen(chi, n, dz=None):
     return (chi[: m * n].reshape(n, m) * w).sum(axis=1) / w.sum(axis=1)
 
 
+def _final_edges(d) -> np.ndarray:
+    """The cell edges [m] of a run's last sample (``z_edges`` on a moving mesh)."""
+    return d["z_edges"][-1] if "z_edges" in d else np.r_[0.0, np.cumsum(d["dz"])]
+
+
+def _remap(chi, src, dst):
+    """The averages over the cells of edges ``dst`` of χ constant on the cells of edges
+    ``src`` (exact: the integral ∫χ dz is linear within each source cell)."""
+    F = np.r_[0.0, np.cumsum(chi * np.diff(src))]
+    return np.diff(np.interp(dst, src, F)) / np.diff(dst)
+
+
 def _differences(a, b):
     """{quantity: |Q_a - Q_b|} for every quantity of run a (inf where b lacks it), plus
     μ(t) and the final χ(z) compared on the coarser of the two."""
@@ -85,7 +97,12 @@ def _differences(a, b):
     out["mu(t) max"] = float(np.max(np.abs(np.interp(grid, a["t"], a["mu"])
                                             - np.interp(grid, b["t"], b["mu"]))))
     n = min(a["chi"].shape[1], b["chi"].shape[1])
-    ca, cb = _coarsen(a["chi"][-1], n, a.get("dz")), _coarsen(b["chi"][-1], n, b.get("dz"))
+    if "z_edges" in a or "z_edges" in b:  # moving cells are not nested: remap onto the coarser
+        ea, eb = _final_edges(a), _final_edges(b)
+        onto = ea if a["chi"].shape[1] == n else eb
+        ca, cb = _remap(a["chi"][-1], ea, onto), _remap(b["chi"][-1], eb, onto)
+    else:
+        ca, cb = _coarsen(a["chi"][-1], n, a.get("dz")), _coarsen(b["chi"][-1], n, b.get("dz"))
     out["final chi max rel"] = float(np.max(np.abs(ca - cb) / np.abs(cb)))
     return out
 

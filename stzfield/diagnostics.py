@@ -65,7 +65,8 @@ def localization(gpl: np.ndarray, h: float, dz=None) -> tuple[float, float, floa
 
 def localization_series(gamma_pl: np.ndarray, h: float, dz=None) -> dict[str, np.ndarray]:
     """The four diagnostics of ``localization`` for every row (time sample) of gamma_pl
-    [nt × nz], vectorised over the rows (the writer calls it on every flush)."""
+    [nt × nz], vectorised over the rows (the writer calls it on every flush); ``dz``: the
+    cell widths [m], one row for all samples or one per sample (a moving mesh)."""
     G = np.atleast_2d(gamma_pl)
     nt, n = G.shape
     if n == 1:  # one cell: uniform by definition
@@ -74,9 +75,10 @@ def localization_series(gamma_pl: np.ndarray, h: float, dz=None) -> dict[str, np
         return {"band_center": 0.5 * h * one, "band_width": h * one,
                 "localization_index": 0.9 * one, "peak_to_mean": one}
     R = np.abs(G.astype(float))
-    dz = np.full(n, h / n) if dz is None else np.asarray(dz, dtype=float)
-    edges = np.r_[0.0, np.cumsum(dz)]
-    z = 0.5 * (edges[1:] + edges[:-1])
+    dz = np.broadcast_to(np.full(n, h / n) if dz is None else np.asarray(dz, dtype=float),
+                         (nt, n))
+    edges = np.concatenate([np.zeros((nt, 1)), np.cumsum(dz, axis=1)], axis=1)
+    z = 0.5 * (edges[:, 1:] + edges[:, :-1])
     rows = np.arange(nt)
     i = np.argmax(R, axis=1)
     peak = R[rows, i]
@@ -93,11 +95,13 @@ def localization_series(gamma_pl: np.ndarray, h: float, dz=None) -> dict[str, np
         first = np.where(below & (col > i[:, None]), col, n).min(axis=1)
         j = np.minimum(first - 1, n - 2)
         frac = (R[rows, j] - half) / (R[rows, j] - R[rows, j + 1])
-        right = np.where(first < n, z[j] + frac * (z[j + 1] - z[j]), edges[n])
+        right = np.where(first < n, z[rows, j] + frac * (z[rows, j + 1] - z[rows, j]),
+                         edges[:, n])
         last = np.where(below & (col < i[:, None]), col, -1).max(axis=1)
         j = np.maximum(last + 1, 1)
         frac = (R[rows, j] - half) / (R[rows, j] - R[rows, j - 1])
-        left = np.where(last >= 0, z[j] + frac * (z[j - 1] - z[j]), edges[0])
+        left = np.where(last >= 0, z[rows, j] + frac * (z[rows, j - 1] - z[rows, j]),
+                        edges[:, 0])
         order = np.argsort(R, axis=1)[:, ::-1]
         cum = np.cumsum(np.take_along_axis(W, order, axis=1), axis=1)
         target = 0.9 * cum[:, -1]
@@ -106,9 +110,9 @@ def localization_series(gamma_pl: np.ndarray, h: float, dz=None) -> dict[str, np
         lastcell = order[rows, k - 1]
         wl = W[rows, lastcell]
         frac = np.where(wl > 0, (target - prev) / wl, 1.0)
-        dz_before = np.cumsum(dz[order], axis=1)
+        dz_before = np.cumsum(np.take_along_axis(dz, order, axis=1), axis=1)
         taken = np.where(k >= 2, dz_before[rows, np.maximum(k - 2, 0)], 0.0)
-        index = (taken + frac * dz[lastcell]) / h
+        index = (taken + frac * dz[rows, lastcell]) / h
         p2m = peak / (wsum / h)
     nan = np.full(nt, np.nan)
     return {"band_center": np.where(flows, center, nan),

@@ -237,8 +237,9 @@ def make_problem(scene: Scene, record: Record, free, bounds=None, terms=None,
     if prob.m <= prob.n:
         raise RecordError(f"record '{record.path}': {prob.m} residuals for {prob.n} free "
                           "parameters; a fit needs more residuals than parameters")
-    from .runner import prepare
+    from .runner import fixed_grid_only, prepare
 
+    fixed_grid_only(prob.scene, "a fit")
     prepare(prob.scene, allow_large=True)  # the checks a run of the start makes
     return prob
 

@@ -401,5 +401,9 @@ class LayerModel:
         """Layer average ⟨x⟩ [same unit] of cell values (``layout.Layout.mean``)."""
         return self.layout.mean(x)
 
+    def slip_rate(self, gpl, y=None) -> float:
+        """h⟨γ̇pl⟩ [m/s] of a plastic-rate profile (``y``: unused, the cells are fixed)."""
+        return self.h * self.mean(gpl)
+
 
 _cache.end()

@@ -104,7 +104,7 @@ class Layout:
     @classmethod
     def of(cls, scene) -> "Layout":
         n, h = scene["grid.n"], scene["loading.h"]
-        if scene["grid.spacing"] == "uniform":
+        if scene["grid.spacing"] != "refined":  # a moving mesh starts from uniform cells
             return cls(n, h)
         edges = refined_edges(n, h, scene["grid.refine_from"], scene["grid.refine_to"],
                               scene["grid.refine_factor"], scene["grid.refine_ramp"])

@@ -493,6 +493,8 @@ _cache.end()
 class MeshLayout:
     """The views of a moving-mesh state (``layout.Layout``'s methods, for y of this module)."""
 
+    moving, uniform = True, False
+
     def __init__(self, n: int, h: float):
         self.n, self.h = int(n), float(h)
         self.size = 2 * self.n + 1
@@ -578,10 +580,25 @@ class MeshModel:
         return rhs(t, np.asarray(y, float), *self.args,
                    np.empty(self.layout.size) if out is None else out)
 
-    def plastic_rate(self, y, t=0.0):
-        """γ̇pl of the cells [1/s]."""
+    vibrated = False
+
+    @classmethod
+    def of(cls, scene) -> "MeshModel":
+        """The model of a scene with grid.spacing = 'moving' (its grid.mesh_* keys)."""
+        return cls(scene, scene["grid.mesh_tau"], scene["grid.mesh_beta"], scene["grid.mesh_cap"])
+
+    def plastic_rate(self, y, rho=None, t=0.0):
+        """γ̇pl of the cells [1/s] (``rho``: unused, the mesh runs without vibration)."""
         rhs(t, np.asarray(y, float), *self.args, np.empty(self.layout.size))
         return self.r[3].copy()
+
+    def slip_rate(self, gpl, y) -> float:
+        """h⟨γ̇pl⟩ = Σ γ̇pl_i Δ_i [m/s] on the cells of state y."""
+        return float(np.dot(gpl, self.layout.dz(y)))
+
+    def pressure(self, t) -> float:
+        """p(t) [Pa]."""
+        return self.layer.pressure(t)
 
     def jacobian_dense(self, y, t=0.0) -> np.ndarray:
         """The whole Jacobian as a dense matrix (for tests)."""
@@ -627,7 +644,8 @@ class MovingRodas4(Rodas4):
         self.ctl = np.array([c.safety, c.exponent, c.fmin, c.fmax])
         self.ist = np.array([self.t, self.t, 0.0, math.nan, self.t_bound, float(max_step),
                              float(min_step), 0.0])
-        self.ist[IST_H] = first_step if first_step else self._initial_step()
+        self.ist[IST_H] = (first_step if first_step and math.isfinite(first_step)
+                           else self._initial_step())
 
     @property
     def stats(self) -> dict:
@@ -689,7 +707,7 @@ class MovingRodas4(Rodas4):
     def collapsed(self, h):
         raise SolverError(f"step size collapsed to {h:.3g} s at t = {self.t:.9g} s on the moving "
                           f"mesh; last state at {self.where(self.y)}. Try a larger tau or a "
-                          "smaller cap (moving.simulate's arguments).")
+                          "smaller cap (scene keys grid.mesh_tau, grid.mesh_cap).")
 
 
 def check_scene(scene):
@@ -697,9 +715,9 @@ def check_scene(scene):
     the forcing (``runner.segmented`` would have to restart it) and a refined start."""
     from .loading import Loading
 
-    if scene["grid.spacing"] != "uniform":
+    if scene["grid.spacing"] not in ("uniform", "moving"):
         raise SceneError(f"scene key 'grid.spacing' = {scene['grid.spacing']!r}: the moving "
-                         "mesh starts from N uniform cells; use 'uniform'")
+                         "mesh starts from N uniform cells; use 'moving'")
 
     if scene["effects.vibration.enabled"]:
         raise SceneError("scene key 'effects.vibration.enabled' = true: the moving mesh needs "

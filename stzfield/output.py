@@ -17,8 +17,13 @@ Layout (SI units; each dataset carries a ``units`` attribute):
                                      sample at its time holds the state before it)
     band_center [m], band_width [m], localization_index [-], peak_to_mean [-]   (nt,)
                                      localization diagnostics of γ̇pl(z) (``diagnostics``)
-    checkpoint [mixed]    (2, K + nz + 2)  the integrator's exact state, two CRC-checked
-                                     slots written alternately (``Checkpoint``)
+    z_edges    [m]        (nt, nz+1) grid.spacing = 'moving' only: the cell edges z_0 = 0 …
+                                     z_N = h of each sample (cell i of chi and gamma_pl lies
+                                     between z_edges[:, i] and z_edges[:, i + 1]; z and dz hold
+                                     the N uniform cells the mesh starts from)
+    checkpoint [mixed]    (2, K + ny)  the integrator's exact state y (ny = nz + 2, 3 nz + 1 on
+                                     a moving mesh), two CRC-checked slots written alternately
+                                     (``Checkpoint``)
     attrs: stzfield_format, scene (full scene as TOML, defaults filled in), scene_name,
            tables (JSON: path, sha256 and text of every table file the scene reads),
            version, dependencies (JSON of library versions), status, error,
@@ -61,7 +66,7 @@ from .h5safe import check_hdf5, open_read
 from .lock import WriterLock, is_locked
 
 FORMAT = 2
-UNITS = {"t": "s", "mu": "1", "slip_rate": "m/s", "slip": "m", "z": "m", "chi": "1",
+UNITS = {"t": "s", "mu": "1", "slip_rate": "m/s", "slip": "m", "z": "m", "chi": "1", "z_edges": "m",
          "gamma_pl": "1/s", "rho_profile": "1", "dz": "m", "rho_factor": "1", "p": "Pa",
          **diagnostics.UNITS}
 SERIES = ("t", "mu", "slip_rate", "slip", "rho_factor", "p", *diagnostics.NAMES)
@@ -72,18 +77,20 @@ LONG_NAMES = {
     "rho_w f(z)", "rho_factor": "vibration schedule g(t)", "p": "normal stress p(t)", "band_center": "band centre",
     "band_width": "band width (FWHM of |gamma_pl|)", "localization_index": "localization "
     "index (smallest fraction of the layer with 90 % of the plastic rate)",
-    "peak_to_mean": "max |gamma_pl| / mean |gamma_pl|", "checkpoint": "integrator checkpoint"}
+    "peak_to_mean": "max |gamma_pl| / mean |gamma_pl|", "checkpoint": "integrator checkpoint",
+    "z_edges": "cell edges of the moving mesh", "node": "index of a cell edge"}
 
 
 def _dimensions(f):
     """t and z (and the checkpoint's slot and entry) as HDF5 dimension scales attached to
     every dataset: the netCDF-4 layout, so xarray and netCDF tools see coordinates."""
-    for name in ("t", "z", "slot", "entry"):
+    scales = [name for name in ("t", "z", "slot", "entry", "node") if name in f]
+    for name in scales:
         f[name].make_scale(name)
     for name, ds in f.items():
-        if name in ("t", "z", "slot", "entry"):
+        if name in scales:
             continue
-        dims = {"checkpoint": ("slot", "entry")}.get(name) or (
+        dims = {"checkpoint": ("slot", "entry"), "z_edges": ("t", "node")}.get(name) or (
             ("t", "z") if ds.ndim == 2 else ("z",) if name in PROFILES else ("t",))
         for axis, dim in enumerate(dims):
             ds.dims[axis].attach_scale(f[dim])
@@ -212,11 +219,13 @@ class OutputWriter:
                  flush_seconds=1.0, max_buffer_bytes=32e6):
         self.path = Path(path)
         self.layout = model.layout
+        self.moving = getattr(model.layout, "moving", False)
+        self.fields = FIELDS + (("z_edges",) if self.moving else ())
         self.p0 = scene["loading.p"]
         self.n = n = model.n
         self.h = model.h
         self.flush_seconds = flush_seconds
-        self.max_rows = max(1, int(max_buffer_bytes // (8 * (2 * n + 12))))
+        self.max_rows = max(1, int(max_buffer_bytes // (8 * ((3 if self.moving else 2) * n + 12))))
         self.buf: list = []  # sampled rows not yet in a block
         self.blocks: list = []  # (t, Y, G, g, p, profile) arrays, in order
         self.nblock = 0  # rows in blocks
@@ -242,22 +251,29 @@ class OutputWriter:
         try:
             for name in SERIES:
                 f.create_dataset(name, (0,), maxshape=(None,), chunks=(1024,), dtype="f8")
-            for name in FIELDS:
-                f.create_dataset(name, (0, n), maxshape=(None, n), dtype="f8",
-                                 chunks=(self.chunk_rows, n), **COMPRESSION)
-            f["z"] = model.layout.z
-            f["dz"] = model.layout.dz
+            for name in self.fields:
+                m = n + 1 if name == "z_edges" else n
+                f.create_dataset(name, (0, m), maxshape=(None, m), dtype="f8",
+                                 chunks=(self.chunk_rows, m), **COMPRESSION)
+            if self.moving:  # the N uniform cells it starts from
+                f["z"], f["dz"] = (np.arange(n) + 0.5) * (self.h / n), np.full(n, self.h / n)
+            else:
+                f["z"], f["dz"] = model.layout.z, model.layout.dz
             f["rho_profile"] = rho_profile
+            if self.moving:
+                f["node"] = np.arange(n + 1)
             for name, unit in UNITS.items():
-                f[name].attrs["units"] = unit
-            ck = f.create_dataset("checkpoint", data=np.full((2, len(SLOTS) + n + 2), np.nan))
+                if name in f:
+                    f[name].attrs["units"] = unit
+            width = len(SLOTS) + model.layout.size
+            ck = f.create_dataset("checkpoint", data=np.full((2, width), np.nan))
             ck.attrs["slots"] = ",".join(SLOTS)
             ck.attrs["units"] = "see stzfield.output.Checkpoint"
             f["slot"] = np.arange(2)
-            f["entry"] = np.arange(len(SLOTS) + n + 2)
+            f["entry"] = np.arange(width)
             _dimensions(f)
             # Held open rather than looked up by name at each write (f.close() closes them).
-            self.ds = {name: f[name] for name in (*SERIES, *FIELDS, "checkpoint")}
+            self.ds = {name: f[name] for name in (*SERIES, *self.fields, "checkpoint")}
             f.attrs.update({"stzfield_format": FORMAT, "scene": scene.to_toml(),
                             "scene_name": scene.name, "version": __version__,
                             "dependencies": _dependency_versions(), "status": "running",
@@ -284,7 +300,7 @@ class OutputWriter:
             found = Checkpoint.from_rows(src["checkpoint"][()], _slots(src["checkpoint"]))
             ck, self.seq = found
             k = ck.n_samples
-            for name in (*SERIES, *FIELDS):
+            for name in (*SERIES, *self.fields):
                 ds = self.ds[name]
                 ds.resize(k, axis=0)
                 if name == "p" and name not in src:  # written before normal-stress schedules
@@ -413,9 +429,13 @@ class OutputWriter:
         t, Y, G, g, p, keep = (np.concatenate(c) for c in zip(*blocks))
         k = len(t)
         lay = self.layout
-        cols = {"mu": lay.mu(Y), "slip_rate": self.h * lay.mean(G), "slip": lay.slip(Y),
-                "rho_factor": g, "p": p, **diagnostics.localization_series(
-                    G, self.h, None if lay.uniform else lay.dz)}
+        if self.moving:
+            dz = lay.dz(Y)
+            rate, extra = np.einsum("ij,ij->i", G, dz), {"z_edges": lay.nodes(Y)}
+        else:
+            dz, rate, extra = None if lay.uniform else lay.dz, self.h * lay.mean(G), {}
+        cols = {"mu": lay.mu(Y), "slip_rate": rate, "slip": lay.slip(Y), "rho_factor": g,
+                "p": p, **diagnostics.localization_series(G, self.h, dz), **extra}
         skip = ~keep.astype(bool)
         chi = lay.chi(Y)
         chi[skip] = G[skip] = np.nan
@@ -761,6 +781,13 @@ def _check_layout(path, f, attrs):
     if scene["grid.n"] != nz[0]:
         raise OutputError(f"'{path}' is damaged: its scene has grid.n = {scene['grid.n']}, its "
                           f"data {nz[0]} cells")
+    moving = scene["grid.spacing"] == "moving"
+    edges = f.get("z_edges")
+    if moving != isinstance(edges, h5py.Dataset) or moving and (
+            edges.ndim != 2 or edges.shape[1] != nz[0] + 1 or edges.maxshape[0] is not None):
+        raise OutputError(f"'{path}' is damaged: 'z_edges' (the cell edges of a moving mesh) "
+                          + ("is missing or not (time, edge)" if moving else "is there, but its "
+                             "scene has no moving mesh"))
 
 
 def _check_extent(path, f):
@@ -902,7 +929,7 @@ def read_output(path, repair_killed: bool = True, as_xarray: bool = False):
     try:
         n = info["n_samples"]
         out = {k: (ds[:n] if ds.ndim and ds.maxshape[0] is None else ds[()])
-               for k, ds in f.items() if k not in ("checkpoint", "slot", "entry")
+               for k, ds in f.items() if k not in ("checkpoint", "slot", "entry", "node")
                and isinstance(ds, h5py.Dataset)}
     except (OSError, RuntimeError, KeyError, ValueError, TypeError) as err:
         raise OutputError(f"'{path}' is damaged ({_reason(err)})") from None
@@ -929,7 +956,8 @@ def to_xarray(d):
     for name, values in d.items():
         if name in ("attrs", "t", "z"):
             continue
-        dims = ("t", "z") if np.ndim(values) == 2 else ("z",) if name in PROFILES else ("t",)
+        dims = (("t", "node") if name == "z_edges" else ("t", "z") if np.ndim(values) == 2
+                else ("z",) if name in PROFILES else ("t",))
         data[name] = (dims, values, {"units": UNITS.get(name, "1"),
                                      "long_name": LONG_NAMES.get(name, name)})
     coords = {c: (c, d[c], {"units": UNITS[c], "long_name": LONG_NAMES[c]}) for c in ("t", "z")}
@@ -954,9 +982,13 @@ def _check_values(path, d):
               and np.all(np.isfinite(d["slip"])) and np.all(np.isfinite(chi[kept]))
               and np.all(chi[kept] > 0) and np.all(np.isnan(chi[~kept]))
               and np.all(np.isfinite(g[kept])) and np.all(np.isnan(g[~kept])))
+    if "z_edges" in d:
+        edges = d["z_edges"]
+        ok = ok and bool(np.all(np.isfinite(edges)) and np.all(np.diff(edges, axis=1) > 0))
     if not ok:
         raise OutputError(f"'{path}' is damaged: its samples are not valid (times not "
-                          "increasing, or a non-finite value, or χ <= 0)")
+                          "increasing, or a non-finite value, or χ <= 0, or cell edges out of "
+                          "order)")
 
 
 def estimate_size(scene) -> tuple[int, float]:
@@ -979,7 +1011,8 @@ def estimate_size(scene) -> tuple[int, float]:
     rows = regular + events
     pdt = scene["output.profile_dt"]
     profiles = min(rows, T / max(pdt, dt) + 1) if pdt > 0 else rows
-    return int(min(rows, 1e18)), rows * 8.0 * len(SERIES) + profiles * 8.0 * 2 * n
+    edges = rows * 8.0 * (n + 1) if scene["grid.spacing"] == "moving" else 0.0
+    return int(min(rows, 1e18)), rows * 8.0 * len(SERIES) + profiles * 8.0 * 2 * n + edges
 
 
 def _number(x):

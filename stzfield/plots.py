@@ -161,13 +161,14 @@ def plot_run(path, log_time=False, profile_times=None, overwrite=False) -> list[
     rows = keep & kept
     wide = rows.sum() >= 2  # a kymograph needs two profiles on its time axis (a log axis drops t = 0)
     tp, chi = d["t"][rows] * 1e3, d["chi"][rows]
+    at = _cell_grid(d, rows) if wide else None
     if wide:
         fig, ax = plt.subplots(figsize=(7, 3.5))
         if z_mm.size == 1:
             ax.plot(tp, chi[:, 0], lw=1)
             ax.set(ylabel="χ (uniform layer)", title=title)
         else:
-            mesh = ax.pcolormesh(tp, z_mm, chi.T, shading="nearest", cmap="viridis",
+            mesh = ax.pcolormesh(*at, chi, shading="flat", cmap="viridis",
                                  norm=LogNorm() if chi.max() > 10 * chi.min() else None)
             fig.colorbar(mesh, ax=ax, label="compactivity χ")
             ax.set(ylabel="z [mm]", title=title)
@@ -181,7 +182,7 @@ def plot_run(path, log_time=False, profile_times=None, overwrite=False) -> list[
     if wide:
         g = np.abs(d["gamma_pl"][rows])
         fig, ax = plt.subplots(figsize=(7, 3.5))
-        mesh = ax.pcolormesh(tp, z_mm, np.maximum(g, top * 1e-8).T, shading="nearest",
+        mesh = ax.pcolormesh(*at, np.maximum(g, top * 1e-8), shading="flat",
                              cmap="magma", norm=LogNorm(vmin=top * 1e-8, vmax=top))
         fig.colorbar(mesh, ax=ax, label="|γ̇pl| [1/s] (floor 1e-8 × max)")
         ax.set(ylabel="z [mm]", title=title)
@@ -218,8 +219,10 @@ def plot_run(path, log_time=False, profile_times=None, overwrite=False) -> list[
         g = np.abs(d["gamma_pl"][i])
         label = f"t = {d['t'][i] * 1e3:.4g} ms" + (" (jammed: γ̇pl = 0, at the floor)"
                                                     if not np.any(g > 0) else "")
-        axes[0].plot(d["chi"][i], z_mm, lw=1, label=label)
-        axes[1].semilogx(np.maximum(g, g_floor), z_mm, lw=1)
+        e = _edges(d, [i])[0]
+        zi = 0.5e3 * (e[1:] + e[:-1])
+        axes[0].plot(d["chi"][i], zi, lw=1, label=label)
+        axes[1].semilogx(np.maximum(g, g_floor), zi, lw=1)
     axes[0].set(xlabel="χ", ylabel="z [mm]", title=title)
     axes[1].set(xlabel="|γ̇pl| [1/s] (floor 1e-8 × max)")
     axes[1].set_xlim(left=g_floor / 2)
@@ -229,6 +232,27 @@ def plot_run(path, log_time=False, profile_times=None, overwrite=False) -> list[
                    frameon=False)
     written.append(_save(fig, path, "profiles"))
     return written
+
+
+def _edges(d, rows=None) -> np.ndarray:
+    """The cell edges [m] of the samples ``rows`` (samples × N + 1): each sample's own on a
+    moving mesh (``z_edges``), else the fixed ones."""
+    t = d["t"] if rows is None else d["t"][rows]
+    if "z_edges" in d:
+        return d["z_edges"] if rows is None else d["z_edges"][rows]
+    fixed = np.r_[0.0, np.cumsum(d["dz"])] if "dz" in d else np.r_[
+        0.0, 0.5 * (d["z"][1:] + d["z"][:-1]), 2 * d["z"][-1] - d["z"][-2]]  # files before 0.3
+    return np.broadcast_to(fixed, (t.size, fixed.size))
+
+
+def _cell_grid(d, rows):
+    """(t [ms], z [mm]) corners of the cells of the samples ``rows`` for a flat-shaded
+    pcolormesh, (samples + 1) × (N + 1) each: times halfway between samples, the cells'
+    edges (on a moving mesh, halfway between two samples' edges)."""
+    t, e = d["t"][rows], _edges(d, rows)
+    te = np.r_[t[0], 0.5 * (t[1:] + t[:-1]), t[-1]]
+    ze = np.vstack([e[:1], 0.5 * (e[1:] + e[:-1]), e[-1:]])
+    return np.broadcast_to(1e3 * te[:, None], ze.shape), 1e3 * ze
 
 
 def _shade(ax, t, mask, label):

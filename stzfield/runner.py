@@ -225,7 +225,12 @@ def prepare(scene: Scene, allow_large=False, notice=False):
     """(vibration, model, y0, table record) of a scene, after every check that needs
     more than the schema (tables, the initial profile on the grid, the output size)."""
     vib = Vibration(scene)
-    model = build_model(scene, vib)
+    if scene["grid.spacing"] == "moving":
+        from .moving import MeshModel
+
+        model = MeshModel.of(scene)
+    else:
+        model = build_model(scene, vib)
     y0 = initial_vector(scene, model)
     tables = table_record(scene)
     check_size(scene, allow_large, notice=notice)
@@ -456,8 +461,9 @@ def run(scene: Scene | str | Path | None = None, out: str | Path | None = None,
         check_companions(scene, allow_large, "accuracy.estimate" if scene["accuracy.estimate"]
                          else "accuracy.target")
     if trackers and not model.layout.uniform:
-        raise SceneError("scene key 'grid.spacing' = 'refined': py-pde trackers see uniform grids "
-                         "only; run without trackers or with grid.spacing = 'uniform'")
+        raise SceneError(f"scene key 'grid.spacing' = {scene['grid.spacing']!r}: py-pde trackers "
+                         "see uniform grids only; run without trackers or with grid.spacing = "
+                         "'uniform'")
     if resume is None:
         _check_target(path, scene, overwrite)
     try:
@@ -536,6 +542,14 @@ def segmented(scene: Scene, model, vib: Vibration, t0: float, y: np.ndarray,
                      first_step=first_step)
 
 
+def fixed_grid_only(scene: Scene, who: str):
+    """SceneError (before any compute) for a moving-mesh scene in ``who``, which runs on
+    fixed grids only."""
+    if scene["grid.spacing"] == "moving":
+        raise SceneError(f"scene key 'grid.spacing' = 'moving': {who} runs fixed grids only; "
+                         "use 'uniform' or 'refined' (stzfield run takes 'moving')")
+
+
 def simulate(scene: Scene | str, times, wall_limit: float | None = None,
              rates: bool = True, extrema: bool = False) -> dict:
     """One run of ``scene`` read at ``times`` [s] (sorted, within [0, loading.duration])
@@ -548,6 +562,7 @@ def simulate(scene: Scene | str, times, wall_limit: float | None = None,
     values of every maximum and minimum of μ inside a step, located on the continuous
     extension as the sampler does (stress peaks between the requested times)."""
     scene = load_scene(scene) if isinstance(scene, str) else scene
+    fixed_grid_only(scene, "runner.simulate (and so a fit)")
     times = np.asarray(times, dtype=float)
     T = scene["loading.duration"]
     if times.ndim != 1 or times.size == 0 or not np.all(np.isfinite(times)) or \
@@ -624,12 +639,21 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop, si
     promise: event sampling stores a sample per step while the slip rate jumps."""
     T = scene["loading.duration"]
     t0, y_start = (ck.t, ck.y) if ck else (0.0, y0)
-    integ = segmented(scene, model, vib, t0, y_start, ck.h_next if ck else None)
+    moving = scene["grid.spacing"] == "moving"
+    if moving:
+        from .moving import MovingRodas4
+
+        integ = MovingRodas4(model, t0, y_start, T, scene["solver.rtol"], scene["solver.atol"],
+                             first_step=ck.h_next if ck else None)
+    else:
+        integ = segmented(scene, model, vib, t0, y_start, ck.h_next if ck else None)
     writer = OutputWriter(path, scene, model, vib.rho_w * vib.profile,
                           attrs={"tables": tables}, resume=path if ck else None)
     # the writer thread pays beside compiled steps only, which release the GIL; beside
-    # Python's steps (other methods, py-pde) it made runs 1-6 % slower (docs/solvers.md)
-    writer.stream = writer.stream and scene["solver.method"] == "rodas4" and not trackers
+    # Python's steps (other methods, the moving mesh, py-pde) it made runs 1-6 % slower
+    # (docs/solvers.md)
+    writer.stream = (writer.stream and scene["solver.method"] == "rodas4" and not trackers
+                     and not moving)
     dt = scene["output.dt"] or T / 1000
     sampler = Sampler(writer, model, vib, dt, scene["output.dmu"], scene["output.dlog_rate"],
                       state=ck.sampler if ck else None, t0=t0,
@@ -696,7 +720,8 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop, si
         if trackers:
             _under_py_pde(model, integ, on_step, y_start, t0, T, trackers, stop)
         # (py-pde stops within its time tolerance of the end)
-        fast = Stepper(integ, model, sampler, writer) if scene["solver.method"] == "rodas4" else None
+        fast = (Stepper(integ, model, sampler, writer)
+                if scene["solver.method"] == "rodas4" and not moving else None)
         while integ.t < T:
             state["in_sampler"] = True  # a chunk samples as it steps
             steps = fast.chunk() if fast is not None and fast.usable() else 0

@@ -115,16 +115,17 @@ class Sampler:
         """γ̇pl(z) [1/s] of state y at time t (ρ right-continuous at a switch, as g(t))."""
         return self.model.plastic_rate(y, rho=self.vib.rho(t), t=t)
 
-    def slip_rate(self, gpl):
-        """h⟨γ̇pl⟩ [m/s] of a plastic-rate profile."""
-        return self.model.h * self.model.mean(gpl)
+    def slip_rate(self, gpl, y):
+        """h⟨γ̇pl⟩ [m/s] of the plastic-rate profile of state y."""
+        return self.model.slip_rate(gpl, y)
 
     def _rate_peak(self, integ, t0, t1, guess):
         """The time of the largest slip rate near ``guess`` in (t0, t1): golden-section
         steps on h⟨γ̇pl⟩ of the interpolated state (the inflection of the μ cubic is only
         its first approximation on a sharp peak)."""
         def rate(t):
-            return self.slip_rate(self.plastic_rate(t, integ.interpolate(t)))
+            y = integ.interpolate(t)
+            return self.slip_rate(self.plastic_rate(t, y), y)
 
         w = 0.25 * (t1 - t0)
         a, b = max(t0, guess - w), min(t1, guess + w)
@@ -147,9 +148,10 @@ class Sampler:
         """A candidate slip-rate peak at the step's start t0 is one if h⟨γ̇pl⟩ there is at
         least that of the last sample and of the state a twentieth of the step later (μ̇ of
         the extension near a sharp peak is not accurate enough alone)."""
-        rate = self.slip_rate(self.plastic_rate(t0, integ.y_old))
+        rate = self.slip_rate(self.plastic_rate(t0, integ.y_old), integ.y_old)
         t = t0 + 0.05 * (t1 - t0)
-        after = self.slip_rate(self.plastic_rate(t, integ.interpolate(t)))
+        y = integ.interpolate(t)
+        after = self.slip_rate(self.plastic_rate(t, y), y)
         return not log10_rate(rate) < self.last_lr and rate >= after  # (none yet: NaN)
 
     def store(self, t, y, gpl=None, profile=True):
@@ -158,7 +160,7 @@ class Sampler:
         gpl = self.plastic_rate(t, y) if gpl is None else gpl
         self.w.append(t, y, gpl, self.vib.g(t), self.model.pressure(t), profile)
         self.last_t = t
-        self.last_rate = self.slip_rate(gpl)
+        self.last_rate = self.slip_rate(gpl, y)
         self.last_lr = log10_rate(self.last_rate)
         self.last_mu = self.model.layout.mu(y)
 
@@ -204,7 +206,7 @@ class Sampler:
             self.store(t1, y, same, every)
             return
         gpl = self.plastic_rate(t1, y) if now is None else now
-        if abs(log10_rate(self.slip_rate(gpl)) - self.last_lr) >= self.log_rate_step:
+        if abs(log10_rate(self.slip_rate(gpl, y)) - self.last_lr) >= self.log_rate_step:
             self.store(t1, y, gpl if now is None else same, every)
 
 

@@ -97,7 +97,8 @@ def _when(key, values, text=None):
 VIBRATED = _when("effects.vibration.enabled", True)
 DIFFUSING = _when("effects.diffusion.enabled", True)
 REFINED = _when("grid.spacing", "refined")
-SPACINGS = ("uniform", "refined")
+MOVING = _when("grid.spacing", "moving")
+SPACINGS = ("uniform", "refined", "moving")
 
 
 MATERIAL = {  # Table 1 and Appendix C of Lieou, Elbanna & Carlson (2016); allowed: x1000 either way
@@ -190,7 +191,8 @@ KEYS: tuple[Key, ...] = (
     Key("grid.n", 1, "-", "number of cells across the layer (1 = the paper's homogeneous model)",
         int, lambda x: 1 <= x <= 1_000_000, "an integer from 1 to 1000000"),
     Key("grid.spacing", "uniform", "-", "uniform: N cells of h/N; refined: cells grid.refine_factor "
-        "times narrower inside [grid.refine_from, grid.refine_to], graded smoothly (stzfield.layout)",
+        "times narrower inside [grid.refine_from, grid.refine_to], graded smoothly (stzfield.layout); "
+        "moving: N cells that follow the band (stzfield.moving)",
         str, lambda x: x in SPACINGS, "one of " + ", ".join(repr(x) for x in SPACINGS)),
     _r("grid.refine_from", 0.0, "m", "refined: lower end of the refined window (>= 0)", 0.0, 1.0,
        used_when=REFINED),
@@ -200,6 +202,13 @@ KEYS: tuple[Key, ...] = (
        1000.0, used_when=REFINED),
     _r("grid.refine_ramp", 0.0, "m", "refined: width δ of the tanh grading at each end of the "
        "window (resolve it: a few outer cells or more); 0: a quarter of the window", 0.0, 1.0, used_when=REFINED),
+    _r("grid.mesh_tau", 1e-3, "s", "moving: relaxation time τ of the mesh equation MMPDE5 "
+       "(stzfield.moving); smaller follows the band faster and costs more steps", 1e-6, 1.0,
+       used_when=MOVING),
+    _r("grid.mesh_beta", 4.0, "-", "moving: monitor M = 1 + h|∂zχ|/β (capped); smaller gathers "
+       "more cells where χ is steep", 1e-3, 1e3, used_when=MOVING),
+    _r("grid.mesh_cap", 16.0, "-", "moving: the monitor's cap, about the largest ratio of h/N to "
+       "the smallest cell", 1.0, 1e3, used_when=MOVING),
     *(_material(k, d, u, h) for k, (d, u, h) in MATERIAL.items()),
     Key("effects.friction_noise.enabled", True, "-",
         "frictional noise ξ = ξ0 tanh[(τ_f γ̇pl)²] in eq. (5)", bool, None, "true or false"),
@@ -472,6 +481,25 @@ def used(v: dict, key: str) -> bool:
     return rule is None or rule[0](v) or v[key] == SCHEMA[key].default
 
 
+def _moving_checks(v: dict):
+    """What the moving mesh (``stzfield.moving``) does not simulate: vibration (ρ(z) on
+    moving cells), switching forcing, other methods than rodas4, one cell."""
+    if v["grid.n"] < 2:
+        raise SceneError("scene key 'grid.n' = 1: grid.spacing = 'moving' needs at least 2 cells")
+    if v["effects.vibration.enabled"]:
+        raise SceneError("scene key 'effects.vibration.enabled' = true: grid.spacing = 'moving' "
+                         "does not simulate vibration yet; use false, or grid.spacing = "
+                         "'uniform' or 'refined'")
+    for key in ("loading.schedule", "loading.p_schedule"):
+        if v[key] != "constant":
+            raise SceneError(f"scene key '{key}' = {v[key]!r}: grid.spacing = 'moving' runs "
+                             "forcing without switches only; use 'constant', or grid.spacing = "
+                             "'uniform' or 'refined'")
+    if v["solver.method"] != "rodas4":
+        raise SceneError(f"scene key 'solver.method' = {v['solver.method']!r}: grid.spacing = "
+                         "'moving' is integrated by rodas4 only; use 'rodas4'")
+
+
 def _cross_checks(v: dict, explicit: set):
     """Rules between keys: every key in ``explicit`` is used (``_unused``), positions lie
     in the layer, the schedule starts before the end, ..."""
@@ -495,6 +523,8 @@ def _cross_checks(v: dict, explicit: set):
         if v["initial.profile"] == "noise":
             raise SceneError("scene key 'initial.profile' = 'noise': the noise field is built on "
                              "uniform cells; use grid.spacing = 'uniform'")
+    if v["grid.spacing"] == "moving":
+        _moving_checks(v)
     T = v["loading.duration"]
     if v["loading.schedule"] != "constant":
         if not v["loading.points"]:

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import SceneError
-from .runner import build_model, params_at
+from .runner import build_model, fixed_grid_only, params_at
 from .scene import Scene
 from .steady import steady_states
 from .terms import VIBRATION, local_rate
@@ -81,6 +81,7 @@ class Analysis:
             raise SceneError(f"scene key 'effects.vibration.profile' = "
                              f"{scene['effects.vibration.profile']!r}: the stability analysis "
                              "needs a uniform steady state; allowed: 'uniform'")
+        fixed_grid_only(scene, "the stability analysis")
         self.scene = scene
         self.model = build_model(scene)
         self.model.set_segment(0.0, 1.0, 0.0)

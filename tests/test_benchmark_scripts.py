@@ -68,6 +68,10 @@ def test_cache_refuses_a_damaged_or_foreign_file(cache_class, tmp_path, text):
      "effects.vibration.enabled"),
     (["moving_figures.py", "--samples", "1", "--out", "."], "--samples"),
     (["moving_figures.py", "--out", "/nonexistent/img"], "no such folder"),
+    (["moving_estimate.py", "--n", "1,x"], "--n"),
+    (["moving_estimate.py", "--n", "1"], "--n"),
+    (["moving_estimate.py", "--scene", "vibration_uniform"], "effects.vibration.enabled"),
+    (["moving_estimate.py", "--out", "/nonexistent/e.md"], "folder does not exist"),
 ])
 def test_scripts_refuse_bad_input_in_one_line(tmp_path, args, says):
     runs = ["--runs", str(tmp_path / "runs")] if args[0] == "band_convergence.py" else []

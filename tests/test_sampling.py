@@ -31,8 +31,8 @@ class Model:
     class layout:
         mu = staticmethod(lambda y: y[1])
 
-    def mean(self, g):
-        return float(np.mean(g))
+    def slip_rate(self, g, y):
+        return self.h * float(np.mean(g))
 
     def plastic_rate(self, y, rho=None, t=None):
         return np.array([-y[0]])

@@ -1,0 +1,255 @@
+"""grid.spacing = 'moving' in ``stzfield.run``: the file holds the moving mesh's own run
+(bit for bit ``moving.simulate``), its cells per sample, consistent series; it resumes
+exactly, refuses what the mesh does not simulate before any compute, plots on the moving
+cells, and its error estimate brackets the error against an independent fine grid."""
+
+import json
+
+import h5py
+import numpy as np
+import pytest
+
+import stzfield
+from stzfield import accuracy, diagnostics, moving
+from stzfield.cli import main
+from stzfield.errors import OutputError, SceneError
+
+from interrupts import sigterm_run
+
+
+@pytest.fixture
+def cli(tmp_path, monkeypatch, capsys):
+    """cli(*argv) -> (exit status, stderr) in tmp_path; stderr one line, no traceback."""
+    monkeypatch.chdir(tmp_path)
+
+    def call(*argv):
+        capsys.readouterr()
+        rc = main([str(a) for a in argv])
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and err.strip().count("\n") == 0, err
+        return rc, err
+    return call
+
+
+def scene(n=32, *sets):
+    return stzfield.load_scene("shear_band_seeded", ["grid.spacing=moving", f"grid.n={n}",
+                                                     *sets])
+
+
+@pytest.fixture(scope="module")
+def ref(tmp_path_factory):
+    """The seeded band on 32 moving cells, as ``run`` writes it."""
+    path = tmp_path_factory.mktemp("moving") / "ref.h5"
+    return path, stzfield.read_output(stzfield.run(scene(), path, progress=False))
+
+
+def test_the_file_holds_the_moving_meshs_own_run(ref):
+    path, d = ref
+    sc = scene()
+    res = moving.simulate(sc, sc["grid.mesh_tau"], sc["grid.mesh_beta"], sc["grid.mesh_cap"])
+    lay = res["model"].layout
+    assert d["attrs"]["status"] == "complete"
+    assert np.array_equal(d["chi"][-1], lay.chi(res["y"]))
+    assert np.array_equal(d["z_edges"][-1], lay.nodes(res["y"]))
+    assert d["mu"][-1] == lay.mu(res["y"]) and d["slip"][-1] == lay.slip(res["y"])
+    for k, v in res["stats"].items():
+        assert d["attrs"][f"solver_{k}"] == v
+    # the stress peaks the sampler found are the extrema the mesh's own steps located
+    peaks, _ = diagnostics.stress_events(d["t"], d["mu"])
+    maxima = res["extrema_t"][res["extrema_kind"] > 0]
+    assert len(peaks) >= 2
+    assert all(np.min(np.abs(maxima - d["t"][k])) == 0.0 for k in peaks)
+
+
+def test_cells_per_sample_and_consistent_series(ref):
+    _, d = ref
+    E, h = d["z_edges"], 0.01
+    assert E.shape == (d["t"].size, 33)
+    assert np.all(E[:, 0] == 0.0) and np.all(E[:, -1] == h) and np.all(np.diff(E, axis=1) > 0)
+    assert np.array_equal(E[0], np.linspace(0.0, h, 33))  # N uniform cells at the start
+    assert np.ptp(np.diff(E[-1])) > 0.1 * h / 32  # the mesh did move
+    dz = np.diff(E, axis=1)
+    np.testing.assert_allclose(d["slip_rate"], (d["gamma_pl"] * dz).sum(axis=1), rtol=1e-12)
+    # the slip integrated with the state against the stored slip rate (trapezoids)
+    t, s = d["t"], d["slip"]
+    steady = np.diff(t) < 2e-6
+    inc = 0.5 * (d["slip_rate"][1:] + d["slip_rate"][:-1]) * np.diff(t)
+    np.testing.assert_allclose(np.sum(inc[steady]), np.sum(np.diff(s)[steady]), rtol=2e-2)
+    one = diagnostics.localization(d["gamma_pl"][-1], h, dz[-1])
+    assert d["band_width"][-1] == pytest.approx(one[1], rel=1e-12)
+    assert d["band_center"][-1] == pytest.approx(one[0], rel=1e-12)
+
+
+def test_localization_series_takes_a_row_of_widths_per_sample():
+    rng = np.random.default_rng(3)
+    G = rng.random((40, 12)) ** 6
+    G[5] = 0.0
+    D = rng.random((40, 12))
+    D /= D.sum(axis=1, keepdims=True)
+    got = diagnostics.localization_series(G, 1.0, D)
+    for r in range(40):
+        for name, v in zip(diagnostics.NAMES, diagnostics.localization(G[r], 1.0, D[r])):
+            assert got[name][r] == pytest.approx(v, rel=1e-12, nan_ok=True)
+
+
+def test_an_interrupted_moving_run_resumes_exactly(ref, tmp_path, monkeypatch):
+    _, d = ref
+    out = tmp_path / "cut.h5"
+    err = sigterm_run(monkeypatch, scene(), out, lambda k, integ: k == d["attrs"]["solver_steps"] // 2)
+    assert "resume" in str(err)
+    assert stzfield.file_info(out)["status"] == "interrupted"
+    part = stzfield.read_output(out)
+    assert 0 < part["t"][-1] < 0.012 and part["z_edges"].shape[0] == part["t"].size
+    stzfield.run(resume=out, progress=False)
+    got = stzfield.read_output(out)
+    for k in ("t", "mu", "slip", "slip_rate", "chi", "gamma_pl", "z_edges", "band_width"):
+        assert np.array_equal(got[k], d[k], equal_nan=True), k
+    assert got["attrs"]["solver_steps"] == d["attrs"]["solver_steps"]
+
+
+def test_a_uniform_layer_on_the_moving_mesh_is_the_homogeneous_model(tmp_path):
+    sets = ["initial.profile=uniform", "initial.chi=0.25", "loading.duration=0.004",
+            "solver.rtol=1e-9", "solver.atol=1e-12", "effects.diffusion.enabled=false"]
+    layer = stzfield.read_output(stzfield.run(scene(16, *sets), tmp_path / "m.h5", progress=False))
+    one = stzfield.read_output(stzfield.run(
+        stzfield.load_scene("shear_band_seeded", ["grid.n=1", *sets]), tmp_path / "1.h5",
+        progress=False))
+    # the mesh held still (samples between steps interpolate the nodes to round-off)
+    assert np.abs(layer["z_edges"] - layer["z_edges"][0]).max() < 1e-15
+    assert np.all(layer["chi"] == layer["chi"][:, :1])
+    grid = np.linspace(0, 0.004, 401)
+    for k in ("mu", "slip"):
+        np.testing.assert_allclose(np.interp(grid, layer["t"], layer[k]),
+                                   np.interp(grid, one["t"], one[k]), rtol=0,
+                                   atol=1e-6 * np.abs(one[k]).max())
+
+
+@pytest.mark.parametrize("sets, key", [
+    (["effects.vibration.enabled=true", "effects.vibration.rho=1e-3"], "effects.vibration.enabled"),
+    (["loading.schedule=steps", "loading.points=[[0.005, 2.0]]"], "loading.schedule"),
+    (["loading.p_schedule=steps", "loading.p_points=[[0.005, 4.5e7]]"], "loading.p_schedule"),
+    (["solver.method=radau"], "solver.method"),
+    (["grid.n=1"], "grid.n"),
+    (["grid.mesh_tau=0"], "grid.mesh_tau"),
+    (["grid.mesh_cap=0.5"], "grid.mesh_cap"),
+    (["grid.mesh_beta=-1"], "grid.mesh_beta"),
+])
+def test_what_the_mesh_does_not_simulate_is_refused_before_any_compute(cli, tmp_path, sets, key):
+    args = [a for s in ["grid.spacing=moving", *sets] for a in ("--set", s)]
+    rc, err = cli("run", "shear_band_seeded", *args, "-o", "x.h5")
+    assert rc == 2 and f"'{key}'" in err
+    assert not (tmp_path / "x.h5").exists()
+    with pytest.raises(SceneError, match=key):
+        stzfield.run(scene(32, *sets), tmp_path / "y.h5", progress=False)
+    assert not list(tmp_path.glob("*.h5")) and not list(tmp_path.glob(".*"))
+
+
+def test_mesh_keys_on_a_fixed_grid_are_refused():
+    with pytest.raises(SceneError, match="grid.mesh_tau"):
+        stzfield.load_scene("shear_band_seeded", ["grid.mesh_tau=1e-2"])
+
+
+def test_simulate_refuses_a_moving_scene():
+    from stzfield.runner import simulate
+
+    with pytest.raises(SceneError, match="grid.spacing"):
+        simulate(scene(), [0.0, 0.001])
+
+
+def test_trackers_are_refused_on_a_moving_mesh(tmp_path):
+    import pde
+
+    with pytest.raises(SceneError, match="'moving'"):
+        stzfield.run(scene(), tmp_path / "t.h5", progress=False,
+                     trackers=[pde.trackers.CallbackTracker(lambda s, t: None, interrupts=1e-3)])
+
+
+def test_the_file_names_its_edges_for_xarray_and_refuses_damage(ref, tmp_path):
+    path, d = ref
+    with h5py.File(path) as f:
+        assert f["z_edges"].attrs["units"] == "m"
+        assert [list(dim.keys()) for dim in f["z_edges"].dims] == [["t"], ["node"]]
+        assert f["checkpoint"].shape[1] == len(f["checkpoint"].attrs["slots"].split(",")) + 65
+    xr = pytest.importorskip("xarray")
+    ds = stzfield.read_output(path, as_xarray=True)
+    assert isinstance(ds, xr.Dataset) and ds["z_edges"].dims == ("t", "node")
+    for damage in ("drop", "disorder"):
+        bad = tmp_path / f"{damage}.h5"
+        bad.write_bytes(path.read_bytes())
+        with h5py.File(bad, "r+") as f:
+            if damage == "drop":
+                del f["z_edges"]
+            else:
+                f["z_edges"][3, 5] = 1.0
+        with pytest.raises(OutputError, match="damaged"):
+            stzfield.read_output(bad)
+
+
+def test_plots_draw_each_samples_cells(ref, tmp_path, monkeypatch):
+    from stzfield import plots
+
+    path, d = ref
+    seen = []
+    real = plots._cell_grid
+    monkeypatch.setattr(plots, "_cell_grid", lambda dd, rows: seen.append(real(dd, rows)) or seen[-1])
+    copy = tmp_path / "p.h5"
+    copy.write_bytes(path.read_bytes())
+    written = plots.plot_run(copy)
+    assert {p.name for p in written} >= {"p_chi.png", "p_gamma_pl.png", "p_profiles.png"}
+    T, Z = seen[0]
+    rows = plots.profile_rows(d)
+    E, t = d["z_edges"][rows], d["t"][rows]
+    assert Z.shape == T.shape == (t.size + 1, 33)
+    np.testing.assert_array_equal(Z[1:-1], 0.5e3 * (E[1:] + E[:-1]))
+    np.testing.assert_array_equal(Z[[0, -1]], 1e3 * E[[0, -1]])
+    np.testing.assert_array_equal(T[1:-1, 0], 0.5e3 * (t[1:] + t[:-1]))
+
+
+def test_remap_is_exact_and_conservative():
+    rng = np.random.default_rng(0)
+    src = np.r_[0.0, np.sort(rng.random(40)), 1.0]
+    chi = rng.random(41) + 0.1
+    np.testing.assert_allclose(accuracy._remap(chi, src, src), chi, rtol=1e-12)
+    dst = np.linspace(0.0, 1.0, 9)
+    got = accuracy._remap(chi, src, dst)
+    assert np.dot(got, np.diff(dst)) == pytest.approx(np.dot(chi, np.diff(src)), rel=1e-13)
+    # a constant field stays constant, a field on nested cells averages as on fixed grids
+    assert np.allclose(accuracy._remap(np.full(41, 0.3), src, dst), 0.3, rtol=1e-13)
+    fine = np.linspace(0.0, 1.0, 17)
+    c = rng.random(16)
+    np.testing.assert_allclose(accuracy._remap(c, fine, dst), accuracy._coarsen(c, 8), rtol=1e-12)
+
+
+def test_the_error_estimate_brackets_the_error_against_a_fine_fixed_grid(tmp_path):
+    """The first event of the seeded band on 32 and 64 moving cells at rtol 1e-6: the
+    estimate (companions on 2N moving cells) against uniform N = 512 at rtol 1e-8, which
+    is within 1e-9 s, 2e-7 of μ, 0.7 m/s and 3e-7 m of a moving N = 512 run at rtol 1e-9
+    (measured, not run here: 330 s)."""
+    short = ["loading.duration=0.006"]
+    fine = stzfield.read_output(stzfield.run(stzfield.load_scene(
+        "shear_band_seeded", [*short, "grid.n=512", "solver.rtol=1e-8", "solver.atol=1e-11"]),
+        tmp_path / "fine.h5", progress=False))
+    truth = accuracy.measures(fine)
+    for n in (32, 64):
+        path = stzfield.run(scene(n, *short, "accuracy.estimate=true"), tmp_path / f"{n}.h5",
+                            progress=False)
+        rows = {r["quantity"]: r for r in json.loads(
+            stzfield.read_output(path)["attrs"]["error_estimate"])["rows"]}
+        assert rows["event 1 time"]["space_error"] > 0
+        for q in ("time", "peak_mu", "stress_drop", "peak_slip_rate", "end_time", "band_width"):
+            r = rows[f"event 1 {q}"]
+            true = abs(r["value"] - truth[f"event 1 {q}"][0])
+            assert true <= r["estimate"] <= max(20 * true, 1e-12), (n, q, true, r["estimate"])
+
+
+def test_fits_and_stability_maps_refuse_a_moving_scene():
+    from stzfield.fit import make_problem
+    from stzfield.records import read_record
+    from stzfield.stability import stability_map
+
+    rec = read_record("stick_slip_events")
+    sc = stzfield.load_scene(rec.meta["scene"], ["grid.spacing=moving", "grid.n=8"])
+    with pytest.raises(SceneError, match="a fit runs fixed grids"):
+        make_problem(sc, rec, ["material.eps0"])
+    with pytest.raises(SceneError, match="stability analysis runs fixed grids"):
+        stability_map(scene(8), [0.1, 1.0], [1e9, 1e10])

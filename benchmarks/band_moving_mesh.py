@@ -812,7 +812,7 @@ def _run(args, scenes):
             f"`{cmd}` on stzfield {stzfield.__version__} (walls: the moving mesh under scipy's "
             "Radau, or compiled (stzfield.moving, RODAS4) or run (the same through "
             "stzfield.run, its output file included) where the row says so, the "
-            "package's rodas4 for the uniform rows; two runs at a time).\n\n"
+            f"package's rodas4 for the uniform rows; {args.workers} run(s) at a time).\n\n"
             f"{text}\n")
 
 

@@ -1,3 +1,3 @@
 """The package version (one home; pyproject.toml reads it)."""
 
-__version__ = "0.3.6"
+__version__ = "0.3.7"

@@ -646,6 +646,7 @@ class MovingRodas4(Rodas4):
                              float(min_step), 0.0])
         self.ist[IST_H] = (first_step if first_step and math.isfinite(first_step)
                            else self._initial_step())
+        self._g_now = None
 
     @property
     def stats(self) -> dict:
@@ -682,13 +683,17 @@ class MovingRodas4(Rodas4):
                 self.kd, self.f0, self.fu, self.ft, self.y_new, self.counts, self.ctl, self.out):
             self.collapsed(ist[IST_LAST])
         self.t, self.t_old, self.last_step = ist[IST_T], ist[IST_T_OLD], ist[IST_LAST]
+        # the Jacobian at the step's end evaluated γ̇pl there (none after the last step)
+        self._g_now = self.model.r[3].copy() if self.jm[2] == 1.0 else None
 
     @property
     def next_step(self) -> float:
         return float(self.ist[IST_H])
 
     def plastic_rate_now(self):
-        return None
+        """γ̇pl [1/s] at (t, y) from the step's last Jacobian (``jacobian``'s right side,
+        the same call as ``MeshModel.plastic_rate``), or None."""
+        return self._g_now
 
     def where(self, y) -> str:
         lay = self.model.layout

@@ -253,3 +253,19 @@ def test_fits_and_stability_maps_refuse_a_moving_scene():
         make_problem(sc, rec, ["material.eps0"])
     with pytest.raises(SceneError, match="stability analysis runs fixed grids"):
         stability_map(scene(8), [0.1, 1.0], [1e9, 1e10])
+
+
+def test_the_steps_plastic_rate_is_the_models_bit_for_bit():
+    """``MovingRodas4.plastic_rate_now`` (from the step's last Jacobian) is what the sampler
+    would compute at the step's end; None after the last step."""
+    sc = scene(32, "loading.duration=0.006")
+    model = moving.MeshModel.of(sc)
+    integ = moving.MovingRodas4(model, 0.0, model.initial_state(sc), 0.006, 1e-6, 1e-9)
+    flowing = 0
+    while integ.t < integ.t_bound:
+        integ.step()
+        now = integ.plastic_rate_now()
+        if integ.t < integ.t_bound:
+            assert np.array_equal(now, model.plastic_rate(integ.y, t=integ.t))
+            flowing += bool(np.any(now > 0))
+    assert now is None and flowing > 100

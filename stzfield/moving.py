@@ -547,7 +547,7 @@ class MeshModel:
     def __init__(self, scene, tau=1e-3, beta=4.0, cap=16.0):
         from .runner import build_model
 
-        check_scene(scene)
+        check_scene(scene, switches=True)
         for name, x, lo, allowed in (("tau", tau, 0.0, "a number >= 0 [s]"),
                                      ("beta", beta, None, "a number > 0"),
                                      ("cap", cap, 1.0, "a number >= 1 (or inf)")):
@@ -581,6 +581,14 @@ class MeshModel:
                    np.empty(self.layout.size) if out is None else out)
 
     vibrated = False
+    FORCING = ("loading", "set_segment", "set_loading", "set_pressure", "set_pressure_ramp")
+
+    def __getattr__(self, name):
+        """The forcing of the layer (``runner.segmented`` sets it per segment): its loading
+        and setters act on the layer's P and C, which the mesh's kernels read."""
+        if name in MeshModel.FORCING:
+            return getattr(self.__dict__["layer"], name)
+        raise AttributeError(name)
 
     @classmethod
     def of(cls, scene) -> "MeshModel":
@@ -715,9 +723,10 @@ class MovingRodas4(Rodas4):
                           "smaller cap (scene keys grid.mesh_tau, grid.mesh_cap).")
 
 
-def check_scene(scene):
-    """SceneError for what the moving mesh does not simulate yet: vibration, switches of
-    the forcing (``runner.segmented`` would have to restart it) and a refined start."""
+def check_scene(scene, switches=False):
+    """SceneError for what the moving mesh does not simulate yet: vibration and a refined
+    start; also switches of the forcing unless ``switches`` (``simulate`` runs one
+    segment; ``stzfield run`` restarts the mesh at each, ``runner.segmented``)."""
     from .loading import Loading
 
     if scene["grid.spacing"] not in ("uniform", "moving"):
@@ -728,9 +737,10 @@ def check_scene(scene):
         raise SceneError("scene key 'effects.vibration.enabled' = true: the moving mesh needs "
                          "ρ(z) on moving cells, not built yet; use false")
     T = scene["loading.duration"]
-    if Loading(scene).breaks(0.0, T):
-        raise SceneError("scene keys 'loading.*': the moving mesh runs forcing without switches "
-                         "only (no steps, holds or schedules) for now")
+    if not switches and Loading(scene).breaks(0.0, T):
+        raise SceneError("scene keys 'loading.*': moving.simulate runs forcing without "
+                         "switches only (no steps, holds or schedules); stzfield run takes "
+                         "them with grid.spacing = 'moving'")
 
 
 def simulate(scene, tau=1e-3, beta=4.0, cap=16.0, on_step=None, times=None) -> dict:
@@ -752,6 +762,7 @@ def simulate(scene, tau=1e-3, beta=4.0, cap=16.0, on_step=None, times=None) -> d
                 np.any(np.diff(times) < 0) or times[0] < 0 or times[-1] > T:
             raise SceneError(f"moving.simulate: times must be a sorted 1-D array within [0, "
                              f"loading.duration = {T!r} s]")
+    check_scene(scene)
     model = MeshModel(scene, tau, beta, cap)
     y0 = model.initial_state(scene)
     t0 = time.perf_counter()

@@ -533,13 +533,16 @@ def segmented(scene: Scene, model, vib: Vibration, t0: float, y: np.ndarray,
         jump = load.p_jump(t)
         if jump != 1.0:
             y = y.copy()
-            y[model.n] *= jump
+            y[y.size - 2] *= jump  # μ, on a fixed grid and on the moving mesh
         return y
 
     breaks = sorted({*vib.breaks(t0, T), *load.breaks(t0, T)})
+    build = None
+    if scene["grid.spacing"] == "moving":
+        from .moving import MovingRodas4 as build
     return Segmented(scene["solver.method"], model, t0, y, T, scene["solver.rtol"],
                      scene["solver.atol"], breaks=breaks, start=start_segment,
-                     first_step=first_step)
+                     first_step=first_step, build=build)
 
 
 def fixed_grid_only(scene: Scene, who: str):
@@ -640,13 +643,7 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop, si
     T = scene["loading.duration"]
     t0, y_start = (ck.t, ck.y) if ck else (0.0, y0)
     moving = scene["grid.spacing"] == "moving"
-    if moving:
-        from .moving import MovingRodas4
-
-        integ = MovingRodas4(model, t0, y_start, T, scene["solver.rtol"], scene["solver.atol"],
-                             first_step=ck.h_next if ck else None)
-    else:
-        integ = segmented(scene, model, vib, t0, y_start, ck.h_next if ck else None)
+    integ = segmented(scene, model, vib, t0, y_start, ck.h_next if ck else None)
     writer = OutputWriter(path, scene, model, vib.rho_w * vib.profile,
                           attrs={"tables": tables}, resume=path if ck else None)
     # the writer thread pays beside compiled steps only, which release the GIL; beside

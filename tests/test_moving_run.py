@@ -1,7 +1,8 @@
 """grid.spacing = 'moving' in ``stzfield.run``: the file holds the moving mesh's own run
 (bit for bit ``moving.simulate``), its cells per sample, consistent series; it resumes
-exactly, refuses what the mesh does not simulate before any compute, plots on the moving
-cells, and its error estimate brackets the error against an independent fine grid."""
+exactly (also at a step of the forcing, where the mesh restarts), refuses what the mesh
+does not simulate before any compute, plots on the moving cells, and its error estimate
+brackets the error against an independent fine grid."""
 
 import json
 
@@ -126,8 +127,6 @@ def test_a_uniform_layer_on_the_moving_mesh_is_the_homogeneous_model(tmp_path):
 
 @pytest.mark.parametrize("sets, key", [
     (["effects.vibration.enabled=true", "effects.vibration.rho=1e-3"], "effects.vibration.enabled"),
-    (["loading.schedule=steps", "loading.points=[[0.005, 2.0]]"], "loading.schedule"),
-    (["loading.p_schedule=steps", "loading.p_points=[[0.005, 4.5e7]]"], "loading.p_schedule"),
     (["solver.method=radau"], "solver.method"),
     (["grid.n=1"], "grid.n"),
     (["grid.mesh_tau=0"], "grid.mesh_tau"),
@@ -269,3 +268,57 @@ def test_the_steps_plastic_rate_is_the_models_bit_for_bit():
             assert np.array_equal(now, model.plastic_rate(integ.y, t=integ.t))
             flowing += bool(np.any(now > 0))
     assert now is None and flowing > 100
+
+
+STEPS = ["loading.schedule=steps", "loading.points=[[0.0015, 3.0], [0.003, 0.5]]",
+         "loading.p_schedule=steps", "loading.p_points=[[0.0025, 4.4e7]]"]
+
+
+RAMPS = ["loading.schedule=ramp", "loading.points=[[0.001, 1.0], [0.002, 3.0], [0.003, 0.2]]",
+         "loading.p_schedule=ramp", "loading.p_points=[[0.001, 4e7], [0.003, 5e7]]"]
+
+
+@pytest.mark.parametrize("forcing", [STEPS, RAMPS, ["loading.oscillation_amplitude=0.5",
+                                                    "loading.oscillation_period=0.001"]])
+def test_forcing_on_a_uniform_layer_is_the_homogeneous_models(tmp_path, forcing):
+    """Velocity and normal-stress steps and ramps (the mesh restarts at each switch), and an
+    oscillating load: a uniform layer on the moving mesh against N = 1 with the same
+    forcing, and a sample at every switch."""
+    sets = ["initial.profile=uniform", "initial.chi=0.25", "loading.duration=0.004",
+            "solver.rtol=1e-9", "solver.atol=1e-12", "effects.diffusion.enabled=false",
+            *forcing]
+    layer = stzfield.read_output(stzfield.run(scene(16, *sets), tmp_path / "m.h5", progress=False))
+    one = stzfield.read_output(stzfield.run(
+        stzfield.load_scene("shear_band_seeded", ["grid.n=1", *sets]), tmp_path / "1.h5",
+        progress=False))
+    switches = {STEPS[0]: (0.0015, 0.0025, 0.003), RAMPS[0]: (0.001, 0.002, 0.003)}
+    for t in switches.get(forcing[0], ()):
+        assert t in layer["t"] and t in one["t"]
+    np.testing.assert_array_equal(layer["p"][-1], one["p"][-1])
+    assert np.all(layer["chi"] == layer["chi"][:, :1])
+    common, i, j = np.intersect1d(one["t"], layer["t"], return_indices=True)
+    assert common.size > 100
+    for k in ("mu", "slip"):
+        np.testing.assert_allclose(layer[k][j], one[k][i], rtol=0,
+                                   atol=1e-6 * np.abs(one[k]).max())
+
+
+def test_a_band_resumes_exactly_at_a_normal_stress_step(tmp_path, monkeypatch):
+    """Interrupted at the sample of the step (the state before the jump of μ): the resumed
+    run applies the jump once and equals the uninterrupted run bit for bit."""
+    sc = scene(32, "loading.duration=0.008", "loading.p_schedule=steps",
+               "loading.p_points=[[0.005, 4.4e7]]")
+    ref = stzfield.read_output(stzfield.run(sc, tmp_path / "ref.h5", progress=False))
+    assert ref["p"][-1] == 4.4e7 and np.ptp(np.diff(ref["z_edges"][-1])) > 0
+    out = tmp_path / "cut.h5"
+    sigterm_run(monkeypatch, sc, out, lambda k, integ: getattr(integ, "at_break", False))
+    assert stzfield.file_info(out)["t_reached"] == 0.005
+    stzfield.run(resume=out, progress=False)
+    got = stzfield.read_output(out)
+    for k in ("t", "mu", "p", "slip", "chi", "z_edges"):
+        assert np.array_equal(got[k], ref[k]), k
+
+
+def test_simulate_refuses_switches_and_names_run():
+    with pytest.raises(SceneError, match="stzfield run takes them"):
+        moving.simulate(scene(16, *STEPS))

@@ -18,12 +18,14 @@ class Segmented:
     segment starts from: y, or y after a jump such as μ at a normal-stress step); the step
     size carries over.
     ``at_break`` is true right after a step that ended on a break, so a sample can be
-    stored there.
+    stored there. ``build(model, t0, y0, t_bound, rtol, atol, first_step=)`` makes each
+    segment's integrator (default: ``make(method, ...)``; the moving mesh's otherwise).
     """
 
     def __init__(self, method, model, t0, y0, t_bound, rtol, atol, breaks=(), start=None,
-                 first_step=None):
+                 first_step=None, build=None):
         self.method, self.model, self.rtol, self.atol = method, model, rtol, atol
+        self.build = build or (lambda *a, **k: make(method, *a, **k))
         self.name = method
         self.t_bound = float(t_bound)
         self.ends = [b for b in sorted(breaks) if t0 < b < t_bound] + [self.t_bound]
@@ -36,8 +38,7 @@ class Segmented:
         end = self.ends.pop(0)
         y = self.start(t, y)
         first_step = min(first_step, end - t) if first_step and math.isfinite(first_step) else None
-        return make(self.method, self.model, t, y, end, self.rtol, self.atol,
-                    first_step=first_step)
+        return self.build(self.model, t, y, end, self.rtol, self.atol, first_step=first_step)
 
     def step(self):
         cur = self.cur

@@ -663,10 +663,11 @@ def scene_jobs(scene_name, args):
     if not args.n and args.engine == "scipy":
         jobs += [(scene_name, n, 1e-4, beta, cap, face, rtol or args.rtol, duration)
                  for n, beta, cap, face, rtol in EXTRA[scene_name]]
-    ref_job = ("reference", scene_name, ref_n, args.rtol, duration)
+    ref_rtol = args.ref_rtol or args.rtol
+    ref_job = ("reference", scene_name, ref_n, ref_rtol, duration)
     uni_jobs = [("uniform", scene_name, n, args.rtol, duration)
                 for n in sorted({j[1] * k for j in jobs for k in (1, 2, 4)})]
-    return jobs, ref_job, ("reference", scene_name, ref_n // 2, args.rtol, duration), uni_jobs
+    return jobs, ref_job, ("reference", scene_name, ref_n // 2, ref_rtol, duration), uni_jobs
 
 
 def check_grids(scene_name, args):
@@ -706,7 +707,8 @@ def run_scene(scene_name, args, cache, ex):
     h = stzfield.load_scene(scene_name)["loading.h"]
     uniform = [dict(cache.get(j), h=h) for j in uni_jobs]
     check = cache.get(check_job)
-    return (f"### {scene_name}\n\nrtol {args.rtol:g}, "
+    return (f"### {scene_name}\n\nrtol {args.rtol:g}"
+            + (f" (the reference's {args.ref_rtol:g})" if args.ref_rtol else "") + ", "
             + (f"the first {duration * 1e3:g} ms. " if duration else "the whole run. ")
             + f"Reference: the package on {ref_n} cells of the refined grid (the window of "
             "benchmarks/band_convergence.py), event times "
@@ -729,6 +731,9 @@ def main():
     ap.add_argument("--cap", default="32")
     ap.add_argument("--faces", default=None, help="default: each scene's (SCENES)")
     ap.add_argument("--rtol", type=float, default=1e-8)
+    ap.add_argument("--ref-rtol", type=float, default=None,
+                    help="the references' rtol (default: --rtol; a looser --rtol then "
+                    "measures time and space error together)")
     ap.add_argument("--engine", default="scipy", choices=("scipy", "compiled", "run"),
                     help="the moving mesh under scipy's Radau (this script's right side), "
                     "the package's compiled stzfield.moving (MUSCL only), or the same "
@@ -748,6 +753,7 @@ def main():
               ("--beta", args.beta, lambda x: x > 0, "> 0"),
               ("--cap", args.cap, lambda x: x >= 1, ">= 1 (or inf)"),
               ("--rtol", str(args.rtol), lambda x: 0 < x < 1, "in (0, 1)"),
+              ("--ref-rtol", str(args.ref_rtol or 1e-8), lambda x: 0 < x < 1, "in (0, 1)"),
               ("--workers", str(args.workers), lambda x: x >= 1, ">= 1")]
     if args.n:
         ranges.append(("--n", args.n, lambda x: x.is_integer() and x >= 2, "integers >= 2"))

@@ -89,7 +89,8 @@ def main(argv=None):
                         f"solver.rtol={args.rtol!r}", f"solver.atol={args.rtol * 1e-3!r}",
                         "accuracy.estimate=true"]
                 d, wall = _run(args.scene, sets, Path(tmp) / f"{n}.h5")
-                rows = json.loads(d["attrs"]["error_estimate"])["rows"]
+                est = json.loads(d["attrs"]["error_estimate"])
+                rows = est["rows"]
                 for r in rows:
                     q = r["quantity"]
                     if not (q.startswith("event ") and q.split(" ", 2)[2] in QUANTITIES
@@ -101,11 +102,14 @@ def main(argv=None):
                     lines.append(f"| {n} | {q} | {r['value']:.6g} | {r['estimate']:.3g} | "
                                  f"{true:.3g} | {ratio:.3g} | {wall:.1f} |")
                 ratios.sort()
+                cost = est["wall_time"] / d["attrs"]["solver_wall_time"]
                 summary.append(f"| {n} | {sum(x >= 1 for x in ratios)} of {len(ratios)} | "
-                               f"{ratios[0]:.3g} | {ratios[len(ratios) // 2]:.3g} |")
+                               f"{ratios[0]:.3g} | {ratios[len(ratios) // 2]:.3g} | "
+                               f"{cost:.1f} |")
             lines += ["", "Per N (the package's criterion for fixed grids, tests/test_accuracy.py: "
                       "at least 90 % bracketed, no ratio below 0.4, median below 4):", "",
-                      "| N | bracketed | smallest ratio | median ratio |", "|---|---|---|---|",
+                      "| N | bracketed | smallest ratio | median ratio | estimate's wall / the "
+                      "run's integration |", "|---|---|---|---|---|",
                       *summary]
     except stzfield.SolverError as e:
         print(f"moving_estimate: {e}", file=sys.stderr)

@@ -41,6 +41,7 @@ def steady_curve(scene: Scene, v, rho=None) -> dict:
     """μ_ss and χ_ss [-] at each v [m/s]: ``branches`` (v, χ_ss, μ_ss) rows of every branch;
     ``v``, ``chi``, ``mu`` of the most stable branch and its ``a_minus_b`` (centred
     differences in ln v)."""
+    _fixed_grid(scene)
     from .stability import Analysis, first_branch, positive_values
 
     v = positive_values(v, "v [m/s]")
@@ -71,6 +72,12 @@ def _start(scene: Scene, v0: float) -> list:
     if b is None:
         raise SceneError(f"scene key 'loading.v' = {v0!r}: no steady state at this rate")
     return [*over, ("initial.chi", b.chi), ("initial.mu", b.mu), ("initial.profile", "uniform")]
+
+
+def _fixed_grid(scene):
+    from .runner import fixed_grid_only
+
+    fixed_grid_only(scene, "a lab protocol")
 
 
 def _check_positive(key, x):
@@ -112,6 +119,7 @@ def velocity_step(scene: Scene, v1: float, out, t_step=None, duration=None,
     a third of the duration) and measure the response (module docstring); the run is
     written to ``out`` (reused or resumed there if it is the same run, another stzfield
     file replaced only with ``overwrite``)."""
+    _fixed_grid(scene)
     v0 = scene["loading.v"]
     T = duration or scene["loading.duration"]
     t_step = T / 3 if t_step is None else t_step
@@ -155,6 +163,7 @@ def slide_hold_slide(scene: Scene, holds, out, reshear=None, hold_v=0.0,
     each followed by ``reshear`` [s] (default: loading.duration) at loading.v, in one run
     written to ``out`` (module docstring). Returns ``rows`` (hold, Δμ_peak, relaxation,
     χ change over the hold) and the run's data."""
+    _fixed_grid(scene)
     v = scene["loading.v"]
     reshear = scene["loading.duration"] if reshear is None else reshear
     _check_positive("reshear (--reshear)", reshear)
@@ -213,6 +222,7 @@ def write_lab(kind: str, scene: Scene, out_dir, overwrite=False, **kw) -> list[P
     slide_hold_slide.h5) is reused or resumed if it is the same run (``_run``)."""
     from .output import check_result_folder
 
+    _fixed_grid(scene)
     out = Path(out_dir)
     if kind not in KINDS:
         raise ValueError(f"kind {kind!r}: allowed 'steady', 'step', 'shs'")

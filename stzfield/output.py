@@ -21,7 +21,7 @@ Layout (SI units; each dataset carries a ``units`` attribute):
                                      z_N = h of each sample (cell i of chi and gamma_pl lies
                                      between z_edges[:, i] and z_edges[:, i + 1]; z and dz hold
                                      the N uniform cells the mesh starts from)
-    checkpoint [mixed]    (2, K + ny)  the integrator's exact state y (ny = nz + 2, 3 nz + 1 on
+    checkpoint [mixed]    (2, K + ny)  the integrator's exact state y (ny = nz + 2, 2 nz + 1 on
                                      a moving mesh), two CRC-checked slots written alternately
                                      (``Checkpoint``)
     attrs: stzfield_format, scene (full scene as TOML, defaults filled in), scene_name,
@@ -282,8 +282,11 @@ class OutputWriter:
             if resume is not None:
                 self._copy(resume)
             f.flush()
-        except OSError as err:
+        except (OSError, OutputError) as err:
             f.close()
+            target.unlink(missing_ok=True)
+            if isinstance(err, OutputError):
+                raise
             raise OutputError(f"cannot write '{target}': {_reason(err)}") from None
         if resume is not None:
             self._publish()
@@ -300,14 +303,24 @@ class OutputWriter:
             found = Checkpoint.from_rows(src["checkpoint"][()], _slots(src["checkpoint"]))
             ck, self.seq = found
             k = ck.n_samples
+            names = [name for name in (*SERIES, *self.fields) if name in src]
+            short = [name for name in names if src[name].shape[0] < k]
+            if short:
+                raise OutputError(f"'{old}' is damaged: dataset '{short[0]}' holds fewer than "
+                                  f"the {k} samples its checkpoint vouches for")
             for name in (*SERIES, *self.fields):
-                ds = self.ds[name]
-                ds.resize(k, axis=0)
+                self.ds[name].resize(k, axis=0)
                 if name == "p" and name not in src:  # written before normal-stress schedules
-                    ds[:] = self.p0
-                    continue
-                for a in range(0, k, block):
-                    ds[a: a + block] = src[name][a: min(k, a + block)]
+                    self.ds[name][:] = self.p0
+            last = -math.inf
+            for a in range(0, k, block):  # each block checked as read_output checks samples
+                rows = {name: src[name][a: min(k, a + block)] for name in names}
+                if rows["t"][0] <= last:
+                    raise OutputError(f"'{old}' is damaged: its sample times do not increase")
+                _check_values(old, rows, self.h)
+                last = rows["t"][-1]
+                for name, data in rows.items():
+                    self.ds[name][a: a + len(data)] = data
             self.count = k
             ck.status = "running"  # killed before its first flush, the resumed run is 'killed'
             self.written, self.t_reached = ck, ck.t
@@ -848,6 +861,11 @@ def file_info(path) -> dict:
         if swmr and status != "running":
             _check_extent(path, f)
         n = f["t"].shape[0] if status == "complete" or ck is None else min(ck.n_samples, f["t"].shape[0])
+        short = [name for name, ds in f.items() if isinstance(ds, h5py.Dataset) and ds.ndim
+                 and ds.maxshape[0] is None and ds.shape[0] < n]
+        if short:
+            raise OutputError(f"'{path}' is damaged: dataset '{short[0]}' holds "
+                              f"{f[short[0]].shape[0]} samples, the file {n}")
         return {"status": status, "t_reached": ck.t if ck else float(attrs.get("t_reached", math.nan)),
                 "n_samples": n, "scene": attrs["scene"],
                 "error": str(attrs.get("error", "")) or (KILLED.format(t=ck.t, path=path)
@@ -935,7 +953,8 @@ def read_output(path, repair_killed: bool = True, as_xarray: bool = False):
         raise OutputError(f"'{path}' is damaged ({_reason(err)})") from None
     finally:
         f.close()
-    _check_values(path, out)
+    _check_values(path, out, stored_scene(path, info["scene"])["loading.h"]
+                  if "z_edges" in out else None)
     attrs = dict(info["attrs"])
     attrs["status"] = info["status"]
     attrs.setdefault("t_reached", info["t_reached"])
@@ -971,10 +990,11 @@ def profile_rows(d) -> np.ndarray:
     return ~np.isnan(d["chi"][:, 0])
 
 
-def _check_values(path, d):
+def _check_values(path, d, h=None):
     """OutputError unless the samples are what a run writes: t increasing, finite μ and
-    slip, rows of χ either finite > 0 with finite γ̇pl or (no profile kept) both all NaN
-    (random damage to raw data is otherwise not detected)."""
+    slip, rows of χ either finite > 0 with finite γ̇pl or (no profile kept) both all NaN,
+    cell edges of a moving mesh in order from 0 to h [m], the layer's thickness (random
+    damage to raw data is otherwise not detected)."""
     t, chi, g = d["t"], d["chi"], d["gamma_pl"]
     kept = profile_rows(d)
     with np.errstate(invalid="ignore"):
@@ -984,7 +1004,9 @@ def _check_values(path, d):
               and np.all(np.isfinite(g[kept])) and np.all(np.isnan(g[~kept])))
     if "z_edges" in d:
         edges = d["z_edges"]
-        ok = ok and bool(np.all(np.isfinite(edges)) and np.all(np.diff(edges, axis=1) > 0))
+        ok = ok and bool(np.all(np.isfinite(edges)) and np.all(np.diff(edges, axis=1) > 0)
+                         and np.all(edges[:, 0] == 0.0)
+                         and np.all(np.abs(edges[:, -1] - h) <= 1e-12 * h))
     if not ok:
         raise OutputError(f"'{path}' is damaged: its samples are not valid (times not "
                           "increasing, or a non-finite value, or χ <= 0, or cell edges out of "

@@ -207,8 +207,11 @@ def check_size(scene: Scene, allow_large=False, notice=True, label="this run") -
     if size > LARGE_BYTES and not allow_large:
         raise SceneError(f"{label} would write {what}, above the limit of "
                          f"{_bytes(LARGE_BYTES)}: raise output.dt or output.dmu, set "
-                         "output.profile_dt, lower grid.n or loading.duration, or pass "
-                         "--allow-large (allow_large=True)")
+                         "output.profile_dt" + (" (every sample keeps its N + 1 cell edges on "
+                                                "a moving mesh)" if scene["grid.spacing"]
+                                                == "moving" else "")
+                         + ", lower grid.n or loading.duration, or pass --allow-large "
+                         "(allow_large=True)")
     if size > NOTICE_BYTES and notice:
         print(f"stzfield: this run will write {what}", file=sys.stderr)
     return size

@@ -203,12 +203,13 @@ KEYS: tuple[Key, ...] = (
     _r("grid.refine_ramp", 0.0, "m", "refined: width δ of the tanh grading at each end of the "
        "window (resolve it: a few outer cells or more); 0: a quarter of the window", 0.0, 1.0, used_when=REFINED),
     _r("grid.mesh_tau", 1e-3, "s", "moving: relaxation time τ of the mesh equation MMPDE5 "
-       "(stzfield.moving); smaller follows the band faster and costs more steps", 1e-6, 1.0,
-       used_when=MOVING),
+       "(stzfield.moving); smaller follows the band faster and costs more steps (0.1 ms: "
+       "about 10 times more on the band scenes)", 1e-5, 1.0, used_when=MOVING),
     _r("grid.mesh_beta", 4.0, "-", "moving: monitor M = 1 + h|∂zχ|/β (capped); smaller gathers "
-       "more cells where χ is steep", 1e-3, 1e3, used_when=MOVING),
+       "more cells where χ is steep", 1e-2, 1e3, used_when=MOVING),
     _r("grid.mesh_cap", 16.0, "-", "moving: the monitor's cap, about the largest ratio of h/N to "
-       "the smallest cell", 1.0, 1e3, used_when=MOVING),
+       "the smallest cell; 32 took 4 times the steps of 16 on shear_band_seeded", 1.0, 64.0,
+       used_when=MOVING),
     *(_material(k, d, u, h) for k, (d, u, h) in MATERIAL.items()),
     Key("effects.friction_noise.enabled", True, "-",
         "frictional noise ξ = ξ0 tanh[(τ_f γ̇pl)²] in eq. (5)", bool, None, "true or false"),
@@ -286,7 +287,8 @@ KEYS: tuple[Key, ...] = (
        0.0, 1e6),
     Key("accuracy.estimate", False, "-", "estimate the time and space error of every event "
         "measure, μ(t) and the final χ(z) from companion runs (stzfield.accuracy; costs "
-        "up to 2.5 times the run at N = 1, 2 to 9 times for a layer)", bool, None, "true or false"),
+        "up to 2.5 times the run at N = 1, 2 to 9 times for a layer; on a moving mesh more, "
+        "as its steps grow faster than N)", bool, None, "true or false"),
     _r("accuracy.target", 0.0, "-", "0, or the largest relative error allowed for the event "
        "measures (times, peak μ, stress drop, peak slip rate, duration, band width): the run "
        "tightens solver.rtol and refines grid.n until the estimate meets it", 0.0, 0.1),

@@ -184,6 +184,64 @@ def test_the_file_names_its_edges_for_xarray_and_refuses_damage(ref, tmp_path):
             stzfield.read_output(bad)
 
 
+DAMAGE = {
+    "shortened": lambda f: f["z_edges"].resize(f["z_edges"].shape[0] - 5, axis=0),
+    "chi shortened": lambda f: f["chi"].resize(f["chi"].shape[0] - 5, axis=0),
+    "top edge not h": lambda f: f["z_edges"].__setitem__((3, -1), 0.02),
+    "bottom edge not 0": lambda f: f["z_edges"].__setitem__((3, 0), 1e-5),
+    "a NaN edge": lambda f: f["z_edges"].__setitem__((7, 3), np.nan),
+    "a NaN chi": lambda f: f["chi"].__setitem__((7, 3), np.nan),
+}
+
+
+@pytest.fixture(scope="module")
+def cut(tmp_path_factory):
+    """A moving-mesh run stopped by SIGTERM after 300 steps."""
+    path = tmp_path_factory.mktemp("cut") / "cut.h5"
+    mp = pytest.MonkeyPatch()
+    sigterm_run(mp, scene(), path, lambda k, integ: k == 300)
+    mp.undo()
+    assert stzfield.file_info(path)["status"] == "interrupted"
+    assert stzfield.file_info(path)["n_samples"] > 20
+    return path
+
+
+@pytest.mark.parametrize("damage", DAMAGE)
+def test_a_damaged_moving_file_is_refused_by_every_reader_and_by_resume(cut, tmp_path, cli,
+                                                                       damage):
+    """Read, info and resume each say 'damaged' in one line; resume changes nothing and
+    leaves no half-made file (before, a shortened z_edges read back silently and resumed
+    into a traceback, a NaN edge resumed into a 'complete' file no reader opened)."""
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(cut.read_bytes())
+    with h5py.File(bad, "r+") as f:
+        DAMAGE[damage](f)
+    before = bad.read_bytes()
+    with pytest.raises(OutputError, match="damaged"):
+        stzfield.read_output(bad)
+    rc, err = cli("run", "--resume", bad)
+    assert rc == 2 and "damaged" in err
+    assert bad.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["bad.h5"]
+    if "shortened" in damage:
+        rc, err = cli("info", bad)
+        assert rc == 2 and "damaged" in err
+
+
+def test_lab_protocols_refuse_a_moving_scene_naming_it(cli, tmp_path):
+    for kind in ("step", "shs", "steady"):
+        rc, err = cli("lab", kind, "shear_band_seeded", "--set", "grid.spacing=moving",
+                      "--set", "grid.n=32", "-o", "lab")
+        assert rc == 2 and "'grid.spacing' = 'moving': a lab protocol" in err
+    assert not (tmp_path / "lab").exists()
+
+
+def test_the_size_limit_says_that_every_sample_keeps_its_edges():
+    from stzfield.runner import check_size
+
+    with pytest.raises(SceneError, match="every sample keeps its N \\+ 1 cell edges"):
+        check_size(scene(1_000_000, "output.profile_dt=0.012"))
+
+
 def test_plots_draw_each_samples_cells(ref, tmp_path, monkeypatch):
     from stzfield import plots
 

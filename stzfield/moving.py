@@ -25,7 +25,8 @@ steep, cap how much narrower than h/N they may become.
 F and ẋ zero at the walls; χ̂_j, the χ a moving node sweeps over, is the upwind cell's
 minmod-limited linear reconstruction at the node (MUSCL: TVD, second order where χ is
 smooth; the upwind cell's own value gives only first order after the first slip event).
-S_i and γ̇pl_i are the package's local rates (``terms.local_rate``). μ̇ = (G/p)(v/h −
+S_i and γ̇pl_i are the package's local rates (``terms.local_rate``), with the vibration
+ρ_i = ρ_w f(c_i) g(t) at the cell's moving centre (``vibration``'s profiles f). μ̇ = (G/p)(v/h −
 Σ Δ_i γ̇pl_i / h) [− μṗ/p] and ṡ = Σ Δ_i γ̇pl_i. With the nodes at rest on the uniform
 grid this is ``layer.layer_rhs`` up to round-off (tests/test_moving.py); Σ χ_i Δ_i changes
 by Σ Δ_i S_i alone (the flux and swept terms telescope).
@@ -33,9 +34,12 @@ by Σ Δ_i S_i alone (the flux and swept terms telescope).
 The Jacobian: the local rates' derivatives are analytic; the transport part (the flux, swept
 and mesh terms, which hold no transcendental call) by coloured central differences over
 2 KL + 1 groups of columns (a Rosenbrock step needs J itself: with one-sided differences
-the event times moved with the difference step), a χ column carrying its γ̇pl along its analytic derivative; the μ and s
-rows, which see every cell, analytic. Not in ``runner.run`` yet: ``simulate`` is the way
-in (``benchmarks/band_moving_mesh.py``), ``plot_kymograph`` draws its χ(z, t) and γ̇pl(z, t).
+the event times moved with the difference step), a χ column carrying its γ̇pl along its
+analytic derivative, a node column the change of ρ at its two cells' centres (∂/∂ρ by
+central differences of the local rates); the μ and s rows, which see every cell, analytic.
+``stzfield.run`` integrates a scene with grid.spacing = 'moving' by ``MovingRodas4`` (the
+state above, its nodes stored as the file's ``z_edges``); ``simulate`` is the direct call
+for one segment of forcing, ``plot_kymograph`` draws its χ(z, t) and γ̇pl(z, t).
 """
 
 from __future__ import annotations
@@ -50,37 +54,101 @@ import numpy as np
 from . import _cache
 from .errors import SceneError, SolverError
 from .integrators.rodas4 import Rodas4
-from .layer import (C_D0, C_ELL2, C_FLAGS, C_G1, C_GP, C_H, C_P1, C_PDOT, C_V1, C_VA,
-                    load_point_velocity, pressure_at)
+from .layer import (C_D0, C_ELL2, C_FLAGS, C_G0, C_G1, C_GP, C_H, C_P1, C_PDOT, C_TREF, C_V1,
+                    C_VA, inv_chi_tilde, load_point_velocity, pressure_at)
 from .linalg import gbtrf, gbtrs
 from .rodas import (CT, D, GAMMA, INVALID, SINGULAR, controller_factor, count_attempt, dense,
                     stage_rhs, stage_state)
 from .sampling import critical_points
-from .terms import DIFFUSION, STAGED_MIN, local_rate, local_rates
+from .terms import DIFFUSION, STAGED_MIN, VIBRATION, local_rate, local_rates
 
 _cache.begin()  # numba's on-disk cache for the kernels below (see _cache)
 
 KL = 7  # a band row depends on the columns within 7 of its own (tested)
 DELTA = 1e-5  # relative step of the coloured (central) differences
-M_TAU, M_BETA, M_CAP = range(3)  # slots of the mesh parameters ``mp``
+# slots of the mesh parameters ``mp``: τ, β, cap; the vibration profile (``profile_of``:
+# its kind, ρ_w, L and a table of m rows z, f), and where χ̃'s table (``layer.inv_chi_tilde``)
+# starts in mp
+M_TAU, M_BETA, M_CAP, M_KIND, M_RHOW, M_L, M_M, M_X = range(8)
+PROFILE_KINDS = ("uniform", "bottom", "top", "both", "table")
+# rows of r: 0-5 the local rates, 6 ρ, 7 1/χ̃, 8-15 and 16-23 the same at ρ(1 ± DELTA)
+# (``jacobian``), 24 ∂ρ/∂c, 25 ∂S/∂x and 26 ∂γ̇pl/∂x of either node of a cell
+R_ROWS = 27
 
 
 @nb.njit(cache=True)
-def _rates(t, y, n, P, C, chi, zero, r):
+def _profile(c, h, mp):
+    """(ρ_w f(c), ρ_w f'(c)) at a position c [m] (``vibration``'s profiles; a table:
+    linear between its rows)."""
+    kind, rw, L = int(mp[M_KIND]), mp[M_RHOW], mp[M_L]
+    if kind == 0:
+        return rw, 0.0
+    if kind == 1:
+        e = math.exp(-c / L)
+        return rw * e, -rw * e / L
+    if kind == 2:
+        e = math.exp(-(h - c) / L)
+        return rw * e, rw * e / L
+    if kind == 3:
+        a, b = math.exp(-c / L), math.exp(-(h - c) / L)
+        return rw * (a + b), rw * (b - a) / L
+    m = int(mp[M_M])
+    z, f = mp[M_X + 1:M_X + 1 + m], mp[M_X + 1 + m:M_X + 1 + 2 * m]
+    k = 0
+    while k < m - 2 and z[k + 1] <= c:
+        k += 1
+    slope = (f[k + 1] - f[k]) / (z[k + 1] - z[k])
+    return rw * (f[k] + slope * (c - z[k])), rw * slope
+
+
+@nb.njit(cache=True)
+def _local(mu, chi, rho, icht, P, effects, out):
+    """``terms.local_rates`` into out[0:6] (cell by cell below ``STAGED_MIN``)."""
+    n = chi.size
+    if n >= STAGED_MIN:
+        local_rates(mu, chi, rho, icht, P, effects, out)
+    else:
+        for i in range(n):
+            q = local_rate(mu, chi[i], rho[i], icht[i], P, effects)
+            for k in range(6):
+                out[k, i] = q[k]
+
+
+@nb.njit(cache=True)
+def _rates(t, y, n, P, C, mp, g, chi, r):
     """The local rates of every cell into r[0:6] (S, ∂S/∂μ, ∂S/∂χ, γ̇pl, ∂γ̇pl/∂μ,
-    ∂γ̇pl/∂χ), at ρ = 0."""
+    ∂γ̇pl/∂χ) at ρ_i = ρ_w f(c_i) g, the vibration at the cell's centre c_i (r[6], r[7]:
+    ρ and 1/χ̃(ρ); r[24]: ∂ρ_i/∂c_i)."""
     pressure_at(t, P, C)
     effects = int(C[C_FLAGS])
     mu = y[2 * n - 1]
+    rho, icht, drho = r[6], r[7], r[24]
+    h = C[C_H]
     for i in range(n):
         chi[i] = y[2 * i]
-    if n >= STAGED_MIN:
-        local_rates(mu, chi, zero, zero, P, effects, r)
-    else:
+    if effects & VIBRATION:
+        X = mp[int(mp[M_X]):]
         for i in range(n):
-            q = local_rate(mu, chi[i], 0.0, 0.0, P, effects)
-            for k in range(6):
-                r[k, i] = q[k]
+            lo = y[2 * i - 1] if i > 0 else 0.0
+            hi = y[2 * i + 1] if i < n - 1 else h
+            f, df = _profile(0.5 * (lo + hi), h, mp)
+            rho[i], drho[i] = f * g, df * g
+            icht[i] = inv_chi_tilde(rho[i], C, X)
+    else:
+        rho[:] = 0.0
+        icht[:] = 0.0
+        drho[:] = 0.0
+    _local(mu, chi, rho, icht, P, effects, r)
+
+
+@nb.njit(cache=True)
+def cell_rates(t, y, g, P, C, mp, ws, r):
+    """``_rates`` of state y at time t with the schedule's value g (the sampler's
+    right-continuous g(t) at a switch); returns γ̇pl [1/s] (r[3])."""
+    n = (y.size - 1) // 2
+    o = 9 * (n + 1)
+    _rates(t, y, n, P, C, mp, g, ws[o:o + n], r)
+    return r[3]
 
 
 @nb.njit(cache=True)
@@ -149,7 +217,7 @@ def transport(y, g, n, C, mp, ws, out):
 
 
 def ws_floats(n: int) -> int:
-    """The work space the kernels take: the transport's 9 (n + 1) floats, then χ, zeros (ρ),
+    """The work space the kernels take: the transport's 9 (n + 1) floats, then χ, n unused,
     y + dy, γ̇pl + dγ̇pl and two rows of transport terms."""
     return 18 * n + 12
 
@@ -158,10 +226,8 @@ def ws_floats(n: int) -> int:
 def rhs(t, y, P, C, mp, ws, r, f):
     """f = dy/dt at time t (module docstring); r[0:6] the cells' local rates (``_rates``)."""
     n = (y.size - 1) // 2
-    o_chi, o_zero = 9 * (n + 1), 9 * (n + 1) + n
-    zero = ws[o_zero:o_zero + n]
-    zero[:] = 0.0
-    _rates(t, y, n, P, C, ws[o_chi:o_chi + n], zero, r)
+    o_chi = 9 * (n + 1)
+    _rates(t, y, n, P, C, mp, C[C_G0] + C[C_G1] * (t - C[C_TREF]), ws[o_chi:o_chi + n], r)
     transport(y, r[3], n, C, mp, ws, f)
     dz = ws[n + 1:2 * n + 1]
     total = 0.0
@@ -174,6 +240,37 @@ def rhs(t, y, P, C, mp, ws, r, f):
         f[2 * n - 1] -= y[2 * n - 1] * C[C_PDOT]
     f[2 * n] = total
     return f
+
+
+@nb.njit(cache=True)
+def _depth_derivatives(t, y, n, P, C, mp, ws, r):
+    """Where ρ varies with depth: r[25], r[26] = ∂S_i/∂x, ∂γ̇pl_i/∂x for either node x of
+    cell i (½ ∂ρ_i/∂c_i times ∂/∂ρ by central differences of the local rates at
+    ρ(1 ± DELTA), 1/χ̃ with them); r[0:8] of (t, y) on entry. False (rows zeroed) where
+    ρ does not depend on the nodes."""
+    r[25, :] = 0.0
+    r[26, :] = 0.0
+    if not (int(C[C_FLAGS]) & VIBRATION) or mp[M_KIND] == 0.0:
+        return False
+    X = mp[int(mp[M_X]):]
+    o = 9 * (n + 1)
+    chi = ws[o:o + n]
+    mu = y[2 * n - 1]
+    effects = int(C[C_FLAGS])
+    any_ = False
+    for side, base in ((1.0, 8), (-1.0, 16)):
+        for i in range(n):
+            rho = r[6, i] * (1.0 + side * DELTA)
+            r[base + 6, i] = rho
+            r[base + 7, i] = inv_chi_tilde(rho, C, X)
+        _local(mu, chi, r[base + 6], r[base + 7], P, effects, r[base:base + 8])
+    for i in range(n):
+        d = r[14, i] - r[22, i]
+        if r[24, i] != 0.0 and d != 0.0:
+            r[25, i] = 0.5 * r[24, i] * (r[8, i] - r[16, i]) / d
+            r[26, i] = 0.5 * r[24, i] * (r[11, i] - r[19, i]) / d
+            any_ = True
+    return any_
 
 
 @nb.njit(cache=True)
@@ -190,6 +287,7 @@ def jacobian(t, y, P, C, mp, ws, r, f, Jb, bord, jm):
     yp, gp = ws[a + 2 * n:a + 4 * n + 1], ws[a + 4 * n + 1:a + 5 * n + 1]
     T0, T1 = ws[a + 5 * n + 1:a + 7 * n + 2], ws[a + 7 * n + 2:a + 9 * n + 3]
     g = r[3]
+    depth = _depth_derivatives(t, y, n, P, C, mp, ws, r)
     transport(y, g, n, C, mp, ws, T0)
     dz = ws[n + 1:2 * n + 1]
     bcol, crow, srow = bord[0], bord[1], bord[2]
@@ -198,7 +296,7 @@ def jacobian(t, y, P, C, mp, ws, r, f, Jb, bord, jm):
         srow[2 * i] = dz[i] * r[5, i]
         sdmu += dz[i] * r[4, i]
     for j in range(1, n):
-        srow[2 * j - 1] = g[j - 1] - g[j]
+        srow[2 * j - 1] = g[j - 1] - g[j] + dz[j - 1] * r[26, j - 1] + dz[j] * r[26, j]
     Gp = C[C_GP]
     for c in range(nb_):
         crow[c] = -Gp / h * srow[c]
@@ -218,6 +316,10 @@ def jacobian(t, y, P, C, mp, ws, r, f, Jb, bord, jm):
                     gp[c // 2] += r[5, c // 2] * (yp[c] - y[c])
                 else:
                     yp[c] += side * DELTA * h / n
+                    if depth:  # γ̇pl of the node's two cells moves with ρ(c_i)
+                        j = (c + 1) // 2
+                        gp[j - 1] += r[26, j - 1] * (yp[c] - y[c])
+                        gp[j] += r[26, j] * (yp[c] - y[c])
                 step[c] = yp[c] - y[c] if side > 0.0 else step[c] + (y[c] - yp[c])
             transport(yp, gp, n, C, mp, ws, T1 if side > 0.0 else Tm)
         for c in range(colour, nb_, K):
@@ -225,6 +327,9 @@ def jacobian(t, y, P, C, mp, ws, r, f, Jb, bord, jm):
                 Jb[KL + row - c, c] = (T1[row] - Tm[row]) / step[c]
             if c % 2 == 0:
                 Jb[KL, c] += r[2, c // 2]
+            elif depth:
+                Jb[KL - 1, c] += r[25, (c - 1) // 2]
+                Jb[KL + 1, c] += r[25, (c + 1) // 2]
     mu = y[2 * n - 1]
     dmu = (mu + DELTA * max(abs(mu), 1e-3)) - mu
     for i in range(n):
@@ -560,14 +665,19 @@ class MeshModel:
                     or isinstance(x, (bool, str)):
                 raise SceneError(f"moving mesh: {name} = {x!r} is not allowed; use {allowed}")
         tau, beta, cap = float(tau), float(beta), float(cap)
-        layer = build_model(scene)
+        from .vibration import Vibration
+
+        self.vib = Vibration(scene)
+        layer = build_model(scene, self.vib)
         self.layer = layer
         self.n, self.h = layer.n, layer.h
         self.layout = MeshLayout(self.n, self.h)
         self.P, self.C = layer.P, layer.C
-        self.mp = np.array([float(tau), float(beta), float(cap)])
+        self.mp = np.r_[[tau, beta, cap], profile_of(scene), layer.X]
+        self.mp[M_X] = self.mp.size - layer.X.size
         self.ws = np.zeros(ws_floats(self.n))
-        self.r = np.zeros((8, self.n))
+        self.r = np.zeros((R_ROWS, self.n))
+        self.vibrated = bool(self.vib.rho_w > 0.0)
         self.time_dependent = bool(self.C[C_G1] != 0.0 or self.C[C_V1] != 0.0
                                    or self.C[C_VA] != 0.0 or self.C[C_P1] != 0.0)
 
@@ -580,7 +690,6 @@ class MeshModel:
         return rhs(t, np.asarray(y, float), *self.args,
                    np.empty(self.layout.size) if out is None else out)
 
-    vibrated = False
     FORCING = ("loading", "set_segment", "set_loading", "set_pressure", "set_pressure_ramp")
 
     def __getattr__(self, name):
@@ -596,9 +705,10 @@ class MeshModel:
         return cls(scene, scene["grid.mesh_tau"], scene["grid.mesh_beta"], scene["grid.mesh_cap"])
 
     def plastic_rate(self, y, rho=None, t=0.0):
-        """γ̇pl of the cells [1/s] (``rho``: unused, the mesh runs without vibration)."""
-        rhs(t, np.asarray(y, float), *self.args, np.empty(self.layout.size))
-        return self.r[3].copy()
+        """γ̇pl of the cells [1/s] at time t, ρ right-continuous at a switch of the schedule
+        (``rho``: unused; ρ is evaluated at the moving cells' centres)."""
+        return cell_rates(t, np.asarray(y, float), self.vib.g(t) if self.vibrated else 0.0,
+                          *self.args).copy()
 
     def slip_rate(self, gpl, y) -> float:
         """h⟨γ̇pl⟩ = Σ γ̇pl_i Δ_i [m/s] on the cells of state y."""
@@ -723,19 +833,34 @@ class MovingRodas4(Rodas4):
                           "smaller cap (scene keys grid.mesh_tau, grid.mesh_cap).")
 
 
+def profile_of(scene) -> np.ndarray:
+    """The vibration profile's slots of ``mp`` (M_KIND … M_X, then a table's z and f); a
+    table must cover the whole layer, where the moving cells' centres may go."""
+    kind = scene["effects.vibration.profile"] if scene["effects.vibration.enabled"] else "uniform"
+    rw = scene["effects.vibration.rho"] if scene["effects.vibration.enabled"] else 0.0
+    z = f = np.zeros(0)
+    if kind == "table":
+        from .profiles import interpolate_table
+
+        h, key = scene["loading.h"], "effects.vibration.profile_table"
+        path = scene[key]
+        interpolate_table(path, key, np.array([0.0, h]), "f", nonneg=True, h=h)
+        data = np.loadtxt(path, ndmin=2, encoding="utf-8-sig")
+        z, f = data[:, 0], data[:, 1]
+    return np.r_[[PROFILE_KINDS.index(kind), rw, scene["effects.vibration.length"], z.size,
+                  0.0], z, f]
+
+
 def check_scene(scene, switches=False):
-    """SceneError for what the moving mesh does not simulate yet: vibration and a refined
-    start; also switches of the forcing unless ``switches`` (``simulate`` runs one
-    segment; ``stzfield run`` restarts the mesh at each, ``runner.segmented``)."""
+    """SceneError for what the moving mesh does not take: a refined start; switches of the
+    forcing unless ``switches`` (``simulate`` runs one segment; ``stzfield run`` restarts
+    the mesh at each, ``runner.segmented``)."""
     from .loading import Loading
 
     if scene["grid.spacing"] not in ("uniform", "moving"):
         raise SceneError(f"scene key 'grid.spacing' = {scene['grid.spacing']!r}: the moving "
                          "mesh starts from N uniform cells; use 'moving'")
 
-    if scene["effects.vibration.enabled"]:
-        raise SceneError("scene key 'effects.vibration.enabled' = true: the moving mesh needs "
-                         "ρ(z) on moving cells, not built yet; use false")
     T = scene["loading.duration"]
     if not switches and Loading(scene).breaks(0.0, T):
         raise SceneError("scene keys 'loading.*': moving.simulate runs forcing without "

@@ -484,14 +484,10 @@ def used(v: dict, key: str) -> bool:
 
 
 def _moving_checks(v: dict):
-    """What the moving mesh (``stzfield.moving``) does not simulate: vibration (ρ(z) on
-    moving cells), other methods than rodas4, one cell."""
+    """What the moving mesh (``stzfield.moving``) does not simulate: other methods than
+    rodas4, one cell."""
     if v["grid.n"] < 2:
         raise SceneError("scene key 'grid.n' = 1: grid.spacing = 'moving' needs at least 2 cells")
-    if v["effects.vibration.enabled"]:
-        raise SceneError("scene key 'effects.vibration.enabled' = true: grid.spacing = 'moving' "
-                         "does not simulate vibration yet; use false, or grid.spacing = "
-                         "'uniform' or 'refined'")
     if v["solver.method"] != "rodas4":
         raise SceneError(f"scene key 'solver.method' = {v['solver.method']!r}: grid.spacing = "
                          "'moving' is integrated by rodas4 only; use 'rodas4'")

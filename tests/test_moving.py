@@ -73,9 +73,33 @@ def moved_state(model, rng, mu):
     return y
 
 
-def test_mesh_at_rest_is_the_fixed_grid_layer():
+VIBRATIONS = {  # scene keys of each kind of vibration profile (a table: written by the test)
+    "none": [],
+    "uniform": ["effects.vibration.enabled=true", "effects.vibration.rho=2e-3"],
+    "bottom": ["effects.vibration.enabled=true", "effects.vibration.rho=2e-3",
+               "effects.vibration.profile=bottom", "effects.vibration.length=2e-3"],
+    "both": ["effects.vibration.enabled=true", "effects.vibration.rho=2e-3",
+             "effects.vibration.profile=both", "effects.vibration.length=3e-3"],
+    "table": ["effects.vibration.enabled=true", "effects.vibration.rho=2e-3",
+              "effects.vibration.profile=table"],
+}
+
+
+def vibrated(kind, tmp_path, n, *sets):
+    over = list(VIBRATIONS[kind])
+    if kind == "table":
+        table = tmp_path / "f.txt"
+        table.write_text("0 1.0\n0.004 0.3\n0.007 0.6\n0.01 0.05\n")
+        over.append(f"effects.vibration.profile_table={str(table)!r}")
+    return scene(n).derive([*over, *sets])
+
+
+@pytest.mark.parametrize("kind", VIBRATIONS)
+def test_mesh_at_rest_is_the_fixed_grid_layer(kind, tmp_path):
+    """τ = 0 on the uniform grid: the fixed grid's right side, vibration profiles included
+    (ρ at the cells' centres)."""
     n = 64
-    sc = scene(n)
+    sc = vibrated(kind, tmp_path, n)
     model, layer = moving.MeshModel(sc, tau=0.0), build_model(sc)
     rng = np.random.default_rng(1)
     for _ in range(5):
@@ -90,11 +114,14 @@ def test_mesh_at_rest_is_the_fixed_grid_layer():
         assert np.all(np.abs(mine - fixed) <= 1e-13 * np.abs(fixed).max())
 
 
-@pytest.mark.parametrize("mu", [0.36, 0.45, 0.6])
-def test_jacobian_is_the_derivative_of_the_right_side(mu):
+@pytest.mark.parametrize("mu, kind", [(0.36, "none"), (0.45, "none"), (0.6, "none"),
+                                      (0.36, "bottom"), (0.45, "both"), (0.45, "table"),
+                                      (0.6, "uniform")])
+def test_jacobian_is_the_derivative_of_the_right_side(mu, kind, tmp_path):
     """Against central differences of the whole right side, column by column, on a moved
-    mesh: a dependence outside the band, or a wrong analytic part, would show."""
-    model = moving.MeshModel(scene(24), tau=1e-4)
+    mesh: a dependence outside the band, or a wrong analytic part, would show (with a depth
+    profile of vibration, the nodes move ρ(c_i) and so S_i and γ̇pl_i)."""
+    model = moving.MeshModel(vibrated(kind, tmp_path, 24), tau=1e-4)
     y = moved_state(model, np.random.default_rng(2), mu)
     J = model.jacobian_dense(y)
     assert np.count_nonzero(model.plastic_rate(y)) > 12
@@ -192,8 +219,6 @@ def test_band_run_keeps_its_cells_ordered_and_gathers_them_at_the_band():
 
 
 def test_scenes_it_cannot_run_are_refused_before_compute():
-    with pytest.raises(SceneError, match="effects.vibration.enabled"):
-        moving.simulate(stzfield.load_scene("vibration_bottom_L0.2mm"))
     with pytest.raises(SceneError, match="loading"):
         moving.simulate(stzfield.load_scene("lab_velocity_step"))
     with pytest.raises(SceneError, match="grid.spacing"):
@@ -210,7 +235,7 @@ def test_mesh_parameters_are_checked(bad):
 def numpy_transport(y, g, model):
     """The module docstring's flux, swept and mesh terms, written again in numpy."""
     n, h = model.n, model.h
-    tau, beta, cap = model.mp
+    tau, beta, cap = model.mp[:3]
     C = model.C
     chi = y[0:2 * n:2]
     X = np.r_[0.0, y[1:2 * n - 1:2], h]

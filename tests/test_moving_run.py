@@ -126,7 +126,6 @@ def test_a_uniform_layer_on_the_moving_mesh_is_the_homogeneous_model(tmp_path):
 
 
 @pytest.mark.parametrize("sets, key", [
-    (["effects.vibration.enabled=true", "effects.vibration.rho=1e-3"], "effects.vibration.enabled"),
     (["solver.method=radau"], "solver.method"),
     (["grid.n=1"], "grid.n"),
     (["grid.mesh_tau=0"], "grid.mesh_tau"),
@@ -380,3 +379,73 @@ def test_a_band_resumes_exactly_at_a_normal_stress_step(tmp_path, monkeypatch):
 def test_simulate_refuses_switches_and_names_run():
     with pytest.raises(SceneError, match="stzfield run takes them"):
         moving.simulate(scene(16, *STEPS))
+
+
+def vib_scene(n, *sets):
+    return stzfield.load_scene("vibration_bottom_L0.2mm", ["grid.spacing=moving", f"grid.n={n}",
+                                                           *sets])
+
+
+def test_depth_varying_vibration_on_the_moving_mesh_converges_to_the_fixed_grid(tmp_path):
+    """ρ = ρ_w e^{-z/L} g(t) at the moving cells' centres (vibration_bottom_L0.2mm, two
+    events in 5 ms, rtol 1e-8): the event times on 32, 64, 128 moving cells approach those
+    of 512 fixed uniform cells (themselves within 4e-9 s and 3e-7 s of 1024 cells)."""
+    short = ["loading.duration=0.005", "solver.rtol=1e-8", "solver.atol=1e-11"]
+    fine = accuracy.measures(stzfield.read_output(stzfield.run(
+        stzfield.load_scene("vibration_bottom_L0.2mm", [*short, "grid.n=512"]),
+        tmp_path / "fine.h5", progress=False)))
+    errors = []
+    for n in (32, 64, 128):
+        d = stzfield.read_output(stzfield.run(vib_scene(n, *short), tmp_path / f"{n}.h5",
+                                              progress=False))
+        assert np.ptp(np.diff(d["z_edges"][-1])) > 0.2 * 1e-3 / n  # the cells did move
+        m = accuracy.measures(d)
+        errors.append([abs(m[f"event {k} time"][0] - fine[f"event {k} time"][0]) for k in (1, 2)])
+    errors = np.array(errors)
+    assert np.all(errors[1:] < 0.5 * errors[:-1]), errors
+    assert errors[-1, 0] < 1e-6 and errors[-1, 1] < 5e-6, errors
+
+
+def test_uniform_vibration_on_a_uniform_layer_is_the_homogeneous_models(tmp_path):
+    sets = ["initial.profile=uniform", "loading.duration=0.006", "solver.rtol=1e-9",
+            "solver.atol=1e-12", "effects.diffusion.enabled=false",
+            "effects.vibration.profile=uniform", "effects.vibration.schedule=windows",
+            "effects.vibration.windows=[[0.001, 0.004]]"]
+    layer = stzfield.read_output(stzfield.run(vib_scene(16, *sets), tmp_path / "m.h5",
+                                              progress=False))
+    one = stzfield.read_output(stzfield.run(stzfield.load_scene(
+        "vibration_bottom_L0.2mm", ["grid.n=1", *sets]), tmp_path / "1.h5", progress=False))
+    assert np.all(layer["chi"] == layer["chi"][:, :1])
+    assert 0.001 in layer["t"] and 0.004 in layer["t"]
+    common, i, j = np.intersect1d(one["t"], layer["t"], return_indices=True)
+    assert common.size > 100
+    for k in ("mu", "slip"):
+        np.testing.assert_allclose(layer[k][j], one[k][i], rtol=0,
+                                   atol=1e-6 * np.abs(one[k]).max())
+    # inside the events the slip rate changes by orders of magnitude within the tolerance
+    np.testing.assert_allclose(layer["slip_rate"][j], one["slip_rate"][i], rtol=1e-4)
+
+
+def test_a_vibrated_band_resumes_exactly_where_the_vibration_switches_off(tmp_path, monkeypatch):
+    sc = vib_scene(32, "loading.duration=0.004", "effects.vibration.schedule=windows",
+                   "effects.vibration.windows=[[0.0, 0.002]]")
+    ref = stzfield.read_output(stzfield.run(sc, tmp_path / "ref.h5", progress=False))
+    out = tmp_path / "cut.h5"
+    sigterm_run(monkeypatch, sc, out, lambda k, integ: getattr(integ, "at_break", False))
+    assert stzfield.file_info(out)["t_reached"] == 0.002
+    stzfield.run(resume=out, progress=False)
+    got = stzfield.read_output(out)
+    for k in ("t", "mu", "slip", "slip_rate", "chi", "gamma_pl", "z_edges", "rho_factor"):
+        assert np.array_equal(got[k], ref[k]), k
+
+
+def test_a_vibration_table_must_cover_the_layer_on_a_moving_mesh(tmp_path, cli):
+    table = tmp_path / "f.txt"
+    table.write_text("0.0001 1.0\n0.0009 0.2\n")  # covers the cell centres of N = 4, not [0, h]
+    sets = ["effects.vibration.profile=table", f"effects.vibration.profile_table={str(table)!r}",
+            "grid.n=4"]
+    stzfield.load_scene("vibration_bottom_L0.2mm", sets)  # a fixed grid takes it
+    args = [a for s in ["grid.spacing=moving", *sets] for a in ("--set", s)]
+    rc, err = cli("run", "vibration_bottom_L0.2mm", *args, "-o", "x.h5")
+    assert rc == 2 and "effects.vibration.profile_table" in err
+    assert not (tmp_path / "x.h5").exists()

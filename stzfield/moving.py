@@ -829,8 +829,9 @@ class MovingRodas4(Rodas4):
 
     def collapsed(self, h):
         raise SolverError(f"step size collapsed to {h:.3g} s at t = {self.t:.9g} s on the moving "
-                          f"mesh; last state at {self.where(self.y)}. Try a larger tau or a "
-                          "smaller cap (scene keys grid.mesh_tau, grid.mesh_cap).")
+                          f"mesh; last state at {self.where(self.y)}; a larger tau or a smaller "
+                          "cap may help (moving.simulate's arguments, scene keys grid.mesh_tau, "
+                          "grid.mesh_cap)")
 
 
 def profile_of(scene) -> np.ndarray:
@@ -844,7 +845,14 @@ def profile_of(scene) -> np.ndarray:
 
         h, key = scene["loading.h"], "effects.vibration.profile_table"
         path = scene[key]
-        interpolate_table(path, key, np.array([0.0, h]), "f", nonneg=True, h=h)
+        try:
+            interpolate_table(path, key, np.array([0.0, h]), "f", nonneg=True, h=h)
+        except SceneError as err:
+            if "must cover" not in str(err):
+                raise
+            raise SceneError(f"scene key '{key}' = {str(path)!r}: on a moving mesh the table must "
+                             f"cover the whole layer [0, loading.h = {h:.6g} m], where the cells' "
+                             "centres may go") from None
         data = np.loadtxt(path, ndmin=2, encoding="utf-8-sig")
         z, f = data[:, 0], data[:, 1]
     return np.r_[[PROFILE_KINDS.index(kind), rw, scene["effects.vibration.length"], z.size,

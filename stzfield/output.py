@@ -781,6 +781,11 @@ def _check_layout(path, f, attrs):
             continue  # files of stzfield 0.1 lack some series
         if not isinstance(f.get(name), h5py.Dataset):
             raise OutputError(f"'{path}' is damaged: dataset '{name}' is missing")
+    odd = [name for name in (*SERIES, *FIELDS, "z", "dz", "rho_profile", "z_edges")
+           if isinstance(f.get(name), h5py.Dataset) and f[name].dtype.kind != "f"]
+    if odd:
+        raise OutputError(f"'{path}' is damaged: dataset '{odd[0]}' is not numbers "
+                          f"({f[odd[0]].dtype})")
     nz = f["z"].shape
     if len(nz) != 1 or f["rho_profile"].shape != nz or ("dz" in f and f["dz"].shape != nz):
         raise OutputError(f"'{path}' is damaged: 'z' is not one value per cell")

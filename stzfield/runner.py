@@ -301,7 +301,26 @@ def _resume_source(resume, overrides):
     scene = stored_scene(path, info["scene"]).derive(pairs, info["scene_name"] or path.stem,
                                                      strict=False)
     check_tables(path, info["attrs"], scene)
+    _check_state(path, scene, info["checkpoint"].y)
     return path, scene, info["checkpoint"]
+
+
+def _check_state(path, scene, y):
+    """OutputError unless the checkpoint's state y is one a run can be in: its size for
+    the grid, finite, χ > 0 and (a moving mesh) the nodes in order inside the layer."""
+    n, moving = scene["grid.n"], scene["grid.spacing"] == "moving"
+    if y.size != (2 * n + 1 if moving else n + 2):
+        ok = False
+    elif moving:
+        from .moving import valid
+
+        ok = valid(np.ascontiguousarray(y, dtype=float), scene["loading.h"])
+    else:
+        ok = bool(np.all(np.isfinite(y)) and np.all(y[:n] > 0))
+    if not ok:
+        raise OutputError(f"'{path}' is damaged: its checkpoint holds a state no run can be in "
+                          "(its size, a non-finite value, χ <= 0 or cell edges out of order); "
+                          "run its scene again")
 
 
 def check_tables(path, attrs, scene):
@@ -748,8 +767,10 @@ def _solve(scene, path, model, vib, y0, ck, tables, progress, trackers, stop, si
     except SolverError as err:
         stop.shielded = True
         final = checkpoint("failed")
-        msg = (f"{err}. Every sample up to t = {final.t:.9g} s is stored; {hint} "
-               "[--set solver.rtol=... --set solver.method=radau]")
+        fix = ("[--set solver.rtol=...], or a new run with other grid.mesh_* values" if moving
+               else "[--set solver.rtol=... --set solver.method=radau]")
+        msg = (f"{str(err).rstrip('.')}. Every sample up to t = {final.t:.9g} s is stored; "
+               f"{hint} {fix}")
         finish(final, msg)
         raise SolverError(msg) from None
     except OutputError:

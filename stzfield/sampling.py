@@ -20,8 +20,10 @@ from __future__ import annotations
 import math
 
 import numba as nb
+import numpy as np
 
 from . import _cache
+from .errors import SolverError
 
 _cache.begin()  # the rules below are compiled: ``stepper.advance`` applies them too
 
@@ -158,6 +160,9 @@ class Sampler:
         if t <= self.last_t:
             return
         gpl = self.plastic_rate(t, y) if gpl is None else gpl
+        if not np.all(np.isfinite(gpl)):
+            raise SolverError(f"the plastic rate is not finite at t = {t:.9g} s (a state the "
+                              "model cannot evaluate); nothing from there on is stored")
         self.w.append(t, y, gpl, self.vib.g(t), self.model.pressure(t), profile)
         self.last_t = t
         self.last_rate = self.slip_rate(gpl, y)

@@ -558,6 +558,11 @@ def _cross_checks(v: dict, explicit: set):
         if need and v[need][0][0] >= T:
             raise SceneError(f"scene key '{need}' = {v[need]!r}: the schedule starts at "
                              f"t = {v[need][0][0]!r} s, after loading.duration = {T!r} s")
+        rho_w = v["effects.vibration.rho"]
+        if need == "effects.vibration.points" and rho_w * max(g for _, g in v[need]) > 1.0:
+            raise SceneError(f"scene key 'effects.vibration.points' = {v[need]!r}: ρ_w g(t) must "
+                             f"stay <= 1 (the range of ρ), so g <= 1/effects.vibration.rho = "
+                             f"{1.0 / rho_w:.6g}")
     for key, kind in (("effects.vibration.profile_table", "effects.vibration.profile"),
                       ("initial.table", "initial.profile")):
         if v[kind] == "table" and not v[key] and (kind == "initial.profile"

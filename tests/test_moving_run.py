@@ -447,5 +447,76 @@ def test_a_vibration_table_must_cover_the_layer_on_a_moving_mesh(tmp_path, cli):
     stzfield.load_scene("vibration_bottom_L0.2mm", sets)  # a fixed grid takes it
     args = [a for s in ["grid.spacing=moving", *sets] for a in ("--set", s)]
     rc, err = cli("run", "vibration_bottom_L0.2mm", *args, "-o", "x.h5")
-    assert rc == 2 and "effects.vibration.profile_table" in err
+    assert rc == 2 and "effects.vibration.profile_table" in err and "whole layer" in err
     assert not (tmp_path / "x.h5").exists()
+
+
+def test_a_schedule_cannot_push_the_vibration_beyond_its_range():
+    with pytest.raises(SceneError, match="effects.vibration.points.*rho = 1000"):
+        stzfield.load_scene("vibration_bottom_L0.2mm", ["effects.vibration.schedule=steps",
+                                                        "effects.vibration.points=[[0.001, 1e200]]"])
+    stzfield.load_scene("vibration_bottom_L0.2mm", ["effects.vibration.schedule=steps",
+                                                    "effects.vibration.points=[[0.001, 1000]]"])
+
+
+@pytest.mark.parametrize("how", ["crossed nodes", "chi <= 0", "node beyond h"])
+def test_a_checkpoint_with_an_impossible_state_is_not_resumed(cut, tmp_path, cli, how):
+    """Damage with a matching checksum (so the slot reads as valid): refused before any
+    compute, the file unchanged (before, it computed and ended 'failed')."""
+    from stzfield.output import Checkpoint, _slots
+
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(cut.read_bytes())
+    with h5py.File(bad, "r+") as f:
+        rows = f["checkpoint"][()]
+        ck, seq = Checkpoint.from_rows(rows, _slots(f["checkpoint"]))
+        y = ck.y
+        if how == "crossed nodes":
+            y[1], y[3] = y[3], y[1]
+        elif how == "chi <= 0":
+            y[4] = -0.1
+        else:
+            y[2 * 32 - 3] = 0.02
+        slot = int(np.argmax(rows[:, 0] == seq))
+        f["checkpoint"][slot] = ck.row(seq)
+    before = bad.read_bytes()
+    rc, err = cli("run", "--resume", bad)
+    assert rc == 2 and "checkpoint holds a state no run can be in" in err
+    assert bad.read_bytes() == before
+
+
+def test_a_dataset_that_is_not_numbers_is_damage(ref, tmp_path, cli):
+    bad = tmp_path / "bytes.h5"
+    bad.write_bytes(ref[0].read_bytes())
+    with h5py.File(bad, "r+") as f:
+        shape = f["z_edges"].shape
+        del f["z_edges"]
+        f.create_dataset("z_edges", data=np.full(shape, b"x"), maxshape=(None, shape[1]))
+    with pytest.raises(OutputError, match="'z_edges' is not numbers"):
+        stzfield.read_output(bad)
+    rc, err = cli("info", bad)
+    assert rc == 2 and "not numbers" in err
+
+
+def test_a_failure_on_the_moving_mesh_suggests_what_a_resume_can_change(tmp_path, monkeypatch):
+    from stzfield.errors import SolverError
+
+    real, calls = moving.MovingRodas4.step, {"n": 0}
+
+    def failing(self):
+        calls["n"] += 1
+        if calls["n"] == 50:
+            raise SolverError("step size collapsed on the moving mesh.")
+        real(self)
+
+    monkeypatch.setattr(moving.MovingRodas4, "step", failing)
+    out = tmp_path / "f.h5"
+    with pytest.raises(SolverError) as err:
+        stzfield.run(scene(), out, progress=False)
+    text = str(err.value)
+    assert "grid.mesh_*" in text and "radau" not in text
+    assert "mesh. Every sample" in text  # one full stop (before: '..')
+    assert stzfield.file_info(out)["status"] == "failed"
+    monkeypatch.undo()
+    stzfield.run(resume=out, progress=False)
+    assert stzfield.read_output(out)["attrs"]["status"] == "complete"

@@ -192,3 +192,15 @@ def test_every_boundary_sample_is_an_extremum_of_its_neighbours(tmp_path, monkey
         extremum = (mu[i] - mu[i - 1]) * (mu[i] - mu[i + 1]) > 0
         rate_peak = rate[i] >= rate[i - 1] and rate[i] >= rate[i + 1]
         assert extremum or rate_peak, (t0, mu[i - 1:i + 2], rate[i - 1:i + 2])
+
+
+def test_a_non_finite_plastic_rate_is_never_stored():
+    """(Found with a vibration schedule of g = 1e200, now refused by the scene: the sample
+    at the switch was stored with γ̇pl all NaN, and the failed file read as damaged.)"""
+    from stzfield.errors import SolverError
+
+    w = Writer()
+    s = Sampler(w, Model(), Vib(), dt=100.0, mu_step=10.0, log_rate_step=100.0)
+    with pytest.raises(SolverError, match="not finite"):
+        s.store(1.0, np.array([0.0, 0.5, 0.0]), gpl=np.array([np.nan]))
+    assert w.t == []

@@ -829,10 +829,15 @@ def _check_extent(path, f):
 
 def _state(path, f, attrs) -> tuple[str, Checkpoint | None]:
     """(effective status, best checkpoint) of an open output file."""
-    found = (Checkpoint.from_rows(f["checkpoint"][()], _slots(f["checkpoint"]))
-             if "checkpoint" in f else None)
+    rows = f["checkpoint"][()] if "checkpoint" in f else None
+    found = Checkpoint.from_rows(rows, _slots(f["checkpoint"])) if rows is not None else None
     ck = found[0] if found else None
     status = attrs.get("status", "running")
+    if found and status != "running" and np.any(rows[:, 0] > found[1]):
+        # a later slot that fails its checksum: the file vouches for the older one only
+        attrs["error"] = (f"its newest checkpoint is damaged; the file vouches for the samples "
+                          f"up to t = {ck.t:.9g} s of the older one, where a resume continues "
+                          f"(the run had said: {attrs.get('error') or status})")
     if status == "running" and ck is not None and ck.status != "running":
         status = ck.status  # the final attributes could not be written (a write error)
         attrs.setdefault("error", "")

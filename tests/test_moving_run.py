@@ -520,3 +520,24 @@ def test_a_failure_on_the_moving_mesh_suggests_what_a_resume_can_change(tmp_path
     monkeypatch.undo()
     stzfield.run(resume=out, progress=False)
     assert stzfield.read_output(out)["attrs"]["status"] == "complete"
+
+
+def test_a_damaged_newest_checkpoint_is_named_and_the_older_one_resumes(cut, ref, tmp_path):
+    """Its checksum fails, so the older slot vouches: info says so (before, it reported the
+    older t next to the run's own 'interrupted at' a later t), and the resume from there
+    ends in the uninterrupted run's file."""
+    bad = tmp_path / "bad.h5"
+    bad.write_bytes(cut.read_bytes())
+    with h5py.File(bad, "r+") as f:
+        rows = f["checkpoint"][()]
+        newest = int(np.nanargmax(rows[:, 0]))
+        row = rows[newest].copy()
+        row[5] = np.nan
+        f["checkpoint"][newest] = row
+    info = stzfield.file_info(bad)
+    assert "newest checkpoint is damaged" in info["error"]
+    assert info["t_reached"] < stzfield.file_info(cut)["t_reached"]
+    stzfield.run(resume=bad, progress=False)
+    got = stzfield.read_output(bad)
+    for k in ("t", "mu", "chi", "z_edges"):
+        assert np.array_equal(got[k], ref[1][k]), k

@@ -1023,10 +1023,25 @@ def _check_values(path, d, h=None):
                           "order)")
 
 
+def _speed_over_p(load, p0, T) -> float:
+    """∫ |v(t)|/p(t) dt over [0, T] [m/Pa]: exact for constant forcing; else 64 midpoints in
+    each segment between the forcing's switches (an oscillation counted at its amplitude)."""
+    if load.schedule == "constant" and not len(load.pp):
+        return load.max_speed() / p0 * T
+    edges = [0.0, *load.breaks(0.0, T), T]
+    total = 0.0
+    for a, b in zip(edges, edges[1:]):
+        t_ref, v0, v1 = load.segment(a)
+        for k in range(64):
+            t = a + (b - a) * (k + 0.5) / 64
+            total += (abs(v0 + v1 * (t - t_ref)) + load.amplitude) / load.p(t) * (b - a) / 64
+    return total
+
+
 def estimate_size(scene) -> tuple[int, float]:
     """(samples, bytes) a run of ``scene`` is expected to write: the regular grid plus the
     samples at slip events, bounded by the total variation of μ (about twice the loading,
-    2 (k/p) max|v| T with k at most G/h) over output.dmu, doubled for the slip-rate samples;
+    2 k ∫|v|/p dt with k at most G/h) over output.dmu, doubled for the slip-rate samples;
     profiles only on T/output.profile_dt of them if it is set. Uncompressed bytes; an
     estimate, not a bound, for machines stiffer than G/h."""
     T, n = scene["loading.duration"], scene["grid.n"]
@@ -1038,7 +1053,7 @@ def estimate_size(scene) -> tuple[int, float]:
     # a machine stiffer than the layer (G/h) is used to make it slide steadily: the layer's
     # own G/h bounds the stress variation of its events
     k = min(load.stiffness, scene["material.G"] / scene["loading.h"])
-    loading = 2 * k * load.max_speed() / min([scene["loading.p"], *load.pp]) * T
+    loading = 2 * k * _speed_over_p(load, scene["loading.p"], T)
     events = 2 * loading / scene["output.dmu"]
     rows = regular + events
     pdt = scene["output.profile_dt"]

@@ -202,7 +202,8 @@ def check_size(scene: Scene, allow_large=False, notice=True, label="this run") -
     message names the run as ``label``)."""
     rows, size = estimate_size(scene)
     what = (f"about {_bytes(size)} ({rows:.3g} samples x {scene['grid.n']} cells; "
-            f"output.dt = {scene['output.dt']!r} s, loading.duration = "
+            f"output.dt = {scene['output.dt'] or scene['loading.duration'] / 1000:g} s, "
+            "loading.duration = "
             f"{scene['loading.duration']!r} s, grid.n = {scene['grid.n']})")
     if size > LARGE_BYTES and not allow_large:
         raise SceneError(f"{label} would write {what}, above the limit of "

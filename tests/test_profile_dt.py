@@ -128,3 +128,19 @@ def test_plots_of_an_interrupted_file_with_only_the_initial_profile(tmp_path, mo
         names = {p.name for p in plot_run(tmp_path / "cut.h5", log_time=log_time)}
         assert {"cut_stress.png", "cut_localization.png", "cut_profiles.png"} <= names
         assert not names & {"cut_chi.png", "cut_gamma_pl.png"}
+
+
+def test_the_size_estimate_integrates_the_forcing():
+    """∫|v|/p dt of the size estimate: exact for a velocity step and a normal-stress step
+    (piecewise constant), below the old max|v|/min p × T bound."""
+    from stzfield.loading import Loading
+    from stzfield.output import _speed_over_p
+
+    sc = stzfield.load_scene("shear_band_seeded", [
+        "loading.duration=0.01", "loading.v=1.0", "loading.schedule=steps",
+        "loading.points=[[0.004, 0.25]]", "loading.p_schedule=steps",
+        "loading.p_points=[[0.006, 8e7]]"])
+    got = _speed_over_p(Loading(sc), sc["loading.p"], 0.01)
+    exact = 1.0 * 0.004 / 4e7 + 0.25 * 0.002 / 4e7 + 0.25 * 0.004 / 8e7
+    assert got == pytest.approx(exact, rel=1e-12)
+    assert got < 1.0 / 4e7 * 0.01

@@ -939,7 +939,7 @@ def plot_kymograph(res, out, field="chi") -> Path:
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
 
-    from .plots import savefig
+    from .plots import _cell_grid, savefig
 
     if "states" not in res or field not in ("chi", "gamma_pl"):
         raise ValueError("plot_kymograph needs simulate(..., times=...) and field 'chi' or "
@@ -955,13 +955,10 @@ def plot_kymograph(res, out, field="chi") -> Path:
         values = np.where(values > 0, values, np.nan)
         norm, label = (LogNorm(vmin=max(top * 1e-4, 1e-12), vmax=top) if top > 0 else None,
                        "γ̇pl [1/s]")
-    T = np.repeat(1e3 * t[:, None], nodes.shape[1], axis=1)
-    te = np.r_[t[0], 0.5 * (t[1:] + t[:-1]), t[-1]] * 1e3
-    Te = np.repeat(te[:, None], nodes.shape[1], axis=1)
-    Ze = np.vstack([nodes[:1], 0.5 * (nodes[1:] + nodes[:-1]), nodes[-1:]]) * 1e3
+    Te, Ze = _cell_grid({"t": t, "z_edges": nodes}, slice(None))
     fig, ax = plt.subplots(figsize=(8, 4.2))
     mesh = ax.pcolormesh(Te, Ze, values, norm=norm, shading="flat", cmap="viridis")
-    ax.plot(T[:, ::8], 1e3 * nodes[:, ::8], color="w" if field == "chi" else "k", lw=0.4,
+    ax.plot(1e3 * t, 1e3 * nodes[:, ::8], color="w" if field == "chi" else "k", lw=0.4,
             alpha=0.6 if field == "chi" else 0.3)
     fig.colorbar(mesh, ax=ax, label=label)
     ax.set_xlabel("t [ms]")

@@ -37,7 +37,7 @@ import numpy as np
 
 from .diagnostics import event_stress, stress_events
 from .errors import RunInterrupted, SolverError, signal_name
-from .output import read_output
+from .output import cell_edges, read_output
 
 from .scene import COMPANION_TIGHTEN as TIGHTEN
 SAFETY_TIME = 2.0  # e_t = 2 |Q(r) - Q(r/10)|: the companion keeps a tenth of the error, and the
@@ -75,11 +75,6 @@ def _coarsen(chi, n, dz=None):
     return (chi[: m * n].reshape(n, m) * w).sum(axis=1) / w.sum(axis=1)
 
 
-def _final_edges(d) -> np.ndarray:
-    """The cell edges [m] of a run's last sample (``z_edges`` on a moving mesh)."""
-    return d["z_edges"][-1] if "z_edges" in d else np.r_[0.0, np.cumsum(d["dz"])]
-
-
 def _remap(chi, src, dst):
     """The averages over the cells of edges ``dst`` of χ constant on the cells of edges
     ``src`` (exact: the integral ∫χ dz is linear within each source cell)."""
@@ -98,7 +93,7 @@ def _differences(a, b):
                                             - np.interp(grid, b["t"], b["mu"]))))
     n = min(a["chi"].shape[1], b["chi"].shape[1])
     if "z_edges" in a or "z_edges" in b:  # moving cells are not nested: remap onto the coarser
-        ea, eb = _final_edges(a), _final_edges(b)
+        ea, eb = cell_edges(a, [-1])[0], cell_edges(b, [-1])[0]
         onto = ea if a["chi"].shape[1] == n else eb
         ca, cb = _remap(a["chi"][-1], ea, onto), _remap(b["chi"][-1], eb, onto)
     else:

@@ -222,7 +222,6 @@ def write_lab(kind: str, scene: Scene, out_dir, overwrite=False, **kw) -> list[P
     slide_hold_slide.h5) is reused or resumed if it is the same run (``_run``)."""
     from .output import check_result_folder
 
-    _fixed_grid(scene)
     out = Path(out_dir)
     if kind not in KINDS:
         raise ValueError(f"kind {kind!r}: allowed 'steady', 'step', 'shs'")

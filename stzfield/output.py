@@ -255,10 +255,8 @@ class OutputWriter:
                 m = n + 1 if name == "z_edges" else n
                 f.create_dataset(name, (0, m), maxshape=(None, m), dtype="f8",
                                  chunks=(self.chunk_rows, m), **COMPRESSION)
-            if self.moving:  # the N uniform cells it starts from
-                f["z"], f["dz"] = (np.arange(n) + 0.5) * (self.h / n), np.full(n, self.h / n)
-            else:
-                f["z"], f["dz"] = model.layout.z, model.layout.dz
+            start = model.layer.layout if self.moving else model.layout  # a mesh's first cells
+            f["z"], f["dz"] = start.z, start.dz
             f["rho_profile"] = rho_profile
             if self.moving:
                 f["node"] = np.arange(n + 1)
@@ -992,6 +990,17 @@ def to_xarray(d):
     coords = {c: (c, d[c], {"units": UNITS[c], "long_name": LONG_NAMES[c]}) for c in ("t", "z")}
     return xr.Dataset(data, coords=coords, attrs={k: v if isinstance(v, (str, int, float))
                                                   else str(v) for k, v in d["attrs"].items()})
+
+
+def cell_edges(d, rows=None) -> np.ndarray:
+    """The cell edges [m] of the samples ``rows`` of an output dict (``read_output``),
+    samples × N + 1: each sample's own on a moving mesh (``z_edges``), else the fixed ones."""
+    t = d["t"] if rows is None else d["t"][rows]
+    if "z_edges" in d:
+        return d["z_edges"] if rows is None else d["z_edges"][rows]
+    fixed = np.r_[0.0, np.cumsum(d["dz"])] if "dz" in d else np.r_[
+        0.0, 0.5 * (d["z"][1:] + d["z"][:-1]), 2 * d["z"][-1] - d["z"][-2]]  # files before 0.3
+    return np.broadcast_to(fixed, (t.size, fixed.size))
 
 
 def profile_rows(d) -> np.ndarray:

@@ -18,7 +18,7 @@ import numpy as np  # noqa: E402
 from ._version import __version__  # noqa: E402
 from .errors import OutputError  # noqa: E402
 from .files import replace_file  # noqa: E402
-from .output import profile_rows, read_output, stored_scene  # noqa: E402
+from .output import cell_edges, profile_rows, read_output, stored_scene  # noqa: E402
 
 KINDS = ("stress", "rho", "slip_rate", "chi", "gamma_pl", "localization", "profiles")
 LAYER_ONLY = ("rho", "gamma_pl", "localization", "profiles")  # none for a single cell
@@ -219,7 +219,7 @@ def plot_run(path, log_time=False, profile_times=None, overwrite=False) -> list[
         g = np.abs(d["gamma_pl"][i])
         label = f"t = {d['t'][i] * 1e3:.4g} ms" + (" (jammed: γ̇pl = 0, at the floor)"
                                                     if not np.any(g > 0) else "")
-        e = _edges(d, [i])[0]
+        e = cell_edges(d, [i])[0]
         zi = 0.5e3 * (e[1:] + e[:-1])
         axes[0].plot(d["chi"][i], zi, lw=1, label=label)
         axes[1].semilogx(np.maximum(g, g_floor), zi, lw=1)
@@ -234,22 +234,11 @@ def plot_run(path, log_time=False, profile_times=None, overwrite=False) -> list[
     return written
 
 
-def _edges(d, rows=None) -> np.ndarray:
-    """The cell edges [m] of the samples ``rows`` (samples × N + 1): each sample's own on a
-    moving mesh (``z_edges``), else the fixed ones."""
-    t = d["t"] if rows is None else d["t"][rows]
-    if "z_edges" in d:
-        return d["z_edges"] if rows is None else d["z_edges"][rows]
-    fixed = np.r_[0.0, np.cumsum(d["dz"])] if "dz" in d else np.r_[
-        0.0, 0.5 * (d["z"][1:] + d["z"][:-1]), 2 * d["z"][-1] - d["z"][-2]]  # files before 0.3
-    return np.broadcast_to(fixed, (t.size, fixed.size))
-
-
 def _cell_grid(d, rows):
     """(t [ms], z [mm]) corners of the cells of the samples ``rows`` for a flat-shaded
     pcolormesh, (samples + 1) × (N + 1) each: times halfway between samples, the cells'
     edges (on a moving mesh, halfway between two samples' edges)."""
-    t, e = d["t"][rows], _edges(d, rows)
+    t, e = d["t"][rows], cell_edges(d, rows)
     te = np.r_[t[0], 0.5 * (t[1:] + t[:-1]), t[-1]]
     ze = np.vstack([e[:1], 0.5 * (e[1:] + e[:-1]), e[-1:]])
     return np.broadcast_to(1e3 * te[:, None], ze.shape), 1e3 * ze
